@@ -1,0 +1,19 @@
+#![no_std]
+#![doc = include_str!("../README.md")]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic, clippy::indexing_slicing))]
+
+pub mod alignment;
+pub mod bundle;
+pub mod camera;
+pub mod category;
+pub mod geometry;
+pub mod induction;
+pub mod pbvs;
+pub mod pnp;
+pub mod reconstruction;
+pub mod servo;
+pub mod triangulation;
+
+pub use nalgebra;

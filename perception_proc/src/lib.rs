@@ -1,0 +1,1 @@
+//! The perception process: frame sources, keypoint and detector models, heatmap decoding, publishing.

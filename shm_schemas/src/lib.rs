@@ -1,0 +1,544 @@
+#![no_std]
+#![doc = include_str!("../README.md")]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+use core::fmt;
+
+/// Version of every message layout in this crate; bumped on any layout change.
+pub const SCHEMA_VERSION: u32 = 1;
+/// Keypoint slots in a [`KeypointFrame`]; the car category uses 14.
+pub const MAX_KEYPOINTS: usize = 16;
+
+/// iceoryx2 service carrying [`KeypointFrame`]s from perception to the servo.
+pub const KEYPOINTS_SERVICE: &str = "crossvs/keypoints";
+/// iceoryx2 service carrying [`Telemetry`] from the servo.
+pub const TELEMETRY_SERVICE: &str = "crossvs/telemetry";
+/// iceoryx2 service carrying the simulated vehicle's true pose ([`GroundTruthPose`]).
+pub const GROUND_TRUTH_SERVICE: &str = "crossvs/sim/ground_truth";
+/// iceoryx2 service carrying [`VelocityCommand`]s to a simulated vehicle.
+pub const VELOCITY_COMMAND_SERVICE: &str = "crossvs/velocity_command";
+/// iceoryx2 service carrying [`VehicleState`]s from a simulated vehicle.
+pub const VEHICLE_STATE_SERVICE: &str = "crossvs/vehicle_state";
+
+/// Bits of [`Keypoint::flags`].
+pub mod keypoint_flags {
+    /// The detector reported this keypoint (its coordinates are meaningful).
+    pub const DETECTED: u32 = 1 << 0;
+    /// Confidence is below the perception's threshold: reported, not trusted.
+    pub const LOW_CONFIDENCE: u32 = 1 << 1;
+}
+
+/// One semantic keypoint in full-image pixel coordinates (distorted, as captured).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/Keypoint/v1")
+)]
+pub struct Keypoint {
+    /// Column, pixels, 0 at the left edge of the image.
+    pub u_px: f64,
+    /// Row, pixels, 0 at the top edge of the image.
+    pub v_px: f64,
+    /// Detector confidence in [0, 1].
+    pub confidence: f32,
+    /// [`keypoint_flags`] bits.
+    pub flags: u32,
+}
+
+impl Keypoint {
+    /// A detected keypoint.
+    pub const fn detected(u_px: f64, v_px: f64, confidence: f32) -> Self {
+        Self {
+            u_px,
+            v_px,
+            confidence,
+            flags: keypoint_flags::DETECTED,
+        }
+    }
+
+    /// True when the detector reported the keypoint and did not flag it as low confidence.
+    pub const fn is_usable(&self) -> bool {
+        self.flags & keypoint_flags::DETECTED != 0 && self.flags & keypoint_flags::LOW_CONFIDENCE == 0
+    }
+}
+
+/// Axis-aligned box around the object, pixels.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/BoundingBox/v1")
+)]
+pub struct BoundingBox {
+    /// Left edge, pixels.
+    pub x_min_px: f32,
+    /// Top edge, pixels.
+    pub y_min_px: f32,
+    /// Right edge, pixels.
+    pub x_max_px: f32,
+    /// Bottom edge, pixels.
+    pub y_max_px: f32,
+    /// Detector score in [0, 1].
+    pub score: f32,
+    /// 1 when the box is present, 0 when the frame carries none.
+    pub valid: u32,
+}
+
+/// The keypoints perception found in one camera frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/KeypointFrame/v1")
+)]
+pub struct KeypointFrame {
+    /// Must equal [`SCHEMA_VERSION`].
+    pub schema_version: u32,
+    /// Which camera took the frame.
+    pub camera_id: u32,
+    /// Increases by one per published frame; a restarted publisher starts again at 0.
+    pub sequence: u64,
+    /// When the image was exposed, monotonic nanoseconds (CLOCK_MONOTONIC).
+    pub capture_time_ns: u64,
+    /// When the frame was published, monotonic nanoseconds (CLOCK_MONOTONIC).
+    pub publish_time_ns: u64,
+    /// Image width, pixels.
+    pub image_width_px: u32,
+    /// Image height, pixels.
+    pub image_height_px: u32,
+    /// Number of meaningful entries at the start of `keypoints`.
+    pub keypoint_count: u32,
+    /// Zero; keeps the layout explicit.
+    pub reserved: u32,
+    /// The detector's box, if any.
+    pub bbox: BoundingBox,
+    /// Keypoints in the category's order (`keypoints[i]` is keypoint i).
+    pub keypoints: [Keypoint; MAX_KEYPOINTS],
+}
+
+impl Default for KeypointFrame {
+    fn default() -> Self {
+        Self {
+            schema_version: SCHEMA_VERSION,
+            camera_id: 0,
+            sequence: 0,
+            capture_time_ns: 0,
+            publish_time_ns: 0,
+            image_width_px: 0,
+            image_height_px: 0,
+            keypoint_count: 0,
+            reserved: 0,
+            bbox: BoundingBox::default(),
+            keypoints: [Keypoint::default(); MAX_KEYPOINTS],
+        }
+    }
+}
+
+/// Why a [`KeypointFrame`] was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KeypointFrameError {
+    /// `schema_version` is not [`SCHEMA_VERSION`].
+    WrongSchemaVersion {
+        /// The version the frame carries.
+        found: u32,
+    },
+    /// `keypoint_count` exceeds [`MAX_KEYPOINTS`].
+    TooManyKeypoints {
+        /// The count the frame carries.
+        count: u32,
+    },
+    /// Image width or height is zero.
+    EmptyImage,
+    /// A detected keypoint has a NaN or infinite coordinate or confidence.
+    NonFinite {
+        /// Keypoint index.
+        index: u8,
+    },
+    /// A detected keypoint lies outside the image.
+    OutsideImage {
+        /// Keypoint index.
+        index: u8,
+    },
+    /// A detected keypoint's confidence is outside [0, 1].
+    ConfidenceOutOfRange {
+        /// Keypoint index.
+        index: u8,
+    },
+    /// Published before it was captured.
+    PublishedBeforeCapture,
+    /// Captured before the previously accepted frame.
+    TimeWentBackwards {
+        /// Capture time of the previously accepted frame.
+        previous_ns: u64,
+        /// Capture time of this frame.
+        found_ns: u64,
+    },
+}
+
+impl fmt::Display for KeypointFrameError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::WrongSchemaVersion { found } => {
+                write!(f, "schema version {found}, expected {SCHEMA_VERSION}")
+            }
+            Self::TooManyKeypoints { count } => {
+                write!(f, "{count} keypoints, at most {MAX_KEYPOINTS}")
+            }
+            Self::EmptyImage => f.write_str("image width or height is zero"),
+            Self::NonFinite { index } => write!(f, "keypoint {index} is not finite"),
+            Self::OutsideImage { index } => write!(f, "keypoint {index} lies outside the image"),
+            Self::ConfidenceOutOfRange { index } => {
+                write!(f, "keypoint {index} has a confidence outside [0, 1]")
+            }
+            Self::PublishedBeforeCapture => f.write_str("published before it was captured"),
+            Self::TimeWentBackwards {
+                previous_ns,
+                found_ns,
+            } => write!(
+                f,
+                "capture time {found_ns} ns is before the previous frame's {previous_ns} ns"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for KeypointFrameError {}
+
+impl KeypointFrame {
+    /// The meaningful keypoints (`keypoint_count` clamped to [`MAX_KEYPOINTS`]).
+    pub fn keypoints(&self) -> &[Keypoint] {
+        let count = (self.keypoint_count as usize).min(MAX_KEYPOINTS);
+        &self.keypoints[..count]
+    }
+
+    /// Checks the frame on its own and against the capture time of the previously accepted
+    /// frame (`previous_capture_ns`). Keypoints without the DETECTED flag are not checked:
+    /// their coordinates carry no meaning.
+    pub fn validate(&self, previous_capture_ns: Option<u64>) -> Result<(), KeypointFrameError> {
+        if self.schema_version != SCHEMA_VERSION {
+            return Err(KeypointFrameError::WrongSchemaVersion {
+                found: self.schema_version,
+            });
+        }
+        if self.keypoint_count as usize > MAX_KEYPOINTS {
+            return Err(KeypointFrameError::TooManyKeypoints {
+                count: self.keypoint_count,
+            });
+        }
+        if self.image_width_px == 0 || self.image_height_px == 0 {
+            return Err(KeypointFrameError::EmptyImage);
+        }
+        if self.publish_time_ns < self.capture_time_ns {
+            return Err(KeypointFrameError::PublishedBeforeCapture);
+        }
+        if let Some(previous_ns) = previous_capture_ns {
+            if self.capture_time_ns < previous_ns {
+                return Err(KeypointFrameError::TimeWentBackwards {
+                    previous_ns,
+                    found_ns: self.capture_time_ns,
+                });
+            }
+        }
+        let width = self.image_width_px as f64;
+        let height = self.image_height_px as f64;
+        for (i, kp) in self.keypoints().iter().enumerate() {
+            if kp.flags & keypoint_flags::DETECTED == 0 {
+                continue;
+            }
+            let index = i as u8;
+            if !kp.u_px.is_finite() || !kp.v_px.is_finite() || !kp.confidence.is_finite() {
+                return Err(KeypointFrameError::NonFinite { index });
+            }
+            if kp.u_px < 0.0 || kp.v_px < 0.0 || kp.u_px > width || kp.v_px > height {
+                return Err(KeypointFrameError::OutsideImage { index });
+            }
+            if !(0.0..=1.0).contains(&kp.confidence) {
+                return Err(KeypointFrameError::ConfidenceOutOfRange { index });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The vehicle's odometry: where it thinks it is, in its odometry (world) frame.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/VehicleState/v1")
+)]
+pub struct VehicleState {
+    /// When the state was measured, monotonic nanoseconds.
+    pub time_ns: u64,
+    /// [`vehicle_flags`] bits.
+    pub flags: u32,
+    /// Battery charge, percent (0 when unknown).
+    pub battery_percent: u32,
+    /// Body origin in the odometry frame (FLU at take-off), metres.
+    pub position_m: [f64; 3],
+    /// Body orientation in the odometry frame, unit quaternion `[w, x, y, z]`.
+    pub orientation_wxyz: [f64; 4],
+    /// Body velocity in the odometry frame, m/s.
+    pub velocity_m_s: [f64; 3],
+    /// Body angular velocity in the body frame, rad/s.
+    pub angular_velocity_rad_s: [f64; 3],
+}
+
+impl Default for VehicleState {
+    fn default() -> Self {
+        Self {
+            time_ns: 0,
+            flags: 0,
+            battery_percent: 0,
+            position_m: [0.0; 3],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            velocity_m_s: [0.0; 3],
+            angular_velocity_rad_s: [0.0; 3],
+        }
+    }
+}
+
+/// Bits of [`VehicleState::flags`].
+pub mod vehicle_flags {
+    /// Position and orientation are valid.
+    pub const POSE_VALID: u32 = 1 << 0;
+    /// The vehicle is airborne and accepts velocity commands.
+    pub const FLYING: u32 = 1 << 1;
+    /// The link to the vehicle is up.
+    pub const LINK_UP: u32 = 1 << 2;
+}
+
+/// Frame a [`VelocityCommand`] is expressed in.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/CommandFrame/v1")
+)]
+pub enum CommandFrame {
+    /// Body frame (FLU); only `linear_m_s` and `angular_rad_s[2]` (yaw rate) are used:
+    /// the 4-DOF quadcopter command.
+    #[default]
+    Body = 0,
+    /// Camera frame (x right, y down, z optical axis): a full 6-DOF twist.
+    Camera = 1,
+}
+
+/// A velocity set-point for the vehicle.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/VelocityCommand/v1")
+)]
+pub struct VelocityCommand {
+    /// The tick that produced it, monotonic nanoseconds.
+    pub time_ns: u64,
+    /// Which frame the vectors are in.
+    pub frame: CommandFrame,
+    /// 1 when this is a deliberate hold (all zeros), 0 otherwise.
+    pub hold: u32,
+    /// Linear velocity, m/s.
+    pub linear_m_s: [f64; 3],
+    /// Angular velocity, rad/s.
+    pub angular_rad_s: [f64; 3],
+}
+
+impl VelocityCommand {
+    /// Zero velocity, flagged as a hold.
+    pub const fn hold(time_ns: u64, frame: CommandFrame) -> Self {
+        Self {
+            time_ns,
+            frame,
+            hold: 1,
+            linear_m_s: [0.0; 3],
+            angular_rad_s: [0.0; 3],
+        }
+    }
+}
+
+/// The simulated vehicle's true pose (simulation and emulation only).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/GroundTruthPose/v1")
+)]
+pub struct GroundTruthPose {
+    /// Simulation time, monotonic nanoseconds.
+    pub time_ns: u64,
+    /// Increases by one per sample.
+    pub sequence: u64,
+    /// Body origin in the simulated world frame, metres.
+    pub position_m: [f64; 3],
+    /// Body orientation in the simulated world frame, unit quaternion `[w, x, y, z]`.
+    pub orientation_wxyz: [f64; 4],
+}
+
+impl Default for GroundTruthPose {
+    fn default() -> Self {
+        Self {
+            time_ns: 0,
+            sequence: 0,
+            position_m: [0.0; 3],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+}
+
+/// What the servo did in one tick, for monitoring.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "iceoryx2",
+    derive(iceoryx2::prelude::ZeroCopySend),
+    type_name("crossvs/Telemetry/v1")
+)]
+pub struct Telemetry {
+    /// Tick counter since start.
+    pub tick: u64,
+    /// Tick time, monotonic nanoseconds.
+    pub time_ns: u64,
+    /// Sequence of the keypoint frame used this tick (`u64::MAX` when none).
+    pub frame_sequence: u64,
+    /// Servo state machine state (`firmware_core::servo::ServoState as u32`).
+    pub state: u32,
+    /// Why the servo holds, if it does (`firmware_core::servo::HoldReason as u32`, 0 = not holding).
+    pub hold_reason: u32,
+    /// Usable keypoints in the frame.
+    pub keypoints_used: u32,
+    /// Keypoints in the target's reconstruction.
+    pub map_points: u32,
+    /// Translation error to the induced desired pose, metres (NaN before it exists).
+    pub position_error_m: f64,
+    /// Rotation error to the induced desired pose, radians.
+    pub rotation_error_rad: f64,
+    /// Yaw error to the induced desired pose, radians.
+    pub yaw_error_rad: f64,
+    /// PnP reprojection RMS, pixels.
+    pub reprojection_rms_px: f64,
+    /// The command sent.
+    pub command: VelocityCommand,
+    /// Time the core's tick took, nanoseconds (measured by the host).
+    pub tick_duration_ns: u64,
+    /// Frames rejected by validation since start.
+    pub frames_rejected: u64,
+    /// Ticks that held because the frame was stale, since start.
+    pub stale_ticks: u64,
+    /// Deadline overruns of the host loop since start.
+    pub overruns: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    fn good_frame() -> KeypointFrame {
+        let mut frame = KeypointFrame {
+            capture_time_ns: 1_000,
+            publish_time_ns: 2_000,
+            image_width_px: 856,
+            image_height_px: 480,
+            keypoint_count: 14,
+            ..KeypointFrame::default()
+        };
+        for (i, kp) in frame.keypoints.iter_mut().take(14).enumerate() {
+            *kp = Keypoint::detected(10.0 + i as f64 * 50.0, 240.0, 0.9);
+        }
+        frame
+    }
+
+    #[test]
+    fn layout_is_fixed() {
+        assert_eq!(size_of::<Keypoint>(), 24);
+        assert_eq!(size_of::<BoundingBox>(), 24);
+        assert_eq!(offset_of!(KeypointFrame, bbox), 48);
+        assert_eq!(offset_of!(KeypointFrame, keypoints), 72);
+        assert_eq!(size_of::<KeypointFrame>(), 72 + 24 * MAX_KEYPOINTS);
+        assert_eq!(align_of::<KeypointFrame>(), 8);
+        assert_eq!(size_of::<VelocityCommand>(), 64);
+        assert_eq!(size_of::<VehicleState>(), 16 + 8 * 13);
+        assert_eq!(size_of::<GroundTruthPose>(), 72);
+    }
+
+    #[test]
+    fn accepts_a_good_frame() {
+        assert_eq!(good_frame().validate(Some(999)), Ok(()));
+    }
+
+    #[test]
+    fn rejects_each_kind_of_bad_frame() {
+        let mut f = good_frame();
+        f.schema_version = 2;
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::WrongSchemaVersion { found: 2 })
+        );
+
+        let mut f = good_frame();
+        f.keypoint_count = 17;
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::TooManyKeypoints { count: 17 })
+        );
+
+        let mut f = good_frame();
+        f.keypoints[3].u_px = f64::NAN;
+        assert_eq!(f.validate(None), Err(KeypointFrameError::NonFinite { index: 3 }));
+
+        let mut f = good_frame();
+        f.keypoints[4].confidence = f32::INFINITY;
+        assert_eq!(f.validate(None), Err(KeypointFrameError::NonFinite { index: 4 }));
+
+        let mut f = good_frame();
+        f.keypoints[5].v_px = 481.0;
+        assert_eq!(f.validate(None), Err(KeypointFrameError::OutsideImage { index: 5 }));
+
+        let mut f = good_frame();
+        f.keypoints[6].confidence = 1.5;
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::ConfidenceOutOfRange { index: 6 })
+        );
+
+        let f = good_frame();
+        assert_eq!(
+            f.validate(Some(1_001)),
+            Err(KeypointFrameError::TimeWentBackwards {
+                previous_ns: 1_001,
+                found_ns: 1_000
+            })
+        );
+
+        let mut f = good_frame();
+        f.publish_time_ns = 10;
+        assert_eq!(f.validate(None), Err(KeypointFrameError::PublishedBeforeCapture));
+
+        let mut f = good_frame();
+        f.image_height_px = 0;
+        assert_eq!(f.validate(None), Err(KeypointFrameError::EmptyImage));
+    }
+
+    #[test]
+    fn undetected_keypoints_are_not_checked() {
+        let mut f = good_frame();
+        f.keypoints[2] = Keypoint {
+            u_px: f64::NAN,
+            v_px: -5.0,
+            confidence: 7.0,
+            flags: 0,
+        };
+        assert_eq!(f.validate(None), Ok(()));
+        assert!(!f.keypoints[2].is_usable());
+    }
+}

@@ -1,0 +1,1 @@
+//! Latency, jitter, allocation and IPC benchmarks.
