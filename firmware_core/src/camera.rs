@@ -162,7 +162,7 @@ impl CameraIntrinsics {
     /// Projects a point in the camera frame to distorted pixels; `None` if it is not in front
     /// of the camera.
     pub fn project(&self, p_camera: &Vector3<f64>) -> Option<Point2<f64>> {
-        if !(p_camera.z > 0.0) {
+        if p_camera.z.is_nan() || p_camera.z <= 0.0 {
             return None;
         }
         let x = Vector2::new(p_camera.x / p_camera.z, p_camera.y / p_camera.z);
@@ -197,8 +197,12 @@ impl CameraIntrinsics {
                 return Ok(x);
             }
             let h = 1e-7;
-            let jx = (self.distortion.distort(x + Vector2::new(h, 0.0)) - self.distortion.distort(x)) / h;
-            let jy = (self.distortion.distort(x + Vector2::new(0.0, h)) - self.distortion.distort(x)) / h;
+            let jx = (self.distortion.distort(x + Vector2::new(h, 0.0))
+                - self.distortion.distort(x))
+                / h;
+            let jy = (self.distortion.distort(x + Vector2::new(0.0, h))
+                - self.distortion.distort(x))
+                / h;
             let det = jx.x * jy.y - jy.x * jx.y;
             if !det.is_finite() || libm::fabs(det) < 1e-12 {
                 return Err(UndistortError::NotConverged);

@@ -97,9 +97,18 @@ mod tests {
 
     #[test]
     fn exp_and_log_are_inverse() {
-        for &(x, y, z) in &[(0.1, -0.2, 0.3), (3.0, 0.1, 0.0), (0.0, 0.0, 1e-9), (-1.0, 2.0, 0.5)] {
+        for &(x, y, z) in &[
+            (0.1, -0.2, 0.3),
+            (3.0, 0.1, 0.0),
+            (0.0, 0.0, 1e-9),
+            (-1.0, 2.0, 0.5),
+        ] {
             let w = Vector3::new(x, y, z);
-            let w = if w.norm() > core::f64::consts::PI { w * (3.1 / w.norm()) } else { w };
+            let w = if w.norm() > core::f64::consts::PI {
+                w * (3.1 / w.norm())
+            } else {
+                w
+            };
             let back = theta_u(&exp_so3(&w));
             assert!((back - w).norm() < 1e-12, "{w:?} -> {back:?}");
             let nal = UnitQuaternion::from_scaled_axis(w);

@@ -61,7 +61,8 @@ impl Keypoint {
 
     /// True when the detector reported the keypoint and did not flag it as low confidence.
     pub const fn is_usable(&self) -> bool {
-        self.flags & keypoint_flags::DETECTED != 0 && self.flags & keypoint_flags::LOW_CONFIDENCE == 0
+        self.flags & keypoint_flags::DETECTED != 0
+            && self.flags & keypoint_flags::LOW_CONFIDENCE == 0
     }
 }
 
@@ -494,15 +495,24 @@ mod tests {
 
         let mut f = good_frame();
         f.keypoints[3].u_px = f64::NAN;
-        assert_eq!(f.validate(None), Err(KeypointFrameError::NonFinite { index: 3 }));
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::NonFinite { index: 3 })
+        );
 
         let mut f = good_frame();
         f.keypoints[4].confidence = f32::INFINITY;
-        assert_eq!(f.validate(None), Err(KeypointFrameError::NonFinite { index: 4 }));
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::NonFinite { index: 4 })
+        );
 
         let mut f = good_frame();
         f.keypoints[5].v_px = 481.0;
-        assert_eq!(f.validate(None), Err(KeypointFrameError::OutsideImage { index: 5 }));
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::OutsideImage { index: 5 })
+        );
 
         let mut f = good_frame();
         f.keypoints[6].confidence = 1.5;
@@ -522,7 +532,10 @@ mod tests {
 
         let mut f = good_frame();
         f.publish_time_ns = 10;
-        assert_eq!(f.validate(None), Err(KeypointFrameError::PublishedBeforeCapture));
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::PublishedBeforeCapture)
+        );
 
         let mut f = good_frame();
         f.image_height_px = 0;
