@@ -5,6 +5,10 @@
 
 use core::fmt;
 
+// The derive names the trait unqualified.
+#[cfg(feature = "iceoryx2")]
+use iceoryx2::prelude::ZeroCopySend;
+
 /// Version of every message layout in this crate; bumped on any layout change.
 pub const SCHEMA_VERSION: u32 = 1;
 /// Keypoint slots in a [`KeypointFrame`]; the car category uses 14.
@@ -316,7 +320,9 @@ pub mod vehicle_flags {
 }
 
 /// Frame a [`VelocityCommand`] is expressed in.
-#[repr(u32)]
+// `repr(C)` (a C `int`, 4 bytes on every Linux target; checked in `layout_is_fixed`):
+// iceoryx2's `ZeroCopySend` derive accepts only `repr(C)`.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[cfg_attr(
     feature = "iceoryx2",
@@ -467,6 +473,7 @@ mod tests {
         assert_eq!(offset_of!(KeypointFrame, keypoints), 72);
         assert_eq!(size_of::<KeypointFrame>(), 72 + 24 * MAX_KEYPOINTS);
         assert_eq!(align_of::<KeypointFrame>(), 8);
+        assert_eq!(size_of::<CommandFrame>(), 4);
         assert_eq!(size_of::<VelocityCommand>(), 64);
         assert_eq!(size_of::<VehicleState>(), 16 + 8 * 13);
         assert_eq!(size_of::<GroundTruthPose>(), 72);
