@@ -1,1 +1,375 @@
-//! (being written)
+//! Alignment of a keypoint set to the category's canonical frame (paper section III-D).
+//!
+//! Two methods:
+//! - the category's protocol ([`canonical_alignment`]): exact, needs every keypoint the
+//!   protocol names (for cars: the four wheel centres);
+//! - a fallback for partial reconstructions ([`template_alignment`]): the least-squares
+//!   similarity (Umeyama) that maps the keypoints present onto a canonical template, e.g.
+//!   the source model aligned by the protocol. Across instances this is approximate: it is
+//!   used only until the protocol's keypoints are reconstructed.
+
+use core::fmt;
+use nalgebra::{Matrix3, Point3, Similarity3, Translation3, Vector3};
+
+use crate::category::{AxisRule, CanonicalProtocol, KeypointSet, ScaleRule};
+use crate::geometry::rotation_from_matrix;
+
+/// Which method produced an alignment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum AlignmentMethod {
+    /// The category's canonical protocol.
+    Protocol = 1,
+    /// Similarity fit to the canonical template on the shared keypoints.
+    Template = 2,
+}
+
+/// A set's transform into the canonical frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Alignment {
+    /// Maps object coordinates into the normalised canonical frame.
+    pub canonical_from_object: Similarity3<f64>,
+    /// How it was obtained.
+    pub method: AlignmentMethod,
+    /// Keypoints that took part.
+    pub keypoints_used: u32,
+}
+
+/// Why a set could not be aligned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlignmentError {
+    /// A keypoint the protocol needs is missing.
+    MissingKeypoint {
+        /// Its index.
+        index: u8,
+    },
+    /// Fewer than three keypoints shared with the template.
+    TooFewCommonKeypoints {
+        /// How many were shared.
+        found: u32,
+    },
+    /// Axes or points are (nearly) collinear or coincident.
+    Degenerate,
+    /// A coordinate is NaN or infinite.
+    NonFinite,
+}
+
+impl fmt::Display for AlignmentError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::MissingKeypoint { index } => {
+                write!(f, "keypoint {index} needed by the protocol is missing")
+            }
+            Self::TooFewCommonKeypoints { found } => {
+                write!(f, "{found} keypoints shared with the template, at least 3 needed")
+            }
+            Self::Degenerate => f.write_str("keypoints are degenerate (collinear or coincident)"),
+            Self::NonFinite => f.write_str("a keypoint is not finite"),
+        }
+    }
+}
+
+impl core::error::Error for AlignmentError {}
+
+fn keypoint(set: &KeypointSet, index: u8) -> Result<Vector3<f64>, AlignmentError> {
+    let p = set
+        .get(index as usize)
+        .copied()
+        .flatten()
+        .ok_or(AlignmentError::MissingKeypoint { index })?;
+    if p.coords.iter().all(|v| v.is_finite()) {
+        Ok(p.coords)
+    } else {
+        Err(AlignmentError::NonFinite)
+    }
+}
+
+fn centroid(set: &KeypointSet, ids: &[u8]) -> Result<Vector3<f64>, AlignmentError> {
+    let mut sum = Vector3::zeros();
+    for &i in ids {
+        sum += keypoint(set, i)?;
+    }
+    if ids.is_empty() {
+        return Err(AlignmentError::Degenerate);
+    }
+    Ok(sum / ids.len() as f64)
+}
+
+fn direction(set: &KeypointSet, rule: &AxisRule) -> Result<Vector3<f64>, AlignmentError> {
+    let mut sum = Vector3::zeros();
+    for &(from, to) in rule.rays {
+        sum += keypoint(set, to)? - keypoint(set, from)?;
+    }
+    Ok(sum)
+}
+
+/// Aligns a complete keypoint set with the category's protocol.
+pub fn canonical_alignment(
+    set: &KeypointSet,
+    protocol: &CanonicalProtocol,
+) -> Result<Alignment, AlignmentError> {
+    let origin = centroid(set, protocol.origin)?;
+    let x_raw = direction(set, &protocol.x_axis)?;
+    let x_norm = x_raw.norm();
+    if !(x_norm > 1e-12) {
+        return Err(AlignmentError::Degenerate);
+    }
+    let x = x_raw / x_norm;
+    let y_raw = direction(set, &protocol.y_axis)?;
+    let y_orth = y_raw - x * x.dot(&y_raw);
+    let y_norm = y_orth.norm();
+    if !(y_norm > 1e-9 * y_raw.norm().max(1e-300)) || !(y_norm > 1e-12) {
+        return Err(AlignmentError::Degenerate);
+    }
+    let y = y_orth / y_norm;
+    let z = x.cross(&y);
+    // Rows are the canonical axes in object coordinates: canonical = R (p - origin).
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let rotation = rotation_from_matrix(&r);
+    let measure = match protocol.scale {
+        ScaleRule::MeanDistanceFromOrigin(ids) => {
+            if ids.is_empty() {
+                return Err(AlignmentError::Degenerate);
+            }
+            let mut sum = 0.0;
+            for &i in ids {
+                sum += (keypoint(set, i)? - origin).norm();
+            }
+            sum / ids.len() as f64
+        }
+        ScaleRule::Distance(a, b) => (keypoint(set, b)? - keypoint(set, a)?).norm(),
+    };
+    if !(measure > 1e-12) || !measure.is_finite() {
+        return Err(AlignmentError::Degenerate);
+    }
+    let scale = 1.0 / measure;
+    let translation = -(rotation * origin) * scale;
+    Ok(Alignment {
+        canonical_from_object: Similarity3::from_parts(
+            Translation3::from(translation),
+            rotation,
+            scale,
+        ),
+        method: AlignmentMethod::Protocol,
+        keypoints_used: protocol.origin.len() as u32,
+    })
+}
+
+/// Least-squares similarity mapping the keypoints of `set` onto those of `template` (both
+/// `KeypointSet`s, the template in canonical coordinates), weighted by `weights` (per keypoint,
+/// 0 excludes). Needs three or more shared, non-collinear keypoints.
+pub fn template_alignment(
+    set: &KeypointSet,
+    template: &KeypointSet,
+    weights: &[f64],
+) -> Result<Alignment, AlignmentError> {
+    let pairs = || {
+        set.iter()
+            .zip(template.iter())
+            .zip(weights.iter().chain(core::iter::repeat(&1.0)))
+            .filter_map(|((a, b), w)| match (a, b) {
+                (Some(a), Some(b)) if *w > 0.0 && w.is_finite() => Some((a.coords, b.coords, *w)),
+                _ => None,
+            })
+    };
+    let mut count = 0u32;
+    let mut total_weight = 0.0;
+    let mut mean_src = Vector3::zeros();
+    let mut mean_dst = Vector3::zeros();
+    for (a, b, w) in pairs() {
+        if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
+            return Err(AlignmentError::NonFinite);
+        }
+        count += 1;
+        total_weight += w;
+        mean_src += a * w;
+        mean_dst += b * w;
+    }
+    if count < 3 {
+        return Err(AlignmentError::TooFewCommonKeypoints { found: count });
+    }
+    mean_src /= total_weight;
+    mean_dst /= total_weight;
+    let mut variance_src = 0.0;
+    let mut covariance = Matrix3::zeros();
+    for (a, b, w) in pairs() {
+        let da = a - mean_src;
+        let db = b - mean_dst;
+        variance_src += w * da.norm_squared();
+        covariance += (db * da.transpose()) * w;
+    }
+    variance_src /= total_weight;
+    covariance /= total_weight;
+    if !(variance_src > 1e-18) {
+        return Err(AlignmentError::Degenerate);
+    }
+    let svd = covariance.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(AlignmentError::Degenerate);
+    };
+    let d = svd.singular_values;
+    // Two vanishing singular values mean the points are collinear: rotation undetermined.
+    if !(d.y > 1e-9 * d.x.max(1e-300)) {
+        return Err(AlignmentError::Degenerate);
+    }
+    let reflect = if (u.determinant() * v_t.determinant()) < 0.0 { -1.0 } else { 1.0 };
+    let s = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, reflect));
+    let r = u * s * v_t;
+    let scale = (d.x + d.y + reflect * d.z) / variance_src;
+    if !(scale > 0.0) || !scale.is_finite() {
+        return Err(AlignmentError::Degenerate);
+    }
+    let rotation = rotation_from_matrix(&r);
+    let translation = mean_dst - (rotation * mean_src) * scale;
+    Ok(Alignment {
+        canonical_from_object: Similarity3::from_parts(
+            Translation3::from(translation),
+            rotation,
+            scale,
+        ),
+        method: AlignmentMethod::Template,
+        keypoints_used: count,
+    })
+}
+
+/// The protocol when it applies, else the template fit.
+pub fn align(
+    set: &KeypointSet,
+    protocol: &CanonicalProtocol,
+    template: &KeypointSet,
+    weights: &[f64],
+) -> Result<Alignment, AlignmentError> {
+    if protocol.is_satisfied_by(set) {
+        match canonical_alignment(set, protocol) {
+            Ok(a) => return Ok(a),
+            Err(AlignmentError::Degenerate) => {}
+            Err(e) => return Err(e),
+        }
+    }
+    template_alignment(set, template, weights)
+}
+
+/// Applies a similarity to every present keypoint.
+pub fn transform_set(sim: &Similarity3<f64>, set: &KeypointSet) -> KeypointSet {
+    let mut out = *set;
+    for p in out.iter_mut() {
+        *p = p.map(|q: Point3<f64>| sim.transform_point(&q));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::category::{CAR, EMPTY_KEYPOINT_SET};
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    pub(crate) const MEAN_CAR: [[f64; 3]; 14] = [
+        [2.5447, -3.7577, -1.5125],
+        [-3.0188, -3.8300, -1.5128],
+        [2.2950, 3.4357, -1.2746],
+        [-2.8187, 3.3599, -1.2430],
+        [1.8002, -5.7926, -0.2371],
+        [-2.2685, -5.8769, -0.2381],
+        [1.5809, 5.3567, 0.2227],
+        [-2.1554, 5.3089, 0.2352],
+        [2.6917, -1.6341, 0.8413],
+        [-3.1261, -1.7055, 0.8464],
+        [1.6331, -0.9118, 1.9708],
+        [-2.0508, -0.9471, 1.9701],
+        [1.4829, 2.6154, 2.0137],
+        [-1.9433, 2.6160, 2.0160],
+    ];
+
+    fn car_set(scale: f64) -> KeypointSet {
+        let mut s = EMPTY_KEYPOINT_SET;
+        for (p, q) in s.iter_mut().zip(MEAN_CAR.iter()) {
+            *p = Some(Point3::new(q[0], q[1], q[2]) * scale);
+        }
+        s
+    }
+
+    fn random_similarity(seed: u64) -> Similarity3<f64> {
+        let f = |k: u64| ((seed.wrapping_mul(6364136223846793005).wrapping_add(k * 1442695040888963407)) >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+        Similarity3::from_parts(
+            Translation3::new(10.0 * f(1), 10.0 * f(2), 10.0 * f(3)),
+            UnitQuaternion::from_scaled_axis(Vector3::new(6.0 * f(4), 6.0 * f(5), 6.0 * f(6))),
+            0.2 + 3.0 * (f(7) + 0.5),
+        )
+    }
+
+    #[test]
+    fn protocol_frame_matches_its_definition() {
+        let set = car_set(0.4);
+        let a = canonical_alignment(&set, &CAR.canonical).unwrap();
+        let c = transform_set(&a.canonical_from_object, &set);
+        let w: [Point3<f64>; 4] = core::array::from_fn(|i| c[i].unwrap());
+        let centroid = (w[0].coords + w[1].coords + w[2].coords + w[3].coords) / 4.0;
+        assert!(centroid.norm() < 1e-12);
+        let mean_dist = w.iter().map(|p| p.coords.norm()).sum::<f64>() / 4.0;
+        assert!((mean_dist - 1.0).abs() < 1e-12);
+        // x axis along the rear-to-front wheel rays: front wheels have larger x.
+        assert!(w[0].x > w[2].x && w[1].x > w[3].x);
+        // y axis from left to right: right wheels have larger y.
+        assert!(w[1].y > w[0].y && w[3].y > w[2].y);
+        // sum of the wheel rays is parallel to x.
+        let xr = (w[0] - w[2]) + (w[1] - w[3]);
+        assert!(xr.y.abs() < 1e-12 && xr.z.abs() < 1e-12);
+    }
+
+    #[test]
+    fn protocol_is_invariant_to_similarities() {
+        let set = car_set(0.4);
+        let reference = transform_set(&canonical_alignment(&set, &CAR.canonical).unwrap().canonical_from_object, &set);
+        for seed in 0..50 {
+            let moved = transform_set(&random_similarity(seed), &set);
+            let a = canonical_alignment(&moved, &CAR.canonical).unwrap();
+            let c = transform_set(&a.canonical_from_object, &moved);
+            for (p, q) in c.iter().zip(reference.iter()).take(14) {
+                assert!((p.unwrap() - q.unwrap()).norm() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn template_fit_recovers_an_exact_similarity_from_a_partial_set() {
+        let template = car_set(1.0);
+        for seed in 0..50 {
+            let truth = random_similarity(seed);
+            let object_from_canonical = truth.inverse();
+            let mut partial = transform_set(&object_from_canonical, &template);
+            // only the left side is seen
+            for i in [1usize, 3, 5, 7, 9, 11, 13] {
+                partial[i] = None;
+            }
+            let a = template_alignment(&partial, &template, &[1.0; 16]).unwrap();
+            assert_eq!(a.keypoints_used, 7);
+            let back = transform_set(&a.canonical_from_object, &partial);
+            for (p, q) in back.iter().zip(template.iter()) {
+                if let Some(p) = p {
+                    assert!((p - q.unwrap()).norm() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_missing_degenerate_and_non_finite_sets() {
+        let mut set = car_set(1.0);
+        set[2] = None;
+        assert_eq!(canonical_alignment(&set, &CAR.canonical), Err(AlignmentError::MissingKeypoint { index: 2 }));
+        let mut set = car_set(1.0);
+        set[0] = Some(Point3::new(f64::NAN, 0.0, 0.0));
+        assert_eq!(canonical_alignment(&set, &CAR.canonical), Err(AlignmentError::NonFinite));
+        let mut flat = EMPTY_KEYPOINT_SET;
+        for (i, p) in flat.iter_mut().take(4).enumerate() {
+            *p = Some(Point3::new(i as f64, 0.0, 0.0));
+        }
+        assert_eq!(canonical_alignment(&flat, &CAR.canonical), Err(AlignmentError::Degenerate));
+        assert_eq!(template_alignment(&flat, &car_set(1.0), &[1.0; 16]), Err(AlignmentError::Degenerate));
+        let mut two = EMPTY_KEYPOINT_SET;
+        two[0] = Some(Point3::origin());
+        two[1] = Some(Point3::new(1.0, 0.0, 0.0));
+        assert_eq!(template_alignment(&two, &car_set(1.0), &[1.0; 16]), Err(AlignmentError::TooFewCommonKeypoints { found: 2 }));
+    }
+}

@@ -1,1 +1,169 @@
-//! (being written)
+//! Object categories as data: keypoint names and the canonical alignment protocol.
+//!
+//! A category is a table, not code: another category (a chair, an aircraft) is another
+//! `CategoryModel` constant with its own keypoints and protocol.
+
+use nalgebra::Point3;
+use shm_schemas::MAX_KEYPOINTS;
+
+/// 3D keypoints of one object instance in its own frame; `None` where a keypoint is unknown.
+pub type KeypointSet = [Option<Point3<f64>>; MAX_KEYPOINTS];
+
+/// An empty [`KeypointSet`].
+pub const EMPTY_KEYPOINT_SET: KeypointSet = [None; MAX_KEYPOINTS];
+
+/// A direction built from keypoints: the sum of the rays `from -> to` of every pair.
+/// Summing parallel rays of a symmetric object (both wheel pairs of a car) averages their
+/// measurement noise and gives the same axis as one ray on exact data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AxisRule {
+    /// `(from, to)` keypoint index pairs, 0-based.
+    pub rays: &'static [(u8, u8)],
+}
+
+/// How the canonical frame's scale is normalised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScaleRule {
+    /// Mean distance of these keypoints from the canonical origin becomes 1.
+    MeanDistanceFromOrigin(&'static [u8]),
+    /// Distance between two keypoints becomes 1.
+    Distance(u8, u8),
+}
+
+/// The paper's alignment protocol (section III-D): four rules that define an origin, two
+/// axes and a scale from semantic keypoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CanonicalProtocol {
+    /// The origin is the centroid of these keypoints.
+    pub origin: &'static [u8],
+    /// The canonical x axis is parallel to this direction.
+    pub x_axis: AxisRule,
+    /// The canonical y axis is parallel to this direction, orthogonalised against x;
+    /// z completes a right-handed frame.
+    pub y_axis: AxisRule,
+    /// Scale normalisation.
+    pub scale: ScaleRule,
+}
+
+impl CanonicalProtocol {
+    /// True when every keypoint the protocol needs is present in `set`.
+    pub fn is_satisfied_by(&self, set: &KeypointSet) -> bool {
+        let present = |i: &u8| set.get(*i as usize).is_some_and(|p| p.is_some());
+        let scale_ok = match self.scale {
+            ScaleRule::MeanDistanceFromOrigin(ids) => ids.iter().all(present),
+            ScaleRule::Distance(a, b) => present(&a) && present(&b),
+        };
+        self.origin.iter().all(present)
+            && self.x_axis.rays.iter().all(|(a, b)| present(a) && present(b))
+            && self.y_axis.rays.iter().all(|(a, b)| present(a) && present(b))
+            && scale_ok
+    }
+}
+
+/// An object category.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CategoryModel {
+    /// Category name.
+    pub name: &'static str,
+    /// Keypoint names in their fixed order; `keypoint_names.len()` is the keypoint count.
+    pub keypoint_names: &'static [&'static str],
+    /// Pairs drawn as a wireframe (0-based indices), for plots.
+    pub wireframe: &'static [(u8, u8)],
+    /// The canonical alignment protocol.
+    pub canonical: CanonicalProtocol,
+}
+
+impl CategoryModel {
+    /// Number of keypoints of the category.
+    pub fn keypoint_count(&self) -> usize {
+        self.keypoint_names.len()
+    }
+
+    /// Index of a keypoint by name.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.keypoint_names.iter().position(|n| *n == name)
+    }
+}
+
+/// The 14 part-aware car keypoints, in the order of the paper's authors' public code.
+pub const CAR_KEYPOINT_NAMES: [&str; 14] = [
+    "L_F_WheelCenter",
+    "R_F_WheelCenter",
+    "L_B_WheelCenter",
+    "R_B_WheelCenter",
+    "L_HeadLight",
+    "R_HeadLight",
+    "L_TailLight",
+    "R_TailLight",
+    "L_SideViewMirror",
+    "R_SideViewMirror",
+    "L_F_RoofTop",
+    "R_F_RoofTop",
+    "L_B_RoofTop",
+    "R_B_RoofTop",
+];
+
+/// Car wireframe edges (0-based): roof, light ring, pillars, wheel base, lights to wheels,
+/// mirrors.
+pub const CAR_WIREFRAME: [(u8, u8); 22] = [
+    (10, 11),
+    (11, 13),
+    (13, 12),
+    (12, 10),
+    (4, 5),
+    (5, 7),
+    (7, 6),
+    (6, 4),
+    (4, 10),
+    (5, 11),
+    (6, 12),
+    (7, 13),
+    (0, 1),
+    (1, 3),
+    (3, 2),
+    (2, 0),
+    (4, 0),
+    (5, 1),
+    (6, 2),
+    (7, 3),
+    (8, 4),
+    (9, 5),
+];
+
+/// The car category with the paper's protocol: origin at the centroid of the four wheel
+/// centres; x along the rear-to-front wheel rays (left 3 -> 1, right 4 -> 2, 1-based); y along
+/// the left-to-right wheel rays (front 1 -> 2, back 3 -> 4), orthogonalised against x (so
+/// z points down); scale: mean distance of the wheel centres from the origin is 1.
+pub const CAR: CategoryModel = CategoryModel {
+    name: "car",
+    keypoint_names: &CAR_KEYPOINT_NAMES,
+    wireframe: &CAR_WIREFRAME,
+    canonical: CanonicalProtocol {
+        origin: &[0, 1, 2, 3],
+        x_axis: AxisRule {
+            rays: &[(2, 0), (3, 1)],
+        },
+        y_axis: AxisRule {
+            rays: &[(0, 1), (2, 3)],
+        },
+        scale: ScaleRule::MeanDistanceFromOrigin(&[0, 1, 2, 3]),
+    },
+};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn car_table_is_consistent() {
+        assert_eq!(CAR.keypoint_count(), 14);
+        assert_eq!(CAR.index_of("L_B_WheelCenter"), Some(2));
+        assert!(CAR.wireframe.iter().all(|(a, b)| (*a as usize) < 14 && (*b as usize) < 14));
+        let mut set = EMPTY_KEYPOINT_SET;
+        assert!(!CAR.canonical.is_satisfied_by(&set));
+        for p in set.iter_mut().take(4) {
+            *p = Some(Point3::origin());
+        }
+        assert!(CAR.canonical.is_satisfied_by(&set));
+    }
+}

@@ -12,6 +12,9 @@
     )
 )]
 
+// `!(x > limit)` is how this crate rejects NaN together with small values: keep it.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod alignment;
 pub mod bundle;
 pub mod camera;
