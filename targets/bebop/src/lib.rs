@@ -1,1 +1,9 @@
-//! crossvs-bebop.
+#![doc = include_str!("../README.md")]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod convert;
+pub mod frame;
+pub mod handshake;
+pub mod message;
+pub mod session;
