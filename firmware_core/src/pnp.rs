@@ -1,1 +1,1847 @@
-//! (being written)
+//! Perspective-n-point: camera pose from 2D-3D correspondences.
+//!
+//! Two entry points:
+//!
+//! - [`solve_pnp`]: the global solve, used at start-up and on re-acquisition. A globally
+//!   optimal SQPnP solve (Terzakis & Lourakis, "A Consistently Fast and Globally Optimal
+//!   Solution to the Perspective-n-Point Problem", ECCV 2020) of the weighted object-space
+//!   error, followed by a robust, confidence-weighted Levenberg-Marquardt refinement of the
+//!   reprojection error. When some correspondences disagree with that solution, a
+//!   deterministic RANSAC over 4-point subsets (SQPnP on each subset, MSAC scoring, adaptive
+//!   stopping, hard cap on hypotheses) looks for a better consensus.
+//! - [`refine_pnp`]: the per-tick local refinement from a prior pose (robust LM only, the same
+//!   outlier classification), a few microseconds in release builds.
+//!
+//! Image points are UNDISTORTED NORMALISED image coordinates `(x/z, y/z)` (see
+//! [`crate::camera::CameraIntrinsics::undistort`]); residuals and thresholds are in the same
+//! normalised units (pixels divided by the focal length). World points are in any consistent
+//! length unit (metres in crossvs); translations come back in that unit.
+//!
+//! Everything runs on fixed-size stack storage (at most [`MAX_PNP_POINTS`] correspondences);
+//! every loop has an iteration cap; every failure is a typed [`PnpError`] and an `Ok` result is
+//! always finite, with every inlier in front of the camera.
+
+use core::fmt;
+
+use nalgebra::{
+    Cholesky, Matrix3, Matrix6, Point3, SMatrix, SVector, SymmetricEigen, Translation3,
+    UnitQuaternion, Vector2, Vector3, Vector6, SVD,
+};
+
+use crate::geometry::{exp_so3, pose_is_finite, rotation_from_matrix, Pose};
+
+/// Most correspondences one call accepts (the bits of [`PnpSolution::inlier_mask`]).
+pub const MAX_PNP_POINTS: usize = 32;
+
+/// Fewest correspondences with a positive weight that determine a pose.
+pub const MIN_PNP_POINTS: u32 = 4;
+
+/// Points per RANSAC hypothesis (the minimal set of SQPnP).
+const SAMPLE_SIZE: usize = 4;
+
+/// SQP iteration cap per starting point (the paper needs fewer than 10 in practice).
+const SQP_MAX_ITERATIONS: u32 = 15;
+
+/// SQP stops when the squared norm of a step falls below this.
+const SQP_STEP_TOLERANCE_SQ: f64 = 1e-20;
+
+/// Eigenvalues of Omega below this fraction of the largest count as its null space.
+const NULL_SPACE_RELATIVE_TOLERANCE: f64 = 1e-7;
+
+/// LM stops when the rotation step (radians) and the translation step relative to the
+/// object's distance both fall below this.
+const LM_STEP_TOLERANCE: f64 = 1e-13;
+
+/// Largest LM damping before the refinement gives up improving.
+const LM_MAX_DAMPING: f64 = 1e12;
+
+/// A point closer to the camera plane than this fraction of the object's size counts as
+/// behind the camera (its projection is meaningless).
+const MIN_RELATIVE_DEPTH: f64 = 1e-9;
+
+/// The robust scale in use is at least this multiple of the median residual (1.5 x median
+/// is about 1.8 sigma for Gaussian image noise).
+const SCALE_PER_MEDIAN: f64 = 1.5;
+
+/// Each LM iteration ignores points whose residual exceeds this multiple of the median
+/// residual (and the outlier threshold): trimming that copes with gross outliers, which a
+/// Huber loss alone does not (its influence is bounded, not zero).
+const GATE_PER_MEDIAN: f64 = 3.0;
+
+/// Rounds of "refine on the inliers, re-classify" after the first robust refinement.
+const RECLASSIFY_ROUNDS: u32 = 3;
+
+/// The robust loss applied to each correspondence's reprojection residual norm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum RobustLoss {
+    /// Huber: quadratic below the scale, linear above (convex, efficient under Gaussian noise).
+    #[default]
+    Huber,
+    /// Cauchy (Lorentzian): redescending, stronger down-weighting of gross errors.
+    Cauchy,
+}
+
+/// Tuning of [`solve_pnp`] and [`refine_pnp`]. Validated on every call.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PnpConfig {
+    /// LM iterations cap for refinement, per refinement pass (at most
+    /// `1 + 3` passes per call). Default 30; 0 disables refinement.
+    pub max_refine_iterations: u32,
+    /// Residual (normalised image units, i.e. pixels / focal) above which a point is an
+    /// outlier. Must be finite and > 0. Default 8 px / 500 px = 0.016.
+    pub outlier_threshold: f64,
+    /// Huber (or Cauchy) scale for the robust loss, normalised units. Must be finite and > 0.
+    /// It is a floor: while the pose is far off (a distant prior) or the noise is larger, the
+    /// scale in use grows to 1.5 x the median residual, so that convergence from afar and
+    /// efficiency under heavy noise do not depend on this value. Default 3 px / 500 px.
+    pub robust_scale: f64,
+    /// Minimum number of inliers for a valid solution. Values below
+    /// [`MIN_PNP_POINTS`] act as [`MIN_PNP_POINTS`]. Default 4.
+    pub min_inliers: u32,
+    /// Robust loss of the refinement. Default [`RobustLoss::Huber`].
+    pub robust_loss: RobustLoss,
+    /// Cap on RANSAC hypotheses in [`solve_pnp`] (each one a 4-point SQPnP solve); bounds the
+    /// call's cost when the all-points solution leaves outliers. 0 disables RANSAC. Default 64.
+    pub max_hypotheses: u32,
+    /// Probability (in (0, 1)) that RANSAC has drawn at least one outlier-free subset when it
+    /// stops early. Default 0.999.
+    pub ransac_confidence: f64,
+}
+
+impl Default for PnpConfig {
+    fn default() -> Self {
+        Self {
+            max_refine_iterations: 30,
+            outlier_threshold: 8.0 / 500.0,
+            robust_scale: 3.0 / 500.0,
+            min_inliers: 4,
+            robust_loss: RobustLoss::Huber,
+            max_hypotheses: 64,
+            ransac_confidence: 0.999,
+        }
+    }
+}
+
+impl PnpConfig {
+    /// Checks every field's range (see the field docs).
+    pub fn validate(&self) -> Result<(), PnpError> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let confidence_ok = self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0;
+        if !(positive(self.outlier_threshold) && positive(self.robust_scale) && confidence_ok) {
+            return Err(PnpError::InvalidConfig);
+        }
+        Ok(())
+    }
+
+    /// Fewest inliers a solution needs.
+    fn needed_inliers(&self) -> u32 {
+        self.min_inliers.max(MIN_PNP_POINTS)
+    }
+}
+
+/// A camera pose and how well the correspondences support it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PnpSolution {
+    /// Maps world (model) coordinates into the camera frame (x right, y down, z optical axis).
+    pub camera_from_world: Pose,
+    /// Bit i set when correspondence i is an inlier.
+    pub inlier_mask: u32,
+    /// Number of bits set in `inlier_mask`.
+    pub inlier_count: u32,
+    /// RMS reprojection residual over the inliers (unweighted), normalised image units.
+    pub rms_residual: f64,
+    /// Levenberg-Marquardt iterations of the final refinement (all passes together).
+    pub iterations: u32,
+}
+
+/// Why no pose was returned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PnpError {
+    /// Fewer correspondences with a positive weight than a pose (or `min_inliers`) needs.
+    TooFewPoints {
+        /// Correspondences with a positive weight.
+        found: u32,
+        /// Correspondences needed.
+        needed: u32,
+    },
+    /// More correspondences than [`MAX_PNP_POINTS`].
+    TooManyPoints {
+        /// Correspondences given.
+        found: u32,
+    },
+    /// `world_points`, `image_points` and `weights` differ in length.
+    LengthMismatch,
+    /// A coordinate or weight of correspondence `index` is NaN or infinite.
+    NonFinite {
+        /// Index of the offending correspondence.
+        index: u32,
+    },
+    /// A weight outside [0, 1].
+    InvalidWeight {
+        /// Index of the offending correspondence.
+        index: u32,
+    },
+    /// The prior pose given to [`refine_pnp`] is not finite.
+    NonFinitePrior,
+    /// A [`PnpConfig`] field is out of range.
+    InvalidConfig,
+    /// The geometry does not determine a pose: collinear or coincident world points, all
+    /// rays parallel, or coordinates so large that the arithmetic overflows.
+    Degenerate,
+    /// Too few points lie in front of the camera (at the prior pose, or in every solution).
+    BehindCamera,
+    /// No pose explains at least `min_inliers` correspondences within the outlier threshold.
+    NoConsensus,
+}
+
+impl fmt::Display for PnpError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::TooFewPoints { found, needed } => write!(
+                f,
+                "{found} correspondences with positive weight, {needed} needed"
+            ),
+            Self::TooManyPoints { found } => write!(
+                f,
+                "{found} correspondences, at most {MAX_PNP_POINTS} supported"
+            ),
+            Self::LengthMismatch => {
+                f.write_str("world points, image points and weights differ in length")
+            }
+            Self::NonFinite { index } => write!(f, "correspondence {index} is not finite"),
+            Self::InvalidWeight { index } => {
+                write!(f, "weight of correspondence {index} is outside [0, 1]")
+            }
+            Self::NonFinitePrior => f.write_str("the prior pose is not finite"),
+            Self::InvalidConfig => f.write_str("PnP configuration out of range"),
+            Self::Degenerate => f.write_str("degenerate geometry: the pose is not determined"),
+            Self::BehindCamera => f.write_str("too few points in front of the camera"),
+            Self::NoConsensus => {
+                f.write_str("no pose explains enough correspondences within the threshold")
+            }
+        }
+    }
+}
+
+impl core::error::Error for PnpError {}
+
+type Matrix9 = SMatrix<f64, 9, 9>;
+type Vector9 = SVector<f64, 9>;
+type Matrix39 = SMatrix<f64, 3, 9>;
+type Matrix96 = SMatrix<f64, 9, 6>;
+type Matrix93 = SMatrix<f64, 9, 3>;
+
+/// The validated correspondences, world points centred on the centroid of the used ones.
+struct Problem {
+    /// World points minus `centroid`.
+    world: [Vector3<f64>; MAX_PNP_POINTS],
+    image: [Vector2<f64>; MAX_PNP_POINTS],
+    weight: [f64; MAX_PNP_POINTS],
+    /// Bit i set when weight i > 0.
+    active: u32,
+    active_count: u32,
+    centroid: Vector3<f64>,
+    /// RMS distance of the used points from their centroid (> 0).
+    size: f64,
+}
+
+impl Problem {
+    fn new(
+        world_points: &[Point3<f64>],
+        image_points: &[Vector2<f64>],
+        weights: &[f64],
+    ) -> Result<Self, PnpError> {
+        let n = world_points.len();
+        if image_points.len() != n || weights.len() != n {
+            return Err(PnpError::LengthMismatch);
+        }
+        if n > MAX_PNP_POINTS {
+            return Err(PnpError::TooManyPoints {
+                found: u32::try_from(n).unwrap_or(u32::MAX),
+            });
+        }
+        let mut problem = Self {
+            world: [Vector3::zeros(); MAX_PNP_POINTS],
+            image: [Vector2::zeros(); MAX_PNP_POINTS],
+            weight: [0.0; MAX_PNP_POINTS],
+            active: 0,
+            active_count: 0,
+            centroid: Vector3::zeros(),
+            size: 0.0,
+        };
+        let mut sum = Vector3::zeros();
+        let inputs = world_points.iter().zip(image_points).zip(weights);
+        let slots = problem
+            .world
+            .iter_mut()
+            .zip(problem.image.iter_mut())
+            .zip(problem.weight.iter_mut());
+        for (i, (((p, x), &w), ((pw, px), pwt))) in inputs.zip(slots).enumerate() {
+            let index = i as u32;
+            if !w.is_finite() {
+                return Err(PnpError::NonFinite { index });
+            }
+            if !(0.0..=1.0).contains(&w) {
+                return Err(PnpError::InvalidWeight { index });
+            }
+            if w == 0.0 {
+                // Ignored entirely: unseen keypoints may carry placeholder coordinates.
+                continue;
+            }
+            if !p.coords.iter().chain(x.iter()).all(|v| v.is_finite()) {
+                return Err(PnpError::NonFinite { index });
+            }
+            *pw = p.coords;
+            *px = *x;
+            *pwt = w;
+            problem.active |= 1 << i;
+            problem.active_count += 1;
+            sum += p.coords;
+        }
+        if problem.active_count < MIN_PNP_POINTS {
+            return Err(PnpError::TooFewPoints {
+                found: problem.active_count,
+                needed: MIN_PNP_POINTS,
+            });
+        }
+        let centroid = sum / f64::from(problem.active_count);
+        let mut scatter = Matrix3::zeros();
+        let mut sq = 0.0;
+        for (i, p) in problem.world.iter_mut().enumerate() {
+            if problem.active & (1 << i) != 0 {
+                *p -= centroid;
+                scatter += *p * p.transpose();
+                sq += p.norm_squared();
+            }
+        }
+        let size = libm::sqrt(sq / f64::from(problem.active_count));
+        if !(size.is_finite() && size > 0.0 && scatter.iter().all(|v| v.is_finite())) {
+            return Err(PnpError::Degenerate);
+        }
+        // Collinear (or coincident) world points leave the rotation about their line free.
+        let eig = SymmetricEigen::try_new(scatter / (size * size), 1e-14, 100)
+            .ok_or(PnpError::Degenerate)?;
+        let mut ev = [eig.eigenvalues.x, eig.eigenvalues.y, eig.eigenvalues.z];
+        ev.sort_unstable_by(f64::total_cmp);
+        if ev[1].is_nan() || ev[1] <= 1e-10 * ev[2] {
+            return Err(PnpError::Degenerate);
+        }
+        problem.centroid = centroid;
+        problem.size = size;
+        Ok(problem)
+    }
+
+    /// The used correspondences selected by `mask`: (index, centred world, image, weight).
+    fn points(
+        &self,
+        mask: u32,
+    ) -> impl Iterator<Item = (usize, &Vector3<f64>, &Vector2<f64>, f64)> + '_ {
+        let mask = mask & self.active;
+        self.world
+            .iter()
+            .zip(self.image.iter())
+            .zip(self.weight.iter())
+            .enumerate()
+            .filter(move |(i, _)| mask & (1u32 << i) != 0)
+            .map(|(i, ((p, x), &w))| (i, p, x, w))
+    }
+
+    fn min_depth(&self) -> f64 {
+        MIN_RELATIVE_DEPTH * self.size
+    }
+}
+
+/// A pose in the centred world frame: `p_camera = rotation * (p_world - centroid) + translation`.
+#[derive(Clone, Copy, Debug)]
+struct CentredPose {
+    rotation: UnitQuaternion<f64>,
+    translation: Vector3<f64>,
+}
+
+impl CentredPose {
+    fn from_pose(pose: &Pose, problem: &Problem) -> Self {
+        Self {
+            rotation: pose.rotation,
+            translation: pose.translation.vector + pose.rotation * problem.centroid,
+        }
+    }
+
+    fn to_pose(self, problem: &Problem) -> Pose {
+        Pose::from_parts(
+            Translation3::from(self.translation - self.rotation * problem.centroid),
+            self.rotation,
+        )
+    }
+
+    fn is_finite(&self) -> bool {
+        self.translation.iter().all(|v| v.is_finite())
+            && self.rotation.coords.iter().all(|v| v.is_finite())
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// SQPnP
+// ---------------------------------------------------------------------------------------
+
+/// Row-major 3x3 matrix of a 9-vector.
+fn mat_of(r: &Vector9) -> Matrix3<f64> {
+    Matrix3::from_row_slice(r.as_slice())
+}
+
+/// 9-vector (row-major) of a 3x3 matrix.
+fn vec_of(m: &Matrix3<f64>) -> Vector9 {
+    Vector9::from_column_slice(m.transpose().as_slice())
+}
+
+/// The rotation closest to `m` in the Frobenius norm, as a matrix.
+fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let svd = SVD::try_new_unordered(*m, true, true, f64::EPSILON, 200)?;
+    let mut u = svd.u?;
+    let v_t = svd.v_t?;
+    if (u * v_t).determinant() < 0.0 {
+        // Flip the direction of the smallest singular value.
+        let s = svd.singular_values;
+        let k = if s.x <= s.y && s.x <= s.z {
+            0
+        } else if s.y <= s.z {
+            1
+        } else {
+            2
+        };
+        u.column_mut(k).neg_mut();
+    }
+    let r = u * v_t;
+    r.iter().all(|v| v.is_finite()).then_some(r)
+}
+
+/// The SQPnP quadratic: `r' Omega r` is the (weighted) squared object-space error of the
+/// rotation `r` (row-major) with the optimal translation `t = P r`.
+struct Quadratic {
+    omega: Matrix9,
+    p: Matrix39,
+}
+
+impl Quadratic {
+    /// Builds Omega and P over the correspondences in `mask`, world points scaled by
+    /// `1 / problem.size` for conditioning.
+    fn new(problem: &Problem, mask: u32) -> Option<Self> {
+        let inv_size = 1.0 / problem.size;
+        let mut q_sum = Matrix3::zeros();
+        let mut qa_sum = Matrix39::zeros();
+        let mut omega = Matrix9::zeros();
+        for (_, p, x, w) in problem.points(mask) {
+            let m = p * inv_size;
+            // Q = I - v v' / (v' v), v = (x, y, 1): projects onto the plane orthogonal to the
+            // ray, so |Q (R M + t)| is the distance of the point from its line of sight.
+            let v = Vector3::new(x.x, x.y, 1.0);
+            let q = (Matrix3::identity() - v * v.transpose() / v.norm_squared()) * w;
+            q_sum += q;
+            // A r = R M with A = I3 (x) M': sum Q A and sum A' Q A are Kronecker products.
+            qa_sum += q.kronecker(&m.transpose());
+            omega += q.kronecker(&(m * m.transpose()));
+        }
+        // t = -(sum Q)^-1 (sum Q A) r minimises the error for a given r.
+        let p = -(q_sum.try_inverse()? * qa_sum);
+        omega += qa_sum.transpose() * p;
+        // Symmetrise away rounding.
+        let omega = (omega + omega.transpose()) * 0.5;
+        (omega.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()))
+            .then_some(Self { omega, p })
+    }
+
+    fn cost(&self, r: &Vector9) -> f64 {
+        r.dot(&(self.omega * r))
+    }
+
+    /// Sequential quadratic programming from the rotation `r0`: each step minimises
+    /// `r' Omega r` subject to the orthonormality constraints linearised at the current `r`.
+    /// Returns the nearest rotation to the final iterate.
+    fn sqp(&self, r0: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+        let mut r = vec_of(r0);
+        for _ in 0..SQP_MAX_ITERATIONS {
+            let r1: Vector3<f64> = r.fixed_rows::<3>(0).into_owned();
+            let r2: Vector3<f64> = r.fixed_rows::<3>(3).into_owned();
+            let r3: Vector3<f64> = r.fixed_rows::<3>(6).into_owned();
+            // Constraints: unit rows and orthogonal rows.
+            let h = Vector6::new(
+                r1.norm_squared() - 1.0,
+                r2.norm_squared() - 1.0,
+                r3.norm_squared() - 1.0,
+                r1.dot(&r2),
+                r1.dot(&r3),
+                r2.dot(&r3),
+            );
+            let z = Vector3::zeros();
+            let stack = |a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>| {
+                Vector9::from_column_slice(&[a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z])
+            };
+            // Constraint gradients (the columns of H).
+            let hm = Matrix96::from_columns(&[
+                stack(&(r1 * 2.0), &z, &z),
+                stack(&z, &(r2 * 2.0), &z),
+                stack(&z, &z, &(r3 * 2.0)),
+                stack(&r2, &r1, &z),
+                stack(&r3, &z, &r1),
+                stack(&z, &r3, &r2),
+            ]);
+            let hth = Cholesky::new(hm.transpose() * hm)?;
+            // Minimum-norm step onto the linearised constraints.
+            let step_range = hm * hth.solve(&(-h));
+            // Tangent directions [e_k]x R, projected onto the null space of H'.
+            let tangent = Matrix93::from_columns(&[
+                stack(&z, &(-r3), &r2),
+                stack(&r3, &z, &(-r1)),
+                stack(&(-r2), &r1, &z),
+            ]);
+            let n = tangent - hm * hth.solve(&(hm.transpose() * tangent));
+            let on = self.omega * n;
+            let reduced = n.transpose() * on;
+            let rhs = -(on.transpose() * (r + step_range));
+            let step_null = reduced.try_inverse()? * rhs;
+            let step = step_range + n * step_null;
+            r += step;
+            if !r.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            if step.norm_squared() < SQP_STEP_TOLERANCE_SQ {
+                break;
+            }
+        }
+        nearest_rotation(&mat_of(&r))
+    }
+}
+
+/// Number of the points in `mask` in front of the camera at `pose`.
+fn count_in_front(problem: &Problem, mask: u32, pose: &CentredPose) -> u32 {
+    let rot = pose.rotation.to_rotation_matrix();
+    let min_depth = problem.min_depth();
+    problem
+        .points(mask)
+        .filter(|(_, p, _, _)| (rot * *p + pose.translation).z > min_depth)
+        .count() as u32
+}
+
+/// Globally optimal SQPnP over the correspondences in `mask`: the pose minimising the
+/// weighted object-space error with a majority of the points in front of the camera.
+fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
+    let quad = Quadratic::new(problem, mask).ok_or(PnpError::Degenerate)?;
+    let eig = SymmetricEigen::try_new(quad.omega, 1e-15, 500).ok_or(PnpError::Degenerate)?;
+    let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
+    order.sort_unstable_by(|&a, &b| {
+        let ea = eig.eigenvalues.get(a).copied().unwrap_or(f64::INFINITY);
+        let eb = eig.eigenvalues.get(b).copied().unwrap_or(f64::INFINITY);
+        ea.total_cmp(&eb)
+    });
+    let largest = eig.eigenvalues.max();
+    let null_tol = NULL_SPACE_RELATIVE_TOLERANCE * largest.max(f64::MIN_POSITIVE);
+    let null_dim = eig.eigenvalues.iter().filter(|&&l| l <= null_tol).count();
+    let min_starts = null_dim.max(1);
+    let points_in_mask = (mask & problem.active).count_ones();
+    let mut best: Option<(f64, CentredPose)> = None;
+    let mut behind = false;
+    for (rank, &k) in order.iter().enumerate() {
+        let lambda = eig.eigenvalues.get(k).copied().unwrap_or(f64::INFINITY);
+        if rank >= min_starts {
+            // Starting at sqrt(3) e_k costs 3 lambda_k: once the best minimum is below that,
+            // the remaining eigenvectors cannot start closer to a better one.
+            match best {
+                Some((cost, _)) if cost <= 3.0 * lambda => break,
+                _ => {}
+            }
+        }
+        let e = eig.eigenvectors.column(k).into_owned();
+        for sign in [1.0, -1.0] {
+            let Some(start) = nearest_rotation(&mat_of(&(e * sign))) else {
+                continue;
+            };
+            let Some(rot) = quad.sqp(&start) else {
+                continue;
+            };
+            let r = vec_of(&rot);
+            let cost = quad.cost(&r);
+            let translation = quad.p * r * problem.size;
+            let rotation = rotation_from_matrix(&rot);
+            let pose = CentredPose {
+                rotation,
+                translation,
+            };
+            if !(cost.is_finite() && pose.is_finite()) {
+                continue;
+            }
+            if 2 * count_in_front(problem, mask, &pose) <= points_in_mask {
+                behind = true;
+                continue;
+            }
+            if best.is_none_or(|(c, _)| cost < c) {
+                best = Some((cost, pose));
+            }
+        }
+    }
+    match best {
+        Some((_, pose)) => Ok(pose),
+        None if behind => Err(PnpError::BehindCamera),
+        None => Err(PnpError::Degenerate),
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Robust Levenberg-Marquardt refinement
+// ---------------------------------------------------------------------------------------
+
+/// Robust loss rho(r) of a residual norm `r` at scale `k`.
+fn rho(loss: RobustLoss, r: f64, k: f64) -> f64 {
+    match loss {
+        RobustLoss::Huber => {
+            if r <= k {
+                0.5 * r * r
+            } else {
+                k * (r - 0.5 * k)
+            }
+        }
+        RobustLoss::Cauchy => 0.5 * k * k * libm::log1p((r / k) * (r / k)),
+    }
+}
+
+/// IRLS weight rho'(r) / r.
+fn irls_weight(loss: RobustLoss, r: f64, k: f64) -> f64 {
+    match loss {
+        RobustLoss::Huber => {
+            if r <= k {
+                1.0
+            } else {
+                k / r
+            }
+        }
+        RobustLoss::Cauchy => 1.0 / (1.0 + (r / k) * (r / k)),
+    }
+}
+
+/// Reprojection residual of one point, `None` when it is not in front of the camera.
+fn residual(
+    rot: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    p: &Vector3<f64>,
+    x: &Vector2<f64>,
+    min_depth: f64,
+) -> Option<(Vector3<f64>, Vector2<f64>)> {
+    let pc = rot * p + t;
+    if pc.z.is_nan() || pc.z <= min_depth {
+        return None;
+    }
+    let inv_z = 1.0 / pc.z;
+    let e = Vector2::new(pc.x * inv_z - x.x, pc.y * inv_z - x.y);
+    e.iter().all(|v| v.is_finite()).then_some((pc, e))
+}
+
+/// Median of the residual norms of the points in `mask` in front of the camera.
+fn median_residual(problem: &Problem, mask: u32, pose: &CentredPose) -> Option<f64> {
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let min_depth = problem.min_depth();
+    let mut norms = [0.0f64; MAX_PNP_POINTS];
+    let mut n = 0usize;
+    for (_, p, x, _) in problem.points(mask) {
+        if let Some((_, e)) = residual(&rot, &pose.translation, p, x, min_depth) {
+            if let Some(slot) = norms.get_mut(n) {
+                *slot = e.norm();
+                n += 1;
+            }
+        }
+    }
+    let used = norms.get_mut(..n)?;
+    if used.is_empty() {
+        return None;
+    }
+    used.sort_unstable_by(f64::total_cmp);
+    let mid = n / 2;
+    if n % 2 == 1 {
+        used.get(mid).copied()
+    } else {
+        Some(0.5 * (used.get(mid - 1).copied()? + used.get(mid).copied()?))
+    }
+}
+
+/// Robust cost over the points of `front`; infinite if one of them left the front.
+fn robust_cost(problem: &Problem, front: u32, pose: &CentredPose, loss: RobustLoss, k: f64) -> f64 {
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let min_depth = problem.min_depth();
+    let mut cost = 0.0;
+    for (_, p, x, w) in problem.points(front) {
+        match residual(&rot, &pose.translation, p, x, min_depth) {
+            Some((_, e)) => cost += w * rho(loss, e.norm(), k),
+            None => return f64::INFINITY,
+        }
+    }
+    cost
+}
+
+/// How [`levenberg_marquardt`] weighs the points.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Robust scale and trimming gate adapt to the median residual every iteration: finds
+    /// the basin from a distant start despite gross outliers.
+    Adaptive,
+    /// The configured robust scale, no trimming: a fixed objective, so the result does not
+    /// depend on the starting point.
+    Fixed,
+}
+
+/// Weighted robust LM on the reprojection error of the points in `mask`, from `pose`.
+/// Returns the refined pose and the iterations done.
+fn levenberg_marquardt(
+    problem: &Problem,
+    mask: u32,
+    start: &CentredPose,
+    config: &PnpConfig,
+    mode: Mode,
+) -> (CentredPose, u32) {
+    let loss = config.robust_loss;
+    let min_depth = problem.min_depth();
+    let mut pose = *start;
+    let mut damping = 1e-4;
+    let mut iterations = 0;
+    while iterations < config.max_refine_iterations {
+        iterations += 1;
+        let (k, gate) = match mode {
+            Mode::Fixed => (config.robust_scale, f64::INFINITY),
+            Mode::Adaptive => {
+                let Some(median) = median_residual(problem, mask, &pose) else {
+                    break;
+                };
+                // Wide while the pose is far off, down to the configured scale and outlier
+                // threshold once it fits.
+                (
+                    config.robust_scale.max(SCALE_PER_MEDIAN * median),
+                    config.outlier_threshold.max(GATE_PER_MEDIAN * median),
+                )
+            }
+        };
+        let rot = pose.rotation.to_rotation_matrix().into_inner();
+        let mut jtj = Matrix6::zeros();
+        let mut jte = Vector6::zeros();
+        let mut cost = 0.0;
+        let mut front = 0u32;
+        for (i, p, x, w) in problem.points(mask) {
+            let Some((pc, e)) = residual(&rot, &pose.translation, p, x, min_depth) else {
+                continue;
+            };
+            let r = e.norm();
+            if r > gate {
+                continue;
+            }
+            front |= 1 << i;
+            cost += w * rho(loss, r, k);
+            let wi = w * irls_weight(loss, r, k);
+            let inv_z = 1.0 / pc.z;
+            let u = pc.x * inv_z;
+            let v = pc.y * inv_z;
+            // d(u, v) / d(omega, v) for the left perturbation p_c' = exp(omega) p_c + v.
+            let ju = Vector6::new(-u * v, 1.0 + u * u, -v, inv_z, 0.0, -u * inv_z);
+            let jv = Vector6::new(-(1.0 + v * v), u * v, u, 0.0, inv_z, -v * inv_z);
+            jtj += (ju * ju.transpose() + jv * jv.transpose()) * wi;
+            jte += (ju * e.x + jv * e.y) * wi;
+        }
+        if front.count_ones() < 3 {
+            break;
+        }
+        let mut accepted = None;
+        while damping <= LM_MAX_DAMPING {
+            let a = jtj + Matrix6::from_diagonal(&jtj.diagonal().map(|d| damping * d.max(1e-12)));
+            let Some(chol) = Cholesky::new(a) else {
+                damping *= 10.0;
+                continue;
+            };
+            let delta = chol.solve(&(-jte));
+            let omega: Vector3<f64> = delta.fixed_rows::<3>(0).into_owned();
+            let shift: Vector3<f64> = delta.fixed_rows::<3>(3).into_owned();
+            let dq = exp_so3(&omega);
+            let trial = CentredPose {
+                rotation: UnitQuaternion::new_normalize((dq * pose.rotation).into_inner()),
+                translation: dq * pose.translation + shift,
+            };
+            let trial_cost = robust_cost(problem, front, &trial, loss, k);
+            if trial.is_finite() && trial_cost <= cost {
+                damping = (damping * 0.1).max(1e-12);
+                accepted = Some((trial, delta));
+                break;
+            }
+            damping *= 10.0;
+        }
+        let Some((trial, delta)) = accepted else {
+            break;
+        };
+        pose = trial;
+        let rot_step = delta.fixed_rows::<3>(0).norm();
+        let t_step = delta.fixed_rows::<3>(3).norm();
+        let depth = pose.translation.norm().max(problem.size);
+        if rot_step < LM_STEP_TOLERANCE && t_step < LM_STEP_TOLERANCE * depth {
+            break;
+        }
+    }
+    (pose, iterations)
+}
+
+/// Inliers (residual within the threshold, in front of the camera) among the used points,
+/// with the sum of squared inlier residuals.
+fn classify(problem: &Problem, pose: &CentredPose, threshold: f64) -> (u32, f64) {
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let min_depth = problem.min_depth();
+    let mut mask = 0u32;
+    let mut sq = 0.0;
+    for (i, p, x, _) in problem.points(problem.active) {
+        if let Some((_, e)) = residual(&rot, &pose.translation, p, x, min_depth) {
+            let r2 = e.norm_squared();
+            if r2 <= threshold * threshold {
+                mask |= 1 << i;
+                sq += r2;
+            }
+        }
+    }
+    (mask, sq)
+}
+
+/// A finished candidate.
+#[derive(Clone, Copy)]
+struct Candidate {
+    pose: CentredPose,
+    mask: u32,
+    sq: f64,
+    iterations: u32,
+}
+
+impl Candidate {
+    fn count(&self) -> u32 {
+        self.mask.count_ones()
+    }
+
+    /// More inliers win; equal counts, the smaller residual.
+    fn better_than(&self, other: &Candidate) -> bool {
+        self.count() > other.count() || (self.count() == other.count() && self.sq < other.sq)
+    }
+
+    fn into_solution(self, problem: &Problem) -> PnpSolution {
+        let count = self.count();
+        PnpSolution {
+            camera_from_world: self.pose.to_pose(problem),
+            inlier_mask: self.mask,
+            inlier_count: count,
+            rms_residual: libm::sqrt(self.sq / f64::from(count.max(1))),
+            iterations: self.iterations,
+        }
+    }
+}
+
+/// Adaptive robust LM over all used points, then rounds of fixed-objective LM on the inliers
+/// and re-classification.
+fn polish(problem: &Problem, start: &CentredPose, config: &PnpConfig) -> Candidate {
+    let (mut pose, mut iterations) =
+        levenberg_marquardt(problem, problem.active, start, config, Mode::Adaptive);
+    let (mut mask, mut sq) = classify(problem, &pose, config.outlier_threshold);
+    let mut fitted = 0;
+    for _ in 0..RECLASSIFY_ROUNDS {
+        if mask == fitted || mask.count_ones() < MIN_PNP_POINTS {
+            break;
+        }
+        fitted = mask;
+        let (refit, it) = levenberg_marquardt(problem, mask, &pose, config, Mode::Fixed);
+        pose = refit;
+        iterations += it;
+        (mask, sq) = classify(problem, &pose, config.outlier_threshold);
+    }
+    Candidate {
+        pose,
+        mask,
+        sq,
+        iterations,
+    }
+}
+
+/// Checks the final candidate: finite, enough inliers (all in front by classification).
+fn accept(
+    problem: &Problem,
+    candidate: Candidate,
+    config: &PnpConfig,
+) -> Result<PnpSolution, PnpError> {
+    if candidate.count() < config.needed_inliers() {
+        return Err(PnpError::NoConsensus);
+    }
+    let solution = candidate.into_solution(problem);
+    if !pose_is_finite(&solution.camera_from_world) || !solution.rms_residual.is_finite() {
+        return Err(PnpError::Degenerate);
+    }
+    Ok(solution)
+}
+
+// ---------------------------------------------------------------------------------------
+// RANSAC
+// ---------------------------------------------------------------------------------------
+
+/// A 64-bit LCG (Knuth's MMIX constants), seeded inside each call: no state across calls.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next_below(&mut self, n: usize) -> usize {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 33) % (n.max(1) as u64)) as usize
+    }
+}
+
+/// MSAC score (weighted truncated squared residuals, lower is better) and inlier count.
+fn msac_score(problem: &Problem, pose: &CentredPose, threshold: f64) -> (f64, u32) {
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let min_depth = problem.min_depth();
+    let th2 = threshold * threshold;
+    let mut score = 0.0;
+    let mut count = 0;
+    for (_, p, x, w) in problem.points(problem.active) {
+        let r2 = match residual(&rot, &pose.translation, p, x, min_depth) {
+            Some((_, e)) => e.norm_squared(),
+            None => th2,
+        };
+        if r2 < th2 {
+            score += w * r2;
+            count += 1;
+        } else {
+            score += w * th2;
+        }
+    }
+    (score, count)
+}
+
+/// Hypotheses needed to draw an outlier-free sample with probability `confidence`.
+fn trials_needed(inlier_ratio: f64, confidence: f64) -> f64 {
+    let all_inliers = libm::pow(inlier_ratio, SAMPLE_SIZE as f64);
+    if all_inliers >= 1.0 {
+        return 1.0;
+    }
+    let denom = libm::log(1.0 - all_inliers);
+    if denom.is_nan() || denom >= 0.0 {
+        return f64::INFINITY;
+    }
+    libm::ceil(libm::log(1.0 - confidence) / denom)
+}
+
+/// RANSAC over 4-point subsets; returns the best-scoring hypothesis, if any.
+fn ransac(
+    problem: &Problem,
+    config: &PnpConfig,
+    seed_pose: Option<&CentredPose>,
+) -> Option<CentredPose> {
+    let mut indices = [0u8; MAX_PNP_POINTS];
+    let mut n = 0usize;
+    for (i, _, _, _) in problem.points(problem.active) {
+        if let Some(slot) = indices.get_mut(n) {
+            *slot = i as u8;
+            n += 1;
+        }
+    }
+    let pool = indices.get_mut(..n)?;
+    let total = n as f64;
+    let mut best: Option<(f64, CentredPose)> = None;
+    let mut needed = f64::from(config.max_hypotheses);
+    if let Some(pose) = seed_pose {
+        let (score, count) = msac_score(problem, pose, config.outlier_threshold);
+        best = Some((score, *pose));
+        needed = needed.min(trials_needed(
+            f64::from(count) / total,
+            config.ransac_confidence,
+        ));
+    }
+    let mut rng = Lcg(0x9E37_79B9_7F4A_7C15 ^ (n as u64));
+    let mut drawn = 0u32;
+    while drawn < config.max_hypotheses && f64::from(drawn) < needed {
+        drawn += 1;
+        // Partial Fisher-Yates: the first SAMPLE_SIZE entries become the sample.
+        let mut subset = 0u32;
+        for j in 0..SAMPLE_SIZE.min(n) {
+            let pick = j + rng.next_below(n - j);
+            pool.swap(j, pick);
+            if let Some(&idx) = pool.get(j) {
+                subset |= 1 << idx;
+            }
+        }
+        let Ok(pose) = sqpnp(problem, subset) else {
+            continue;
+        };
+        let (score, count) = msac_score(problem, &pose, config.outlier_threshold);
+        if best.is_none_or(|(s, _)| score < s) {
+            best = Some((score, pose));
+            needed = needed.min(trials_needed(
+                f64::from(count) / total,
+                config.ransac_confidence,
+            ));
+        }
+    }
+    best.map(|(_, pose)| pose)
+}
+
+// ---------------------------------------------------------------------------------------
+// Public API
+// ---------------------------------------------------------------------------------------
+
+/// Global solve: `image_points` are UNDISTORTED NORMALISED image coordinates (x/z, y/z) of
+/// `world_points`; `weights` in [0, 1] (keypoint confidences; 0 = ignore).
+///
+/// SQPnP over all weighted points, robust LM refinement, outlier classification; if some
+/// points are outliers, a bounded deterministic RANSAC looks for a larger consensus, and the
+/// candidate with the most inliers (then the smallest residual) is returned. Points with
+/// weight 0 are not inspected (their coordinates may be anything) and are never inliers.
+pub fn solve_pnp(
+    world_points: &[Point3<f64>],
+    image_points: &[Vector2<f64>],
+    weights: &[f64],
+    config: &PnpConfig,
+) -> Result<PnpSolution, PnpError> {
+    config.validate()?;
+    let problem = Problem::new(world_points, image_points, weights)?;
+    check_enough(&problem, config)?;
+    let direct = sqpnp(&problem, problem.active);
+    let mut best = match &direct {
+        Ok(start) => Some(polish(&problem, start, config)),
+        Err(_) => None,
+    };
+    let all_agree = best.is_some_and(|c| c.mask == problem.active);
+    if !all_agree && config.max_hypotheses > 0 {
+        let seed = best.map(|c| c.pose);
+        if let Some(hypothesis) = ransac(&problem, config, seed.as_ref()) {
+            let candidate = polish(&problem, &hypothesis, config);
+            if best.is_none_or(|b| candidate.better_than(&b)) {
+                best = Some(candidate);
+            }
+        }
+    }
+    match best {
+        Some(candidate) => accept(&problem, candidate, config),
+        None => Err(direct.err().unwrap_or(PnpError::NoConsensus)),
+    }
+}
+
+/// Local refinement from a prior pose (the previous tick's pose): weighted robust LM only,
+/// with the same outlier classification as [`solve_pnp`]. Used every control tick.
+///
+/// Fails with [`PnpError::BehindCamera`] when fewer than `min_inliers` (at least 4) weighted
+/// points lie in front of the prior camera, and with [`PnpError::NoConsensus`] when the
+/// refined pose explains too few points (call [`solve_pnp`] then).
+pub fn refine_pnp(
+    initial_camera_from_world: &Pose,
+    world_points: &[Point3<f64>],
+    image_points: &[Vector2<f64>],
+    weights: &[f64],
+    config: &PnpConfig,
+) -> Result<PnpSolution, PnpError> {
+    config.validate()?;
+    if !pose_is_finite(initial_camera_from_world) {
+        return Err(PnpError::NonFinitePrior);
+    }
+    let problem = Problem::new(world_points, image_points, weights)?;
+    check_enough(&problem, config)?;
+    let start = CentredPose::from_pose(initial_camera_from_world, &problem);
+    if !start.is_finite() {
+        return Err(PnpError::Degenerate);
+    }
+    if count_in_front(&problem, problem.active, &start) < config.needed_inliers() {
+        return Err(PnpError::BehindCamera);
+    }
+    let candidate = polish(&problem, &start, config);
+    accept(&problem, candidate, config)
+}
+
+fn check_enough(problem: &Problem, config: &PnpConfig) -> Result<(), PnpError> {
+    let needed = config.needed_inliers();
+    if problem.active_count < needed {
+        return Err(PnpError::TooFewPoints {
+            found: problem.active_count,
+            needed,
+        });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::camera::CameraIntrinsics;
+    use crate::geometry::{perturb_left, rotation_angle};
+    use nalgebra::{Point2, Rotation3};
+    use proptest::prelude::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal, UnitSphere};
+    use std::{format, vec, vec::Vec};
+
+    /// Mean car shape (x left, -y front, z up), arbitrary units; times 0.4 gives metres.
+    const CAR: [[f64; 3]; 14] = [
+        [2.5447, -3.7577, -1.5125],
+        [-3.0188, -3.8300, -1.5128],
+        [2.2950, 3.4357, -1.2746],
+        [-2.8187, 3.3599, -1.2430],
+        [1.8002, -5.7926, -0.2371],
+        [-2.2685, -5.8769, -0.2381],
+        [1.5809, 5.3567, 0.2227],
+        [-2.1554, 5.3089, 0.2352],
+        [2.6917, -1.6341, 0.8413],
+        [-3.1261, -1.7055, 0.8464],
+        [1.6331, -0.9118, 1.9708],
+        [-2.0508, -0.9471, 1.9701],
+        [1.4829, 2.6154, 2.0137],
+        [-1.9433, 2.6160, 2.0160],
+    ];
+
+    fn car_metres() -> Vec<Point3<f64>> {
+        CAR.iter()
+            .map(|p| Point3::new(p[0], p[1], p[2]) * 0.4)
+            .collect()
+    }
+
+    /// A camera `distance` from `target`, looking at it (up to a small offset), random roll.
+    fn look_at_pose(rng: &mut ChaCha8Rng, target: &Point3<f64>, distance: f64) -> Pose {
+        let dir: [f64; 3] = UnitSphere.sample(rng);
+        let centre = target + Vector3::from(dir) * distance;
+        let aim = target + Vector3::new(rng.random(), rng.random(), rng.random()) * 0.2;
+        let z = (aim - centre).normalize();
+        let helper: [f64; 3] = UnitSphere.sample(rng);
+        let x = z.cross(&Vector3::from(helper)).normalize();
+        let y = z.cross(&x);
+        let rot = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+            x.transpose(),
+            y.transpose(),
+            z.transpose(),
+        ]));
+        let rotation = UnitQuaternion::from_rotation_matrix(&rot);
+        Pose::from_parts(Translation3::from(-(rotation * centre.coords)), rotation)
+    }
+
+    fn centroid(points: &[Point3<f64>]) -> Point3<f64> {
+        let sum: Vector3<f64> = points.iter().map(|p| p.coords).sum();
+        Point3::from(sum / points.len() as f64)
+    }
+
+    fn normalised(pose: &Pose, points: &[Point3<f64>]) -> Vec<Vector2<f64>> {
+        points
+            .iter()
+            .map(|p| {
+                let c = pose * p;
+                Vector2::new(c.x / c.z, c.y / c.z)
+            })
+            .collect()
+    }
+
+    /// Pixels of all points, or `None` unless every point is in front and inside the image.
+    fn pixels(
+        cam: &CameraIntrinsics,
+        pose: &Pose,
+        points: &[Point3<f64>],
+    ) -> Option<Vec<Point2<f64>>> {
+        points
+            .iter()
+            .map(|p| {
+                cam.project(&(pose * p).coords)
+                    .filter(|px| cam.contains(px))
+            })
+            .collect()
+    }
+
+    fn pose_errors(est: &Pose, truth: &Pose) -> (f64, f64) {
+        let rot = rotation_angle(&(est.rotation * truth.rotation.inverse()));
+        let trans = (est.translation.vector - truth.translation.vector).norm();
+        (rot, trans)
+    }
+
+    fn assert_exact(est: &Pose, truth: &Pose, what: &str) {
+        let (rot, trans) = pose_errors(est, truth);
+        let rel = trans / truth.translation.vector.norm();
+        assert!(
+            rot < 1e-9 && rel < 1e-9,
+            "{what}: rot {rot:e} rad, trans {rel:e} relative"
+        );
+    }
+
+    fn ones(n: usize) -> Vec<f64> {
+        vec![1.0; n]
+    }
+
+    fn random_points(rng: &mut ChaCha8Rng, n: usize, extent: [f64; 3]) -> Vec<Point3<f64>> {
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-extent[0]..=extent[0]),
+                    rng.random_range(-extent[1]..=extent[1]),
+                    rng.random_range(-extent[2]..=extent[2]),
+                )
+            })
+            .collect()
+    }
+
+    /// Random points on a random plane through `origin`, with out-of-plane scatter `relief`.
+    fn planar_points(rng: &mut ChaCha8Rng, n: usize, relief: f64) -> Vec<Point3<f64>> {
+        let normal: [f64; 3] = UnitSphere.sample(rng);
+        let normal = Vector3::from(normal);
+        let a = normal.cross(&Vector3::new(0.3, -0.5, 0.8)).normalize();
+        let b = normal.cross(&a);
+        let origin = Vector3::new(rng.random(), rng.random(), rng.random());
+        (0..n)
+            .map(|_| {
+                Point3::from(
+                    origin
+                        + a * rng.random_range(-2.0..2.0)
+                        + b * rng.random_range(-2.0..2.0)
+                        + normal * rng.random_range(-relief..=relief),
+                )
+            })
+            .collect()
+    }
+
+    fn check_noise_free(points: &[Point3<f64>], trials: usize, seed: u64, what: &str) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let target = centroid(points);
+        let config = PnpConfig::default();
+        let mut checked = 0;
+        for trial in 0..trials {
+            let distance = rng.random_range(3.0..15.0);
+            let truth = look_at_pose(&mut rng, &target, distance);
+            if points.iter().any(|p| (truth * p).z < 0.5) {
+                continue;
+            }
+            let image = normalised(&truth, points);
+            let sol = solve_pnp(points, &image, &ones(points.len()), &config)
+                .unwrap_or_else(|e| panic!("{what} trial {trial}: {e}"));
+            assert_exact(
+                &sol.camera_from_world,
+                &truth,
+                &format!("{what} trial {trial}"),
+            );
+            assert_eq!(sol.inlier_count as usize, points.len());
+            assert!(sol.rms_residual < 1e-12);
+            // The global solver alone (before refinement) already lands on the pose.
+            let problem = Problem::new(points, &image, &ones(points.len())).unwrap();
+            let sq = sqpnp(&problem, problem.active).unwrap().to_pose(&problem);
+            let (rot, trans) = pose_errors(&sq, &truth);
+            assert!(
+                rot < 1e-6 && trans < 1e-6 * truth.translation.vector.norm(),
+                "{what} trial {trial}: SQPnP alone off by {rot:e} rad, {trans:e}"
+            );
+            checked += 1;
+        }
+        assert!(
+            checked * 2 > trials,
+            "{what}: only {checked} of {trials} poses usable"
+        );
+    }
+
+    #[test]
+    fn noise_free_car_is_exact() {
+        check_noise_free(&car_metres(), 300, 1, "car");
+    }
+
+    #[test]
+    fn noise_free_random_sets_are_exact() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for n in [4, 5, 6, 8, 12, 20, 32] {
+            for k in 0..30 {
+                let points = random_points(&mut rng, n, [1.5, 1.0, 0.8]);
+                check_noise_free(
+                    &points,
+                    3,
+                    100 * n as u64 + k,
+                    &format!("random n={n} set {k}"),
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn noise_free_planar_and_near_planar_sets_are_exact() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in [4, 5, 7, 14] {
+            for relief in [0.0, 1e-4, 0.02] {
+                for k in 0..20 {
+                    let points = planar_points(&mut rng, n, relief);
+                    check_noise_free(
+                        &points,
+                        3,
+                        1000 * n as u64 + k,
+                        &format!("planar n={n} relief={relief} set {k}"),
+                    );
+                }
+            }
+        }
+        // The 4 wheel centres and the 7 keypoints of one side of the car.
+        let car = car_metres();
+        check_noise_free(car.get(..4).unwrap(), 100, 4, "wheels");
+        let left: Vec<_> = car.iter().step_by(2).copied().collect();
+        check_noise_free(&left, 100, 5, "left side");
+    }
+
+    /// One noisy view: ground truth, normalised observations, indices of the gross outliers.
+    struct Case {
+        truth: Pose,
+        image: Vec<Vector2<f64>>,
+        outliers: Vec<usize>,
+    }
+
+    /// A pose `distance` metres from the points' centroid with every point in the Bebop 2
+    /// image, pixel noise `sigma_px`, and `outliers` observations replaced by random pixels at
+    /// least 50 px from the truth.
+    fn noisy_case(
+        rng: &mut ChaCha8Rng,
+        points: &[Point3<f64>],
+        distance: core::ops::Range<f64>,
+        sigma_px: f64,
+        outliers: usize,
+    ) -> Case {
+        let cam = CameraIntrinsics::bebop2();
+        let target = centroid(points);
+        let noise = Normal::new(0.0, sigma_px.max(1e-300)).unwrap();
+        loop {
+            let d = rng.random_range(distance.clone());
+            let truth = look_at_pose(rng, &target, d);
+            let Some(px) = pixels(&cam, &truth, points) else {
+                continue;
+            };
+            let mut observed: Vec<Point2<f64>> = px
+                .iter()
+                .map(|p| {
+                    if sigma_px > 0.0 {
+                        Point2::new(p.x + noise.sample(rng), p.y + noise.sample(rng))
+                    } else {
+                        *p
+                    }
+                })
+                .collect();
+            let mut chosen = Vec::new();
+            while chosen.len() < outliers {
+                let i = rng.random_range(0..points.len());
+                if !chosen.contains(&i) {
+                    chosen.push(i);
+                }
+            }
+            for &i in &chosen {
+                loop {
+                    let q = Point2::new(
+                        rng.random_range(0.0..cam.width_px as f64),
+                        rng.random_range(0.0..cam.height_px as f64),
+                    );
+                    if (q - px[i]).norm() > 50.0 {
+                        observed[i] = q;
+                        break;
+                    }
+                }
+            }
+            let image = observed.iter().map(|p| cam.undistort(p).unwrap()).collect();
+            return Case {
+                truth,
+                image,
+                outliers: chosen,
+            };
+        }
+    }
+
+    fn config_for_noise(sigma_px: f64) -> PnpConfig {
+        let fx = CameraIntrinsics::bebop2().fx;
+        PnpConfig {
+            outlier_threshold: (8.0f64).max(4.0 * sigma_px) / fx,
+            robust_scale: (3.0f64).max(1.5 * sigma_px) / fx,
+            ..PnpConfig::default()
+        }
+    }
+
+    fn median(values: &mut [f64]) -> f64 {
+        values.sort_by(f64::total_cmp);
+        values[values.len() / 2]
+    }
+
+    /// Median rotation (deg) and translation (cm) errors of `solve_pnp` over `trials` views.
+    fn accuracy(sigma_px: f64, outliers: usize, trials: usize, seed: u64) -> (f64, f64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let car = car_metres();
+        let config = config_for_noise(sigma_px);
+        let mut rot = Vec::new();
+        let mut trans = Vec::new();
+        for trial in 0..trials {
+            let case = noisy_case(&mut rng, &car, 4.0..8.0, sigma_px, outliers);
+            let sol = solve_pnp(&car, &case.image, &ones(car.len()), &config)
+                .unwrap_or_else(|e| panic!("sigma {sigma_px} trial {trial}: {e}"));
+            for &i in &case.outliers {
+                assert_eq!(
+                    sol.inlier_mask & (1 << i),
+                    0,
+                    "sigma {sigma_px} trial {trial}: outlier {i} kept"
+                );
+            }
+            let (r, t) = pose_errors(&sol.camera_from_world, &case.truth);
+            rot.push(r.to_degrees());
+            trans.push(t * 100.0);
+        }
+        (median(&mut rot), median(&mut trans))
+    }
+
+    /// OpenCV SOLVEPNP_SQPNP on the 14 keypoints, camera 4-8 m away, all visible: median
+    /// rotation error (deg) and translation error (cm) per pixel noise sigma.
+    const OPENCV_SQPNP_REFERENCE: [(f64, f64, f64); 3] =
+        [(0.5, 0.19, 0.66), (1.0, 0.38, 1.35), (5.0, 1.97, 6.9)];
+
+    #[test]
+    fn noisy_car_is_at_least_as_accurate_as_the_reference() {
+        for (k, &(sigma, ref_rot, ref_trans)) in OPENCV_SQPNP_REFERENCE.iter().enumerate() {
+            let (rot, trans) = accuracy(sigma, 0, 400, 10 + k as u64);
+            std::println!(
+                "sigma {sigma} px: median rot {rot:.3} deg (ref {ref_rot}), trans {trans:.2} cm (ref {ref_trans})"
+            );
+            assert!(rot < 1.3 * ref_rot, "sigma {sigma}: rot {rot} deg");
+            assert!(trans < 1.3 * ref_trans, "sigma {sigma}: trans {trans} cm");
+        }
+    }
+
+    #[test]
+    fn gross_outliers_are_rejected() {
+        for (k, &(sigma, ref_rot, ref_trans)) in OPENCV_SQPNP_REFERENCE.iter().enumerate() {
+            for outliers in 1..=3 {
+                let (rot, trans) =
+                    accuracy(sigma, outliers, 150, 20 + 10 * k as u64 + outliers as u64);
+                std::println!(
+                    "sigma {sigma} px, {outliers} outliers: median rot {rot:.3} deg, trans {trans:.2} cm"
+                );
+                // Fewer good points than the reference had, hence the extra margin.
+                assert!(
+                    rot < 1.6 * ref_rot,
+                    "sigma {sigma}, {outliers} outliers: rot {rot}"
+                );
+                assert!(
+                    trans < 1.6 * ref_trans,
+                    "sigma {sigma}, {outliers} outliers: trans {trans}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn outliers_in_a_near_planar_side_view_are_rejected() {
+        let mut rng = ChaCha8Rng::seed_from_u64(30);
+        let left: Vec<_> = car_metres().into_iter().step_by(2).collect();
+        let config = config_for_noise(1.0);
+        for trial in 0..100 {
+            let case = noisy_case(&mut rng, &left, 4.0..8.0, 1.0, 1);
+            let sol = solve_pnp(&left, &case.image, &ones(left.len()), &config).unwrap();
+            let (rot, _) = pose_errors(&sol.camera_from_world, &case.truth);
+            assert_eq!(sol.inlier_count, 6, "trial {trial}");
+            assert!(
+                rot.to_degrees() < 5.0,
+                "trial {trial}: {} deg",
+                rot.to_degrees()
+            );
+        }
+    }
+
+    #[test]
+    fn weights_scale_the_influence_of_a_point() {
+        let mut rng = ChaCha8Rng::seed_from_u64(40);
+        let car = car_metres();
+        let config = PnpConfig::default();
+        let mut better = 0;
+        for _ in 0..50 {
+            let mut case = noisy_case(&mut rng, &car, 4.0..8.0, 0.0, 0);
+            // A 5 px error on one point: below the outlier threshold, so it pulls the fit.
+            case.image[3].x += 5.0 / 537.0;
+            let mut weights = ones(car.len());
+            let full = solve_pnp(&car, &case.image, &weights, &config).unwrap();
+            weights[3] = 0.05;
+            let low = solve_pnp(&car, &case.image, &weights, &config).unwrap();
+            let (r_full, _) = pose_errors(&full.camera_from_world, &case.truth);
+            let (r_low, _) = pose_errors(&low.camera_from_world, &case.truth);
+            if r_low < r_full {
+                better += 1;
+            }
+        }
+        assert!(better >= 48, "down-weighting helped in only {better} of 50");
+        // Random weights do not bias noise-free data.
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 0.0, 0);
+        let weights: Vec<f64> = (0..car.len())
+            .map(|_| rng.random_range(0.05..1.0))
+            .collect();
+        let sol = solve_pnp(&car, &case.image, &weights, &config).unwrap();
+        let exact = normalised(&case.truth, &car);
+        let sol_exact = solve_pnp(&car, &exact, &weights, &config).unwrap();
+        assert_exact(&sol_exact.camera_from_world, &case.truth, "weighted");
+        assert!(sol.rms_residual < 1e-6);
+    }
+
+    #[test]
+    fn refine_converges_from_a_perturbed_prior() {
+        let mut rng = ChaCha8Rng::seed_from_u64(50);
+        let car = car_metres();
+        for (sigma, outliers) in [(0.0, 0), (1.0, 0), (1.0, 2), (5.0, 0)] {
+            let config = config_for_noise(sigma);
+            for trial in 0..100 {
+                let case = noisy_case(&mut rng, &car, 3.0..15.0, sigma, outliers);
+                let axis: [f64; 3] = UnitSphere.sample(&mut rng);
+                let shift: [f64; 3] = UnitSphere.sample(&mut rng);
+                let prior = perturb_left(
+                    &case.truth,
+                    &(Vector3::from(axis) * 10f64.to_radians()),
+                    &(Vector3::from(shift) * 0.5),
+                );
+                let what = format!("sigma {sigma}, {outliers} outliers, trial {trial}");
+                let refined = refine_pnp(&prior, &car, &case.image, &ones(car.len()), &config)
+                    .unwrap_or_else(|e| panic!("{what}: {e}"));
+                if sigma == 0.0 {
+                    assert_exact(&refined.camera_from_world, &case.truth, &what);
+                    continue;
+                }
+                // Same minimum as the global solve.
+                let global = solve_pnp(&car, &case.image, &ones(car.len()), &config).unwrap();
+                let (rot, trans) =
+                    pose_errors(&refined.camera_from_world, &global.camera_from_world);
+                assert!(
+                    rot < 1e-7 && trans < 1e-7,
+                    "{what}: {rot:e} rad, {trans:e} m from solve_pnp ({} and {} iterations)",
+                    refined.iterations,
+                    global.iterations
+                );
+                assert_eq!(refined.inlier_mask, global.inlier_mask, "{what}");
+            }
+        }
+    }
+
+    #[test]
+    fn refine_from_the_exact_pose_is_cheap() {
+        let mut rng = ChaCha8Rng::seed_from_u64(60);
+        let car = car_metres();
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 1.0, 0);
+        let config = config_for_noise(1.0);
+        let global = solve_pnp(&car, &case.image, &ones(car.len()), &config).unwrap();
+        let again = refine_pnp(
+            &global.camera_from_world,
+            &car,
+            &case.image,
+            &ones(car.len()),
+            &config,
+        )
+        .unwrap();
+        assert!(again.iterations <= 3, "{} iterations", again.iterations);
+        let (rot, trans) = pose_errors(&again.camera_from_world, &global.camera_from_world);
+        assert!(rot < 1e-9 && trans < 1e-9);
+    }
+
+    #[test]
+    fn bad_inputs_give_typed_errors() {
+        let car = car_metres();
+        let mut rng = ChaCha8Rng::seed_from_u64(70);
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 0.0, 0);
+        let w = ones(car.len());
+        let cfg = PnpConfig::default();
+        let solve = |world: &[Point3<f64>], image: &[Vector2<f64>], weights: &[f64]| {
+            solve_pnp(world, image, weights, &cfg)
+        };
+        assert_eq!(
+            solve(&car[..3], &case.image[..3], &w[..3]),
+            Err(PnpError::TooFewPoints {
+                found: 3,
+                needed: 4
+            })
+        );
+        let mut few = w.clone();
+        few.iter_mut().skip(3).for_each(|v| *v = 0.0);
+        assert_eq!(
+            solve(&car, &case.image, &few),
+            Err(PnpError::TooFewPoints {
+                found: 3,
+                needed: 4
+            })
+        );
+        let strict = PnpConfig {
+            min_inliers: 6,
+            ..cfg
+        };
+        assert_eq!(
+            solve_pnp(&car[..5], &case.image[..5], &w[..5], &strict),
+            Err(PnpError::TooFewPoints {
+                found: 5,
+                needed: 6
+            })
+        );
+        let many: Vec<_> = car.iter().cycle().take(33).copied().collect();
+        let many_img: Vec<_> = case.image.iter().cycle().take(33).copied().collect();
+        assert_eq!(
+            solve(&many, &many_img, &ones(33)),
+            Err(PnpError::TooManyPoints { found: 33 })
+        );
+        assert_eq!(
+            solve(&car, &case.image[..13], &w),
+            Err(PnpError::LengthMismatch)
+        );
+        assert_eq!(
+            solve(&car, &case.image, &w[..13]),
+            Err(PnpError::LengthMismatch)
+        );
+
+        let mut bad = car.clone();
+        bad[2].y = f64::NAN;
+        assert_eq!(
+            solve(&bad, &case.image, &w),
+            Err(PnpError::NonFinite { index: 2 })
+        );
+        let mut bad_img = case.image.clone();
+        bad_img[5].x = f64::INFINITY;
+        assert_eq!(
+            solve(&car, &bad_img, &w),
+            Err(PnpError::NonFinite { index: 5 })
+        );
+        let mut bad_w = w.clone();
+        bad_w[7] = f64::NAN;
+        assert_eq!(
+            solve(&car, &case.image, &bad_w),
+            Err(PnpError::NonFinite { index: 7 })
+        );
+        bad_w[7] = 1.5;
+        assert_eq!(
+            solve(&car, &case.image, &bad_w),
+            Err(PnpError::InvalidWeight { index: 7 })
+        );
+        bad_w[7] = -0.1;
+        assert_eq!(
+            solve(&car, &case.image, &bad_w),
+            Err(PnpError::InvalidWeight { index: 7 })
+        );
+
+        // A point with weight 0 is ignored, whatever its coordinates.
+        let mut ignored_w = w.clone();
+        ignored_w[2] = 0.0;
+        ignored_w[5] = 0.0;
+        let sol = solve(&bad, &bad_img, &ignored_w).unwrap();
+        assert_exact(&sol.camera_from_world, &case.truth, "zero weights");
+        assert_eq!(sol.inlier_count, 12);
+        assert_eq!(sol.inlier_mask & (1 << 2 | 1 << 5), 0);
+
+        // Collinear and coincident world points.
+        let line: Vec<_> = (0..6)
+            .map(|i| Point3::new(i as f64, 2.0 * i as f64, -(i as f64)))
+            .collect();
+        let line_img: Vec<_> = (0..6)
+            .map(|i| Vector2::new(0.01 * i as f64, 0.02))
+            .collect();
+        assert_eq!(solve(&line, &line_img, &ones(6)), Err(PnpError::Degenerate));
+        let same = vec![Point3::new(1.0, 2.0, 3.0); 6];
+        assert_eq!(solve(&same, &line_img, &ones(6)), Err(PnpError::Degenerate));
+        // Overflowing coordinates.
+        let huge: Vec<_> = car.iter().map(|p| p * 1e300).collect();
+        assert!(solve(&huge, &case.image, &w).is_err());
+        // All rays identical: only a camera so far away that the car is a dot explains that.
+        let one_ray = vec![Vector2::new(0.1, -0.2); car.len()];
+        if let Ok(sol) = solve(&car, &one_ray, &w) {
+            check_solution(&sol, &car, &one_ray, &w, &cfg);
+            assert!(sol.camera_from_world.translation.vector.norm() > 100.0);
+        }
+        // Observations unrelated to the model.
+        let strict = PnpConfig {
+            min_inliers: 8,
+            ..cfg
+        };
+        let random: Vec<_> = (0..car.len())
+            .map(|_| Vector2::new(rng.random_range(-0.7..0.7), rng.random_range(-0.45..0.45)))
+            .collect();
+        assert_eq!(
+            solve_pnp(&car, &random, &w, &strict),
+            Err(PnpError::NoConsensus)
+        );
+
+        for bad_cfg in [
+            PnpConfig {
+                outlier_threshold: 0.0,
+                ..cfg
+            },
+            PnpConfig {
+                outlier_threshold: f64::NAN,
+                ..cfg
+            },
+            PnpConfig {
+                robust_scale: -1.0,
+                ..cfg
+            },
+            PnpConfig {
+                robust_scale: f64::INFINITY,
+                ..cfg
+            },
+            PnpConfig {
+                ransac_confidence: 1.0,
+                ..cfg
+            },
+        ] {
+            assert_eq!(
+                solve_pnp(&car, &case.image, &w, &bad_cfg),
+                Err(PnpError::InvalidConfig)
+            );
+            assert_eq!(
+                refine_pnp(&case.truth, &car, &case.image, &w, &bad_cfg),
+                Err(PnpError::InvalidConfig)
+            );
+        }
+
+        // Priors that cannot be refined.
+        let mut nan_prior = case.truth;
+        nan_prior.translation.vector.x = f64::NAN;
+        assert_eq!(
+            refine_pnp(&nan_prior, &car, &case.image, &w, &cfg),
+            Err(PnpError::NonFinitePrior)
+        );
+        let flipped = Pose::from_parts(
+            Translation3::from(-case.truth.translation.vector),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), core::f64::consts::PI)
+                * case.truth.rotation,
+        );
+        let behind = perturb_left(
+            &case.truth,
+            &Vector3::zeros(),
+            &Vector3::new(0.0, 0.0, -30.0),
+        );
+        for prior in [flipped, behind] {
+            assert_eq!(
+                refine_pnp(&prior, &car, &case.image, &w, &cfg),
+                Err(PnpError::BehindCamera)
+            );
+        }
+
+        for e in [
+            PnpError::TooFewPoints {
+                found: 1,
+                needed: 4,
+            },
+            PnpError::TooManyPoints { found: 40 },
+            PnpError::LengthMismatch,
+            PnpError::NonFinite { index: 3 },
+            PnpError::InvalidWeight { index: 3 },
+            PnpError::NonFinitePrior,
+            PnpError::InvalidConfig,
+            PnpError::Degenerate,
+            PnpError::BehindCamera,
+            PnpError::NoConsensus,
+        ] {
+            assert!(!format!("{e}").is_empty());
+        }
+    }
+
+    /// Checks every promise an `Ok` makes, against an independent recomputation.
+    fn check_solution(
+        sol: &PnpSolution,
+        world: &[Point3<f64>],
+        image: &[Vector2<f64>],
+        weights: &[f64],
+        config: &PnpConfig,
+    ) {
+        assert!(pose_is_finite(&sol.camera_from_world));
+        assert!(sol.rms_residual.is_finite() && sol.rms_residual >= 0.0);
+        assert_eq!(sol.inlier_count, sol.inlier_mask.count_ones());
+        assert!(sol.inlier_count >= config.min_inliers.max(4));
+        let mut sq = 0.0;
+        for i in 0..world.len() {
+            if sol.inlier_mask & (1 << i) == 0 {
+                continue;
+            }
+            assert!(weights[i] > 0.0, "zero-weight point {i} marked inlier");
+            let c = sol.camera_from_world * world[i];
+            assert!(c.z > 0.0, "inlier {i} behind the camera");
+            let r = (Vector2::new(c.x / c.z, c.y / c.z) - image[i]).norm();
+            assert!(
+                r <= config.outlier_threshold * (1.0 + 1e-9),
+                "inlier {i}: residual {r}"
+            );
+            sq += r * r;
+        }
+        let rms = (sq / sol.inlier_count as f64).sqrt();
+        assert!((rms - sol.rms_residual).abs() <= 1e-9 * (1.0 + rms));
+    }
+
+    fn wild_f64() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => -20.0..20.0f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+            1 => Just(1e300),
+            1 => Just(-1e300),
+            1 => Just(0.0),
+            1 => Just(1e-300),
+            1 => any::<f64>(),
+        ]
+    }
+
+    fn wild_weight() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => 0.0..=1.0f64,
+            2 => Just(0.0),
+            2 => Just(1.0),
+            1 => Just(f64::NAN),
+            1 => Just(1.5),
+        ]
+    }
+
+    type Row = ((f64, f64, f64), (f64, f64), f64);
+
+    fn split(rows: &[Row], duplicate: bool) -> (Vec<Point3<f64>>, Vec<Vector2<f64>>, Vec<f64>) {
+        let mut rows = rows.to_vec();
+        if duplicate {
+            let half: Vec<_> = rows.iter().take(rows.len() / 2).copied().collect();
+            rows.truncate(rows.len() - half.len());
+            rows.extend(half);
+        }
+        let world = rows
+            .iter()
+            .map(|r| Point3::new(r.0 .0, r.0 .1, r.0 .2))
+            .collect();
+        let image = rows.iter().map(|r| Vector2::new(r.1 .0, r.1 .1)).collect();
+        let weights = rows.iter().map(|r| r.2).collect();
+        (world, image, weights)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+        #[test]
+        fn garbage_never_panics_nor_returns_non_finite(
+            rows in prop::collection::vec(
+                ((wild_f64(), wild_f64(), wild_f64()), (wild_f64(), wild_f64()), wild_weight()),
+                0..36,
+            ),
+            duplicate in any::<bool>(),
+            prior in ((wild_f64(), wild_f64(), wild_f64()), (-4.0..4.0f64, -4.0..4.0f64, -4.0..4.0f64)),
+        ) {
+            let (world, image, weights) = split(&rows, duplicate);
+            let config = PnpConfig::default();
+            if let Ok(sol) = solve_pnp(&world, &image, &weights, &config) {
+                check_solution(&sol, &world, &image, &weights, &config);
+            }
+            let prior = Pose::from_parts(
+                Translation3::new(prior.0 .0, prior.0 .1, prior.0 .2),
+                UnitQuaternion::from_scaled_axis(Vector3::new(prior.1 .0, prior.1 .1, prior.1 .2)),
+            );
+            if let Ok(sol) = refine_pnp(&prior, &world, &image, &weights, &config) {
+                check_solution(&sol, &world, &image, &weights, &config);
+            }
+        }
+
+        #[test]
+        fn finite_random_inputs_keep_every_promise(
+            rows in prop::collection::vec(
+                ((-5.0..5.0f64, -5.0..5.0f64, -5.0..5.0f64), (-1.0..1.0f64, -1.0..1.0f64), 0.0..=1.0f64),
+                4..33,
+            ),
+            duplicate in any::<bool>(),
+            min_inliers in 0u32..10,
+        ) {
+            let (world, image, weights) = split(&rows, duplicate);
+            let config = PnpConfig { min_inliers, ..PnpConfig::default() };
+            if let Ok(sol) = solve_pnp(&world, &image, &weights, &config) {
+                check_solution(&sol, &world, &image, &weights, &config);
+                let again = refine_pnp(&sol.camera_from_world, &world, &image, &weights, &config);
+                if let Ok(again) = again {
+                    check_solution(&again, &world, &image, &weights, &config);
+                }
+            }
+        }
+    }
+}
