@@ -1,1 +1,16 @@
-//! crossvs-sim.
+//! crossvs-sim: the synthetic world and the paper's synthetic experiments (section IV-A),
+//! in one process, deterministic for a seed. See the crate's README for the scenario and
+//! result formats.
+//!
+//! - [`cars`]: car instances (14 metric keypoints), their TOML files and the generator of
+//!   the ten built-in cars;
+//! - [`world`]: cars placed in the world, viewpoints, and the synthetic keypoint detector;
+//! - [`vehicle`]: the free 6-DOF camera and the 4-DOF quadcopter;
+//! - [`scenario`]: scenario files and their validation.
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod cars;
+pub mod scenario;
+pub mod vehicle;
+pub mod world;
