@@ -61,7 +61,10 @@ impl fmt::Display for AlignmentError {
                 write!(f, "keypoint {index} needed by the protocol is missing")
             }
             Self::TooFewCommonKeypoints { found } => {
-                write!(f, "{found} keypoints shared with the template, at least 3 needed")
+                write!(
+                    f,
+                    "{found} keypoints shared with the template, at least 3 needed"
+                )
             }
             Self::Degenerate => f.write_str("keypoints are degenerate (collinear or coincident)"),
             Self::NonFinite => f.write_str("a keypoint is not finite"),
@@ -212,7 +215,11 @@ pub fn template_alignment(
     if !(d.y > 1e-9 * d.x.max(1e-300)) {
         return Err(AlignmentError::Degenerate);
     }
-    let reflect = if (u.determinant() * v_t.determinant()) < 0.0 { -1.0 } else { 1.0 };
+    let reflect = if (u.determinant() * v_t.determinant()) < 0.0 {
+        -1.0
+    } else {
+        1.0
+    };
     let s = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, reflect));
     let r = u * s * v_t;
     let scale = (d.x + d.y + reflect * d.z) / variance_src;
@@ -290,7 +297,14 @@ mod tests {
     }
 
     fn random_similarity(seed: u64) -> Similarity3<f64> {
-        let f = |k: u64| ((seed.wrapping_mul(6364136223846793005).wrapping_add(k * 1442695040888963407)) >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+        let f = |k: u64| {
+            ((seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(k * 1442695040888963407))
+                >> 11) as f64
+                / (1u64 << 53) as f64
+                - 0.5
+        };
         Similarity3::from_parts(
             Translation3::new(10.0 * f(1), 10.0 * f(2), 10.0 * f(3)),
             UnitQuaternion::from_scaled_axis(Vector3::new(6.0 * f(4), 6.0 * f(5), 6.0 * f(6))),
@@ -320,7 +334,12 @@ mod tests {
     #[test]
     fn protocol_is_invariant_to_similarities() {
         let set = car_set(0.4);
-        let reference = transform_set(&canonical_alignment(&set, &CAR.canonical).unwrap().canonical_from_object, &set);
+        let reference = transform_set(
+            &canonical_alignment(&set, &CAR.canonical)
+                .unwrap()
+                .canonical_from_object,
+            &set,
+        );
         for seed in 0..50 {
             let moved = transform_set(&random_similarity(seed), &set);
             let a = canonical_alignment(&moved, &CAR.canonical).unwrap();
@@ -357,19 +376,34 @@ mod tests {
     fn rejects_missing_degenerate_and_non_finite_sets() {
         let mut set = car_set(1.0);
         set[2] = None;
-        assert_eq!(canonical_alignment(&set, &CAR.canonical), Err(AlignmentError::MissingKeypoint { index: 2 }));
+        assert_eq!(
+            canonical_alignment(&set, &CAR.canonical),
+            Err(AlignmentError::MissingKeypoint { index: 2 })
+        );
         let mut set = car_set(1.0);
         set[0] = Some(Point3::new(f64::NAN, 0.0, 0.0));
-        assert_eq!(canonical_alignment(&set, &CAR.canonical), Err(AlignmentError::NonFinite));
+        assert_eq!(
+            canonical_alignment(&set, &CAR.canonical),
+            Err(AlignmentError::NonFinite)
+        );
         let mut flat = EMPTY_KEYPOINT_SET;
         for (i, p) in flat.iter_mut().take(4).enumerate() {
             *p = Some(Point3::new(i as f64, 0.0, 0.0));
         }
-        assert_eq!(canonical_alignment(&flat, &CAR.canonical), Err(AlignmentError::Degenerate));
-        assert_eq!(template_alignment(&flat, &car_set(1.0), &[1.0; 16]), Err(AlignmentError::Degenerate));
+        assert_eq!(
+            canonical_alignment(&flat, &CAR.canonical),
+            Err(AlignmentError::Degenerate)
+        );
+        assert_eq!(
+            template_alignment(&flat, &car_set(1.0), &[1.0; 16]),
+            Err(AlignmentError::Degenerate)
+        );
         let mut two = EMPTY_KEYPOINT_SET;
         two[0] = Some(Point3::origin());
         two[1] = Some(Point3::new(1.0, 0.0, 0.0));
-        assert_eq!(template_alignment(&two, &car_set(1.0), &[1.0; 16]), Err(AlignmentError::TooFewCommonKeypoints { found: 2 }));
+        assert_eq!(
+            template_alignment(&two, &car_set(1.0), &[1.0; 16]),
+            Err(AlignmentError::TooFewCommonKeypoints { found: 2 })
+        );
     }
 }

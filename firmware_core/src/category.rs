@@ -54,8 +54,16 @@ impl CanonicalProtocol {
             ScaleRule::Distance(a, b) => present(&a) && present(&b),
         };
         self.origin.iter().all(present)
-            && self.x_axis.rays.iter().all(|(a, b)| present(a) && present(b))
-            && self.y_axis.rays.iter().all(|(a, b)| present(a) && present(b))
+            && self
+                .x_axis
+                .rays
+                .iter()
+                .all(|(a, b)| present(a) && present(b))
+            && self
+                .y_axis
+                .rays
+                .iter()
+                .all(|(a, b)| present(a) && present(b))
             && scale_ok
     }
 }
@@ -158,7 +166,10 @@ mod tests {
     fn car_table_is_consistent() {
         assert_eq!(CAR.keypoint_count(), 14);
         assert_eq!(CAR.index_of("L_B_WheelCenter"), Some(2));
-        assert!(CAR.wireframe.iter().all(|(a, b)| (*a as usize) < 14 && (*b as usize) < 14));
+        assert!(CAR
+            .wireframe
+            .iter()
+            .all(|(a, b)| (*a as usize) < 14 && (*b as usize) < 14));
         let mut set = EMPTY_KEYPOINT_SET;
         assert!(!CAR.canonical.is_satisfied_by(&set));
         for p in set.iter_mut().take(4) {

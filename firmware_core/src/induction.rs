@@ -23,20 +23,17 @@ pub fn to_canonical(
     canonical_from_object: &Similarity3<f64>,
     object_from_camera: &Pose,
 ) -> CanonicalCameraPose {
-    let centre = canonical_from_object.transform_point(&Point3::from(
-        object_from_camera.translation.vector,
-    ));
+    let centre =
+        canonical_from_object.transform_point(&Point3::from(object_from_camera.translation.vector));
     CanonicalCameraPose {
-        canonical_from_camera: canonical_from_object.isometry.rotation * object_from_camera.rotation,
+        canonical_from_camera: canonical_from_object.isometry.rotation
+            * object_from_camera.rotation,
         centre,
     }
 }
 
 /// The camera pose in an object's frame that sits at `desired` in the object's canonical frame.
-pub fn induce(
-    canonical_from_object: &Similarity3<f64>,
-    desired: &CanonicalCameraPose,
-) -> Pose {
+pub fn induce(canonical_from_object: &Similarity3<f64>, desired: &CanonicalCameraPose) -> Pose {
     let object_from_canonical = canonical_from_object.inverse();
     let centre = object_from_canonical.transform_point(&desired.centre);
     Pose::from_parts(
@@ -76,10 +73,18 @@ mod tests {
             2.0,
         );
         let canonical_from_target = source * target_from_source.inverse();
-        let camera = Pose::from_parts(Translation3::new(0.0, -5.0, 1.0), UnitQuaternion::identity());
+        let camera = Pose::from_parts(
+            Translation3::new(0.0, -5.0, 1.0),
+            UnitQuaternion::identity(),
+        );
         let induced = induce(&canonical_from_target, &to_canonical(&source, &camera));
         let expected = target_from_source.transform_point(&Point3::new(0.0, -5.0, 1.0));
         assert!((induced.translation.vector - expected.coords).norm() < 1e-12);
-        assert!(induced.rotation.angle_to(&target_from_source.isometry.rotation) < 1e-12);
+        assert!(
+            induced
+                .rotation
+                .angle_to(&target_from_source.isometry.rotation)
+                < 1e-12
+        );
     }
 }

@@ -48,8 +48,12 @@ pub enum ControlConfigError {
 impl fmt::Display for ControlConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::BadGain => f.write_str("gains must be finite and positive, at_zero >= at_infinity"),
-            Self::BadLimit => f.write_str("velocity and acceleration limits must be finite and positive"),
+            Self::BadGain => {
+                f.write_str("gains must be finite and positive, at_zero >= at_infinity")
+            }
+            Self::BadLimit => {
+                f.write_str("velocity and acceleration limits must be finite and positive")
+            }
         }
     }
 }
@@ -145,7 +149,10 @@ pub struct Twist {
 impl Twist {
     /// True when every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.linear.iter().chain(self.angular.iter()).all(|v| v.is_finite())
+        self.linear
+            .iter()
+            .chain(self.angular.iter())
+            .all(|v| v.is_finite())
     }
 }
 
@@ -248,12 +255,22 @@ pub fn saturate(twist: &Twist, limits: &VelocityLimits) -> Twist {
 
 /// Limits the change from `previous` to `next` over `dt_s` seconds to the acceleration limits.
 pub fn rate_limit(previous: &Twist, next: &Twist, dt_s: f64, limits: &VelocityLimits) -> Twist {
-    let dt = if dt_s.is_finite() && dt_s > 0.0 { dt_s } else { 0.0 };
+    let dt = if dt_s.is_finite() && dt_s > 0.0 {
+        dt_s
+    } else {
+        0.0
+    };
     Twist {
         linear: previous.linear
-            + clamp_norm(next.linear - previous.linear, limits.max_linear_accel_m_s2 * dt),
+            + clamp_norm(
+                next.linear - previous.linear,
+                limits.max_linear_accel_m_s2 * dt,
+            ),
         angular: previous.angular
-            + clamp_norm(next.angular - previous.angular, limits.max_angular_accel_rad_s2 * dt),
+            + clamp_norm(
+                next.angular - previous.angular,
+                limits.max_angular_accel_rad_s2 * dt,
+            ),
     }
 }
 
@@ -293,8 +310,14 @@ mod tests {
 
     #[test]
     fn the_4dof_law_moves_towards_the_goal_in_the_body_frame() {
-        let current = LevelPose { position: Vector3::new(0.0, 0.0, 1.0), yaw: core::f64::consts::FRAC_PI_2 };
-        let desired = LevelPose { position: Vector3::new(0.0, 2.0, 1.0), yaw: 0.0 };
+        let current = LevelPose {
+            position: Vector3::new(0.0, 0.0, 1.0),
+            yaw: core::f64::consts::FRAC_PI_2,
+        };
+        let desired = LevelPose {
+            position: Vector3::new(0.0, 2.0, 1.0),
+            yaw: 0.0,
+        };
         let t = pbvs_4dof(&current, &desired, 0.5);
         // facing +y (yaw 90 deg), the goal 2 m along +y is straight ahead: +x body.
         assert!((t.linear - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-12);
@@ -311,25 +334,45 @@ mod tests {
             crate::geometry::rotation_from_matrix(&r),
         );
         let world_from_body = pose([1.0, 2.0, 3.0], [0.0, 0.0, 0.7]);
-        let level = LevelPose::from_camera(&(world_from_body * body_from_camera), &body_from_camera);
+        let level =
+            LevelPose::from_camera(&(world_from_body * body_from_camera), &body_from_camera);
         assert!((level.yaw - 0.7).abs() < 1e-12);
         assert!((level.position - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
     }
 
     #[test]
     fn limits_keep_direction_and_bound_change() {
-        let limits = VelocityLimits { max_linear_m_s: 1.0, max_angular_rad_s: 0.5, max_linear_accel_m_s2: 1.0, max_angular_accel_rad_s2: 1.0 };
-        let t = Twist { linear: Vector3::new(3.0, 4.0, 0.0), angular: Vector3::new(0.0, 0.0, -2.0) };
+        let limits = VelocityLimits {
+            max_linear_m_s: 1.0,
+            max_angular_rad_s: 0.5,
+            max_linear_accel_m_s2: 1.0,
+            max_angular_accel_rad_s2: 1.0,
+        };
+        let t = Twist {
+            linear: Vector3::new(3.0, 4.0, 0.0),
+            angular: Vector3::new(0.0, 0.0, -2.0),
+        };
         let s = saturate(&t, &limits);
         assert!((s.linear - Vector3::new(0.6, 0.8, 0.0)).norm() < 1e-12);
         assert!((s.angular.z + 0.5).abs() < 1e-12);
         let r = rate_limit(&Twist::default(), &s, 0.1, &limits);
         assert!((r.linear.norm() - 0.1).abs() < 1e-12);
         assert!(r.linear.cross(&s.linear).norm() < 1e-12);
-        let g = GainSchedule::Adaptive { at_zero: 1.666, at_infinity: 0.1666, slope_at_zero: 1.666 };
+        let g = GainSchedule::Adaptive {
+            at_zero: 1.666,
+            at_infinity: 0.1666,
+            slope_at_zero: 1.666,
+        };
         assert!((g.gain(0.0) - 1.666).abs() < 1e-12);
         assert!((g.gain(1e6) - 0.1666).abs() < 1e-9);
-        assert!(GainSchedule::Constant { lambda: f64::NAN }.validate().is_err());
-        assert!(VelocityLimits { max_linear_m_s: -1.0, ..limits }.validate().is_err());
+        assert!(GainSchedule::Constant { lambda: f64::NAN }
+            .validate()
+            .is_err());
+        assert!(VelocityLimits {
+            max_linear_m_s: -1.0,
+            ..limits
+        }
+        .validate()
+        .is_err());
     }
 }

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh machine: set-up, every crate's tests (unit, workspace
+# integration, pyparrot interop, iceoryx2 multi-process), doc tests and the no_std proof.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+./scripts/setup.sh
+# shellcheck source=/dev/null
+source .cache/env.sh
+
+# Tests that cross processes start the project's binaries from target/debug.
+cargo build --workspace --bins
+if cargo nextest --version >/dev/null 2>&1; then
+    cargo nextest run --workspace --no-fail-fast
+else
+    cargo test --workspace --no-fail-fast
+fi
+cargo test --workspace --doc
+./scripts/check-nostd.sh
