@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod convert;
+pub mod emu;
 pub mod frame;
 pub mod handshake;
 pub mod message;

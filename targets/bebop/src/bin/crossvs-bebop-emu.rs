@@ -1,2 +1,412 @@
-//! Placeholder, replaced by the emulator.
-fn main() {}
+//! `crossvs-bebop-emu`: an emulated Parrot Bebop 2 speaking ARSDK3 over TCP/UDP.
+//!
+//! Pause it with SIGSTOP / SIGCONT to emulate a Wi-Fi drop-out; kill it to emulate a
+//! drone reboot. On start it prints one line `crossvs-bebop-emu ready tcp=<port> udp=<port>`
+//! on stdout (ports may be 0 on the command line: the OS picks free ones).
+
+use std::io::{BufWriter, Read, Write};
+use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use crossvs_bebop::emu::{Drone, ModelParams};
+use crossvs_bebop::handshake::{
+    object_end, ConnectRequest, ConnectResponse, MAX_HANDSHAKE_LEN, STATUS_BUSY, STATUS_OK,
+};
+use crossvs_bebop::message::Message;
+use crossvs_bebop::session::{Role, Session, SessionEvent};
+use tracing::{debug, info, warn};
+
+/// Errors of `main`, boxed (the binary needs no error enum of its own).
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error + Send + Sync>>;
+
+/// Emulated Parrot Bebop 2 (ARSDK3 over Wi-Fi) with a simple flight model.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Args {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: IpAddr,
+    /// TCP handshake port (0: any free port).
+    #[arg(long, default_value_t = 44444)]
+    tcp_port: u16,
+    /// UDP port for controller-to-drone frames, announced as `c2d_port` (0: any free port).
+    #[arg(long, default_value_t = 54321)]
+    c2d_port: u16,
+    /// Navdata rate, Hz (a Bebop sends ~5 Hz).
+    #[arg(long, default_value_t = 5.0)]
+    navdata_hz: f64,
+    /// Physics rate, Hz.
+    #[arg(long, default_value_t = 100.0)]
+    physics_hz: f64,
+    /// A controller silent for this long may be replaced by another one, ms.
+    #[arg(long, default_value_t = 2000)]
+    busy_timeout_ms: u64,
+    /// Start position in the world frame (x north, y west, z up), m.
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], default_values_t = [0.0, 0.0, 0.0], allow_negative_numbers = true)]
+    start: Vec<f64>,
+    /// Start heading in the world frame, degrees counter-clockwise from north (x).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    start_yaw_deg: f64,
+    /// Battery at start, percent.
+    #[arg(long, default_value_t = 100.0)]
+    battery: f64,
+    /// Flight model constants as TOML (fields of `ModelParams`; missing ones default).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Write the true pose to this CSV file (50 Hz; `-` for stdout).
+    #[arg(long)]
+    pose_log: Option<PathBuf>,
+    /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
+    #[arg(long)]
+    iceoryx2: bool,
+}
+
+struct Controller {
+    ip: IpAddr,
+    d2c: SocketAddr,
+    last_rx: Instant,
+}
+
+struct Core {
+    drone: Drone,
+    session: Session,
+    controller: Option<Controller>,
+}
+
+fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
+    core.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn handshake(mut stream: TcpStream, core: &Mutex<Core>, c2d_port: u16, busy_timeout: Duration) {
+    let peer = match stream.peer_addr() {
+        Ok(p) => p,
+        Err(_) => return,
+    };
+    let _ = stream.set_read_timeout(Some(Duration::from_secs(3)));
+    let mut buf = Vec::with_capacity(512);
+    let mut chunk = [0u8; 512];
+    loop {
+        match stream.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => {
+                buf.extend_from_slice(&chunk[..n]);
+                if object_end(&buf).is_some() || buf.len() > MAX_HANDSHAKE_LEN {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    let end = object_end(&buf).unwrap_or(buf.len());
+    let request = match ConnectRequest::parse(&buf[..end]) {
+        Ok(r) => r,
+        Err(e) => {
+            warn!(%peer, "bad handshake: {e}");
+            return;
+        }
+    };
+    let d2c = SocketAddr::new(peer.ip(), request.d2c_port);
+    let status = {
+        let mut c = lock(core);
+        let busy = c
+            .controller
+            .as_ref()
+            .is_some_and(|k| k.d2c != d2c && k.last_rx.elapsed() < busy_timeout);
+        if busy {
+            STATUS_BUSY
+        } else {
+            c.session.reset();
+            c.controller = Some(Controller {
+                ip: peer.ip(),
+                d2c,
+                last_rx: Instant::now(),
+            });
+            STATUS_OK
+        }
+    };
+    info!(%peer, name = %request.controller_name, d2c_port = request.d2c_port, status, "handshake");
+    let _ = stream.write_all(&ConnectResponse::new(status, c2d_port).to_bytes());
+    let _ = stream.flush();
+}
+
+const CSV_HEADER: &str = "t_s,seq,x_m,y_m,z_m,qw,qx,qy,qz,vx_m_s,vy_m_s,vz_m_s,roll_rad,pitch_rad,yaw_rad,\
+flying_state,battery_pct,max_tilt_deg,max_altitude_m,max_vertical_speed_m_s,max_rotation_speed_deg_s,\
+pcmd_flag,pcmd_roll,pcmd_pitch,pcmd_yaw,pcmd_gaz,controller";
+
+#[cfg(feature = "iceoryx2")]
+mod truth {
+    use iceoryx2::prelude::*;
+    use shm_schemas::GroundTruthPose;
+
+    pub struct Publisher {
+        _node: Node<ipc::Service>,
+        publisher: iceoryx2::port::publisher::Publisher<ipc::Service, GroundTruthPose, ()>,
+    }
+
+    impl Publisher {
+        pub fn new() -> super::Result<Self> {
+            let node = NodeBuilder::new().create::<ipc::Service>()?;
+            let name: ServiceName = shm_schemas::GROUND_TRUTH_SERVICE.try_into()?;
+            let service = node
+                .service_builder(&name)
+                .publish_subscribe::<GroundTruthPose>()
+                .open_or_create()?;
+            let publisher = service.publisher_builder().create()?;
+            Ok(Self {
+                _node: node,
+                publisher,
+            })
+        }
+
+        pub fn publish(&self, pose: GroundTruthPose) -> super::Result<()> {
+            let sample = self.publisher.loan_uninit()?;
+            sample.write_payload(pose).send()?;
+            Ok(())
+        }
+    }
+}
+
+/// Nanoseconds since the emulator started (std's `Instant` exposes no epoch).
+#[cfg(feature = "iceoryx2")]
+fn monotonic_ns() -> u64 {
+    static ANCHOR: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    ANCHOR.get_or_init(Instant::now).elapsed().as_nanos() as u64
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if !(args.navdata_hz > 0.0 && args.navdata_hz <= 100.0) {
+        return Err("--navdata-hz must be in (0, 100]".into());
+    }
+    if !(args.physics_hz >= 10.0 && args.physics_hz <= 2000.0) {
+        return Err("--physics-hz must be in [10, 2000]".into());
+    }
+    let params = match &args.model {
+        Some(path) => toml::from_str::<ModelParams>(&std::fs::read_to_string(path)?)
+            .map_err(|e| format!("{}: {e}", path.display()))?,
+        None => ModelParams::default(),
+    };
+    #[cfg(feature = "iceoryx2")]
+    let truth = if args.iceoryx2 {
+        Some(truth::Publisher::new()?)
+    } else {
+        None
+    };
+    #[cfg(not(feature = "iceoryx2"))]
+    if args.iceoryx2 {
+        return Err(
+            "built without the `iceoryx2` feature: rebuild with --features iceoryx2".into(),
+        );
+    }
+
+    let tcp = TcpListener::bind((args.bind, args.tcp_port))?;
+    let udp = UdpSocket::bind((args.bind, args.c2d_port))?;
+    let c2d_port = udp.local_addr()?.port();
+    let tcp_port = tcp.local_addr()?.port();
+    udp.set_read_timeout(Some(Duration::from_millis(2)))?;
+
+    let start = [args.start[0], args.start[1], args.start[2]];
+    let core = Arc::new(Mutex::new(Core {
+        drone: Drone::new(params, start, args.start_yaw_deg.to_radians(), args.battery),
+        session: Session::new(Role::Drone),
+        controller: None,
+    }));
+    let busy_timeout = Duration::from_millis(args.busy_timeout_ms);
+    {
+        let core = Arc::clone(&core);
+        std::thread::Builder::new()
+            .name("handshake".into())
+            .spawn(move || {
+                for stream in tcp.incoming().flatten() {
+                    handshake(stream, &core, c2d_port, busy_timeout);
+                }
+            })?;
+    }
+
+    let mut log: Option<Box<dyn Write>> = match &args.pose_log {
+        None => None,
+        Some(p) if p.as_os_str() == "-" => Some(Box::new(std::io::stdout())),
+        Some(p) => Some(Box::new(BufWriter::new(std::fs::File::create(p)?))),
+    };
+    if let Some(w) = log.as_mut() {
+        writeln!(w, "{CSV_HEADER}")?;
+        w.flush()?;
+    }
+    println!("crossvs-bebop-emu ready tcp={tcp_port} udp={c2d_port}");
+    std::io::stdout().flush()?;
+    info!(tcp_port, c2d_port, "listening");
+
+    let t0 = Instant::now();
+    let physics_dt = Duration::from_secs_f64(1.0 / args.physics_hz);
+    let navdata_dt = Duration::from_secs_f64(1.0 / args.navdata_hz);
+    let mut next_physics = t0;
+    let mut next_navdata = t0;
+    let mut next_poll = t0;
+    let mut next_log = t0;
+    let mut next_battery = t0;
+    let mut last_step = t0;
+    let mut seq: u64 = 0;
+    let mut rx = vec![0u8; 65_536];
+    let mut out = Vec::with_capacity(2048);
+    let mut events = Vec::new();
+    loop {
+        let received = match udp.recv_from(&mut rx) {
+            Ok((n, from)) => Some((n, from)),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                None
+            }
+            Err(e) => {
+                debug!("udp receive: {e}");
+                None
+            }
+        };
+        let now = Instant::now();
+        let now_ns = now.duration_since(t0).as_nanos() as u64;
+        let mut c = lock(&core);
+        let c = &mut *c;
+        out.clear();
+        if let Some((n, from)) = received {
+            if c.controller.as_ref().is_some_and(|k| k.ip == from.ip()) {
+                if let Some(k) = c.controller.as_mut() {
+                    k.last_rx = now;
+                }
+                events.clear();
+                c.session.receive(now_ns, &rx[..n], &mut out, &mut events);
+                for ev in events.drain(..) {
+                    match ev {
+                        SessionEvent::Message { message, buffer_id } => {
+                            if !matches!(message, Message::Pcmd(_)) {
+                                info!(buffer_id, ?message, "command");
+                            }
+                            for reply in c.drone.handle(&message) {
+                                if let Err(e) = c.session.send_message(now_ns, &reply, &mut out) {
+                                    warn!("send {reply:?}: {e}");
+                                }
+                            }
+                        }
+                        SessionEvent::BadFrame(e) => debug!("bad frame: {e}"),
+                        SessionEvent::BadMessage { buffer_id, error } => {
+                            debug!(buffer_id, "bad message: {error}")
+                        }
+                        SessionEvent::Dropped { buffer_id, seq } => {
+                            warn!(buffer_id, seq, "event not acknowledged, dropped")
+                        }
+                        _ => {}
+                    }
+                }
+            }
+        }
+        if now >= next_physics {
+            let dt = now.duration_since(last_step).as_secs_f64();
+            last_step = now;
+            c.drone.step(dt);
+            next_physics += physics_dt;
+            if next_physics < now {
+                next_physics = now + physics_dt;
+            }
+            for ev in c.drone.take_events() {
+                info!(?ev, "state");
+                if c.controller.is_some() {
+                    let _ = c.session.send_message(now_ns, &ev, &mut out);
+                }
+            }
+            #[cfg(feature = "iceoryx2")]
+            if let Some(t) = truth.as_ref() {
+                let p = c.drone.pose();
+                let sample = shm_schemas::GroundTruthPose {
+                    time_ns: monotonic_ns(),
+                    sequence: seq,
+                    position_m: p.position_m,
+                    orientation_wxyz: p.orientation_wxyz(),
+                };
+                if let Err(e) = t.publish(sample) {
+                    warn!("ground truth publish: {e}");
+                }
+            }
+            seq += 1;
+        }
+        if c.controller.is_some() {
+            if now >= next_navdata {
+                next_navdata = (next_navdata + navdata_dt).max(now);
+                for m in c.drone.navdata() {
+                    let _ = c.session.send_message(now_ns, &m, &mut out);
+                }
+            }
+            if now >= next_battery {
+                next_battery = now + Duration::from_secs(1);
+                let b = Message::BatteryStateChanged(c.drone.battery_pct().round() as u8);
+                let _ = c.session.send_message(now_ns, &b, &mut out);
+            }
+            if now >= next_poll {
+                next_poll = now + Duration::from_millis(25);
+                events.clear();
+                c.session.poll(now_ns, &mut out, &mut events);
+            }
+        }
+        if !out.is_empty() {
+            if let Some(k) = c.controller.as_ref() {
+                if let Err(e) = udp.send_to(&out, k.d2c) {
+                    debug!("udp send: {e}");
+                }
+            }
+        }
+        if let Some(w) = log.as_mut() {
+            if now >= next_log {
+                next_log = (next_log + Duration::from_millis(20)).max(now);
+                let d = &c.drone;
+                let p = d.pose();
+                let q = p.orientation_wxyz();
+                let s = &d.settings;
+                let pc = d.active_pcmd();
+                let line = format!(
+                    "{:.4},{seq},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{:.6},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.2},{},{},{},{},{},{},{},{},{},{}",
+                    now.duration_since(t0).as_secs_f64(),
+                    p.position_m[0], p.position_m[1], p.position_m[2],
+                    q[0], q[1], q[2], q[3],
+                    p.velocity_m_s[0], p.velocity_m_s[1], p.velocity_m_s[2],
+                    p.roll, p.pitch, p.yaw,
+                    state_name(d.flying_state()),
+                    d.battery_pct(),
+                    s.max_tilt_deg.current, s.max_altitude_m.current,
+                    s.max_vertical_speed_m_s.current, s.max_rotation_speed_deg_s.current,
+                    pc.flag, pc.roll, pc.pitch, pc.yaw, pc.gaz,
+                    u8::from(c.controller.is_some()),
+                );
+                if writeln!(w, "{line}").and_then(|_| w.flush()).is_err() {
+                    warn!("pose log write failed; logging stops");
+                    log = None;
+                }
+            }
+        }
+    }
+}
+
+fn state_name(s: crossvs_bebop::message::FlyingState) -> &'static str {
+    use crossvs_bebop::message::FlyingState as F;
+    match s {
+        F::Landed => "landed",
+        F::TakingOff => "takingoff",
+        F::Hovering => "hovering",
+        F::Flying => "flying",
+        F::Landing => "landing",
+        F::Emergency => "emergency",
+        F::UserTakeOff => "usertakeoff",
+        F::MotorRamping => "motor_ramping",
+        F::EmergencyLanding => "emergency_landing",
+    }
+}
