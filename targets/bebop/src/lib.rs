@@ -2,9 +2,11 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod config;
 pub mod convert;
 pub mod emu;
 pub mod frame;
 pub mod handshake;
 pub mod message;
 pub mod session;
+pub mod tracking;
