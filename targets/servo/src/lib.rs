@@ -1,1 +1,13 @@
-//! crossvs-servo.
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod flightlog;
+pub mod host;
+pub mod ipc;
+pub mod link;
+pub mod rate;
+pub mod replay;
+pub mod ring;
+pub mod run;
+pub mod signals;

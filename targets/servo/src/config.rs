@@ -1,0 +1,840 @@
+//! The servo process's TOML configuration: one typed struct ([`ConfigFile`]), validated once
+//! at start-up by [`ConfigFile::resolve`] into a [`Resolved`] configuration. Every error
+//! names the offending field (`servo.min_keypoints`, `camera.fx`, ...).
+//!
+//! The format is documented field by field in the crate's README and in
+//! `config/sim_4dof.toml`; units are in the field names, times are seconds in the file and
+//! nanoseconds in the core.
+
+use std::path::{Path, PathBuf};
+
+use crossvs_sim::cars::{resolve_car, CarError};
+use crossvs_sim::scenario::{AdaptiveGainToml, IntrinsicsToml, ViewToml};
+use crossvs_sim::vehicle::forward_camera_mount;
+use firmware_core::category::KeypointSet;
+use firmware_core::geometry::Pose;
+use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
+use firmware_core::pbvs::{GainSchedule, VelocityLimits};
+use firmware_core::pnp::PnpConfig;
+use firmware_core::servo::{ControlMode, DesiredView, ServoConfig, ServoConfigError};
+use serde::{Deserialize, Serialize};
+use shm_schemas::{Keypoint, KeypointFrame, MAX_KEYPOINTS, SCHEMA_VERSION};
+
+use crate::rate::{period_ns, RealtimeOptions};
+
+/// Why a configuration was rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// TOML or JSON syntax, an unknown, missing or mistyped field (the parser's message
+    /// names it).
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A field has a bad value.
+    #[error("config field `{field}`: {message}")]
+    Field {
+        /// Dotted path, e.g. `servo.min_keypoints`.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The source car could not be loaded.
+    #[error("config field `source.car`: {0}")]
+    Car(#[from] CarError),
+}
+
+impl ConfigError {
+    fn field(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Field {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The dotted name of the offending field, when the error is about one field.
+    pub fn field_name(&self) -> Option<&str> {
+        match self {
+            Self::Field { field, .. } => Some(field),
+            Self::Car(_) => Some("source.car"),
+            _ => None,
+        }
+    }
+}
+
+/// Control mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
+pub enum ModeToml {
+    /// Free camera, 6-DOF camera-frame twist.
+    #[serde(rename = "6dof")]
+    SixDof,
+    /// Quadcopter, (vx, vy, vz, yaw rate) in the level body frame.
+    #[serde(rename = "4dof")]
+    #[default]
+    FourDof,
+}
+
+/// `[mount]`: the camera-to-body transform (`body_from_camera`). Give either
+/// `forward_tilt_deg` (a forward-looking camera tilted down, centre at `offset_m`) or
+/// `orientation_wxyz` (with `offset_m`); neither: identity (the free camera).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MountToml {
+    /// Downward tilt of a forward-looking camera, degrees.
+    pub forward_tilt_deg: Option<f64>,
+    /// `body_from_camera` rotation, unit quaternion w, x, y, z.
+    pub orientation_wxyz: Option<[f64; 4]>,
+    /// Camera centre in the body frame (FLU), metres (default 0).
+    #[serde(default)]
+    pub offset_m: [f64; 3],
+}
+
+/// `[control]`: control law and limits.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ControlToml {
+    /// `"4dof"` (default) or `"6dof"`.
+    #[serde(default)]
+    pub mode: ModeToml,
+    /// Constant PBVS gain, 1/s (default 0.5).
+    pub gain: Option<f64>,
+    /// ViSP's adaptive gain instead of `gain`.
+    pub adaptive_gain: Option<AdaptiveGainToml>,
+    /// Largest linear speed, m/s (default 1).
+    pub max_linear_m_s: Option<f64>,
+    /// Largest angular speed, rad/s (default 0.5).
+    pub max_angular_rad_s: Option<f64>,
+    /// Largest linear acceleration, m/s^2 (default 2).
+    pub max_linear_accel_m_s2: Option<f64>,
+    /// Largest angular acceleration, rad/s^2 (default 2).
+    pub max_angular_accel_rad_s2: Option<f64>,
+}
+
+/// `[servo]`: the state machine's thresholds and timeouts (defaults from the core).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ServoToml {
+    /// Frames older than this are stale: hold, seconds (default 0.3).
+    pub stale_timeout_s: Option<f64>,
+    /// Fewest usable keypoints to act on a frame, 4..=14 (default 6).
+    pub min_keypoints: Option<u32>,
+    /// Keypoints below this confidence are ignored, [0, 1] (default 0.3).
+    pub min_confidence: Option<f32>,
+    /// Sideways move of the stereo initialisation, metres (default 0.4).
+    pub stereo_baseline_m: Option<f64>,
+    /// Speed of that move, m/s, non-zero (default 0.3).
+    pub stereo_speed_m_s: Option<f64>,
+    /// Still below this speed, m/s (default 0.02).
+    pub still_speed_m_s: Option<f64>,
+    /// Give up the stereo move after this long, seconds (default 20).
+    pub stereo_timeout_s: Option<f64>,
+    /// Converged below this position error, metres (default 0.05).
+    pub converged_position_m: Option<f64>,
+    /// ... and this rotation (6dof) or yaw (4dof) error, degrees (default 2).
+    pub converged_rotation_deg: Option<f64>,
+    /// ... for this long, seconds (default 1).
+    pub converged_dwell_s: Option<f64>,
+    /// Tracking failures in a row before the reconstruction restarts (default 50).
+    pub max_tracking_failures: Option<u32>,
+}
+
+/// `[source]`: the source car's annotated 3D model.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceToml {
+    /// A built-in car name (`crossvs-sim cars list`) or a car file path, relative to the
+    /// config file.
+    pub car: String,
+}
+
+/// `[desired]`: the desired view of the source car: either `keypoints` (a JSON file as
+/// written by `crossvs-perception desired`) or `[desired.view]` (a pose w.r.t. the source).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct DesiredToml {
+    /// Desired-image keypoints, JSON, relative to the config file.
+    pub keypoints: Option<String>,
+    /// The desired camera pose w.r.t. the source car (same forms as a sim scenario's view).
+    pub view: Option<ViewToml>,
+}
+
+/// Which vehicle link.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkKind {
+    /// The simulated vehicle inside this process ([`crate::link::SimLink`]).
+    #[default]
+    Sim,
+}
+
+/// `[link.sim]`: the simulated vehicle's initial state and dynamics.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimLinkToml {
+    /// Initial body origin in the world (FLU), metres.
+    pub initial_position_m: [f64; 3],
+    /// Initial body orientation (`world_from_body`), unit quaternion w, x, y, z. In 4dof
+    /// only its heading is used (the quadcopter flies level).
+    pub initial_orientation_wxyz: [f64; 4],
+    /// Velocity response time constant of the quadcopter, seconds (default 0.3; 4dof only).
+    #[serde(default = "default_time_constant")]
+    pub time_constant_s: f64,
+    /// The vehicle stops when no command arrived for this long, seconds (default 0.5).
+    #[serde(default = "default_command_timeout")]
+    pub command_timeout_s: f64,
+}
+
+fn default_time_constant() -> f64 {
+    0.3
+}
+fn default_command_timeout() -> f64 {
+    0.5
+}
+
+/// `[link]`: the vehicle link.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct LinkToml {
+    /// `"sim"` (default).
+    #[serde(default)]
+    pub kind: LinkKind,
+    /// Settings of the simulated vehicle.
+    pub sim: Option<SimLinkToml>,
+}
+
+/// `[ipc]`: iceoryx2 names.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcToml {
+    /// Service name prefix: services are `<prefix>/keypoints`, `<prefix>/telemetry`,
+    /// `<prefix>/sim/ground_truth` (default `crossvs`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+}
+
+impl Default for IpcToml {
+    fn default() -> Self {
+        Self {
+            prefix: default_prefix(),
+        }
+    }
+}
+
+fn default_prefix() -> String {
+    "crossvs".to_string()
+}
+
+/// `[log]`: the flight log.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogToml {
+    /// MCAP file, relative to the working directory; none: no log (the CLI's `--log`
+    /// overrides).
+    pub path: Option<String>,
+    /// Records the ring holds between the loop and the writer thread (default 8192).
+    #[serde(default = "default_ring")]
+    pub ring_capacity: usize,
+}
+
+impl Default for LogToml {
+    fn default() -> Self {
+        Self {
+            path: None,
+            ring_capacity: default_ring(),
+        }
+    }
+}
+
+fn default_ring() -> usize {
+    8192
+}
+
+fn default_rate() -> f64 {
+    50.0
+}
+
+/// The configuration file, as written.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
+    /// Control loop rate, Hz, 1..=1000 (default 50).
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Stop after this long, seconds; 0 or absent: run until SIGINT/SIGTERM.
+    #[serde(default)]
+    pub duration_s: f64,
+    /// Real-time settings (priority, CPU, memory locking).
+    #[serde(default)]
+    pub realtime: RealtimeOptions,
+    /// iceoryx2 names.
+    #[serde(default)]
+    pub ipc: IpcToml,
+    /// Camera intrinsics and distortion (default the Bebop 2 preset).
+    #[serde(default)]
+    pub camera: IntrinsicsToml,
+    /// Camera-to-body transform.
+    #[serde(default)]
+    pub mount: MountToml,
+    /// Control law and limits.
+    #[serde(default)]
+    pub control: ControlToml,
+    /// State machine thresholds and timeouts.
+    #[serde(default)]
+    pub servo: ServoToml,
+    /// The source car.
+    pub source: SourceToml,
+    /// The desired view.
+    pub desired: DesiredToml,
+    /// The vehicle link.
+    #[serde(default)]
+    pub link: LinkToml,
+    /// The flight log.
+    #[serde(default)]
+    pub log: LogToml,
+}
+
+/// iceoryx2 service names derived from the prefix.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServiceNames {
+    /// KeypointFrames in.
+    pub keypoints: String,
+    /// Telemetry out.
+    pub telemetry: String,
+    /// The simulated vehicle's true pose out.
+    pub ground_truth: String,
+}
+
+impl ServiceNames {
+    /// `<prefix>/keypoints`, `<prefix>/telemetry`, `<prefix>/sim/ground_truth`: with the
+    /// default prefix `crossvs`, the names of `shm_schemas`.
+    pub fn with_prefix(prefix: &str) -> Self {
+        Self {
+            keypoints: format!("{prefix}/keypoints"),
+            telemetry: format!("{prefix}/telemetry"),
+            ground_truth: format!("{prefix}/sim/ground_truth"),
+        }
+    }
+}
+
+/// The simulated vehicle, resolved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimLinkConfig {
+    /// Initial `world_from_body`.
+    pub initial_world_from_body: Pose,
+    /// Quadcopter time constant, seconds.
+    pub time_constant_s: f64,
+    /// Stop after this long without a command, nanoseconds.
+    pub command_timeout_ns: u64,
+}
+
+/// A validated configuration.
+#[derive(Clone, Debug)]
+pub struct Resolved {
+    /// The file as parsed.
+    pub file: ConfigFile,
+    /// Loop period, nanoseconds.
+    pub period_ns: u64,
+    /// Run length, nanoseconds (None: until a signal).
+    pub duration_ns: Option<u64>,
+    /// The core's configuration.
+    pub servo: ServoConfig,
+    /// The source car's keypoints.
+    pub source_model: KeypointSet,
+    /// The desired view.
+    pub desired: DesiredView,
+    /// The simulated vehicle (when `link.kind = "sim"`).
+    pub sim_link: Option<SimLinkConfig>,
+    /// iceoryx2 service names.
+    pub services: ServiceNames,
+}
+
+fn finite_in(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(ConfigError::field(
+            field,
+            format!("must be within [{lo}, {hi}] {unit} (got {v})"),
+        ))
+    }
+}
+
+fn positive(field: &str, v: f64, unit: &str) -> Result<f64, ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(ConfigError::field(
+            field,
+            format!("must be finite and positive, {unit} (got {v})"),
+        ))
+    }
+}
+
+fn seconds_to_ns(s: f64) -> u64 {
+    (s * 1e9).round() as u64
+}
+
+fn unit_quaternion(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, ConfigError> {
+    let quat = Quaternion::new(q[0], q[1], q[2], q[3]);
+    let n = quat.norm();
+    if !q.iter().all(|v| v.is_finite()) || (n - 1.0).abs() > 1e-6 {
+        return Err(ConfigError::field(
+            field,
+            format!("must be a unit quaternion w, x, y, z (norm {n})"),
+        ));
+    }
+    Ok(UnitQuaternion::from_quaternion(quat))
+}
+
+/// One keypoint of a desired-view JSON file.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesiredKeypointJson {
+    /// Keypoint name (informational; the order is the category's).
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Column, pixels.
+    pub u_px: f64,
+    /// Row, pixels.
+    pub v_px: f64,
+    /// Detector confidence, [0, 1].
+    pub confidence: f32,
+    /// Whether the detector reported it.
+    pub detected: bool,
+}
+
+/// A desired-view JSON file: the image size and the keypoints in the category's order.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesiredKeypointsJson {
+    /// Image width, pixels.
+    pub image_width_px: u32,
+    /// Image height, pixels.
+    pub image_height_px: u32,
+    /// Up to 16 keypoints (14 for cars).
+    pub keypoints: Vec<DesiredKeypointJson>,
+}
+
+impl DesiredKeypointsJson {
+    /// The keypoints as a frame (times 0).
+    pub fn to_frame(&self) -> Result<KeypointFrame, ConfigError> {
+        if self.keypoints.len() > MAX_KEYPOINTS {
+            return Err(ConfigError::field(
+                "desired.keypoints",
+                format!(
+                    "{} keypoints, at most {MAX_KEYPOINTS}",
+                    self.keypoints.len()
+                ),
+            ));
+        }
+        let mut frame = KeypointFrame {
+            schema_version: SCHEMA_VERSION,
+            image_width_px: self.image_width_px,
+            image_height_px: self.image_height_px,
+            keypoint_count: self.keypoints.len() as u32,
+            ..KeypointFrame::default()
+        };
+        for (slot, k) in frame.keypoints.iter_mut().zip(self.keypoints.iter()) {
+            if k.detected {
+                *slot = Keypoint::detected(k.u_px, k.v_px, k.confidence);
+            }
+        }
+        Ok(frame)
+    }
+}
+
+impl ConfigFile {
+    /// Parses TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads and parses a config file.
+    pub fn load(path: &Path) -> Result<(Self, String), ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok((
+            Self::from_toml_str(&text, &path.display().to_string())?,
+            text,
+        ))
+    }
+
+    /// The file as TOML text.
+    pub fn to_toml(&self) -> Result<String, ConfigError> {
+        toml::to_string(self).map_err(|e| ConfigError::Parse {
+            origin: "config".into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The core's configuration and the rest of the host's settings, validated. The source
+    /// model and desired view come from [`ConfigFile::load_inputs`] (or a flight log's
+    /// header, for replay).
+    pub fn resolve_with(
+        &self,
+        source_model: KeypointSet,
+        desired: DesiredView,
+    ) -> Result<Resolved, ConfigError> {
+        let rate = finite_in("rate_hz", self.rate_hz, 1.0, 1000.0, "Hz")?;
+        let period_ns =
+            period_ns(rate).map_err(|e| ConfigError::field("rate_hz", e.to_string()))?;
+        let duration = finite_in("duration_s", self.duration_s, 0.0, 1e6, "s")?;
+        if let Some(p) = self.realtime.fifo_priority {
+            if !(1..=99).contains(&p) {
+                return Err(ConfigError::field(
+                    "realtime.fifo_priority",
+                    format!("must be within [1, 99] (got {p})"),
+                ));
+            }
+        }
+        if self.ipc.prefix.is_empty()
+            || self.ipc.prefix.len() > 128
+            || !self
+                .ipc
+                .prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "/_-.".contains(c))
+        {
+            return Err(ConfigError::field(
+                "ipc.prefix",
+                "must be 1..=128 characters of [A-Za-z0-9/_-.]",
+            ));
+        }
+        if !(16..=1 << 20).contains(&self.log.ring_capacity) {
+            return Err(ConfigError::field(
+                "log.ring_capacity",
+                format!(
+                    "must be within [16, 1048576] records (got {})",
+                    self.log.ring_capacity
+                ),
+            ));
+        }
+
+        let intrinsics = self.camera.resolve().map_err(|e| {
+            ConfigError::field(
+                e.field_name()
+                    .map(|f| f.replace("camera.intrinsics.", "camera."))
+                    .unwrap_or_else(|| "camera".into()),
+                e.to_string(),
+            )
+        })?;
+        let mut servo = ServoConfig {
+            intrinsics,
+            ..ServoConfig::default()
+        };
+
+        // mount
+        let m = &self.mount;
+        for (i, o) in m.offset_m.iter().enumerate() {
+            if !(o.is_finite() && o.abs() <= 2.0) {
+                return Err(ConfigError::field(
+                    format!("mount.offset_m[{i}]"),
+                    "must be finite and within 2 m",
+                ));
+            }
+        }
+        servo.body_from_camera = match (m.forward_tilt_deg, m.orientation_wxyz) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::field(
+                    "mount.orientation_wxyz",
+                    "give either forward_tilt_deg or orientation_wxyz, not both",
+                ))
+            }
+            (Some(t), None) => {
+                let t = finite_in("mount.forward_tilt_deg", t, -89.0, 89.0, "degrees")?;
+                forward_camera_mount(t, m.offset_m)
+            }
+            (None, Some(q)) => Pose::from_parts(
+                Translation3::new(m.offset_m[0], m.offset_m[1], m.offset_m[2]),
+                unit_quaternion("mount.orientation_wxyz", q)?,
+            ),
+            (None, None) => Pose::from_parts(
+                Translation3::new(m.offset_m[0], m.offset_m[1], m.offset_m[2]),
+                UnitQuaternion::identity(),
+            ),
+        };
+
+        // control
+        let c = &self.control;
+        servo.mode = match c.mode {
+            ModeToml::SixDof => ControlMode::FreeCamera6Dof,
+            ModeToml::FourDof => ControlMode::Quadcopter4Dof,
+        };
+        servo.gain = match (c.gain, c.adaptive_gain) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::field(
+                    "control.adaptive_gain",
+                    "give either control.gain or control.adaptive_gain, not both",
+                ))
+            }
+            (Some(l), None) => GainSchedule::Constant {
+                lambda: positive("control.gain", l, "1/s")?,
+            },
+            (None, Some(a)) => GainSchedule::Adaptive {
+                at_zero: positive("control.adaptive_gain.at_zero", a.at_zero, "1/s")?,
+                at_infinity: finite_in(
+                    "control.adaptive_gain.at_infinity",
+                    a.at_infinity,
+                    1e-9,
+                    a.at_zero,
+                    "1/s (and at most at_zero)",
+                )?,
+                slope_at_zero: positive(
+                    "control.adaptive_gain.slope_at_zero",
+                    a.slope_at_zero,
+                    "",
+                )?,
+            },
+            (None, None) => servo.gain,
+        };
+        let d = VelocityLimits::default();
+        servo.limits = VelocityLimits {
+            max_linear_m_s: positive(
+                "control.max_linear_m_s",
+                c.max_linear_m_s.unwrap_or(d.max_linear_m_s),
+                "m/s",
+            )?,
+            max_angular_rad_s: positive(
+                "control.max_angular_rad_s",
+                c.max_angular_rad_s.unwrap_or(d.max_angular_rad_s),
+                "rad/s",
+            )?,
+            max_linear_accel_m_s2: positive(
+                "control.max_linear_accel_m_s2",
+                c.max_linear_accel_m_s2.unwrap_or(d.max_linear_accel_m_s2),
+                "m/s^2",
+            )?,
+            max_angular_accel_rad_s2: positive(
+                "control.max_angular_accel_rad_s2",
+                c.max_angular_accel_rad_s2
+                    .unwrap_or(d.max_angular_accel_rad_s2),
+                "rad/s^2",
+            )?,
+        };
+
+        // servo
+        let s = &self.servo;
+        if let Some(v) = s.stale_timeout_s {
+            servo.stale_timeout_ns =
+                seconds_to_ns(finite_in("servo.stale_timeout_s", v, 0.001, 3600.0, "s")?);
+        }
+        if let Some(v) = s.min_keypoints {
+            if !(4..=MAX_KEYPOINTS as u32).contains(&v) {
+                return Err(ConfigError::field(
+                    "servo.min_keypoints",
+                    format!("must be within [4, {MAX_KEYPOINTS}] (got {v})"),
+                ));
+            }
+            servo.min_keypoints = v;
+        }
+        if let Some(v) = s.min_confidence {
+            servo.min_confidence =
+                finite_in("servo.min_confidence", f64::from(v), 0.0, 1.0, "")? as f32;
+        }
+        if let Some(v) = s.stereo_baseline_m {
+            servo.stereo_baseline_m = finite_in("servo.stereo_baseline_m", v, 0.01, 10.0, "m")?;
+        }
+        if let Some(v) = s.stereo_speed_m_s {
+            servo.stereo_speed_m_s = finite_in("servo.stereo_speed_m_s", v, -10.0, 10.0, "m/s")?;
+            if v == 0.0 {
+                return Err(ConfigError::field(
+                    "servo.stereo_speed_m_s",
+                    "must not be zero",
+                ));
+            }
+        }
+        if let Some(v) = s.still_speed_m_s {
+            servo.still_speed_m_s = positive("servo.still_speed_m_s", v, "m/s")?;
+        }
+        if let Some(v) = s.stereo_timeout_s {
+            servo.stereo_timeout_ns =
+                seconds_to_ns(finite_in("servo.stereo_timeout_s", v, 0.1, 3600.0, "s")?);
+        }
+        if let Some(v) = s.converged_position_m {
+            servo.converged_position_m = positive("servo.converged_position_m", v, "m")?;
+        }
+        if let Some(v) = s.converged_rotation_deg {
+            servo.converged_rotation_rad =
+                positive("servo.converged_rotation_deg", v, "degrees")?.to_radians();
+        }
+        if let Some(v) = s.converged_dwell_s {
+            servo.converged_dwell_ns =
+                seconds_to_ns(finite_in("servo.converged_dwell_s", v, 0.0, 3600.0, "s")?);
+        }
+        if let Some(v) = s.max_tracking_failures {
+            if v == 0 {
+                return Err(ConfigError::field(
+                    "servo.max_tracking_failures",
+                    "must be at least 1",
+                ));
+            }
+            servo.max_tracking_failures = v;
+        }
+        servo.validate().map_err(|e| match e {
+            ServoConfigError::OutOfRange(name) => {
+                ConfigError::field(format!("servo.{name}"), "out of range")
+            }
+            ServoConfigError::BadMount => ConfigError::field("mount", e.to_string()),
+            ServoConfigError::Control(_) => ConfigError::field("control", e.to_string()),
+            ServoConfigError::Intrinsics(_) => ConfigError::field("camera", e.to_string()),
+            other => ConfigError::field("servo", other.to_string()),
+        })?;
+
+        let sim_link = match self.link.kind {
+            LinkKind::Sim => {
+                let sim = self.link.sim.as_ref().ok_or_else(|| {
+                    ConfigError::field(
+                        "link.sim",
+                        "missing: `link.kind = \"sim\"` needs [link.sim]",
+                    )
+                })?;
+                for (i, p) in sim.initial_position_m.iter().enumerate() {
+                    if !p.is_finite() {
+                        return Err(ConfigError::field(
+                            format!("link.sim.initial_position_m[{i}]"),
+                            "must be finite",
+                        ));
+                    }
+                }
+                let q = unit_quaternion(
+                    "link.sim.initial_orientation_wxyz",
+                    sim.initial_orientation_wxyz,
+                )?;
+                let p = sim.initial_position_m;
+                Some(SimLinkConfig {
+                    initial_world_from_body: Pose::from_parts(
+                        Translation3::new(p[0], p[1], p[2]),
+                        q,
+                    ),
+                    time_constant_s: finite_in(
+                        "link.sim.time_constant_s",
+                        sim.time_constant_s,
+                        0.0,
+                        10.0,
+                        "s",
+                    )?,
+                    command_timeout_ns: seconds_to_ns(finite_in(
+                        "link.sim.command_timeout_s",
+                        sim.command_timeout_s,
+                        0.01,
+                        60.0,
+                        "s",
+                    )?),
+                })
+            }
+        };
+
+        Ok(Resolved {
+            file: self.clone(),
+            period_ns,
+            duration_ns: (duration > 0.0).then(|| seconds_to_ns(duration)),
+            servo,
+            source_model,
+            desired,
+            sim_link,
+            services: ServiceNames::with_prefix(&self.ipc.prefix),
+        })
+    }
+
+    /// Loads the source car and the desired view (paths relative to `base_dir`). The
+    /// intrinsics must be resolvable: a keypoints file is solved by PnP with them.
+    pub fn load_inputs(&self, base_dir: &Path) -> Result<(KeypointSet, DesiredView), ConfigError> {
+        let car = resolve_car(&self.source.car, base_dir)?;
+        let source_model = car.keypoint_set();
+        let desired = match (&self.desired.keypoints, &self.desired.view) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::field(
+                    "desired.view",
+                    "give either desired.keypoints or [desired.view], not both",
+                ))
+            }
+            (None, None) => {
+                return Err(ConfigError::field(
+                    "desired",
+                    "missing: give desired.keypoints (a JSON file) or [desired.view]",
+                ))
+            }
+            (None, Some(view)) => DesiredView {
+                source_from_camera: view.resolve(&car, "desired.view").map_err(|e| {
+                    ConfigError::field(
+                        e.field_name().unwrap_or("desired.view").to_string(),
+                        e.to_string(),
+                    )
+                })?,
+            },
+            (Some(file), None) => {
+                let path = base_dir.join(file);
+                let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+                let json: DesiredKeypointsJson =
+                    serde_json::from_str(&text).map_err(|e| ConfigError::Parse {
+                        origin: path.display().to_string(),
+                        message: e.to_string(),
+                    })?;
+                let frame = json.to_frame()?;
+                let intrinsics = self
+                    .camera
+                    .resolve()
+                    .map_err(|e| ConfigError::field("camera", e.to_string()))?;
+                if frame.image_width_px != intrinsics.width_px
+                    || frame.image_height_px != intrinsics.height_px
+                {
+                    return Err(ConfigError::field(
+                        "desired.keypoints",
+                        format!(
+                            "image is {}x{} px, the camera's {}x{} px",
+                            frame.image_width_px,
+                            frame.image_height_px,
+                            intrinsics.width_px,
+                            intrinsics.height_px
+                        ),
+                    ));
+                }
+                let min_conf = self
+                    .servo
+                    .min_confidence
+                    .unwrap_or(ServoConfig::default().min_confidence);
+                DesiredView::from_keypoints(
+                    &frame,
+                    &source_model,
+                    &intrinsics,
+                    min_conf,
+                    &PnpConfig::default(),
+                )
+                .map_err(|e| ConfigError::field("desired.keypoints", e.to_string()))?
+            }
+        };
+        Ok((source_model, desired))
+    }
+
+    /// [`ConfigFile::load_inputs`] then [`ConfigFile::resolve_with`].
+    pub fn resolve(&self, base_dir: &Path) -> Result<Resolved, ConfigError> {
+        let (source_model, desired) = self.load_inputs(base_dir)?;
+        self.resolve_with(source_model, desired)
+    }
+}
+
+/// Loads and validates a config file (paths relative to its folder).
+pub fn load_config(path: &Path) -> Result<(Resolved, String), ConfigError> {
+    let (file, text) = ConfigFile::load(path)?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    Ok((file.resolve(base)?, text))
+}

@@ -1,0 +1,227 @@
+//! The loop body: frames in, the vehicle link's state, one core tick, the command out, and
+//! the tick's record. [`ServoHost::tick`] does not allocate; the process loop
+//! ([`crate::run`]) adds the clock, iceoryx2 and the flight log around it.
+
+use firmware_core::category::CAR;
+use firmware_core::servo::{Servo, ServoConfigError, TickInput, TickOutput};
+use shm_schemas::{KeypointFrame, Telemetry, VehicleState};
+
+use crate::config::Resolved;
+use crate::flightlog::{pose_to_array, CoreOutputs, TickRecord};
+use crate::link::VehicleLink;
+use crate::rate::monotonic_ns;
+
+/// `TickRecord::link_flags`: the link's state failed.
+pub const LINK_STATE_FAILED: u32 = 1 << 0;
+/// `TickRecord::link_flags`: sending the command failed.
+pub const LINK_SEND_FAILED: u32 = 1 << 1;
+
+/// The core's outputs, flattened for the log and the replay comparison. Replay calls the
+/// same function, so what is compared is computed the same way.
+pub fn core_outputs(out: &TickOutput) -> CoreOutputs {
+    let s = &out.status;
+    let mut pose_flags = 0;
+    let world_from_camera = s.world_from_camera.map_or([0.0; 7], |p| {
+        pose_flags |= 1;
+        pose_to_array(&p)
+    });
+    let world_from_desired = s.world_from_desired_camera.map_or([0.0; 7], |p| {
+        pose_flags |= 2;
+        pose_to_array(&p)
+    });
+    CoreOutputs {
+        command: out.command,
+        state: s.state as u32,
+        hold_reason: s.hold_reason as u32,
+        processed_frame: s.processed_frame.unwrap_or(u64::MAX),
+        keypoints_used: s.keypoints_used,
+        map_points: s.map_points,
+        alignment: s.alignment.map_or(0, |a| a as u32),
+        pose_flags,
+        world_from_camera,
+        world_from_desired,
+        position_error_m: s.position_error_m,
+        rotation_error_rad: s.rotation_error_rad,
+        yaw_error_rad: s.yaw_error_rad,
+        reprojection_rms_px: s.reprojection_rms_px,
+        frames_rejected: s.frames_rejected,
+        stale_ticks: s.stale_ticks,
+        tracking_failures: s.tracking_failures,
+    }
+}
+
+/// Runs the core on a logged tick's inputs (replay).
+pub fn replay_tick(servo: &mut Servo, record: &TickRecord) -> CoreOutputs {
+    let out = servo.tick(&TickInput {
+        now_ns: record.now_ns,
+        frame: (record.has_frame == 1).then_some(&record.frame),
+        vehicle: &record.vehicle,
+    });
+    core_outputs(&out)
+}
+
+/// Builds the core for a resolved configuration (boxed: the servo is large).
+pub fn build_servo(config: &Resolved) -> Result<Box<Servo>, ServoConfigError> {
+    Servo::new(config.servo, &CAR, &config.source_model, &config.desired).map(Box::new)
+}
+
+/// Host-side timings of a tick, measured by the loop.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TickTiming {
+    /// The tick's deadline, monotonic ns.
+    pub deadline_ns: u64,
+    /// How late the loop woke, ns.
+    pub wake_latency_ns: u64,
+    /// The previous tick's work, ns.
+    pub previous_work_ns: u64,
+    /// Overruns so far.
+    pub overruns: u64,
+    /// Skipped deadlines so far.
+    pub skipped: u64,
+}
+
+/// The servo core with the host's frame handling and counters.
+pub struct ServoHost {
+    servo: Box<Servo>,
+    latest: Option<KeypointFrame>,
+    pending: Option<KeypointFrame>,
+    last_capture_ns: Option<u64>,
+    tick: u64,
+    frames_received: u64,
+    frames_rejected: u64,
+}
+
+impl ServoHost {
+    /// A host around a built core.
+    pub fn new(servo: Box<Servo>) -> Self {
+        Self {
+            servo,
+            latest: None,
+            pending: None,
+            last_capture_ns: None,
+            tick: 0,
+            frames_received: 0,
+            frames_rejected: 0,
+        }
+    }
+
+    /// The core.
+    pub fn servo(&self) -> &Servo {
+        &self.servo
+    }
+
+    /// Ticks so far.
+    pub fn ticks(&self) -> u64 {
+        self.tick
+    }
+
+    /// Frames rejected by the host so far.
+    pub fn frames_rejected(&self) -> u64 {
+        self.frames_rejected
+    }
+
+    /// Offers a frame received from perception (call for every sample drained this tick;
+    /// the latest valid one wins). Invalid frames (see `KeypointFrame::validate`, including
+    /// a capture time before the previous accepted frame's) are counted and dropped.
+    pub fn offer_frame(&mut self, frame: &KeypointFrame) {
+        self.frames_received += 1;
+        let previous = self
+            .pending
+            .map(|f| f.capture_time_ns)
+            .or(self.last_capture_ns);
+        if frame.validate(previous).is_err() {
+            self.frames_rejected += 1;
+            return;
+        }
+        self.pending = Some(*frame);
+    }
+
+    /// One tick at `now_ns` (read after the frames were drained): a pending frame published
+    /// after `now_ns` is from a wrong clock and rejected; the link's state, the core, the
+    /// command sent. Returns the tick's record. Does not allocate.
+    pub fn tick<L: VehicleLink + ?Sized>(
+        &mut self,
+        now_ns: u64,
+        link: &mut L,
+        timing: &TickTiming,
+    ) -> TickRecord {
+        if let Some(frame) = self.pending.take() {
+            if frame.publish_time_ns > now_ns || frame.capture_time_ns > now_ns {
+                self.frames_rejected += 1;
+            } else {
+                self.last_capture_ns = Some(frame.capture_time_ns);
+                self.latest = Some(frame);
+            }
+        }
+        let mut link_flags = 0;
+        let vehicle = match link.state(now_ns) {
+            Ok(s) => s,
+            Err(_) => {
+                link_flags |= LINK_STATE_FAILED;
+                VehicleState {
+                    time_ns: now_ns,
+                    flags: 0,
+                    ..VehicleState::default()
+                }
+            }
+        };
+        let t0 = monotonic_ns();
+        let out = self.servo.tick(&TickInput {
+            now_ns,
+            frame: self.latest.as_ref(),
+            vehicle: &vehicle,
+        });
+        let core_ns = monotonic_ns().saturating_sub(t0);
+        if link.send(&out.command).is_err() {
+            link_flags |= LINK_SEND_FAILED;
+            // Best effort: the link refused the command, ask it to stop.
+            let _ = link.hold(now_ns);
+        }
+        let record = TickRecord {
+            tick: self.tick,
+            now_ns,
+            deadline_ns: timing.deadline_ns,
+            wake_latency_ns: timing.wake_latency_ns,
+            previous_work_ns: timing.previous_work_ns,
+            core_ns,
+            has_frame: u32::from(self.latest.is_some()),
+            link_flags,
+            frames_received: self.frames_received,
+            frames_rejected_host: self.frames_rejected,
+            overruns: timing.overruns,
+            skipped: timing.skipped,
+            frame: self.latest.unwrap_or_default(),
+            vehicle,
+            outputs: core_outputs(&out),
+        };
+        self.tick += 1;
+        record
+    }
+}
+
+/// The Telemetry message of a tick.
+pub fn telemetry(record: &TickRecord) -> Telemetry {
+    let o = &record.outputs;
+    Telemetry {
+        tick: record.tick,
+        time_ns: record.now_ns,
+        frame_sequence: if record.has_frame == 1 {
+            record.frame.sequence
+        } else {
+            u64::MAX
+        },
+        state: o.state,
+        hold_reason: o.hold_reason,
+        keypoints_used: o.keypoints_used,
+        map_points: o.map_points,
+        position_error_m: o.position_error_m,
+        rotation_error_rad: o.rotation_error_rad,
+        yaw_error_rad: o.yaw_error_rad,
+        reprojection_rms_px: o.reprojection_rms_px,
+        command: o.command,
+        tick_duration_ns: record.core_ns,
+        frames_rejected: o.frames_rejected + record.frames_rejected_host,
+        stale_ticks: o.stale_ticks,
+        overruns: record.overruns,
+    }
+}

@@ -1,0 +1,325 @@
+//! Fixed-rate loop timing on absolute deadlines, and real-time process settings.
+//!
+//! [`RateLoop`] sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` until the next
+//! deadline and advances it by exactly one period (`next += period`), so the loop keeps its
+//! phase whatever the work or the wake-up latency; a deadline that passes while the work
+//! still runs is an overrun, and whole periods that pass are skipped and counted as misses
+//! (the loop never tries to "catch up" with a burst of ticks).
+//!
+//! [`apply_realtime`] asks for SCHED_FIFO, a CPU and locked memory; each refusal is a
+//! warning in the returned report, never an error: the loop still runs, with worse jitter.
+//!
+//! Nothing here allocates after construction.
+
+use std::fmt;
+
+/// Nanoseconds per second.
+pub const NS_PER_S: u64 = 1_000_000_000;
+
+/// The CLOCK_MONOTONIC time in nanoseconds: the clock of every timestamp in crossvs.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    (ts.tv_sec as u64)
+        .saturating_mul(NS_PER_S)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute), resuming after signals.
+/// Returns at once when the deadline has passed.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / NS_PER_S) as libc::time_t,
+        tv_nsec: (deadline_ns % NS_PER_S) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with
+        // TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        // clock_nanosleep returns the error number itself; EINTR: a signal arrived, the
+        // deadline is absolute so sleeping again is exact.
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// Why a rate could not be used.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum RateError {
+    /// The rate is not finite, or outside 1 Hz ..= 10 kHz.
+    #[error("loop rate {0} Hz is outside 1..=10000 Hz")]
+    OutOfRange(f64),
+}
+
+/// The period in nanoseconds of a rate in Hz (1 Hz ..= 10 kHz).
+pub fn period_ns(rate_hz: f64) -> Result<u64, RateError> {
+    if !(rate_hz.is_finite() && (1.0..=10_000.0).contains(&rate_hz)) {
+        return Err(RateError::OutOfRange(rate_hz));
+    }
+    Ok((NS_PER_S as f64 / rate_hz).round() as u64)
+}
+
+/// One wake-up of a [`RateLoop`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Wake {
+    /// The deadline this tick was scheduled for, monotonic ns: the tick's time.
+    pub deadline_ns: u64,
+    /// When the thread actually woke, monotonic ns.
+    pub woke_ns: u64,
+    /// Whole periods skipped before this tick because the previous work overran them.
+    pub skipped: u64,
+    /// True when the previous tick's work ran past this tick's deadline.
+    pub overrun: bool,
+}
+
+impl Wake {
+    /// Wake-up latency (`woke - deadline`), ns.
+    pub fn latency_ns(&self) -> u64 {
+        self.woke_ns.saturating_sub(self.deadline_ns)
+    }
+}
+
+/// A fixed-rate loop on absolute CLOCK_MONOTONIC deadlines.
+#[derive(Clone, Debug)]
+pub struct RateLoop {
+    period_ns: u64,
+    next_ns: u64,
+    ticks: u64,
+    overruns: u64,
+    skipped: u64,
+}
+
+impl RateLoop {
+    /// A loop whose first deadline is `first_deadline_ns` (e.g. `monotonic_ns() + period`).
+    pub fn new(period_ns: u64, first_deadline_ns: u64) -> Self {
+        Self {
+            period_ns: period_ns.max(1),
+            next_ns: first_deadline_ns,
+            ticks: 0,
+            overruns: 0,
+            skipped: 0,
+        }
+    }
+
+    /// A loop at `rate_hz` starting one period from now.
+    pub fn at_rate(rate_hz: f64) -> Result<Self, RateError> {
+        let period = period_ns(rate_hz)?;
+        Ok(Self::new(period, monotonic_ns().saturating_add(period)))
+    }
+
+    /// The period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// The next deadline, monotonic ns.
+    pub fn next_deadline_ns(&self) -> u64 {
+        self.next_ns
+    }
+
+    /// Ticks so far.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// Ticks whose previous work ran past their deadline, so far.
+    pub fn overruns(&self) -> u64 {
+        self.overruns
+    }
+
+    /// Deadlines skipped entirely, so far.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+
+    /// Sleeps until the next deadline and schedules the one after (`next += period`).
+    /// When the caller is already late, it returns at once; when whole periods passed, they
+    /// are skipped (counted) so the loop keeps its phase.
+    pub fn wait(&mut self) -> Wake {
+        let now = monotonic_ns();
+        let mut overrun = false;
+        let mut skipped = 0;
+        if now > self.next_ns {
+            overrun = true;
+            self.overruns += 1;
+            skipped = (now - self.next_ns) / self.period_ns;
+            if skipped > 0 {
+                self.skipped += skipped;
+                self.next_ns += skipped * self.period_ns;
+            }
+        }
+        sleep_until_ns(self.next_ns);
+        let woke_ns = monotonic_ns();
+        let deadline_ns = self.next_ns;
+        self.next_ns += self.period_ns;
+        self.ticks += 1;
+        Wake {
+            deadline_ns,
+            woke_ns,
+            skipped,
+            overrun,
+        }
+    }
+}
+
+/// Real-time settings asked of the OS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeOptions {
+    /// SCHED_FIFO priority (1..=99); `None` keeps the default scheduler.
+    #[serde(default)]
+    pub fifo_priority: Option<u8>,
+    /// Pin the loop thread to this CPU; `None` leaves it free.
+    #[serde(default)]
+    pub cpu: Option<u16>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page faults in the loop.
+    #[serde(default)]
+    pub lock_memory: bool,
+}
+
+/// What [`apply_realtime`] obtained.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RealtimeReport {
+    /// SCHED_FIFO is in force at this priority.
+    pub fifo_priority: Option<u8>,
+    /// The thread is pinned to this CPU.
+    pub cpu: Option<u16>,
+    /// Memory is locked.
+    pub memory_locked: bool,
+    /// One line per setting that was asked for and refused.
+    pub warnings: Vec<String>,
+}
+
+impl fmt::Display for RealtimeReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "SCHED_FIFO {}, CPU {}, memory {}",
+            self.fifo_priority
+                .map_or("off".to_string(), |p| format!("priority {p}")),
+            self.cpu.map_or("free".to_string(), |c| format!("{c}")),
+            if self.memory_locked {
+                "locked"
+            } else {
+                "not locked"
+            }
+        )
+    }
+}
+
+fn errno_text() -> String {
+    std::io::Error::last_os_error().to_string()
+}
+
+/// Applies the settings to the calling thread (priority, affinity) and process (memory).
+/// Every refusal becomes a warning in the report; nothing here fails the caller.
+pub fn apply_realtime(options: &RealtimeOptions) -> RealtimeReport {
+    let mut report = RealtimeReport::default();
+    if let Some(priority) = options.fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: i32::from(priority.clamp(1, 99)),
+        };
+        // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            report.fifo_priority = Some(priority.clamp(1, 99));
+        } else {
+            report.warnings.push(format!(
+                "SCHED_FIFO priority {priority} refused ({}): running with the default \
+                 scheduler, expect more jitter (needs CAP_SYS_NICE or an rtprio limit)",
+                errno_text()
+            ));
+        }
+    }
+    if let Some(cpu) = options.cpu {
+        // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_ZERO(&mut set);
+            libc::CPU_SET(usize::from(cpu), &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc == 0 {
+            report.cpu = Some(cpu);
+        } else {
+            report.warnings.push(format!(
+                "pinning to CPU {cpu} refused ({}): the thread may migrate",
+                errno_text()
+            ));
+        }
+    }
+    if options.lock_memory {
+        // SAFETY: plain system call without pointers.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            report.memory_locked = true;
+        } else {
+            report.warnings.push(format!(
+                "mlockall refused ({}): page faults may delay ticks (needs CAP_IPC_LOCK or a \
+                 memlock limit)",
+                errno_text()
+            ));
+        }
+    }
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn period_of_rates() {
+        assert_eq!(period_ns(50.0), Ok(20_000_000));
+        assert_eq!(period_ns(200.0), Ok(5_000_000));
+        assert!(period_ns(0.0).is_err());
+        assert!(period_ns(f64::NAN).is_err());
+    }
+
+    #[test]
+    fn deadlines_advance_by_one_period_and_keep_phase() {
+        let period = 2_000_000;
+        let start = monotonic_ns() + period;
+        let mut rate = RateLoop::new(period, start);
+        let mut deadlines = [0u64; 20];
+        for d in deadlines.iter_mut() {
+            let w = rate.wait();
+            assert!(w.woke_ns >= w.deadline_ns, "woke before the deadline");
+            *d = w.deadline_ns;
+        }
+        for pair in deadlines.windows(2) {
+            let step = pair[1] - pair[0];
+            assert_eq!(step % period, 0, "deadlines off phase");
+        }
+        assert_eq!((deadlines[19] - start) % period, 0);
+    }
+
+    #[test]
+    fn overruns_are_counted_and_periods_skipped() {
+        let period = 1_000_000;
+        let mut rate = RateLoop::new(period, monotonic_ns() + period);
+        let first = rate.wait();
+        // Work that takes 3.5 periods.
+        sleep_until_ns(first.deadline_ns + 4 * period + period / 2);
+        let second = rate.wait();
+        assert!(second.overrun);
+        assert!(second.skipped >= 3, "skipped {}", second.skipped);
+        assert_eq!((second.deadline_ns - first.deadline_ns) % period, 0);
+        assert_eq!(rate.overruns(), 1);
+    }
+}

@@ -1,0 +1,183 @@
+//! `crossvs-servo run`: the fixed-rate process loop around [`crate::host::ServoHost`].
+//!
+//! Per tick: sleep to the absolute deadline; drain the keypoint subscriber (latest valid
+//! frame wins); read the clock; the link's state, the core's tick and the command out
+//! ([`ServoHost::tick`]); Telemetry and the simulated ground truth out; the tick's record
+//! into the flight log's ring. Nothing in the loop allocates; on SIGINT/SIGTERM or at the
+//! end of the configured duration the vehicle is told to hold, and the log is finished.
+
+use std::path::PathBuf;
+
+use crate::config::Resolved;
+use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
+use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
+use crate::ipc::{send, IpcError, ServoPorts};
+use crate::link::{LinkError, SimLink, VehicleLink};
+use crate::rate::{apply_realtime, monotonic_ns, RateLoop};
+use crate::signals;
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// iceoryx2 setup.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The flight log failed (it is truncated).
+    #[error(transparent)]
+    Log(#[from] LogError),
+    /// The core refused the configuration.
+    #[error("servo configuration: {0}")]
+    Servo(firmware_core::servo::ServoConfigError),
+    /// The config has no usable vehicle link.
+    #[error("no vehicle link configured (link.kind)")]
+    NoLink,
+    /// The final hold could not be sent.
+    #[error("final hold: {0}")]
+    Hold(#[from] LinkError),
+}
+
+/// Options of one run besides the config.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Flight log file (overrides `log.path`).
+    pub log_path: Option<PathBuf>,
+    /// The config file's text, for the log header.
+    pub config_text: String,
+    /// The config file's path, for the log header.
+    pub config_path: String,
+    /// iceoryx2 node name.
+    pub node_name: String,
+}
+
+/// What a run did.
+#[derive(Clone, Debug, Default)]
+pub struct RunSummary {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Deadline overruns.
+    pub overruns: u64,
+    /// Skipped deadlines.
+    pub skipped: u64,
+    /// Frames received / rejected by the host.
+    pub frames_received: u64,
+    /// Frames the host rejected.
+    pub frames_rejected_host: u64,
+    /// The last tick's servo state (`ServoState as u32`).
+    pub final_state: u32,
+    /// The flight log's summary, if one was written.
+    pub log: Option<LogSummary>,
+    /// iceoryx2 send/receive errors.
+    pub ipc_errors: u64,
+    /// Telemetry or ground-truth samples iceoryx2 refused.
+    pub publish_failures: u64,
+    /// The signal that stopped the run (0: duration or none).
+    pub stop_signal: i32,
+}
+
+/// Runs the servo process until a signal or the configured duration.
+pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunError> {
+    let sim = config.sim_link.ok_or(RunError::NoLink)?;
+    let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
+    run_with_link(config, options, &mut link)
+}
+
+/// Runs the servo process with a given vehicle link.
+pub fn run_with_link<L: VehicleLink + ?Sized>(
+    config: &Resolved,
+    options: &RunOptions,
+    link: &mut L,
+) -> Result<RunSummary, RunError> {
+    let mut ports = ServoPorts::open(
+        &options.node_name,
+        &config.services,
+        link.ground_truth().is_some(),
+    )?;
+    let servo = build_servo(config).map_err(RunError::Servo)?;
+    let mut host = ServoHost::new(servo);
+    let log_path = options
+        .log_path
+        .clone()
+        .or_else(|| config.file.log.path.as_ref().map(PathBuf::from));
+    let mut log = match &log_path {
+        Some(p) => {
+            let header = LogHeader::new(
+                options.config_text.clone(),
+                options.config_path.clone(),
+                config.source_model,
+                config.desired.source_from_camera,
+            );
+            Some(FlightLog::start(p, &header, config.file.log.ring_capacity)?)
+        }
+        None => None,
+    };
+
+    let rt = apply_realtime(&config.file.realtime);
+    for w in &rt.warnings {
+        tracing::warn!("{w}");
+    }
+    tracing::info!(
+        "servo loop at {:.1} Hz ({rt}), keypoints on `{}`, telemetry on `{}`",
+        1e9 / config.period_ns as f64,
+        config.services.keypoints,
+        config.services.telemetry
+    );
+
+    let start = monotonic_ns();
+    let end = config.duration_ns.map(|d| start.saturating_add(d));
+    let mut rate = RateLoop::new(config.period_ns, start + config.period_ns);
+    let mut previous_work_ns = 0;
+    let mut publish_failures = 0u64;
+    let mut final_state = 0;
+    let mut now = start;
+    while !signals::stop_requested() && end.is_none_or(|e| now < e) {
+        let wake = rate.wait();
+        ports.drain_keypoints(|f| host.offer_frame(f));
+        now = monotonic_ns();
+        let timing = TickTiming {
+            deadline_ns: wake.deadline_ns,
+            wake_latency_ns: wake.latency_ns(),
+            previous_work_ns,
+            overruns: rate.overruns(),
+            skipped: rate.skipped(),
+        };
+        let record = host.tick(now, link, &timing);
+        final_state = record.outputs.state;
+        if !send(&ports.telemetry, &telemetry(&record)) {
+            publish_failures += 1;
+        }
+        if let (Some(p), Some(gt)) = (&ports.ground_truth, link.ground_truth()) {
+            if !send(p, &gt) {
+                publish_failures += 1;
+            }
+        }
+        if let Some(log) = log.as_mut() {
+            log.push(&record);
+        }
+        previous_work_ns = monotonic_ns().saturating_sub(wake.woke_ns);
+    }
+
+    // Zero velocity first, then the log.
+    let hold = link.hold(monotonic_ns());
+    if let Some(gt) = link.ground_truth() {
+        if let Some(p) = &ports.ground_truth {
+            send(p, &gt);
+        }
+    }
+    let log_summary = match log.take() {
+        Some(l) => Some(l.finish()?),
+        None => None,
+    };
+    hold?;
+    Ok(RunSummary {
+        ticks: host.ticks(),
+        overruns: rate.overruns(),
+        skipped: rate.skipped(),
+        frames_received: 0,
+        frames_rejected_host: host.frames_rejected(),
+        final_state,
+        log: log_summary,
+        ipc_errors: ports.errors,
+        publish_failures,
+        stop_signal: signals::stop_signal(),
+    })
+}
