@@ -22,6 +22,8 @@
 //! always finite, with every inlier in front of the camera.
 
 use core::fmt;
+#[cfg(test)]
+extern crate std;
 
 use nalgebra::{
     Cholesky, Matrix3, Matrix6, Point3, SMatrix, SVector, SymmetricEigen, Translation3,
@@ -36,8 +38,8 @@ pub const MAX_PNP_POINTS: usize = 32;
 /// Fewest correspondences with a positive weight that determine a pose.
 pub const MIN_PNP_POINTS: u32 = 4;
 
-/// Points per RANSAC hypothesis (the minimal set of SQPnP).
-const SAMPLE_SIZE: usize = 4;
+/// Points per RANSAC hypothesis (P3P's minimal set).
+const SAMPLE_SIZE: usize = 3;
 
 /// SQP iteration cap per starting point (the paper needs fewer than 10 in practice).
 const SQP_MAX_ITERATIONS: u32 = 15;
@@ -55,9 +57,10 @@ const LM_STEP_TOLERANCE: f64 = 1e-13;
 /// Largest LM damping before the refinement gives up improving.
 const LM_MAX_DAMPING: f64 = 1e12;
 
-/// A point closer to the camera plane than this fraction of the object's size counts as
-/// behind the camera (its projection is meaningless).
-const MIN_RELATIVE_DEPTH: f64 = 1e-9;
+/// A point closer to the camera plane than this fraction of the object's size (the RMS
+/// distance of the used world points from their centroid) counts as behind the camera: its
+/// projection is too ill-conditioned to be an inlier.
+pub const MIN_RELATIVE_DEPTH: f64 = 1e-3;
 
 /// The robust scale in use is at least this multiple of the median residual (1.5 x median
 /// is about 1.8 sigma for Gaussian image noise).
@@ -371,6 +374,13 @@ impl CentredPose {
             Translation3::from(self.translation - self.rotation * problem.centroid),
             self.rotation,
         )
+    }
+
+    fn identity() -> Self {
+        Self {
+            rotation: UnitQuaternion::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
     fn is_finite(&self) -> bool {
@@ -875,6 +885,252 @@ fn accept(
 }
 
 // ---------------------------------------------------------------------------------------
+// P3P (the RANSAC hypothesis generator)
+// ---------------------------------------------------------------------------------------
+
+/// Coefficients of a polynomial, lowest degree first.
+type Poly<const N: usize> = [f64; N];
+
+/// Product of a quadratic and a quadratic, or of lower degrees padded with zeros.
+fn poly_mul(a: &Poly<3>, b: &Poly<3>) -> Poly<5> {
+    let mut out = [0.0; 5];
+    for (i, ai) in a.iter().enumerate() {
+        for (j, bj) in b.iter().enumerate() {
+            if let Some(o) = out.get_mut(i + j) {
+                *o += ai * bj;
+            }
+        }
+    }
+    out
+}
+
+/// Real roots of `c[0] + c[1] x + c[2] x^2`, written into `out`; returns how many.
+fn quadratic_roots(c: &Poly<3>, out: &mut [f64]) -> usize {
+    let [c0, c1, c2] = *c;
+    let scale = c0.abs().max(c1.abs()).max(c2.abs());
+    if !(scale.is_finite() && scale > 0.0) {
+        return 0;
+    }
+    let (c0, c1, c2) = (c0 / scale, c1 / scale, c2 / scale);
+    let mut roots = [0.0; 2];
+    let n = if c2.abs() < 1e-14 {
+        if c1.abs() < 1e-14 {
+            0
+        } else {
+            roots[0] = -c0 / c1;
+            1
+        }
+    } else {
+        let disc = c1 * c1 - 4.0 * c2 * c0;
+        // A slightly negative discriminant is a double root blurred by rounding.
+        let disc = if disc < 0.0 && disc > -1e-12 {
+            0.0
+        } else {
+            disc
+        };
+        if disc < 0.0 {
+            0
+        } else {
+            // The numerically stable pair of formulas.
+            let q = -0.5 * (c1 + libm::copysign(libm::sqrt(disc), c1));
+            roots[0] = q / c2;
+            if q != 0.0 {
+                roots[1] = c0 / q;
+                2
+            } else {
+                1
+            }
+        }
+    };
+    let mut count = 0;
+    for (slot, root) in out.iter_mut().zip(roots.iter().take(n)) {
+        *slot = *root;
+        count += 1;
+    }
+    count
+}
+
+/// The largest real root of the monic cubic `x^3 + a x^2 + b x + c`.
+fn largest_cubic_root(a: f64, b: f64, c: f64) -> f64 {
+    let q = (a * a - 3.0 * b) / 9.0;
+    let r = (2.0 * a * a * a - 9.0 * a * b + 27.0 * c) / 54.0;
+    let mut x = if r * r < q * q * q {
+        // Three real roots: the trigonometric form; the largest has the smallest angle.
+        let theta = libm::acos((r / libm::sqrt(q * q * q)).clamp(-1.0, 1.0));
+        -2.0 * libm::sqrt(q) * libm::cos((theta + 2.0 * core::f64::consts::PI) / 3.0) - a / 3.0
+    } else {
+        let big = -libm::copysign(libm::cbrt(r.abs() + libm::sqrt(r * r - q * q * q)), r);
+        let small = if big == 0.0 { 0.0 } else { q / big };
+        big + small - a / 3.0
+    };
+    // Two Newton steps clean up the closed form's rounding.
+    for _ in 0..2 {
+        let f = ((x + a) * x + b) * x + c;
+        let df = (3.0 * x + 2.0 * a) * x + b;
+        if df.abs() > 1e-300 {
+            x -= f / df;
+        }
+    }
+    x
+}
+
+/// Real roots of the quartic `c[0] + c[1] x + ... + c[4] x^4` (Ferrari's method, each root
+/// polished by Newton steps), written into `out`; returns how many.
+fn quartic_roots(c: &Poly<5>, out: &mut [f64; 4]) -> usize {
+    let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(scale.is_finite() && scale > 0.0) || c[4].abs() < 1e-12 * scale {
+        return 0;
+    }
+    let (a, b, cc, d) = (c[3] / c[4], c[2] / c[4], c[1] / c[4], c[0] / c[4]);
+    // Depressed quartic y^4 + p y^2 + q y + r with x = y - a / 4.
+    let a2 = a * a;
+    let p = b - 3.0 * a2 / 8.0;
+    let q = cc - a * b / 2.0 + a2 * a / 8.0;
+    let r = d - a * cc / 4.0 + a2 * b / 16.0 - 3.0 * a2 * a2 / 256.0;
+    let mut ys = [0.0; 4];
+    let mut n = 0;
+    let magnitude = 1.0 + p.abs() + r.abs();
+    if q.abs() < 1e-14 * magnitude {
+        // Biquadratic: y^2 = z.
+        let mut zs = [0.0; 2];
+        let nz = quadratic_roots(&[r, p, 1.0], &mut zs);
+        for &z in zs.iter().take(nz) {
+            if z >= 0.0 {
+                let y = libm::sqrt(z);
+                for v in [y, -y] {
+                    if let Some(slot) = ys.get_mut(n) {
+                        *slot = v;
+                        n += 1;
+                    }
+                }
+            }
+        }
+    } else {
+        // (y^2 + p/2 + m)^2 = 2m y^2 - q y + (m^2 + m p + p^2/4 - r) is a perfect square in y
+        // when 8 m^3 + 8 p m^2 + (2 p^2 - 8 r) m - q^2 = 0, which has a root m > 0.
+        let m = largest_cubic_root(p, p * p / 4.0 - r, -q * q / 8.0);
+        if m.is_nan() || m <= 0.0 {
+            return 0;
+        }
+        let s = libm::sqrt(2.0 * m);
+        let half = p / 2.0 + m;
+        let shift = q / (2.0 * s);
+        for quad in [[half + shift, -s, 1.0], [half - shift, s, 1.0]] {
+            let mut roots = [0.0; 2];
+            let nr = quadratic_roots(&quad, &mut roots);
+            for &y in roots.iter().take(nr) {
+                if let Some(slot) = ys.get_mut(n) {
+                    *slot = y;
+                    n += 1;
+                }
+            }
+        }
+    }
+    let mut count = 0;
+    for &y in ys.iter().take(n) {
+        let mut x = y - a / 4.0;
+        for _ in 0..2 {
+            let f = (((x + a) * x + b) * x + cc) * x + d;
+            let df = ((4.0 * x + 3.0 * a) * x + 2.0 * b) * x + cc;
+            if df.abs() > 1e-300 {
+                x -= f / df;
+            }
+        }
+        if x.is_finite() {
+            if let Some(slot) = out.get_mut(count) {
+                *slot = x;
+                count += 1;
+            }
+        }
+    }
+    count
+}
+
+/// An orthonormal frame (as matrix columns) of a non-degenerate triangle.
+fn triangle_frame(p1: &Vector3<f64>, p2: &Vector3<f64>, p3: &Vector3<f64>) -> Option<Matrix3<f64>> {
+    let e1 = (p2 - p1).try_normalize(1e-300)?;
+    let e3 = e1.cross(&(p3 - p1)).try_normalize(1e-300)?;
+    let e2 = e3.cross(&e1);
+    Some(Matrix3::from_columns(&[e1, e2, e3]))
+}
+
+/// Poses (at most 4) that map the three centred world points exactly onto their rays.
+///
+/// Grunert's formulation: with unit rays `f_i` and depths `s_2 = u s_1`, `s_3 = v s_1`, the
+/// law of cosines on the three sides gives two quadrics in (u, v); their difference is linear
+/// in u, and substituting it leaves a quartic in v. The camera-frame triangle is then aligned
+/// with the world triangle.
+fn p3p(world: &[Vector3<f64>; 3], image: &[Vector2<f64>; 3], out: &mut [CentredPose; 4]) -> usize {
+    let [p1, p2, p3] = world;
+    let ray = |x: &Vector2<f64>| Vector3::new(x.x, x.y, 1.0).normalize();
+    let [f1, f2, f3] = [ray(&image[0]), ray(&image[1]), ray(&image[2])];
+    let (cos_a, cos_b, cos_g) = (f2.dot(&f3), f1.dot(&f3), f1.dot(&f2));
+    // Squared sides opposite to each point: a = |P2 P3|, b = |P1 P3|, c = |P1 P2|.
+    let (a2, b2, c2) = (
+        (p2 - p3).norm_squared(),
+        (p1 - p3).norm_squared(),
+        (p1 - p2).norm_squared(),
+    );
+    let Some(world_frame) = triangle_frame(p1, p2, p3) else {
+        return 0;
+    };
+    if b2.is_nan() || b2 <= 0.0 {
+        return 0;
+    }
+    let (a2n, c2n) = (a2 / b2, c2 / b2);
+    // K(v) = 1 + v^2 - 2 v cos_b; u = N(v) / D(v).
+    let k: Poly<3> = [1.0, -2.0 * cos_b, 1.0];
+    let diff = a2n - c2n;
+    let num: Poly<3> = [diff + 1.0, -2.0 * cos_b * diff, diff - 1.0];
+    let den: Poly<3> = [2.0 * cos_g, -2.0 * cos_a, 0.0];
+    // 1 + u^2 - 2 u cos_g = c2n K, times D^2: D^2 + N^2 - 2 cos_g N D - c2n K D^2 = 0.
+    let dd = poly_mul(&den, &den);
+    let nn = poly_mul(&num, &num);
+    let nd = poly_mul(&num, &den);
+    let kdd = {
+        // K (degree 2) times D^2 (degree 2).
+        let dd3 = [dd[0], dd[1], dd[2]];
+        poly_mul(&k, &dd3)
+    };
+    let mut quartic = [0.0; 5];
+    for (i, q) in quartic.iter_mut().enumerate() {
+        let at = |p: &Poly<5>| p.get(i).copied().unwrap_or(0.0);
+        *q = at(&dd) + at(&nn) - 2.0 * cos_g * at(&nd) - c2n * at(&kdd);
+    }
+    let mut vs = [0.0; 4];
+    let nv = quartic_roots(&quartic, &mut vs);
+    let mut count = 0;
+    for &v in vs.iter().take(nv) {
+        let d = den[0] + den[1] * v;
+        let kv = k[0] + k[1] * v + k[2] * v * v;
+        if v <= 0.0 || d.abs() < 1e-12 || kv <= 0.0 {
+            continue;
+        }
+        let u = (num[0] + num[1] * v + num[2] * v * v) / d;
+        if u <= 0.0 {
+            continue;
+        }
+        let s1 = libm::sqrt(b2 / kv);
+        let (x1, x2, x3) = (f1 * s1, f2 * (u * s1), f3 * (v * s1));
+        let Some(camera_frame) = triangle_frame(&x1, &x2, &x3) else {
+            continue;
+        };
+        let rot = camera_frame * world_frame.transpose();
+        let pose = CentredPose {
+            rotation: rotation_from_matrix(&rot),
+            translation: x1 - rot * p1,
+        };
+        if pose.is_finite() {
+            if let Some(slot) = out.get_mut(count) {
+                *slot = pose;
+                count += 1;
+            }
+        }
+    }
+    count
+}
+
+// ---------------------------------------------------------------------------------------
 // RANSAC
 // ---------------------------------------------------------------------------------------
 
@@ -926,7 +1182,8 @@ fn trials_needed(inlier_ratio: f64, confidence: f64) -> f64 {
     libm::ceil(libm::log(1.0 - confidence) / denom)
 }
 
-/// RANSAC over 4-point subsets; returns the best-scoring hypothesis, if any.
+/// RANSAC over 3-point subsets (P3P, up to 4 hypotheses each); returns the best-scoring
+/// hypothesis, if any.
 fn ransac(
     problem: &Problem,
     config: &PnpConfig,
@@ -965,16 +1222,27 @@ fn ransac(
                 subset |= 1 << idx;
             }
         }
-        let Ok(pose) = sqpnp(problem, subset) else {
-            continue;
-        };
-        let (score, count) = msac_score(problem, &pose, config.outlier_threshold);
-        if best.is_none_or(|(s, _)| score < s) {
-            best = Some((score, pose));
-            needed = needed.min(trials_needed(
-                f64::from(count) / total,
-                config.ransac_confidence,
-            ));
+        let mut world = [Vector3::zeros(); 3];
+        let mut image = [Vector2::zeros(); 3];
+        for ((w, x), (_, p, obs, _)) in world
+            .iter_mut()
+            .zip(image.iter_mut())
+            .zip(problem.points(subset))
+        {
+            *w = *p;
+            *x = *obs;
+        }
+        let mut poses = [CentredPose::identity(); 4];
+        let found = p3p(&world, &image, &mut poses);
+        for pose in poses.iter().take(found) {
+            let (score, count) = msac_score(problem, pose, config.outlier_threshold);
+            if best.is_none_or(|(s, _)| score < s) {
+                best = Some((score, *pose));
+                needed = needed.min(trials_needed(
+                    f64::from(count) / total,
+                    config.ransac_confidence,
+                ));
+            }
         }
     }
     best.map(|(_, pose)| pose)
@@ -1064,7 +1332,6 @@ fn check_enough(problem: &Problem, config: &PnpConfig) -> Result<(), PnpError> {
 
 #[cfg(test)]
 mod tests {
-    extern crate std;
     use super::*;
     use crate::camera::CameraIntrinsics;
     use crate::geometry::{perturb_left, rotation_angle};
@@ -1396,6 +1663,81 @@ mod tests {
             assert!(rot < 1.3 * ref_rot, "sigma {sigma}: rot {rot} deg");
             assert!(trans < 1.3 * ref_trans, "sigma {sigma}: trans {trans} cm");
         }
+    }
+
+    #[test]
+    fn quartic_roots_are_found() {
+        // (x - 1)(x + 2)(x - 0.5)(x - 3) and (x^2 + 1)(x - 2)(x - 2.000001).
+        let cases: [(Poly<5>, &[f64]); 3] = [
+            ([-3.0, 8.5, -4.0, -2.5, 1.0], &[-2.0, 0.5, 1.0, 3.0]),
+            (
+                [4.000002, -4.000001, 5.000002, -4.000001, 1.0],
+                &[2.0, 2.000001],
+            ),
+            ([1.0, 0.0, 2.0, 0.0, 1.0], &[]),
+        ];
+        for (poly, expected) in cases {
+            let mut roots = [0.0; 4];
+            let n = quartic_roots(&poly, &mut roots);
+            let mut found: Vec<f64> = roots[..n].to_vec();
+            found.sort_by(f64::total_cmp);
+            found.dedup_by(|a, b| (*a - *b).abs() < 1e-12);
+            assert_eq!(found.len(), expected.len(), "{poly:?}: {found:?}");
+            for (f, e) in found.iter().zip(expected) {
+                assert!((f - e).abs() < 1e-9, "{poly:?}: {found:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn p3p_recovers_the_pose() {
+        let mut rng = ChaCha8Rng::seed_from_u64(80);
+        let mut hits = 0;
+        for trial in 0..500 {
+            let pts = random_points(&mut rng, 3, [1.5, 1.5, 1.5]);
+            let target = centroid(&pts);
+            let distance = rng.random_range(2.0..15.0);
+            let truth = look_at_pose(&mut rng, &target, distance);
+            if pts.iter().any(|p| (truth * p).z < 0.5) {
+                continue;
+            }
+            let image = normalised(&truth, &pts);
+            let world = [pts[0].coords, pts[1].coords, pts[2].coords];
+            let mut poses = [CentredPose::identity(); 4];
+            let n = p3p(&world, &[image[0], image[1], image[2]], &mut poses);
+            assert!(n >= 1, "trial {trial}: no solution");
+            let best = poses[..n]
+                .iter()
+                .map(|p| {
+                    let pose = Pose::from_parts(Translation3::from(p.translation), p.rotation);
+                    pose_errors(&pose, &truth)
+                })
+                .fold((f64::INFINITY, f64::INFINITY), |a, b| {
+                    if b.0 < a.0 {
+                        b
+                    } else {
+                        a
+                    }
+                });
+            // Thin triangles seen edge-on are ill-conditioned; most must be near exact.
+            if best.0 < 1e-8 && best.1 < 1e-8 * distance {
+                hits += 1;
+            }
+            assert!(
+                best.0 < 1e-3,
+                "trial {trial}: best rotation error {}",
+                best.0
+            );
+            for p in &poses[..n] {
+                let pose = Pose::from_parts(Translation3::from(p.translation), p.rotation);
+                for (w, x) in pts.iter().zip(&image) {
+                    let c = pose * w;
+                    assert!(c.z > 0.0);
+                    assert!((Vector2::new(c.x / c.z, c.y / c.z) - x).norm() < 1e-6);
+                }
+            }
+        }
+        assert!(hits > 450, "{hits} near-exact of 500");
     }
 
     #[test]
@@ -1753,7 +2095,16 @@ mod tests {
             sq += r * r;
         }
         let rms = (sq / sol.inlier_count as f64).sqrt();
-        assert!((rms - sol.rms_residual).abs() <= 1e-9 * (1.0 + rms));
+        assert!(
+            (rms - sol.rms_residual).abs() <= 1e-9 * (1.0 + rms),
+            "rms {rms} vs {}, pose {:?}, depths {:?}",
+            sol.rms_residual,
+            sol.camera_from_world,
+            world
+                .iter()
+                .map(|p| (sol.camera_from_world * p).z)
+                .collect::<Vec<_>>()
+        );
     }
 
     fn wild_f64() -> impl Strategy<Value = f64> {

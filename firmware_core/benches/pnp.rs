@@ -1,0 +1,193 @@
+//! PnP timings: `cargo bench -p firmware_core --bench pnp`.
+//!
+//! The 14-keypoint mean car (metres), Bebop 2 intrinsics, camera 4-8 m away, 1 px noise.
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use firmware_core::camera::CameraIntrinsics;
+use firmware_core::geometry::{perturb_left, Pose};
+use firmware_core::nalgebra::{
+    Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3,
+};
+use firmware_core::pnp::{refine_pnp, solve_pnp, PnpConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal, UnitSphere};
+use std::hint::black_box;
+
+const CAR: [[f64; 3]; 14] = [
+    [2.5447, -3.7577, -1.5125],
+    [-3.0188, -3.8300, -1.5128],
+    [2.2950, 3.4357, -1.2746],
+    [-2.8187, 3.3599, -1.2430],
+    [1.8002, -5.7926, -0.2371],
+    [-2.2685, -5.8769, -0.2381],
+    [1.5809, 5.3567, 0.2227],
+    [-2.1554, 5.3089, 0.2352],
+    [2.6917, -1.6341, 0.8413],
+    [-3.1261, -1.7055, 0.8464],
+    [1.6331, -0.9118, 1.9708],
+    [-2.0508, -0.9471, 1.9701],
+    [1.4829, 2.6154, 2.0137],
+    [-1.9433, 2.6160, 2.0160],
+];
+
+struct Scene {
+    world: Vec<Point3<f64>>,
+    image: Vec<Vector2<f64>>,
+    truth: Pose,
+}
+
+fn look_at(rng: &mut ChaCha8Rng, target: &Point3<f64>, distance: f64) -> Pose {
+    let dir: [f64; 3] = UnitSphere.sample(rng);
+    let centre = target + Vector3::from(dir) * distance;
+    let z = (target - centre).normalize();
+    let helper: [f64; 3] = UnitSphere.sample(rng);
+    let x = z.cross(&Vector3::from(helper)).normalize();
+    let y = z.cross(&x);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    let rotation = UnitQuaternion::from_rotation_matrix(&rot);
+    Pose::from_parts(Translation3::from(-(rotation * centre.coords)), rotation)
+}
+
+/// Views with every keypoint in the image; `outliers` keypoints moved to random pixels.
+fn scenes(count: usize, world: &[Point3<f64>], sigma_px: f64, outliers: usize) -> Vec<Scene> {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let cam = CameraIntrinsics::bebop2();
+    let noise = Normal::new(0.0, sigma_px).unwrap();
+    let target = Point3::from(world.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 14.0);
+    let mut out = Vec::new();
+    while out.len() < count {
+        let distance = rng.random_range(4.0..8.0);
+        let truth = look_at(&mut rng, &target, distance);
+        let pixels: Option<Vec<Point2<f64>>> = world
+            .iter()
+            .map(|p| {
+                cam.project(&(truth * p).coords)
+                    .filter(|px| cam.contains(px))
+            })
+            .collect();
+        let Some(pixels) = pixels else { continue };
+        let image = pixels
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let p = if i < outliers {
+                    Point2::new(rng.random_range(0.0..856.0), rng.random_range(0.0..480.0))
+                } else {
+                    Point2::new(p.x + noise.sample(&mut rng), p.y + noise.sample(&mut rng))
+                };
+                cam.undistort(&p).unwrap()
+            })
+            .collect();
+        out.push(Scene {
+            world: world.to_vec(),
+            image,
+            truth,
+        });
+    }
+    out
+}
+
+fn bench(c: &mut Criterion) {
+    let car: Vec<Point3<f64>> = CAR
+        .iter()
+        .map(|p| Point3::new(p[0], p[1], p[2]) * 0.4)
+        .collect();
+    let config = PnpConfig::default();
+    let weights = [1.0; 14];
+    let mut group = c.benchmark_group("pnp");
+
+    let clean = scenes(64, &car, 1.0, 0);
+    let dirty = scenes(64, &car, 1.0, 3);
+    let mut k = 0usize;
+    let mut next = |set: &[Scene]| {
+        k = (k + 1) % set.len();
+        k
+    };
+
+    // The control tick: the prior is the previous tick's pose (0.5 deg, 2 cm away).
+    group.bench_function("refine_tick_14pts", |b| {
+        b.iter_batched(
+            || {
+                let s = &clean[next(&clean)];
+                let prior = perturb_left(
+                    &s.truth,
+                    &Vector3::new(0.005, -0.006, 0.004),
+                    &Vector3::new(0.01, -0.015, 0.008),
+                );
+                (s, prior)
+            },
+            |(s, prior)| black_box(refine_pnp(&prior, &s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("refine_far_prior_14pts", |b| {
+        b.iter_batched(
+            || {
+                let s = &clean[next(&clean)];
+                let prior = perturb_left(
+                    &s.truth,
+                    &(Vector3::new(1.0, -1.0, 0.5).normalize() * 10f64.to_radians()),
+                    &(Vector3::new(0.3, 0.4, -0.2).normalize() * 0.5),
+                );
+                (s, prior)
+            },
+            |(s, prior)| black_box(refine_pnp(&prior, &s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("refine_tick_14pts_3_outliers", |b| {
+        b.iter_batched(
+            || {
+                let s = &dirty[next(&dirty)];
+                let prior = perturb_left(
+                    &s.truth,
+                    &Vector3::new(0.005, -0.006, 0.004),
+                    &Vector3::new(0.01, -0.015, 0.008),
+                );
+                (s, prior)
+            },
+            |(s, prior)| black_box(refine_pnp(&prior, &s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("solve_14pts", |b| {
+        b.iter_batched(
+            || &clean[next(&clean)],
+            |s| black_box(solve_pnp(&s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("solve_14pts_3_outliers", |b| {
+        b.iter_batched(
+            || &dirty[next(&dirty)],
+            |s| black_box(solve_pnp(&s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    let side: Vec<Point3<f64>> = car.iter().step_by(2).copied().collect();
+    let side_scenes: Vec<Scene> = scenes(64, &car, 1.0, 0)
+        .into_iter()
+        .map(|s| Scene {
+            world: side.clone(),
+            image: s.image.iter().step_by(2).copied().collect(),
+            truth: s.truth,
+        })
+        .collect();
+    let side_weights = [1.0; 7];
+    group.bench_function("solve_7pts_near_planar", |b| {
+        b.iter_batched(
+            || &side_scenes[next(&side_scenes)],
+            |s| black_box(solve_pnp(&s.world, &s.image, &side_weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
