@@ -6,11 +6,17 @@
 //!   the ten built-in cars;
 //! - [`world`]: cars placed in the world, viewpoints, and the synthetic keypoint detector;
 //! - [`vehicle`]: the free 6-DOF camera and the 4-DOF quadcopter;
-//! - [`scenario`]: scenario files and their validation.
+//! - [`scenario`]: scenario files and their validation;
+//! - [`experiment`]: one closed-loop servo run, its ground truth, result and time series;
+//! - [`sweep`]: the Figure 8 experiment (final errors against keypoint noise);
+//! - [`plots`]: PNG plots like the paper's Figures 6-8.
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod cars;
+pub mod experiment;
+pub mod plots;
 pub mod scenario;
+pub mod sweep;
 pub mod vehicle;
 pub mod world;

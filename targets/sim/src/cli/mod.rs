@@ -1,6 +1,11 @@
 //! Command-line interface: one module per subcommand.
 
 mod cars;
+mod demo;
+#[cfg(feature = "ipc")]
+mod keypoints;
+mod run;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 
@@ -16,6 +21,15 @@ pub struct Cli {
 enum Command {
     /// List, check or regenerate car files.
     Cars(cars::Args),
+    /// Publish synthetic KeypointFrames over iceoryx2 (feature `ipc`).
+    #[cfg(feature = "ipc")]
+    Keypoints(keypoints::Args),
+    /// One servo run from a scenario file.
+    Run(run::Args),
+    /// The Figure 8 experiment: final errors against keypoint noise.
+    Sweep(sweep::Args),
+    /// The main demo: side view to front view across car instances.
+    Demo(demo::Args),
 }
 
 impl Cli {
@@ -23,6 +37,11 @@ impl Cli {
     pub fn run(self) -> anyhow::Result<()> {
         match self.command {
             Command::Cars(a) => cars::run(a),
+            #[cfg(feature = "ipc")]
+            Command::Keypoints(a) => keypoints::main(a),
+            Command::Run(a) => run::main(a),
+            Command::Sweep(a) => sweep::main(a),
+            Command::Demo(a) => demo::main(a),
         }
     }
 }

@@ -1,0 +1,465 @@
+//! The paper's Figure 8 experiment: final errors against keypoint noise, for small and
+//! large desired transformations, over random cross-instance trials.
+//!
+//! Trials are paired: for one transformation class and trial index the cars and views are
+//! the same at every noise level, only the noise differs. Every draw comes from the sweep's
+//! seed, so a sweep is reproducible whatever the number of threads.
+
+use std::fmt::Write as _;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::cars::CarModel;
+use crate::experiment::{run, ExperimentError, RunResult};
+use crate::scenario::{
+    CameraToml, Mode, ScenarioError, ScenarioFile, ServoToml, SourceToml, TargetToml, VehicleToml,
+    ViewToml,
+};
+
+/// Size of the desired transformation: azimuth change between the initial and the desired
+/// view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transformation {
+    /// 10 to 30 degrees of azimuth.
+    Small,
+    /// 90 to 180 degrees of azimuth.
+    Large,
+}
+
+impl Transformation {
+    /// Azimuth change range, degrees.
+    pub fn azimuth_range_deg(self) -> (f64, f64) {
+        match self {
+            Self::Small => (10.0, 30.0),
+            Self::Large => (90.0, 180.0),
+        }
+    }
+}
+
+/// What a sweep runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepConfig {
+    /// Noise levels, pixels.
+    pub sigmas_px: Vec<f64>,
+    /// Transformation classes.
+    pub transformations: Vec<Transformation>,
+    /// Trials per (class, noise level).
+    pub trials: usize,
+    /// Seed of every draw.
+    pub seed: u64,
+    /// 6dof or 4dof.
+    pub mode: Mode,
+    /// Quadcopter velocity time constant, seconds (4dof).
+    pub time_constant_s: f64,
+    /// Longest run, seconds.
+    pub duration_s: f64,
+    /// Servo ticks per second.
+    pub tick_rate_hz: f64,
+    /// PBVS gain, 1/s.
+    pub gain: f64,
+    /// Linear speed limit, m/s.
+    pub max_linear_m_s: f64,
+    /// Angular speed limit, rad/s.
+    pub max_angular_rad_s: f64,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+impl Default for SweepConfig {
+    fn default() -> Self {
+        Self {
+            sigmas_px: vec![0.5, 1.0, 2.0, 3.0, 4.0, 5.0],
+            transformations: vec![Transformation::Small, Transformation::Large],
+            trials: 10,
+            seed: 8,
+            mode: Mode::FourDof,
+            time_constant_s: 0.3,
+            duration_s: 60.0,
+            tick_rate_hz: 30.0,
+            gain: 0.3,
+            max_linear_m_s: 3.5,
+            max_angular_rad_s: 0.6,
+            threads: 2,
+        }
+    }
+}
+
+/// One trial's geometry and noise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialSpec {
+    /// Transformation class.
+    pub transformation: Transformation,
+    /// Trial index within the class.
+    pub index: usize,
+    /// Noise, pixels.
+    pub sigma_px: f64,
+    /// Source car (index into the car list).
+    pub source: usize,
+    /// Target car (index into the car list).
+    pub target: usize,
+    /// Target heading in the world, degrees.
+    pub target_yaw_deg: f64,
+    /// Desired view w.r.t. the source: azimuth, elevation (degrees), distance (m).
+    pub desired: [f64; 3],
+    /// Initial view w.r.t. the target: azimuth, elevation (degrees), distance (m).
+    pub initial: [f64; 3],
+    /// Seed of the run's noise.
+    pub seed: u64,
+}
+
+/// The trials of a sweep, in a fixed order (class, noise level, index).
+pub fn trial_specs(config: &SweepConfig, car_count: usize) -> Vec<TrialSpec> {
+    let mut out = Vec::new();
+    for (ci, &transformation) in config.transformations.iter().enumerate() {
+        // Geometry per (class, index), shared by every noise level.
+        let geometry: Vec<_> = (0..config.trials)
+            .map(|index| {
+                let mut rng = ChaCha8Rng::seed_from_u64(
+                    config.seed
+                        ^ (0x9E37_79B9_7F4A_7C15u64
+                            .wrapping_mul(1 + ci as u64 * 1000 + index as u64)),
+                );
+                let source = rng.random_range(0..car_count);
+                let mut target = rng.random_range(0..car_count - 1);
+                if target >= source {
+                    target += 1;
+                }
+                let desired_az = rng.random_range(-180.0..180.0);
+                let desired_el: f64 = rng.random_range(5.0..20.0);
+                let desired_d = rng.random_range(5.0..8.0);
+                let (lo, hi) = transformation.azimuth_range_deg();
+                let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                let initial_az = desired_az + sign * rng.random_range(lo..hi);
+                let initial_el = (desired_el + rng.random_range(-5.0..5.0f64)).max(3.0);
+                let initial_d = rng.random_range(5.0..9.0);
+                let target_yaw = rng.random_range(-180.0..180.0);
+                (
+                    source,
+                    target,
+                    target_yaw,
+                    [desired_az, desired_el, desired_d],
+                    [initial_az, initial_el, initial_d],
+                )
+            })
+            .collect();
+        for (si, &sigma) in config.sigmas_px.iter().enumerate() {
+            for (index, g) in geometry.iter().enumerate() {
+                out.push(TrialSpec {
+                    transformation,
+                    index,
+                    sigma_px: sigma,
+                    source: g.0,
+                    target: g.1,
+                    target_yaw_deg: g.2,
+                    desired: g.3,
+                    initial: g.4,
+                    seed: config
+                        .seed
+                        .wrapping_mul(1_000_003)
+                        .wrapping_add((ci * 1_000_000 + si * 10_000 + index) as u64),
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The scenario of one trial.
+pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel]) -> ScenarioFile {
+    ScenarioFile {
+        name: format!(
+            "{:?}-{}-sigma{}",
+            spec.transformation, spec.index, spec.sigma_px
+        )
+        .to_lowercase(),
+        seed: spec.seed,
+        mode: config.mode,
+        tick_rate_hz: config.tick_rate_hz,
+        duration_s: config.duration_s,
+        stop_on_converged: true,
+        source: SourceToml {
+            car: cars[spec.source].name.clone(),
+        },
+        target: TargetToml {
+            car: cars[spec.target].name.clone(),
+            position_m: [0.0; 3],
+            yaw_deg: spec.target_yaw_deg,
+        },
+        desired: ViewToml::spherical(spec.desired[0], spec.desired[1], spec.desired[2]),
+        initial: ViewToml::spherical(spec.initial[0], spec.initial[1], spec.initial[2]),
+        camera: CameraToml {
+            noise_px: spec.sigma_px,
+            ..CameraToml::default()
+        },
+        servo: ServoToml {
+            gain: Some(config.gain),
+            max_linear_m_s: Some(config.max_linear_m_s),
+            max_angular_rad_s: Some(config.max_angular_rad_s),
+            ..ServoToml::default()
+        },
+        vehicle: VehicleToml {
+            time_constant_s: config.time_constant_s,
+            ..VehicleToml::default()
+        },
+    }
+}
+
+/// Why a trial produced no result.
+#[derive(Debug, thiserror::Error)]
+pub enum TrialError {
+    /// The drawn scenario is invalid.
+    #[error("{0}")]
+    Scenario(#[from] ScenarioError),
+    /// The run failed.
+    #[error("{0}")]
+    Run(#[from] ExperimentError),
+}
+
+/// One trial's outcome.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialOutcome {
+    /// What was run.
+    pub spec: TrialSpec,
+    /// The result, or why there is none.
+    pub result: Result<RunResult, String>,
+}
+
+/// Runs trials on `threads` worker threads; outcomes in the order of `specs`.
+pub fn run_trials(
+    config: &SweepConfig,
+    specs: &[TrialSpec],
+    cars: &[CarModel],
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<TrialOutcome> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let slots: Mutex<Vec<Option<TrialOutcome>>> = Mutex::new(vec![None; specs.len()]);
+    let threads = config.threads.clamp(1, 64);
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(spec) = specs.get(i) else { break };
+                let file = trial_scenario(config, spec, cars);
+                let result = file
+                    .resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone())
+                    .map_err(TrialError::from)
+                    .and_then(|s| run(&s).map_err(TrialError::from))
+                    .map(|o| o.result)
+                    .map_err(|e| e.to_string());
+                let outcome = TrialOutcome {
+                    spec: spec.clone(),
+                    result,
+                };
+                if let Ok(mut s) = slots.lock() {
+                    s[i] = Some(outcome);
+                }
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, specs.len());
+            });
+        }
+    });
+    slots
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+/// Median and 90th percentile.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Median.
+    pub median: f64,
+    /// 90th percentile (nearest rank).
+    pub p90: f64,
+}
+
+/// Median and p90 of finite values (NaN when there are none).
+pub fn spread(values: &[f64]) -> Spread {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return Spread {
+            median: f64::NAN,
+            p90: f64::NAN,
+        };
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let median = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    };
+    let rank = ((0.9 * n as f64).ceil() as usize).clamp(1, n);
+    Spread {
+        median,
+        p90: v[rank - 1],
+    }
+}
+
+/// One row of the table: a class at a noise level.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepRow {
+    /// Transformation class.
+    pub transformation: Transformation,
+    /// Noise, pixels.
+    pub sigma_px: f64,
+    /// Trials run.
+    pub trials: usize,
+    /// Trials that reported Converged.
+    pub converged: usize,
+    /// Trials without a result.
+    pub failed: usize,
+    /// Final mean keypoint error, pixels.
+    pub keypoint_px: Spread,
+    /// Final position error, metres.
+    pub position_m: Spread,
+    /// Final position error / camera-target distance, percent.
+    pub position_percent: Spread,
+    /// |final yaw error|, degrees.
+    pub yaw_deg: Spread,
+    /// Final rotation error, degrees.
+    pub rotation_deg: Spread,
+}
+
+/// The table: one row per (class, noise level), over every trial with a result (converged
+/// or not).
+pub fn summarize(config: &SweepConfig, outcomes: &[TrialOutcome]) -> Vec<SweepRow> {
+    let mut rows = Vec::new();
+    for &t in &config.transformations {
+        for &sigma in &config.sigmas_px {
+            let group: Vec<&TrialOutcome> = outcomes
+                .iter()
+                .filter(|o| o.spec.transformation == t && o.spec.sigma_px == sigma)
+                .collect();
+            let ok: Vec<&RunResult> = group
+                .iter()
+                .filter_map(|o| o.result.as_ref().ok())
+                .collect();
+            let col = |f: &dyn Fn(&RunResult) -> f64| {
+                spread(&ok.iter().map(|r| f(r)).collect::<Vec<_>>())
+            };
+            rows.push(SweepRow {
+                transformation: t,
+                sigma_px: sigma,
+                trials: group.len(),
+                converged: ok.iter().filter(|r| r.converged).count(),
+                failed: group.len() - ok.len(),
+                keypoint_px: col(&|r| r.final_keypoint_error_px),
+                position_m: col(&|r| r.final_position_error_m),
+                position_percent: col(&|r| 100.0 * r.final_relative_position_error),
+                yaw_deg: col(&|r| r.final_yaw_error_deg.abs()),
+                rotation_deg: col(&|r| r.final_rotation_error_deg),
+            });
+        }
+    }
+    rows
+}
+
+/// The table as Markdown.
+pub fn to_markdown(config: &SweepConfig, rows: &[SweepRow]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Final errors against the ground-truth induced pose, {} mode, {} trials per row (seed {}); \
+         median / p90 over all trials, converged or not.\n",
+        match config.mode {
+            Mode::SixDof => "6dof",
+            Mode::FourDof => "4dof",
+        },
+        config.trials,
+        config.seed
+    );
+    let _ = writeln!(
+        s,
+        "| transformation | sigma [px] | converged | keypoints [px] | position [m] | position [% of distance] | yaw [deg] | rotation [deg] |"
+    );
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    for r in rows {
+        let f = |x: &Spread, p: usize| format!("{:.p$} / {:.p$}", x.median, x.p90, p = p);
+        let _ = writeln!(
+            s,
+            "| {:?} | {} | {}/{}{} | {} | {} | {} | {} | {} |",
+            r.transformation,
+            r.sigma_px,
+            r.converged,
+            r.trials,
+            if r.failed > 0 {
+                format!(" ({} failed)", r.failed)
+            } else {
+                String::new()
+            },
+            f(&r.keypoint_px, 2),
+            f(&r.position_m, 3),
+            f(&r.position_percent, 2),
+            f(&r.yaw_deg, 2),
+            f(&r.rotation_deg, 2)
+        );
+    }
+    s
+}
+
+/// Everything a sweep writes to `sweep.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SweepReport {
+    /// The configuration.
+    pub config: SweepConfig,
+    /// The table.
+    pub rows: Vec<SweepRow>,
+    /// Every trial.
+    pub trials: Vec<TrialOutcome>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_is_median_and_nearest_rank_p90() {
+        let v: Vec<f64> = (1..=10).map(f64::from).collect();
+        let s = spread(&v);
+        assert_eq!(s.median, 5.5);
+        assert_eq!(s.p90, 9.0);
+        let s = spread(&[3.0, f64::NAN, 1.0, 2.0]);
+        assert_eq!(s.median, 2.0);
+        assert_eq!(s.p90, 3.0);
+        assert!(spread(&[]).median.is_nan());
+    }
+
+    #[test]
+    fn trials_are_paired_across_noise_and_respect_the_classes() {
+        let config = SweepConfig {
+            trials: 20,
+            ..SweepConfig::default()
+        };
+        let specs = trial_specs(&config, 10);
+        assert_eq!(specs.len(), 2 * 6 * 20);
+        for s in &specs {
+            assert_ne!(s.source, s.target);
+            let d = (s.initial[0] - s.desired[0]).abs();
+            let (lo, hi) = s.transformation.azimuth_range_deg();
+            assert!(d >= lo && d <= hi, "{d}");
+            let twin = specs
+                .iter()
+                .find(|o| {
+                    o.transformation == s.transformation && o.index == s.index && o.sigma_px == 0.5
+                })
+                .unwrap();
+            assert_eq!(
+                (twin.source, twin.target, twin.desired, twin.initial),
+                (s.source, s.target, s.desired, s.initial)
+            );
+        }
+        assert_eq!(specs, trial_specs(&config, 10));
+        // not all the same pair
+        let pairs: std::collections::BTreeSet<_> =
+            specs.iter().map(|s| (s.source, s.target)).collect();
+        assert!(pairs.len() > 10);
+    }
+}
