@@ -1,0 +1,502 @@
+//! The keypoint model: the stacked-hourglass contract.
+//!
+//! - **Input**: one float tensor `1x3xHxW`, RGB, each value `(v / 255 - mean[c]) / std[c]`
+//!   where `v` is the 8-bit channel value; the crop is a similarity warp (bilinear, zero
+//!   padding outside the image) of the region around the car box, `crop_margin` times
+//!   larger than the box, with the input's aspect ratio.
+//! - **Output**: heatmaps `1xKxhxw`, one per keypoint in the category's order. A model with
+//!   several outputs (one per hourglass stack) is read from its **last** output, or from the
+//!   output named by `heatmap_output`. Heatmap cell `j` covers input pixels
+//!   `s*j .. s*j + s - 1` with stride `s = W / w`.
+//! - **Description**: `K`, `H`, `W`, `h`, `w` come from the model's declared shapes; the
+//!   rest (and any dimension the model leaves dynamic) from the model's metadata
+//!   (`metadata_props`) or a sidecar JSON next to it (`model.json` or `model.onnx.json`,
+//!   which wins over metadata). Keys: `keypoint_names` (comma-separated in metadata, a list
+//!   in JSON), `input_mean`, `input_std` (three numbers; default 0,0,0 and 1,1,1),
+//!   `crop_margin` (default 1.25), `heatmap_output`, `input_width`, `input_height`,
+//!   `heatmap_width`, `heatmap_height`.
+//!
+//! Decoding: [`crate::decode`] finds each peak with sub-cell refinement; the peak maps back
+//! through the heatmap stride and the crop transform to full-image pixels. Confidence is the
+//! peak value clamped to `[0, 1]`. Keypoints below the threshold keep their coordinates and
+//! get `LOW_CONFIDENCE`; keypoints that land outside the image (in the crop's padding) or
+//! whose heatmap has no finite value are reported without `DETECTED`.
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+use ort::value::{TensorElementType, TensorRef};
+use serde::Deserialize;
+use shm_schemas::{keypoint_flags, Keypoint, MAX_KEYPOINTS};
+
+use crate::decode::decode_heatmaps;
+use crate::geometry::{heatmap_to_input, CropTransform};
+use crate::model::{self, LoadedModel, ModelError, SessionOptions};
+use crate::runtime::Runtime;
+
+const CONTRACT: &str = "stacked-hourglass keypoint (input 1x3xHxW float, output 1xKxhxw float)";
+
+/// Default crop margin around the car box (25 % padding, as in the hourglass papers).
+pub const DEFAULT_CROP_MARGIN: f64 = 1.25;
+
+/// Everything needed to feed the model and read its output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeypointModelSpec {
+    /// Name of the input tensor.
+    pub input_name: String,
+    /// Input width `W`, pixels.
+    pub input_width: u32,
+    /// Input height `H`, pixels.
+    pub input_height: u32,
+    /// Name of the heatmap output.
+    pub output_name: String,
+    /// Heatmap width `w`, cells.
+    pub heatmap_width: u32,
+    /// Heatmap height `h`, cells.
+    pub heatmap_height: u32,
+    /// Keypoints `K` (at most [`MAX_KEYPOINTS`]).
+    pub num_keypoints: usize,
+    /// Per-channel mean (R, G, B) subtracted after scaling to `[0, 1]`.
+    pub mean: [f32; 3],
+    /// Per-channel standard deviation (R, G, B) divided by after subtracting the mean.
+    pub std: [f32; 3],
+    /// Crop region size relative to the car box.
+    pub crop_margin: f64,
+    /// Keypoint names, `num_keypoints` of them (`kp0`, `kp1`, ... when not described).
+    pub names: Vec<String>,
+}
+
+/// The sidecar JSON (every field optional).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Sidecar {
+    keypoint_names: Option<Vec<String>>,
+    input_mean: Option<[f32; 3]>,
+    input_std: Option<[f32; 3]>,
+    crop_margin: Option<f64>,
+    heatmap_output: Option<String>,
+    input_width: Option<u32>,
+    input_height: Option<u32>,
+    heatmap_width: Option<u32>,
+    heatmap_height: Option<u32>,
+}
+
+/// Heatmaps of one inference, `[channels][height][width]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Heatmaps {
+    /// Keypoints.
+    pub channels: usize,
+    /// Cells per row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Values, row-major per channel.
+    pub data: Vec<f32>,
+}
+
+/// A loaded keypoint model with its input buffer.
+pub struct KeypointModel {
+    model: LoadedModel,
+    spec: KeypointModelSpec,
+    output_index: usize,
+    input: Vec<f32>,
+    crop: Mat,
+}
+
+impl std::fmt::Debug for KeypointModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KeypointModel")
+            .field("path", &self.model.path)
+            .field("spec", &self.spec)
+            .finish_non_exhaustive()
+    }
+}
+
+fn sidecar_paths(path: &Path) -> [PathBuf; 2] {
+    let mut with_json = path.as_os_str().to_owned();
+    with_json.push(".json");
+    [path.with_extension("json"), PathBuf::from(with_json)]
+}
+
+fn read_sidecar(path: &Path) -> Result<Sidecar, ModelError> {
+    for p in sidecar_paths(path) {
+        if p.is_file() {
+            let text = std::fs::read_to_string(&p).map_err(|e| ModelError::Description {
+                path: path.to_path_buf(),
+                problem: format!("cannot read {p:?}: {e}"),
+            })?;
+            return serde_json::from_str(&text).map_err(|e| ModelError::Description {
+                path: path.to_path_buf(),
+                problem: format!("{p:?}: {e}"),
+            });
+        }
+    }
+    Ok(Sidecar::default())
+}
+
+impl KeypointModel {
+    /// Loads and checks a keypoint model.
+    pub fn load(
+        runtime: &Runtime,
+        path: &Path,
+        options: SessionOptions,
+    ) -> Result<Self, ModelError> {
+        let sidecar = read_sidecar(path)?;
+        let model = model::load(runtime, path, options)?;
+        let contract_err = |problem: String| ModelError::Contract {
+            path: path.to_path_buf(),
+            contract: CONTRACT,
+            problem,
+        };
+        let desc_err = |problem: String| ModelError::Description {
+            path: path.to_path_buf(),
+            problem,
+        };
+        let meta = &model.metadata;
+
+        // Input.
+        let inputs = model.session.inputs();
+        if inputs.len() != 1 {
+            return Err(contract_err(format!("{} inputs, expected 1", inputs.len())));
+        }
+        let input_name = inputs[0].name().to_string();
+        let (ty, dims) = model::tensor_info(inputs[0].dtype())
+            .ok_or_else(|| contract_err("the input is not a tensor".into()))?;
+        if ty != TensorElementType::Float32 {
+            return Err(contract_err(format!(
+                "input element type {ty:?}, expected float32"
+            )));
+        }
+        if dims.len() != 4 || (dims[0] > 0 && dims[0] != 1) || dims[1] != 3 {
+            return Err(contract_err(format!(
+                "input shape {dims:?}, expected [1, 3, H, W]"
+            )));
+        }
+        let meta_u32 = |key: &str| meta.get(key).and_then(|v| v.trim().parse::<u32>().ok());
+        let input_height = model::resolve_dim(
+            path,
+            CONTRACT,
+            "input height",
+            dims[2],
+            sidecar.input_height.or_else(|| meta_u32("input_height")),
+        )?;
+        let input_width = model::resolve_dim(
+            path,
+            CONTRACT,
+            "input width",
+            dims[3],
+            sidecar.input_width.or_else(|| meta_u32("input_width")),
+        )?;
+
+        // Output: named, or the last one (the last hourglass stack).
+        let outputs = model.session.outputs();
+        let wanted = sidecar
+            .heatmap_output
+            .clone()
+            .or_else(|| meta.get("heatmap_output").cloned());
+        let output_index = match &wanted {
+            Some(name) => outputs
+                .iter()
+                .position(|o| o.name() == name)
+                .ok_or_else(|| {
+                    contract_err(format!(
+                        "no output named {name:?} (outputs: {:?})",
+                        outputs.iter().map(|o| o.name()).collect::<Vec<_>>()
+                    ))
+                })?,
+            None => outputs
+                .len()
+                .checked_sub(1)
+                .ok_or_else(|| contract_err("the model has no output".into()))?,
+        };
+        let output_name = outputs[output_index].name().to_string();
+        let (ty, odims) = model::tensor_info(outputs[output_index].dtype())
+            .ok_or_else(|| contract_err(format!("output {output_name:?} is not a tensor")))?;
+        if ty != TensorElementType::Float32 {
+            return Err(contract_err(format!(
+                "output {output_name:?} element type {ty:?}, expected float32"
+            )));
+        }
+        if odims.len() != 4 || (odims[0] > 0 && odims[0] != 1) {
+            return Err(contract_err(format!(
+                "output {output_name:?} has shape {odims:?}, expected [1, K, h, w] heatmaps"
+            )));
+        }
+        let names_meta: Option<Vec<String>> = sidecar.keypoint_names.clone().or_else(|| {
+            meta.get("keypoint_names")
+                .map(|s| s.split(',').map(|n| n.trim().to_string()).collect())
+        });
+        let num_keypoints = model::resolve_dim(
+            path,
+            CONTRACT,
+            "keypoint count K",
+            odims[1],
+            names_meta.as_ref().map(|n| n.len() as u32),
+        )? as usize;
+        if num_keypoints == 0 || num_keypoints > MAX_KEYPOINTS {
+            return Err(contract_err(format!(
+                "K = {num_keypoints} keypoints, expected 1..={MAX_KEYPOINTS}"
+            )));
+        }
+        let heatmap_height = model::resolve_dim(
+            path,
+            CONTRACT,
+            "heatmap height",
+            odims[2],
+            sidecar
+                .heatmap_height
+                .or_else(|| meta_u32("heatmap_height")),
+        )?;
+        let heatmap_width = model::resolve_dim(
+            path,
+            CONTRACT,
+            "heatmap width",
+            odims[3],
+            sidecar.heatmap_width.or_else(|| meta_u32("heatmap_width")),
+        )?;
+        if heatmap_width > input_width || heatmap_height > input_height {
+            return Err(contract_err(format!(
+                "heatmaps {heatmap_width}x{heatmap_height} are larger than the input {input_width}x{input_height}"
+            )));
+        }
+
+        let triple = |key: &str,
+                      side: Option<[f32; 3]>,
+                      default: [f32; 3]|
+         -> Result<[f32; 3], ModelError> {
+            if let Some(v) = side {
+                return Ok(v);
+            }
+            match meta.get(key) {
+                Some(s) => model::parse_triple(s)
+                    .ok_or_else(|| desc_err(format!("{key} = {s:?} is not three numbers"))),
+                None => Ok(default),
+            }
+        };
+        let mean = triple("input_mean", sidecar.input_mean, [0.0; 3])?;
+        let std = triple("input_std", sidecar.input_std, [1.0; 3])?;
+        if std.iter().any(|s| !s.is_finite() || s.abs() <= 1e-12)
+            || mean.iter().any(|m| !m.is_finite())
+        {
+            return Err(desc_err(format!(
+                "input_mean {mean:?} / input_std {std:?} are not usable"
+            )));
+        }
+        let crop_margin = match sidecar.crop_margin {
+            Some(m) => m,
+            None => match meta.get("crop_margin") {
+                Some(s) => s
+                    .trim()
+                    .parse::<f64>()
+                    .map_err(|_| desc_err(format!("crop_margin = {s:?} is not a number")))?,
+                None => DEFAULT_CROP_MARGIN,
+            },
+        };
+        if !(crop_margin > 0.0 && crop_margin.is_finite()) {
+            return Err(desc_err(format!(
+                "crop_margin {crop_margin} must be positive"
+            )));
+        }
+        let names =
+            names_meta.unwrap_or_else(|| (0..num_keypoints).map(|i| format!("kp{i}")).collect());
+        if names.len() != num_keypoints {
+            return Err(desc_err(format!(
+                "{} keypoint names for {num_keypoints} heatmaps",
+                names.len()
+            )));
+        }
+
+        let spec = KeypointModelSpec {
+            input_name,
+            input_width,
+            input_height,
+            output_name,
+            heatmap_width,
+            heatmap_height,
+            num_keypoints,
+            mean,
+            std,
+            crop_margin,
+            names,
+        };
+        let input = vec![0.0; 3 * input_width as usize * input_height as usize];
+        Ok(Self {
+            model,
+            spec,
+            output_index,
+            input,
+            crop: Mat::default(),
+        })
+    }
+
+    /// What the model expects and produces.
+    pub fn spec(&self) -> &KeypointModelSpec {
+        &self.spec
+    }
+
+    /// The model file.
+    pub fn path(&self) -> &Path {
+        &self.model.path
+    }
+
+    /// The crop transform for a car box in an image (see [`CropTransform::for_box`]).
+    pub fn crop_for(&self, bbox: &crate::geometry::BoxPx) -> Option<CropTransform> {
+        CropTransform::for_box(
+            bbox,
+            self.spec.crop_margin,
+            self.spec.input_width,
+            self.spec.input_height,
+        )
+    }
+
+    /// Warps the crop out of `image` (8-bit BGR) and normalises it into the input buffer.
+    pub fn preprocess(&mut self, image: &Mat, crop: &CropTransform) -> Result<(), ModelError> {
+        model::warp(
+            image,
+            crop.affine_matrix(),
+            self.spec.input_width,
+            self.spec.input_height,
+            0.0,
+            &mut self.crop,
+        )?;
+        let bytes = self.crop.data_bytes()?;
+        model::bgr_to_planar_rgb(
+            bytes,
+            self.spec.input_width as usize,
+            self.spec.input_height as usize,
+            self.spec.mean,
+            self.spec.std,
+            &mut self.input,
+        );
+        Ok(())
+    }
+
+    /// The last preprocessed input (planar RGB, normalised), for inspection.
+    pub fn input(&self) -> &[f32] {
+        &self.input
+    }
+
+    /// Runs the model on the preprocessed input.
+    pub fn infer(&mut self) -> Result<Heatmaps, ModelError> {
+        let path = self.model.path.clone();
+        let run_err = |reason: String| ModelError::Run {
+            path: path.clone(),
+            reason,
+        };
+        let shape = [
+            1usize,
+            3,
+            self.spec.input_height as usize,
+            self.spec.input_width as usize,
+        ];
+        let tensor = TensorRef::from_array_view((shape, self.input.as_slice()))
+            .map_err(|e| run_err(e.to_string()))?;
+        let outputs = self
+            .model
+            .session
+            .run(ort::inputs![tensor])
+            .map_err(|e| run_err(e.to_string()))?;
+        let (oshape, data) = outputs[self.output_index]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| run_err(e.to_string()))?;
+        let expected = vec![
+            1,
+            self.spec.num_keypoints as i64,
+            self.spec.heatmap_height as i64,
+            self.spec.heatmap_width as i64,
+        ];
+        if oshape.to_vec() != expected {
+            return Err(ModelError::OutputShape {
+                path,
+                expected,
+                found: oshape.to_vec(),
+            });
+        }
+        Ok(Heatmaps {
+            channels: self.spec.num_keypoints,
+            width: self.spec.heatmap_width as usize,
+            height: self.spec.heatmap_height as usize,
+            data: data.to_vec(),
+        })
+    }
+
+    /// Decodes heatmaps into keypoints in full-image pixels (see the module docs for flags).
+    pub fn decode(
+        &self,
+        heatmaps: &Heatmaps,
+        crop: &CropTransform,
+        image_width: u32,
+        image_height: u32,
+        confidence_threshold: f32,
+    ) -> Vec<Keypoint> {
+        decode_keypoints(
+            heatmaps,
+            crop,
+            image_width,
+            image_height,
+            confidence_threshold,
+        )
+    }
+}
+
+/// Decodes heatmaps into keypoints in full-image pixels: sub-cell peaks, through the
+/// heatmap stride (input size / heatmap size) and `crop` back to the image.
+pub fn decode_keypoints(
+    heatmaps: &Heatmaps,
+    crop: &CropTransform,
+    image_width: u32,
+    image_height: u32,
+    confidence_threshold: f32,
+) -> Vec<Keypoint> {
+    let stride_x = crop.input_width as f64 / heatmaps.width as f64;
+    let stride_y = crop.input_height as f64 / heatmaps.height as f64;
+    let peaks = decode_heatmaps(
+        &heatmaps.data,
+        heatmaps.channels,
+        heatmaps.width,
+        heatmaps.height,
+    );
+    let plane = heatmaps.width * heatmaps.height;
+    (0..heatmaps.channels)
+        .map(|k| {
+            let peak = match &peaks {
+                Ok(p) => Ok(p[k]),
+                // One bad channel must not hide the others: decode per channel.
+                Err(_) => crate::decode::decode_heatmap(
+                    &heatmaps.data[k * plane..(k + 1) * plane],
+                    heatmaps.width,
+                    heatmaps.height,
+                ),
+            };
+            let Ok(peak) = peak else {
+                return Keypoint {
+                    u_px: 0.0,
+                    v_px: 0.0,
+                    confidence: 0.0,
+                    flags: keypoint_flags::LOW_CONFIDENCE,
+                };
+            };
+            let (xi, yi) = heatmap_to_input(peak.x, peak.y, stride_x, stride_y);
+            let (u, v) = crop.input_to_image(xi, yi);
+            let confidence = peak.peak.clamp(0.0, 1.0);
+            let inside =
+                u >= 0.0 && v >= 0.0 && u <= image_width as f64 && v <= image_height as f64;
+            let mut flags = if inside && u.is_finite() && v.is_finite() {
+                keypoint_flags::DETECTED
+            } else {
+                0
+            };
+            // NaN confidence (a NaN peak) counts as low.
+            if confidence.is_nan() || confidence < confidence_threshold || flags == 0 {
+                flags |= keypoint_flags::LOW_CONFIDENCE;
+            }
+            Keypoint {
+                u_px: u,
+                v_px: v,
+                confidence,
+                flags,
+            }
+        })
+        .collect()
+}

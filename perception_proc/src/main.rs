@@ -1,0 +1,328 @@
+//! `crossvs-perception`: frames through the keypoint model to `crossvs/keypoints`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use clap::{Args, Parser, Subcommand};
+use perception_proc::bench::{self, BenchOptions};
+use perception_proc::desired::DesiredKeypoints;
+use perception_proc::{
+    Detector, DetectorConfig, FrameSource, KeypointModel, KeypointPublisher, Perception,
+    PipelineConfig, Runtime, SessionOptions, SourceSpec, YoloLayout,
+};
+
+#[derive(Parser)]
+#[command(
+    name = "crossvs-perception",
+    version,
+    about = "Car keypoints from camera frames, published on iceoryx2"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the pipeline on a source and publish every frame's keypoints.
+    Run(RunArgs),
+    /// Detect the keypoints of the desired image and write them as JSON for the servo.
+    Desired(DesiredArgs),
+    /// Measure per-stage latency (capture, preprocess, inference, decode, publish).
+    Bench(BenchArgs),
+    /// Load a model and print what was read from it.
+    Info(InfoArgs),
+}
+
+#[derive(Args, Clone)]
+struct ModelArgs {
+    /// Keypoint model (stacked-hourglass contract, see the README).
+    #[arg(long)]
+    model: PathBuf,
+    /// YOLO car detector; without one the box comes from tracking or the full frame.
+    #[arg(long)]
+    detector: Option<PathBuf>,
+    /// Detector output layout (v5, v8, e2e); detected from the output shape when omitted.
+    #[arg(long)]
+    detector_layout: Option<YoloLayout>,
+    /// Detector class index of cars (default: `car` in the model's names, else 2).
+    #[arg(long)]
+    car_class: Option<usize>,
+    /// Detector score threshold.
+    #[arg(long, default_value_t = 0.25)]
+    detector_score: f32,
+    /// ONNX Runtime library (default: ORT_DYLIB_PATH, then .cache/onnxruntime/).
+    #[arg(long)]
+    ort_lib: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads per model (0: one per core).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Keypoints below this confidence are flagged LOW_CONFIDENCE.
+    #[arg(long, default_value_t = 0.3)]
+    threshold: f32,
+    /// Do not use the previous frame's keypoints as the next box.
+    #[arg(long)]
+    no_tracking: bool,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    models: ModelArgs,
+    /// Frame source: image, folder, video file, `camera:N`, or an .sdp file (RTP/H.264).
+    #[arg(long)]
+    source: String,
+    /// iceoryx2 service to publish on.
+    #[arg(long, default_value = shm_schemas::KEYPOINTS_SERVICE)]
+    service: String,
+    /// Camera id written into every frame.
+    #[arg(long, default_value_t = 0)]
+    camera_id: u32,
+    /// Stop after this many frames.
+    #[arg(long)]
+    max_frames: Option<u64>,
+    /// Wait until a subscriber is connected before the first frame (at most this many seconds).
+    #[arg(long)]
+    wait_subscriber_s: Option<f64>,
+}
+
+#[derive(Args)]
+struct DesiredArgs {
+    #[command(flatten)]
+    models: ModelArgs,
+    /// The desired image of the source car.
+    #[arg(long)]
+    image: PathBuf,
+    /// Where to write the desired keypoints (JSON).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Keypoint model to time (e.g. the 8-stack hourglass from models/make_hourglass_model.py).
+    #[arg(long)]
+    model: PathBuf,
+    /// Optional detector to time as well.
+    #[arg(long)]
+    detector: Option<PathBuf>,
+    /// ONNX Runtime library.
+    #[arg(long)]
+    ort_lib: Option<PathBuf>,
+    /// Intra-op thread counts to compare, comma-separated.
+    #[arg(long, default_value = "1,2", value_delimiter = ',')]
+    threads: Vec<usize>,
+    /// Frames timed per thread count (after the warm-up frames).
+    #[arg(long, default_value_t = 30)]
+    frames: usize,
+    /// Untimed warm-up frames per thread count.
+    #[arg(long, default_value_t = 3)]
+    warmup: usize,
+    /// Video frame size, `WIDTHxHEIGHT` (the Bebop 2 streams 856x480).
+    #[arg(long, default_value = "856x480")]
+    size: String,
+    /// iceoryx2 service the benchmark publishes on (not the live one by default).
+    #[arg(long, default_value = "crossvs/bench/keypoints")]
+    service: String,
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    /// Keypoint model.
+    #[arg(long)]
+    model: PathBuf,
+    /// ONNX Runtime library.
+    #[arg(long)]
+    ort_lib: Option<PathBuf>,
+}
+
+fn load_pipeline(args: &ModelArgs, camera_id: u32) -> anyhow::Result<(Runtime, Perception)> {
+    let runtime = Runtime::load(args.ort_lib.as_deref())?;
+    tracing::info!(path = ?runtime.path(), version = runtime.version(), "ONNX Runtime loaded");
+    let options = SessionOptions {
+        intra_threads: args.threads,
+    };
+    let keypoints = KeypointModel::load(&runtime, &args.model, options)?;
+    let detector = match &args.detector {
+        Some(p) => Some(Detector::load(
+            &runtime,
+            p,
+            options,
+            DetectorConfig {
+                layout: args.detector_layout,
+                car_class: args.car_class,
+                score_threshold: args.detector_score,
+                ..DetectorConfig::default()
+            },
+        )?),
+        None => None,
+    };
+    let perception = Perception::new(
+        keypoints,
+        detector,
+        PipelineConfig {
+            confidence_threshold: args.threshold,
+            tracking: !args.no_tracking,
+            camera_id,
+            ..PipelineConfig::default()
+        },
+    )?;
+    Ok((runtime, perception))
+}
+
+fn run(args: RunArgs) -> anyhow::Result<()> {
+    let spec = SourceSpec::parse(&args.source)?;
+    // Opened before any other thread starts: an SDP source sets FFmpeg's options variable.
+    let mut source = FrameSource::open(&spec)?;
+    let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id)?;
+    let mut publisher = KeypointPublisher::new(&args.service)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = Arc::clone(&stop);
+        // SIGINT/SIGTERM end the loop cleanly (the counters below get printed).
+        install_stop_handler(stop);
+    }
+    if let Some(limit_s) = args.wait_subscriber_s {
+        if !publisher.wait_for_subscribers(std::time::Duration::from_secs_f64(limit_s.max(0.0))) {
+            bail!(
+                "no subscriber connected to {} within {limit_s} s",
+                args.service
+            );
+        }
+    }
+    tracing::info!(source = source.description(), service = %args.service, "publishing");
+    let mut processed = 0u64;
+    let mut failed = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        if args.max_frames.is_some_and(|m| processed >= m) {
+            break;
+        }
+        let Some(frame) = source.next_frame()? else {
+            break;
+        };
+        match perception.process(&frame) {
+            Ok(result) => {
+                publisher.publish(result.frame)?;
+                processed += 1;
+            }
+            Err(e) => {
+                failed += 1;
+                tracing::warn!(frame = frame.index, error = %e, "frame not processed");
+            }
+        }
+    }
+    let stats = publisher.stats();
+    eprintln!(
+        "frames published {} (to no subscriber {}), dropped by the capture {} (latest wins), failed {}",
+        stats.published,
+        stats.unheard,
+        source.dropped(),
+        failed
+    );
+    Ok(())
+}
+
+fn install_stop_handler(stop: Arc<AtomicBool>) {
+    static STOP: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    let _ = STOP.set(stop);
+    extern "C" fn on_signal(_: libc::c_int) {
+        if let Some(s) = STOP.get() {
+            s.store(true, Ordering::Relaxed);
+        }
+    }
+    let handler: extern "C" fn(libc::c_int) = on_signal;
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, handler as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, handler as libc::sighandler_t);
+    }
+}
+
+fn desired(args: DesiredArgs) -> anyhow::Result<()> {
+    let mut source = FrameSource::open(&SourceSpec::Image(args.image.clone()))?;
+    let (_runtime, mut perception) = load_pipeline(&args.models, 0)?;
+    let Some(frame) = source.next_frame()? else {
+        bail!("could not read {:?}", args.image);
+    };
+    let result = perception.process(&frame)?;
+    let names = perception.keypoint_model().spec().names.clone();
+    let d = DesiredKeypoints::from_result(
+        &result,
+        &names,
+        &args.image.to_string_lossy(),
+        &args.models.model.to_string_lossy(),
+        args.models.threshold,
+    );
+    d.save(&args.out)?;
+    let usable = d.keypoints.iter().filter(|k| k.detected).count();
+    eprintln!(
+        "{} keypoints ({} usable) from {:?} ({:?} box) written to {:?}",
+        d.keypoints.len(),
+        usable,
+        args.image,
+        result.box_source,
+        args.out
+    );
+    Ok(())
+}
+
+fn info(args: InfoArgs) -> anyhow::Result<()> {
+    let runtime = Runtime::load(args.ort_lib.as_deref())?;
+    let model = KeypointModel::load(&runtime, &args.model, SessionOptions::default())?;
+    println!(
+        "ONNX Runtime {} from {:?}",
+        runtime.version(),
+        runtime.path()
+    );
+    println!("{:#?}", model.spec());
+    Ok(())
+}
+
+fn bench_cmd(args: BenchArgs) -> anyhow::Result<()> {
+    let (w, h) = args
+        .size
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
+        .with_context(|| format!("--size {:?} is not WIDTHxHEIGHT", args.size))?;
+    let runtime = Runtime::load(args.ort_lib.as_deref())?;
+    let options = BenchOptions {
+        model: args.model,
+        detector: args.detector,
+        threads: args.threads,
+        frames: args.frames,
+        warmup: args.warmup,
+        width: w,
+        height: h,
+        service: args.service,
+    };
+    let report = bench::run(&runtime, &options)?;
+    print!("{report}");
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(a) => run(a),
+        Command::Desired(a) => desired(a),
+        Command::Bench(a) => bench_cmd(a),
+        Command::Info(a) => info(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("crossvs-perception: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,294 @@
+//! One frame through the perception pipeline: car box, crop, keypoint model, decoding, into
+//! a [`KeypointFrame`].
+//!
+//! The car box comes from the detector when one is configured and finds a car; otherwise
+//! from the previous frame's keypoints (tracking: the box around the usable keypoints,
+//! grown by `track_expand`, when at least `min_track_keypoints` were usable); otherwise the
+//! full frame. The frame's `bbox` field is set (valid = 1) only for a detector box.
+
+use opencv::prelude::*;
+use shm_schemas::{BoundingBox, Keypoint, KeypointFrame, MAX_KEYPOINTS, SCHEMA_VERSION};
+
+use crate::clock::monotonic_ns;
+use crate::detector::Detector;
+use crate::geometry::{BoxPx, CropTransform};
+use crate::keypoint::{Heatmaps, KeypointModel};
+use crate::model::ModelError;
+use crate::source::Frame;
+
+/// Pipeline settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PipelineConfig {
+    /// Keypoints whose confidence (heatmap peak) is below this get `LOW_CONFIDENCE`; in `[0, 1]`.
+    pub confidence_threshold: f32,
+    /// Use the previous frame's keypoints for the box when there is no detector box.
+    pub tracking: bool,
+    /// Usable keypoints the previous frame needs for tracking (at least 2).
+    pub min_track_keypoints: usize,
+    /// Growth of the keypoints' bounding box for tracking (the crop margin applies on top).
+    pub track_expand: f64,
+    /// Written into every frame's `camera_id`.
+    pub camera_id: u32,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            confidence_threshold: 0.3,
+            tracking: true,
+            min_track_keypoints: 4,
+            track_expand: 1.1,
+            camera_id: 0,
+        }
+    }
+}
+
+/// Why a frame could not be processed.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The frame is empty or not 8-bit BGR.
+    #[error("frame {index} is empty or not 8-bit 3-channel ({width}x{height})")]
+    BadFrame {
+        /// Frame index.
+        index: u64,
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+    /// The settings are out of range.
+    #[error("invalid pipeline setting: {0}")]
+    Config(String),
+}
+
+/// Where the crop's box came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BoxSource {
+    /// The detector's best car.
+    Detector,
+    /// The previous frame's keypoints.
+    Tracking,
+    /// The whole frame.
+    FullFrame,
+}
+
+/// Time spent in each stage of one frame, nanoseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StageTimes {
+    /// Detector (letterbox, inference, NMS); 0 without a detector.
+    pub detect_ns: u64,
+    /// Crop warp and normalisation.
+    pub preprocess_ns: u64,
+    /// Keypoint model inference.
+    pub inference_ns: u64,
+    /// Heatmap decoding and mapping back to the image.
+    pub decode_ns: u64,
+}
+
+/// The result of one frame.
+#[derive(Clone, Debug)]
+pub struct FrameResult {
+    /// The message to publish (`sequence` and `publish_time_ns` are filled in by the publisher).
+    pub frame: KeypointFrame,
+    /// Where the box came from.
+    pub box_source: BoxSource,
+    /// The box used.
+    pub bbox: BoxPx,
+    /// The crop transform used.
+    pub crop: CropTransform,
+    /// Stage timings.
+    pub times: StageTimes,
+    /// The raw heatmaps (for inspection and tests).
+    pub heatmaps: Heatmaps,
+}
+
+/// The perception pipeline.
+#[derive(Debug)]
+pub struct Perception {
+    keypoints: KeypointModel,
+    detector: Option<Detector>,
+    config: PipelineConfig,
+    previous: Option<(Vec<Keypoint>, u32, u32)>,
+}
+
+impl Perception {
+    /// Builds the pipeline; checks the settings.
+    pub fn new(
+        keypoints: KeypointModel,
+        detector: Option<Detector>,
+        config: PipelineConfig,
+    ) -> Result<Self, PipelineError> {
+        if !(0.0..=1.0).contains(&config.confidence_threshold) {
+            return Err(PipelineError::Config(format!(
+                "confidence threshold {} is outside [0, 1]",
+                config.confidence_threshold
+            )));
+        }
+        if config.min_track_keypoints < 2 {
+            return Err(PipelineError::Config(
+                "min_track_keypoints must be at least 2".into(),
+            ));
+        }
+        if !(config.track_expand >= 1.0 && config.track_expand.is_finite()) {
+            return Err(PipelineError::Config(format!(
+                "track_expand {} must be finite and at least 1",
+                config.track_expand
+            )));
+        }
+        Ok(Self {
+            keypoints,
+            detector,
+            config,
+            previous: None,
+        })
+    }
+
+    /// The keypoint model.
+    pub fn keypoint_model(&self) -> &KeypointModel {
+        &self.keypoints
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    /// Forgets the previous frame (the next frame without a detector box uses the full frame).
+    pub fn reset_tracking(&mut self) {
+        self.previous = None;
+    }
+
+    /// The tracking box from the previous frame, if it qualifies.
+    fn tracking_box(&self, width: u32, height: u32) -> Option<BoxPx> {
+        let (kps, pw, ph) = self.previous.as_ref()?;
+        if (*pw, *ph) != (width, height) {
+            return None;
+        }
+        let usable: Vec<&Keypoint> = kps.iter().filter(|k| k.is_usable()).collect();
+        if usable.len() < self.config.min_track_keypoints {
+            return None;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for k in usable {
+            x0 = x0.min(k.u_px);
+            y0 = y0.min(k.v_px);
+            x1 = x1.max(k.u_px);
+            y1 = y1.max(k.v_px);
+        }
+        // Keypoints lie on the car; a degenerate spread (all in a line) still needs a box.
+        let side = (x1 - x0).max(y1 - y0).max(8.0);
+        let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+        let w = (x1 - x0).max(0.25 * side) * self.config.track_expand;
+        let h = (y1 - y0).max(0.25 * side) * self.config.track_expand;
+        let b = BoxPx {
+            x_min: cx - 0.5 * w,
+            y_min: cy - 0.5 * h,
+            x_max: cx + 0.5 * w,
+            y_max: cy + 0.5 * h,
+        };
+        b.is_valid().then_some(b)
+    }
+
+    /// Runs one frame.
+    pub fn process(&mut self, frame: &Frame) -> Result<FrameResult, PipelineError> {
+        let (width, height) = (frame.width(), frame.height());
+        if width == 0 || height == 0 || frame.image.typ() != opencv::core::CV_8UC3 {
+            return Err(PipelineError::BadFrame {
+                index: frame.index,
+                width,
+                height,
+            });
+        }
+        let mut times = StageTimes::default();
+
+        let t0 = monotonic_ns();
+        let detection = match &mut self.detector {
+            Some(d) => d.detect(&frame.image)?.into_iter().next(),
+            None => None,
+        };
+        let t1 = monotonic_ns();
+        if self.detector.is_some() {
+            times.detect_ns = t1 - t0;
+        }
+
+        let (bbox, box_source) = if let Some(d) = &detection {
+            (d.bbox, BoxSource::Detector)
+        } else if let Some(b) = self
+            .config
+            .tracking
+            .then(|| self.tracking_box(width, height))
+            .flatten()
+        {
+            (b, BoxSource::Tracking)
+        } else {
+            (BoxPx::full_image(width, height), BoxSource::FullFrame)
+        };
+        let spec = self.keypoints.spec();
+        let letterbox =
+            CropTransform::letterbox(width, height, spec.input_width, spec.input_height);
+        // The full frame is letterboxed without margin (no resolution spent on padding);
+        // a box gets the model's crop margin. A degenerate box falls back to the full frame.
+        let crop = match box_source {
+            BoxSource::FullFrame => letterbox,
+            _ => self.keypoints.crop_for(&bbox).or(letterbox),
+        }
+        .ok_or(PipelineError::BadFrame {
+            index: frame.index,
+            width,
+            height,
+        })?;
+
+        let t2 = monotonic_ns();
+        self.keypoints.preprocess(&frame.image, &crop)?;
+        let t3 = monotonic_ns();
+        let heatmaps = self.keypoints.infer()?;
+        let t4 = monotonic_ns();
+        let kps = self.keypoints.decode(
+            &heatmaps,
+            &crop,
+            width,
+            height,
+            self.config.confidence_threshold,
+        );
+        let t5 = monotonic_ns();
+        times.preprocess_ns = t3 - t2;
+        times.inference_ns = t4 - t3;
+        times.decode_ns = t5 - t4;
+
+        let mut msg = KeypointFrame {
+            schema_version: SCHEMA_VERSION,
+            camera_id: self.config.camera_id,
+            capture_time_ns: frame.capture_time_ns,
+            image_width_px: width,
+            image_height_px: height,
+            keypoint_count: kps.len().min(MAX_KEYPOINTS) as u32,
+            ..KeypointFrame::default()
+        };
+        for (slot, k) in msg.keypoints.iter_mut().zip(&kps) {
+            *slot = *k;
+        }
+        if let Some(d) = &detection {
+            let c = d.bbox.clipped(width, height);
+            msg.bbox = BoundingBox {
+                x_min_px: c.x_min as f32,
+                y_min_px: c.y_min as f32,
+                x_max_px: c.x_max as f32,
+                y_max_px: c.y_max as f32,
+                score: d.score,
+                valid: 1,
+            };
+        }
+        self.previous = Some((kps, width, height));
+        Ok(FrameResult {
+            frame: msg,
+            box_source,
+            bbox,
+            crop,
+            times,
+            heatmaps,
+        })
+    }
+}

@@ -1,0 +1,230 @@
+//! Publishing [`KeypointFrame`]s on iceoryx2 (`crossvs/keypoints`), latest wins.
+//!
+//! The service is opened as it exists (whoever created it chose its settings) or, if it
+//! does not exist yet, created with [`KEYPOINTS_SERVICE_SETTINGS`]: safe overflow on (a full
+//! subscriber buffer drops its *oldest* frame, the publisher never blocks), a subscriber
+//! buffer of [`KeypointServiceSettings::subscriber_buffer`] frames, and a history of one
+//! frame so a late subscriber starts from the newest frame. The publisher itself never
+//! waits: when a subscriber's buffer is full and the service does not overflow, the frame is
+//! discarded for that subscriber.
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use shm_schemas::KeypointFrame;
+
+use crate::clock::monotonic_ns;
+
+/// Settings used when this process creates the keypoint service.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KeypointServiceSettings {
+    /// Frames each subscriber can hold unread before the oldest is overwritten.
+    pub subscriber_buffer: usize,
+    /// Frames a newly connected subscriber receives from the past.
+    pub history: usize,
+    /// Subscribers the service admits.
+    pub max_subscribers: usize,
+    /// Publishers the service admits.
+    pub max_publishers: usize,
+}
+
+/// What [`KeypointPublisher::new`] creates the service with.
+pub const KEYPOINTS_SERVICE_SETTINGS: KeypointServiceSettings = KeypointServiceSettings {
+    subscriber_buffer: 1,
+    history: 1,
+    max_subscribers: 8,
+    max_publishers: 2,
+};
+
+/// Why publishing failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PublishError {
+    /// The service name is not a valid iceoryx2 name.
+    #[error("invalid iceoryx2 service name {0:?}")]
+    BadName(String),
+    /// iceoryx2 failed (node, service, port or send).
+    #[error("iceoryx2 {stage} failed: {reason}")]
+    Iceoryx2 {
+        /// What was being done.
+        stage: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+}
+
+fn ipc_err(stage: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> PublishError {
+    move |e| PublishError::Iceoryx2 {
+        stage,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// Sets iceoryx2's log level from `IOX2_LOG_LEVEL`, defaulting to errors only (iceoryx2
+/// otherwise warns at every start that it found no config file).
+pub fn quiet_iceoryx2_logs() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// Counters of a publisher.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PublishStats {
+    /// Frames sent.
+    pub published: u64,
+    /// Frames sent while no subscriber was connected (delivered to nobody).
+    pub unheard: u64,
+}
+
+/// A publisher of keypoint frames.
+pub struct KeypointPublisher {
+    // Field order matters: ports drop before the service, the service before the node.
+    publisher: Publisher<ipc::Service, KeypointFrame, ()>,
+    _service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        KeypointFrame,
+        (),
+    >,
+    _node: Node<ipc::Service>,
+    sequence: u64,
+    stats: PublishStats,
+}
+
+impl std::fmt::Debug for KeypointPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KeypointPublisher")
+            .field("sequence", &self.sequence)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl KeypointPublisher {
+    /// Opens (or creates) the service `service_name` and a publisher on it.
+    pub fn new(service_name: &str) -> Result<Self, PublishError> {
+        quiet_iceoryx2_logs();
+        let name: ServiceName = service_name
+            .try_into()
+            .map_err(|_| PublishError::BadName(service_name.to_string()))?;
+        let node_name: NodeName = "crossvs-perception"
+            .try_into()
+            .map_err(|e| ipc_err("node name")(&e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("node creation")(&e))?;
+        let service = open_or_create(&node, &name)?;
+        let publisher = service
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ipc_err("publisher creation")(&e))?;
+        Ok(Self {
+            publisher,
+            _service: service,
+            _node: node,
+            sequence: 0,
+            stats: PublishStats::default(),
+        })
+    }
+
+    /// Sends `frame` with the next sequence number and the current time as its publish time;
+    /// returns the sequence number used.
+    pub fn publish(&mut self, mut frame: KeypointFrame) -> Result<u64, PublishError> {
+        frame.sequence = self.sequence;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err("loan")(&e))?;
+        frame.publish_time_ns = monotonic_ns().max(frame.capture_time_ns);
+        let sample = sample.write_payload(frame);
+        let receivers = sample.send().map_err(|e| ipc_err("send")(&e))?;
+        self.stats.published += 1;
+        if receivers == 0 {
+            self.stats.unheard += 1;
+        }
+        self.sequence += 1;
+        Ok(frame.sequence)
+    }
+
+    /// Connects subscribers that appeared since the last send (sending does this too).
+    pub fn update_connections(&self) -> Result<(), PublishError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| ipc_err("update connections")(&e))
+    }
+
+    /// Subscribers currently connected to the service.
+    pub fn subscriber_count(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self._service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Waits until at least one subscriber is connected; false when `timeout` passed first.
+    /// (A frame published before the subscriber exists is lost to it, apart from the
+    /// service's history.)
+    pub fn wait_for_subscribers(&self, timeout: std::time::Duration) -> bool {
+        let start = std::time::Instant::now();
+        loop {
+            if self.subscriber_count() > 0 {
+                let _ = self.update_connections();
+                return true;
+            }
+            if start.elapsed() >= timeout {
+                return false;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> PublishStats {
+        self.stats
+    }
+}
+
+/// Opens the service as it is, or creates it with [`KEYPOINTS_SERVICE_SETTINGS`]; a
+/// creation race with another process falls back to opening.
+fn open_or_create(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        KeypointFrame,
+        (),
+    >,
+    PublishError,
+> {
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeCreateError, PublishSubscribeOpenError,
+    };
+    let s = KEYPOINTS_SERVICE_SETTINGS;
+    for _ in 0..3 {
+        match node
+            .service_builder(name)
+            .publish_subscribe::<KeypointFrame>()
+            .open()
+        {
+            Ok(service) => return Ok(service),
+            Err(PublishSubscribeOpenError::DoesNotExist) => {}
+            Err(e) => return Err(ipc_err("service open")(&e)),
+        }
+        match node
+            .service_builder(name)
+            .publish_subscribe::<KeypointFrame>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(s.subscriber_buffer)
+            .history_size(s.history)
+            .max_subscribers(s.max_subscribers)
+            .max_publishers(s.max_publishers)
+            .create()
+        {
+            Ok(service) => return Ok(service),
+            Err(PublishSubscribeCreateError::AlreadyExists) => continue,
+            Err(e) => return Err(ipc_err("service creation")(&e)),
+        }
+    }
+    Err(PublishError::Iceoryx2 {
+        stage: "service open",
+        reason: "the service kept appearing and disappearing".into(),
+    })
+}
