@@ -182,12 +182,37 @@ impl BebopConfig {
     /// Checks every field against its documented range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let s = &self.settings;
-        check("connect_timeout_ms", self.connect_timeout_ms as f64, 100.0, 30_000.0)?;
-        check("link_timeout_ms", self.link_timeout_ms as f64, 200.0, 10_000.0)?;
-        check("reconnect_interval_ms", self.reconnect_interval_ms as f64, 50.0, 5_000.0)?;
+        check(
+            "connect_timeout_ms",
+            self.connect_timeout_ms as f64,
+            100.0,
+            30_000.0,
+        )?;
+        check(
+            "link_timeout_ms",
+            self.link_timeout_ms as f64,
+            200.0,
+            10_000.0,
+        )?;
+        check(
+            "reconnect_interval_ms",
+            self.reconnect_interval_ms as f64,
+            50.0,
+            5_000.0,
+        )?;
         check("pcmd_period_ms", self.pcmd_period_ms as f64, 10.0, 100.0)?;
-        check("settings_timeout_ms", self.settings_timeout_ms as f64, 100.0, 10_000.0)?;
-        check("settings.max_tilt_deg", f64::from(s.max_tilt_deg), 5.0, 35.0)?;
+        check(
+            "settings_timeout_ms",
+            self.settings_timeout_ms as f64,
+            100.0,
+            10_000.0,
+        )?;
+        check(
+            "settings.max_tilt_deg",
+            f64::from(s.max_tilt_deg),
+            5.0,
+            35.0,
+        )?;
         check(
             "settings.max_vertical_speed_m_s",
             f64::from(s.max_vertical_speed_m_s),
@@ -200,10 +225,20 @@ impl BebopConfig {
             10.0,
             200.0,
         )?;
-        check("settings.max_altitude_m", f64::from(s.max_altitude_m), 0.5, 150.0)?;
+        check(
+            "settings.max_altitude_m",
+            f64::from(s.max_altitude_m),
+            0.5,
+            150.0,
+        )?;
         let l = &self.safety;
         check("safety.max_speed_m_s", l.max_speed_m_s, 0.0, 10.0)?;
-        check("safety.max_vertical_speed_m_s", l.max_vertical_speed_m_s, 0.0, 6.0)?;
+        check(
+            "safety.max_vertical_speed_m_s",
+            l.max_vertical_speed_m_s,
+            0.0,
+            6.0,
+        )?;
         check("safety.max_yaw_rate_rad_s", l.max_yaw_rate_rad_s, 0.0, 3.5)?;
         check("safety.max_altitude_m", l.max_altitude_m, 0.5, 150.0)?;
         check("safety.geofence_radius_m", l.geofence_radius_m, 1.0, 1000.0)?;
@@ -214,7 +249,12 @@ impl BebopConfig {
         check("tracking.integral_band_m_s", g.integral_band_m_s, 0.0, 5.0)?;
         check("tracking.drag_per_s", g.drag_per_s, 0.0, 2.0)?;
         check("tracking.kp_vertical", g.kp_vertical, 0.0, 2.0)?;
-        check("tracking.command_timeout_ms", g.command_timeout_ms as f64, 20.0, 2000.0)?;
+        check(
+            "tracking.command_timeout_ms",
+            g.command_timeout_ms as f64,
+            20.0,
+            2000.0,
+        )?;
         Ok(())
     }
 }

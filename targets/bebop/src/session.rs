@@ -233,6 +233,13 @@ impl Session {
         *self = Self::new(self.role);
     }
 
+    /// Forgets the sequence numbers received so far, keeping everything else: a peer
+    /// that connected again starts its buffers anew, and its first frame on each buffer
+    /// is then accepted whatever its seq.
+    pub fn reset_incoming(&mut self) {
+        self.seq_in.reset();
+    }
+
     /// This session's role.
     pub fn role(&self) -> Role {
         self.role

@@ -91,7 +91,7 @@ impl VelocityTracker {
         let max_tilt = input.max_tilt_deg.to_radians();
         let max_vz = input.max_vertical_speed_m_s;
         let max_rot = input.max_rotation_speed_deg_s.to_radians();
-        if !(max_tilt > 0.0 && max_vz > 0.0 && max_rot > 0.0) || !input.yaw_ned.is_finite() {
+        if !(max_tilt > 0.0 && max_vz > 0.0 && max_rot > 0.0 && input.yaw_ned.is_finite()) {
             self.reset();
             return Pcmd::HOVER;
         }
@@ -172,12 +172,19 @@ pub fn limit_command(
     let mut out = sp;
     let h = out[0].hypot(out[1]);
     if h > limits.max_speed_m_s {
-        let k = if h > 0.0 { limits.max_speed_m_s / h } else { 0.0 };
+        let k = if h > 0.0 {
+            limits.max_speed_m_s / h
+        } else {
+            0.0
+        };
         out[0] *= k;
         out[1] *= k;
         f.speed = true;
     }
-    let vz = out[2].clamp(-limits.max_vertical_speed_m_s, limits.max_vertical_speed_m_s);
+    let vz = out[2].clamp(
+        -limits.max_vertical_speed_m_s,
+        limits.max_vertical_speed_m_s,
+    );
     let wz = out[3].clamp(-limits.max_yaw_rate_rad_s, limits.max_yaw_rate_rad_s);
     f.rate = vz != out[2] || wz != out[3];
     out[2] = vz;
@@ -262,7 +269,10 @@ mod tests {
         assert_eq!(t.update(&input(None, [0.0; 3], 0.0), 0.025), Pcmd::HOVER);
         assert_eq!(t.integral(), [0.0; 2]);
         assert_eq!(
-            t.update(&input(Some([f64::NAN, 0.0, 0.0, 0.0]), [0.0; 3], 0.0), 0.025),
+            t.update(
+                &input(Some([f64::NAN, 0.0, 0.0, 0.0]), [0.0; 3], 0.0),
+                0.025
+            ),
             Pcmd::HOVER
         );
     }

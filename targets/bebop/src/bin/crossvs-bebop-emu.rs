@@ -118,7 +118,13 @@ fn handshake(mut stream: TcpStream, core: &Mutex<Core>, c2d_port: u16, busy_time
         if busy {
             STATUS_BUSY
         } else {
-            c.session.reset();
+            // Same controller again: keep our outgoing buffers, forget its sequence
+            // numbers (a restarted controller starts at 0). A new one: start afresh.
+            if c.controller.as_ref().is_some_and(|k| k.d2c == d2c) {
+                c.session.reset_incoming();
+            } else {
+                c.session.reset();
+            }
             c.controller = Some(Controller {
                 ip: peer.ip(),
                 d2c,
