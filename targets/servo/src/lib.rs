@@ -1,7 +1,9 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod config;
+pub mod demo;
 pub mod flightlog;
 pub mod host;
 pub mod ipc;

@@ -38,6 +38,40 @@ enum Command {
         #[arg(long, default_value = "crossvs-servo")]
         node_name: String,
     },
+    /// The multi-process closed loop from a sim scenario: servo + synthetic perception,
+    /// judged against the simulator's ground truth (result.json, plots, flight log).
+    Demo {
+        /// Sim scenario (TOML), e.g. targets/sim/scenarios/demo_side_to_front.toml.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// iceoryx2 service prefix (default: crossvs/demo-<pid>).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Servo loop rate, Hz (default: the scenario's tick rate).
+        #[arg(long)]
+        rate_hz: Option<f64>,
+        /// Longest run, seconds (default: the scenario's duration).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+        /// Kill the perception process this many seconds after the start (fault injection).
+        #[arg(long)]
+        kill_perception_at_s: Option<f64>,
+        /// ... and restart it this many seconds later.
+        #[arg(long, default_value_t = 2.0)]
+        restart_after_s: f64,
+        /// The crossvs-sim binary (default: next to this one).
+        #[arg(long)]
+        sim_bin: Option<PathBuf>,
+        /// SCHED_FIFO priority for the servo loop.
+        #[arg(long)]
+        fifo_priority: Option<u8>,
+    },
     /// Rerun the core on a flight log and check the outputs are bit-identical.
     Replay {
         /// The flight log (MCAP).
@@ -107,6 +141,77 @@ impl Command {
                         .unwrap_or_default()
                 );
                 Ok(ExitCode::SUCCESS)
+            }
+            Command::Demo {
+                scenario,
+                out,
+                prefix,
+                rate_hz,
+                duration_s,
+                no_plots,
+                kill_perception_at_s,
+                restart_after_s,
+                sim_bin,
+                fifo_priority,
+            } => {
+                signals::install().context("installing the SIGINT/SIGTERM handler")?;
+                let me = std::env::current_exe().context("locating this binary")?;
+                let dir = me.parent().map(PathBuf::from).unwrap_or_default();
+                let options = crossvs_servo::demo::DemoOptions {
+                    scenario,
+                    out,
+                    prefix: prefix
+                        .unwrap_or_else(|| format!("crossvs/demo-{}", std::process::id())),
+                    servo_bin: me.clone(),
+                    sim_bin: sim_bin.unwrap_or_else(|| dir.join("crossvs-sim")),
+                    rate_hz,
+                    duration_s,
+                    plots: !no_plots,
+                    kill_perception_at_s,
+                    restart_after_s,
+                    perception_args: Vec::new(),
+                    realtime: crossvs_servo::rate::RealtimeOptions {
+                        fifo_priority,
+                        cpu: None,
+                        lock_memory: false,
+                    },
+                };
+                let o = crossvs_servo::demo::run_demo(&options)?;
+                let r = &o.result;
+                println!(
+                    "{} ({:?}, {} -> {}): {} after {} ticks ({:.1} s), final state {}",
+                    r.scenario,
+                    r.mode,
+                    r.source_car,
+                    r.target_car,
+                    if r.converged {
+                        "converged"
+                    } else {
+                        "NOT converged"
+                    },
+                    r.iterations,
+                    r.duration_s,
+                    r.final_state
+                );
+                println!(
+                    "  final error vs ground truth: position {:.4} m ({:.3} % of {:.2} m), rotation {:.3} deg, yaw {:.3} deg, keypoints {:.2} px",
+                    r.final_position_error_m, 100.0 * r.final_relative_position_error,
+                    r.camera_target_distance_m, r.final_rotation_error_deg, r.final_yaw_error_deg,
+                    r.final_keypoint_error_px
+                );
+                println!("  result: {}", o.written.result_json.display());
+                println!("  flight log: {}", o.flight_log.display());
+                for p in &o.written.plots {
+                    println!("  plot: {}", p.display());
+                }
+                if let Some(e) = &o.written.plot_error {
+                    println!("  plots skipped: {e}");
+                }
+                Ok(if r.converged {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(3)
+                })
             }
             Command::Replay { log } => {
                 let report = replay::replay(&log)?;

@@ -1,0 +1,657 @@
+//! `crossvs-servo demo`: the multi-process closed loop. From one sim scenario it writes a
+//! servo config, then starts, as separate processes,
+//! - `crossvs-servo run` (the servo with the simulated vehicle link, which publishes the
+//!   vehicle's true pose), and
+//! - `crossvs-sim keypoints` (synthetic perception following that pose),
+//!
+//! watches their Telemetry and the ground truth over iceoryx2 until the servo converges
+//! (when the scenario asks to stop there), the scenario's duration ends, a process fails or
+//! Ctrl-C, stops every process it started (SIGTERM, then SIGKILL after a grace period), and
+//! writes `result.json` (the fields of `crossvs-sim run`, judged against the simulator's
+//! ground truth), `timeseries.csv`, the plots, and the flight log `flight.mcap`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crossvs_sim::experiment::{
+    ground_truth, pose_errors, write_run, GroundTruth, RunOutput, RunResult, TickRecord as SimTick,
+    ViewReport, WrittenRun,
+};
+use crossvs_sim::scenario::{
+    AdaptiveGainToml, IntrinsicsToml, Mode, Scenario, ScenarioFile, ViewToml,
+};
+use crossvs_sim::vehicle::{camera_pitch_down_deg, Vehicle};
+use crossvs_sim::world::{detected_count, spherical_of, PlacedCar};
+use firmware_core::geometry::{rotation_angle, Pose};
+use firmware_core::nalgebra::Point3;
+use firmware_core::pbvs::GainSchedule;
+use firmware_core::servo::{HoldReason, ServoState};
+use shm_schemas::{GroundTruthPose, Telemetry};
+
+use crate::config::{
+    ConfigFile, ControlToml, DesiredToml, IpcToml, LinkKind, LinkToml, LogToml, ModeToml,
+    MountToml, ServoToml, SimLinkToml, SourceToml,
+};
+use crate::flightlog::{pose_from_array, read_log, TickRecord};
+use crate::ipc::{create_node, subscriber};
+use crate::rate::RealtimeOptions;
+use crate::signals;
+
+/// Why the demo failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The scenario is invalid.
+    #[error(transparent)]
+    Scenario(#[from] crossvs_sim::scenario::ScenarioError),
+    /// The generated config is invalid.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// A process could not be started or stopped.
+    #[error("{what}: {source}")]
+    Process {
+        /// Which process.
+        what: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A process exited with an error before the end.
+    #[error("{what} exited early with {status}")]
+    ChildFailed {
+        /// Which process.
+        what: String,
+        /// Its exit status.
+        status: std::process::ExitStatus,
+    },
+    /// iceoryx2.
+    #[error(transparent)]
+    Ipc(#[from] crate::ipc::IpcError),
+    /// The flight log.
+    #[error(transparent)]
+    Log(#[from] crate::flightlog::LogError),
+    /// Ground truth or writing the outputs.
+    #[error(transparent)]
+    Experiment(#[from] crossvs_sim::experiment::ExperimentError),
+    /// File I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// Interrupted by SIGINT/SIGTERM; every process was stopped.
+    #[error("interrupted; every process was stopped")]
+    Interrupted,
+    /// The servo produced no tick.
+    #[error("the flight log has no tick")]
+    EmptyLog,
+}
+
+/// Options of a demo run.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    /// The sim scenario.
+    pub scenario: PathBuf,
+    /// Output folder.
+    pub out: PathBuf,
+    /// iceoryx2 service prefix (unique per run so runs do not cross-talk).
+    pub prefix: String,
+    /// The `crossvs-servo` binary.
+    pub servo_bin: PathBuf,
+    /// The `crossvs-sim` binary (built with its `ipc` feature).
+    pub sim_bin: PathBuf,
+    /// Servo loop rate; default the scenario's tick rate.
+    pub rate_hz: Option<f64>,
+    /// Stop after this long at most; default the scenario's duration.
+    pub duration_s: Option<f64>,
+    /// Draw the PNG plots.
+    pub plots: bool,
+    /// Kill the perception process at this time after the start and restart it
+    /// `restart_after_s` later (fault injection).
+    pub kill_perception_at_s: Option<f64>,
+    /// See `kill_perception_at_s`.
+    pub restart_after_s: f64,
+    /// Extra arguments for `crossvs-sim keypoints`.
+    pub perception_args: Vec<String>,
+    /// Real-time settings of the servo.
+    pub realtime: RealtimeOptions,
+}
+
+/// What the demo produced.
+#[derive(Clone, Debug)]
+pub struct DemoOutcome {
+    /// The result (also in `result.json`).
+    pub result: RunResult,
+    /// The files written.
+    pub written: WrittenRun,
+    /// The flight log.
+    pub flight_log: PathBuf,
+    /// The generated servo config.
+    pub servo_config: PathBuf,
+    /// The last ground-truth pose received over iceoryx2.
+    pub final_ground_truth: Option<GroundTruthPose>,
+}
+
+fn pose_parts(p: &Pose) -> ([f64; 3], [f64; 4]) {
+    let t = p.translation.vector;
+    let q = p.rotation.into_inner();
+    ([t.x, t.y, t.z], [q.w, q.i, q.j, q.k])
+}
+
+/// The servo config equivalent to a scenario (camera, mount, gains, limits, thresholds,
+/// source car, desired view, the simulated vehicle's initial state).
+pub fn config_from_scenario(
+    file: &ScenarioFile,
+    scenario: &Scenario,
+    scenario_dir: &Path,
+    prefix: &str,
+    rate_hz: Option<f64>,
+) -> ConfigFile {
+    let s = &scenario.servo;
+    let k = &s.intrinsics;
+    let d = &k.distortion;
+    let (offset, mount_q) = pose_parts(&s.body_from_camera);
+    let (gain, adaptive_gain) = match s.gain {
+        GainSchedule::Constant { lambda } => (Some(lambda), None),
+        GainSchedule::Adaptive {
+            at_zero,
+            at_infinity,
+            slope_at_zero,
+        } => (
+            None,
+            Some(AdaptiveGainToml {
+                at_zero,
+                at_infinity,
+                slope_at_zero,
+            }),
+        ),
+    };
+    let source_car = if file.source.car.contains('/') || file.source.car.ends_with(".toml") {
+        scenario_dir.join(&file.source.car).display().to_string()
+    } else {
+        file.source.car.clone()
+    };
+    let (dp, dq) = pose_parts(&scenario.source_from_desired_camera);
+    let initial = scenario.vehicle.state(0);
+    let time_constant_s = match &scenario.vehicle {
+        Vehicle::Quad(q) => q.time_constant_s,
+        Vehicle::Free(_) => 0.0,
+    };
+    let ns = |v: u64| v as f64 * 1e-9;
+    ConfigFile {
+        rate_hz: rate_hz.unwrap_or(file.tick_rate_hz),
+        duration_s: 0.0,
+        realtime: RealtimeOptions::default(),
+        ipc: IpcToml {
+            prefix: prefix.to_string(),
+        },
+        camera: IntrinsicsToml {
+            preset: None,
+            fx: Some(k.fx),
+            fy: Some(k.fy),
+            cx: Some(k.cx),
+            cy: Some(k.cy),
+            width_px: Some(k.width_px),
+            height_px: Some(k.height_px),
+            distortion: Some([d.k1, d.k2, d.p1, d.p2, d.k3]),
+        },
+        mount: MountToml {
+            forward_tilt_deg: None,
+            orientation_wxyz: Some(mount_q),
+            offset_m: offset,
+        },
+        control: ControlToml {
+            mode: match scenario.mode {
+                Mode::SixDof => ModeToml::SixDof,
+                Mode::FourDof => ModeToml::FourDof,
+            },
+            gain,
+            adaptive_gain,
+            max_linear_m_s: Some(s.limits.max_linear_m_s),
+            max_angular_rad_s: Some(s.limits.max_angular_rad_s),
+            max_linear_accel_m_s2: Some(s.limits.max_linear_accel_m_s2),
+            max_angular_accel_rad_s2: Some(s.limits.max_angular_accel_rad_s2),
+        },
+        servo: ServoToml {
+            stale_timeout_s: Some(ns(s.stale_timeout_ns)),
+            min_keypoints: Some(s.min_keypoints),
+            min_confidence: Some(s.min_confidence),
+            stereo_baseline_m: Some(s.stereo_baseline_m),
+            stereo_speed_m_s: Some(s.stereo_speed_m_s),
+            still_speed_m_s: Some(s.still_speed_m_s),
+            stereo_timeout_s: Some(ns(s.stereo_timeout_ns)),
+            converged_position_m: Some(s.converged_position_m),
+            converged_rotation_deg: Some(s.converged_rotation_rad.to_degrees()),
+            converged_dwell_s: Some(ns(s.converged_dwell_ns)),
+            max_tracking_failures: Some(s.max_tracking_failures),
+        },
+        source: SourceToml { car: source_car },
+        desired: DesiredToml {
+            keypoints: None,
+            view: Some(ViewToml {
+                position_m: Some(dp),
+                orientation_wxyz: Some(dq),
+                ..ViewToml::default()
+            }),
+        },
+        link: LinkToml {
+            kind: LinkKind::Sim,
+            sim: Some(SimLinkToml {
+                initial_position_m: initial.position_m,
+                initial_orientation_wxyz: initial.orientation_wxyz,
+                time_constant_s,
+                command_timeout_s: 0.5,
+            }),
+        },
+        log: LogToml::default(),
+    }
+}
+
+/// A started child process, stopped (SIGTERM, then SIGKILL) when dropped.
+pub struct ManagedChild {
+    name: String,
+    child: Option<Child>,
+}
+
+impl ManagedChild {
+    /// Starts `command` (stdout and stderr go to `log_file`).
+    pub fn spawn(name: &str, mut command: Command, log_file: &Path) -> Result<Self, DemoError> {
+        let io = |source| DemoError::Process {
+            what: format!("starting {name}"),
+            source,
+        };
+        let out = std::fs::File::create(log_file).map_err(io)?;
+        let err = out.try_clone().map_err(io)?;
+        let child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(err))
+            .spawn()
+            .map_err(io)?;
+        Ok(Self {
+            name: name.to_string(),
+            child: Some(child),
+        })
+    }
+
+    /// The process id.
+    pub fn id(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// `Some(status)` when the process has exited.
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten())
+    }
+
+    /// Kills the process at once (SIGKILL, fault injection) and reaps it.
+    pub fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// SIGTERM, wait up to `grace`, then SIGKILL; returns the exit status.
+    pub fn stop(&mut self, grace: Duration) -> Option<std::process::ExitStatus> {
+        let mut c = self.child.take()?;
+        if let Ok(Some(status)) = c.try_wait() {
+            return Some(status);
+        }
+        // SAFETY: sending a signal to our own child by its pid.
+        unsafe {
+            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            if let Ok(Some(status)) = c.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        eprintln!("{}: did not stop within {grace:?}, killing it", self.name);
+        let _ = c.kill();
+        c.wait().ok()
+    }
+}
+
+impl Drop for ManagedChild {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(3));
+    }
+}
+
+fn state_of(v: u32) -> ServoState {
+    match v {
+        1 => ServoState::StereoInit,
+        2 => ServoState::Servoing,
+        3 => ServoState::Converged,
+        _ => ServoState::WaitingForTarget,
+    }
+}
+
+fn hold_of(v: u32) -> HoldReason {
+    match v {
+        1 => HoldReason::NoFrame,
+        2 => HoldReason::StaleKeypoints,
+        3 => HoldReason::TooFewKeypoints,
+        4 => HoldReason::InvalidFrame,
+        5 => HoldReason::InvalidVehicleState,
+        6 => HoldReason::Settling,
+        7 => HoldReason::TrackingLost,
+        8 => HoldReason::NoAlignment,
+        9 => HoldReason::NonFiniteCommand,
+        10 => HoldReason::Converged,
+        _ => HoldReason::None,
+    }
+}
+
+fn body_pose(position: &[f64; 3], q: &[f64; 4]) -> Pose {
+    pose_from_array(&[
+        position[0],
+        position[1],
+        position[2],
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+    ])
+}
+
+fn view_report(car: &PlacedCar, camera: &Pose) -> ViewReport {
+    let v = spherical_of(
+        &car.world_from_car.inverse(),
+        &car.model.centroid(),
+        &Point3::from(camera.translation.vector),
+    );
+    ViewReport {
+        azimuth_deg: v.azimuth_deg,
+        elevation_deg: v.elevation_deg,
+        distance_m: v.distance_m,
+        camera_pitch_deg: camera_pitch_down_deg(camera),
+    }
+}
+
+/// Judges a flight log against the ground truth: the sim's time series and result.
+pub fn judge(
+    scenario: &Scenario,
+    records: &[TickRecord],
+    final_ground_truth: Option<&GroundTruthPose>,
+) -> Result<(RunOutput, GroundTruth), DemoError> {
+    let truth = ground_truth(
+        &scenario.source,
+        &scenario.source_from_desired_camera,
+        &scenario.target,
+    )?;
+    let mount = scenario.vehicle.body_from_camera();
+    let first = records.first().ok_or(DemoError::EmptyLog)?;
+    let t0 = first.now_ns;
+    let sim: Vec<SimTick> = records
+        .iter()
+        .map(|r| {
+            let o = &r.outputs;
+            let camera = body_pose(&r.vehicle.position_m, &r.vehicle.orientation_wxyz) * mount;
+            SimTick {
+                tick: r.tick,
+                time_s: (r.now_ns - t0) as f64 * 1e-9,
+                world_from_camera: camera,
+                estimated_world_from_camera: (o.pose_flags & 1 != 0)
+                    .then(|| pose_from_array(&o.world_from_camera)),
+                estimated_world_from_desired: (o.pose_flags & 2 != 0)
+                    .then(|| pose_from_array(&o.world_from_desired)),
+                command: o.command,
+                errors: pose_errors(&camera, &truth, &mount, &scenario.camera),
+                estimated_errors: [o.position_error_m, o.rotation_error_rad, o.yaw_error_rad],
+                state: state_of(o.state),
+                hold_reason: hold_of(o.hold_reason),
+                keypoints_detected: if r.has_frame == 1 {
+                    detected_count(&r.frame)
+                } else {
+                    0
+                },
+                keypoints_used: o.keypoints_used,
+                map_points: o.map_points,
+                reprojection_rms_px: o.reprojection_rms_px,
+                // The reconstruction is not in the flight log.
+                map_error_m: f64::NAN,
+            }
+        })
+        .collect();
+    let last_record = records.last().ok_or(DemoError::EmptyLog)?;
+    let last = *sim.last().ok_or(DemoError::EmptyLog)?;
+    // The final pose from the ground truth the simulated vehicle published (after the
+    // final hold), else the last logged odometry (the same in simulation).
+    let final_camera = final_ground_truth
+        .map(|g| body_pose(&g.position_m, &g.orientation_wxyz) * mount)
+        .unwrap_or(last.world_from_camera);
+    let final_errors = pose_errors(&final_camera, &truth, &mount, &scenario.camera);
+    let first_converged = sim.iter().position(|r| r.state == ServoState::Converged);
+    let servo_start = sim.iter().position(|r| {
+        matches!(r.state, ServoState::Servoing | ServoState::Converged)
+            && r.hold_reason == HoldReason::None
+    });
+    let time_at = |i: usize| sim.get(i).map(|r| r.time_s);
+    let o = &last_record.outputs;
+    let deg = 180.0 / std::f64::consts::PI;
+    let finite = |v: f64, s: f64| v.is_finite().then_some(v * s);
+    let source_placed = PlacedCar {
+        model: scenario.source.clone(),
+        world_from_car: Pose::identity(),
+    };
+    let initial_camera = scenario.vehicle.world_from_camera();
+    let (gp, gq) = pose_parts(&truth.world_from_desired_camera);
+    let result = RunResult {
+        scenario: scenario.name.clone(),
+        seed: scenario.seed,
+        mode: scenario.mode,
+        source_car: scenario.source.name.clone(),
+        target_car: scenario.target.model.name.clone(),
+        converged: last.state == ServoState::Converged,
+        iterations: first_converged.map_or(sim.len() as u64, |t| t as u64 + 1),
+        ticks: sim.len() as u64,
+        servo_ticks: sim
+            .iter()
+            .filter(|r| matches!(r.state, ServoState::Servoing | ServoState::Converged))
+            .count() as u64,
+        duration_s: last.time_s,
+        time_to_converge_s: first_converged.and_then(time_at),
+        servo_start_s: servo_start.and_then(time_at),
+        final_position_error_m: final_errors.position_m,
+        final_relative_position_error: final_errors.position_m / truth.camera_target_distance_m,
+        final_rotation_error_deg: final_errors.rotation_deg,
+        final_yaw_error_deg: final_errors.yaw_deg,
+        final_keypoint_error_px: final_errors.keypoint_px,
+        initial_errors: sim.first().map_or(final_errors, |r| r.errors),
+        camera_target_distance_m: truth.camera_target_distance_m,
+        ground_truth_desired_position_m: gp,
+        ground_truth_desired_orientation_wxyz: gq,
+        estimated_final_position_error_m: finite(o.position_error_m, 1.0),
+        estimated_final_rotation_error_deg: finite(o.rotation_error_rad, deg),
+        estimated_final_yaw_error_deg: finite(o.yaw_error_rad, deg),
+        final_state: format!("{:?}", last.state),
+        final_hold_reason: format!("{:?}", last.hold_reason),
+        final_alignment: match o.alignment {
+            1 => Some("Protocol".into()),
+            2 => Some("Template".into()),
+            _ => None,
+        },
+        final_map_points: o.map_points,
+        frames_published: last_record.frames_received,
+        frames_rejected: o.frames_rejected + last_record.frames_rejected_host,
+        tracking_failures: o.tracking_failures,
+        stale_ticks: o.stale_ticks,
+        hold_ticks: sim.iter().filter(|r| r.command.hold != 0).count() as u64,
+        camera_tilt_deg: scenario.camera_tilt_deg,
+        desired_view_source: view_report(&source_placed, &scenario.source_from_desired_camera),
+        desired_view_target: view_report(&scenario.target, &truth.world_from_desired_camera),
+        initial_view: view_report(&scenario.target, &initial_camera),
+        achieved_view: view_report(&scenario.target, &final_camera),
+        initial_orientation_adjusted_deg: rotation_angle(
+            &(scenario
+                .requested_initial_world_from_camera
+                .rotation
+                .inverse()
+                * initial_camera.rotation),
+        )
+        .to_degrees(),
+    };
+    Ok((
+        RunOutput {
+            result,
+            records: sim,
+            truth: truth.clone(),
+            target: scenario.target.clone(),
+        },
+        truth,
+    ))
+}
+
+fn perception_command(o: &DemoOptions, scenario_path: &Path) -> Command {
+    let mut c = Command::new(&o.sim_bin);
+    c.arg("keypoints")
+        .arg("--scenario")
+        .arg(scenario_path)
+        .arg("--prefix")
+        .arg(&o.prefix)
+        .arg("--node-name")
+        .arg(format!("crossvs-sim-keypoints-{}", std::process::id()))
+        .args(&o.perception_args);
+    c
+}
+
+/// Runs the demo.
+pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| DemoError::Io { path, source }
+    };
+    std::fs::create_dir_all(&o.out).map_err(io(&o.out))?;
+    let file = ScenarioFile::load(&o.scenario)?;
+    let scenario_dir = o.scenario.parent().unwrap_or(Path::new("."));
+    let scenario = file.resolve(scenario_dir)?;
+    let mut config = config_from_scenario(&file, &scenario, scenario_dir, &o.prefix, o.rate_hz);
+    config.realtime = o.realtime;
+    // The config must be valid before any process starts.
+    config.resolve(&o.out)?;
+    let servo_config = o.out.join("servo.toml");
+    std::fs::write(&servo_config, config.to_toml()?).map_err(io(&servo_config))?;
+    let scenario_copy = o.out.join("scenario.toml");
+    std::fs::copy(&o.scenario, &scenario_copy).map_err(io(&scenario_copy))?;
+    let flight_log = o.out.join("flight.mcap");
+    let duration = o.duration_s.unwrap_or(file.duration_s);
+
+    let node = create_node(&format!("crossvs-demo-{}", std::process::id()))?;
+    let names = crate::config::ServiceNames::with_prefix(&o.prefix);
+    let telemetry = subscriber::<Telemetry>(&node, &names.telemetry)?;
+    let gt = subscriber::<GroundTruthPose>(&node, &names.ground_truth)?;
+
+    let mut servo_cmd = Command::new(&o.servo_bin);
+    servo_cmd
+        .arg("run")
+        .arg("--config")
+        .arg(&servo_config)
+        .arg("--log")
+        .arg(&flight_log)
+        .arg("--node-name")
+        .arg(format!("crossvs-servo-{}", std::process::id()));
+    let mut servo = ManagedChild::spawn("crossvs-servo", servo_cmd, &o.out.join("servo.log"))?;
+    // Scenario paths in the copy are relative to the original folder: use the original.
+    let mut perception = ManagedChild::spawn(
+        "crossvs-sim keypoints",
+        perception_command(o, &o.scenario),
+        &o.out.join("perception.log"),
+    )?;
+
+    let start = Instant::now();
+    let mut killed_at: Option<Instant> = None;
+    let mut restarted = false;
+    let mut last_gt: Option<GroundTruthPose> = None;
+    let mut converged = false;
+    let mut failure: Option<DemoError> = None;
+    let mut perception_logs = 1;
+    loop {
+        if signals::stop_requested() {
+            failure = Some(DemoError::Interrupted);
+            break;
+        }
+        while let Ok(Some(s)) = telemetry.receive() {
+            if s.payload().state == ServoState::Converged as u32 {
+                converged = true;
+            }
+        }
+        while let Ok(Some(s)) = gt.receive() {
+            last_gt = Some(*s.payload());
+        }
+        if converged && file.stop_on_converged {
+            break;
+        }
+        if start.elapsed().as_secs_f64() >= duration {
+            break;
+        }
+        if let Some(status) = servo.exited() {
+            failure = Some(DemoError::ChildFailed {
+                what: "crossvs-servo".into(),
+                status,
+            });
+            break;
+        }
+        if let Some(t) = o.kill_perception_at_s {
+            if killed_at.is_none() && start.elapsed().as_secs_f64() >= t {
+                perception.kill();
+                killed_at = Some(Instant::now());
+            }
+        }
+        match killed_at {
+            Some(k) if !restarted => {
+                if k.elapsed().as_secs_f64() >= o.restart_after_s {
+                    perception_logs += 1;
+                    perception = ManagedChild::spawn(
+                        "crossvs-sim keypoints",
+                        perception_command(o, &o.scenario),
+                        &o.out.join(format!("perception.{perception_logs}.log")),
+                    )?;
+                    restarted = true;
+                }
+            }
+            _ => {
+                if let Some(status) = perception.exited() {
+                    failure = Some(DemoError::ChildFailed {
+                        what: "crossvs-sim keypoints".into(),
+                        status,
+                    });
+                    break;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Perception first (no new frames), then the servo: it holds, flushes its log, exits.
+    perception.stop(Duration::from_secs(3));
+    let servo_status = servo.stop(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(20));
+    while let Ok(Some(s)) = gt.receive() {
+        last_gt = Some(*s.payload());
+    }
+    if let Some(f) = failure {
+        return Err(f);
+    }
+    if let Some(status) = servo_status.filter(|s| !s.success()) {
+        return Err(DemoError::ChildFailed {
+            what: "crossvs-servo (at shutdown)".into(),
+            status,
+        });
+    }
+    let log = read_log(&flight_log)?;
+    let (output, _) = judge(&scenario, &log.records, last_gt.as_ref())?;
+    let written = write_run(&o.out, &output, o.plots)?;
+    Ok(DemoOutcome {
+        result: output.result,
+        written,
+        flight_log,
+        servo_config,
+        final_ground_truth: last_gt,
+    })
+}
