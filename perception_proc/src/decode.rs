@@ -213,6 +213,53 @@ mod tests {
         assert!(worst < 1e-3, "worst error {worst} cells");
     }
 
+    /// Deterministic uniform numbers in [0, 1).
+    fn lcg(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Mean and worst error (cells, Euclidean) over 400 Gaussians of width `sigma` with
+    /// uniform noise of +-`noise` times the amplitude added to every cell.
+    fn noisy_errors(sigma: f64, noise: f64) -> (f64, f64) {
+        let mut state = 12345u64 + (sigma * 100.0) as u64;
+        let (mut sum, mut worst) = (0.0f64, 0.0f64);
+        let n = 400;
+        for _ in 0..n {
+            let cx = 8.0 + lcg(&mut state) * 48.0;
+            let cy = 8.0 + lcg(&mut state) * 48.0;
+            let mut h = gaussian_heatmap(64, 64, cx, cy, sigma, 1.0);
+            for v in h.iter_mut() {
+                *v += ((lcg(&mut state) * 2.0 - 1.0) * noise) as f32;
+            }
+            let p = decode_heatmap(&h, 64, 64).unwrap();
+            let e = (p.x - cx).hypot(p.y - cy);
+            sum += e;
+            worst = worst.max(e);
+        }
+        (sum / n as f64, worst)
+    }
+
+    #[test]
+    fn accuracy_bounds_with_noise() {
+        // The bounds the README states (cells of the 64x64 heatmap; 1 cell = 4 input px).
+        for (sigma, noise, mean_bound, worst_bound) in [
+            (1.0, 0.01, 0.02, 0.05),
+            (2.0, 0.01, 0.05, 0.12),
+            (3.0, 0.01, 0.10, 0.30),
+            (2.0, 0.05, 0.25, 0.50),
+        ] {
+            let (mean, worst) = noisy_errors(sigma, noise);
+            eprintln!("sigma {sigma} noise {noise}: mean {mean:.4} worst {worst:.4} cells");
+            assert!(
+                mean < mean_bound && worst < worst_bound,
+                "sigma {sigma} noise {noise}: mean {mean} worst {worst}"
+            );
+        }
+    }
+
     #[test]
     fn plain_argmax_would_be_off_by_up_to_half_a_cell() {
         // Negative control: the refinement is what buys the accuracy.

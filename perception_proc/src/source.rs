@@ -47,13 +47,25 @@ pub enum SourceSpec {
     Camera(i32),
     /// An RTP stream described by an SDP file (e.g. the Bebop 2's H.264 on port 55004).
     Sdp(PathBuf),
+    /// A video file replayed as if it were a camera: paced at the file's frame rate by the
+    /// grabber thread, latest wins (command line: `live:PATH`). For testing the live path
+    /// and for replaying recorded flights in real time.
+    LiveVideo(PathBuf),
 }
 
 impl SourceSpec {
-    /// Interprets a command-line source: `camera:N` or a bare integer is a camera, a path
-    /// ending in `.sdp` an RTP stream, a folder a folder of images, a path with an image
-    /// extension an image, and any other existing file a video. Paths must exist.
+    /// Interprets a command-line source: `camera:N` or a bare integer is a camera,
+    /// `live:PATH` a video replayed in real time, a path ending in `.sdp` an RTP stream, a
+    /// folder a folder of images, a path with an image extension an image, and any other
+    /// existing file a video. Paths must exist.
     pub fn parse(s: &str) -> Result<Self, SourceError> {
+        if let Some(p) = s.strip_prefix("live:") {
+            let path = PathBuf::from(p);
+            if !path.is_file() {
+                return Err(SourceError::NotFound { path });
+            }
+            return Ok(Self::LiveVideo(path));
+        }
         let index = s.strip_prefix("camera:").unwrap_or(s);
         if let Ok(i) = index.parse::<i32>() {
             if i >= 0 {
@@ -77,7 +89,7 @@ impl SourceSpec {
 
     /// True for sources that produce frames in real time (camera, stream).
     pub fn is_live(&self) -> bool {
-        matches!(self, Self::Camera(_) | Self::Sdp(_))
+        matches!(self, Self::Camera(_) | Self::Sdp(_) | Self::LiveVideo(_))
     }
 }
 
@@ -129,6 +141,16 @@ pub enum SourceError {
     /// An OpenCV call failed.
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
+    /// A live source did not deliver its first frame in time.
+    #[error(
+        "{what} did not open within {seconds} s (is the camera connected / the stream being sent?)"
+    )]
+    OpenTimeout {
+        /// The source, in words.
+        what: String,
+        /// The time waited.
+        seconds: f64,
+    },
     /// The grabber thread of a live source stopped unexpectedly.
     #[error("the grabber thread of {what} died")]
     GrabberDied {
@@ -216,7 +238,7 @@ impl FrameSource {
             SourceSpec::Camera(index) => {
                 let what = format!("camera {index}");
                 let index = *index;
-                let grabber = LiveGrabber::start(what.clone(), move || {
+                let grabber = LiveGrabber::start(what.clone(), false, move || {
                     videoio::VideoCapture::new(index, videoio::CAP_ANY)
                 })?;
                 (what, Kind::Live(grabber))
@@ -230,8 +252,19 @@ impl FrameSource {
                     std::env::set_var(FFMPEG_OPTIONS_ENV, SDP_FFMPEG_OPTIONS);
                 }
                 let path_str = path.to_string_lossy().into_owned();
-                let grabber = LiveGrabber::start(what.clone(), move || {
+                let grabber = LiveGrabber::start(what.clone(), false, move || {
                     videoio::VideoCapture::from_file(&path_str, videoio::CAP_FFMPEG)
+                })?;
+                (what, Kind::Live(grabber))
+            }
+            SourceSpec::LiveVideo(path) => {
+                let what = format!("live replay of {path:?}");
+                if !path.is_file() {
+                    return Err(SourceError::NotFound { path: path.clone() });
+                }
+                let path = path.clone();
+                let grabber = LiveGrabber::start(what.clone(), true, move || {
+                    videoio::VideoCapture::from_file(&path, videoio::CAP_FFMPEG)
                 })?;
                 (what, Kind::Live(grabber))
             }
@@ -399,7 +432,7 @@ struct LiveGrabber {
 impl LiveGrabber {
     /// Opens the capture on a new thread (so a blocking open of a stream does not need to
     /// be `Send`) and waits for it to report whether the open worked.
-    fn start<F>(what: String, open: F) -> Result<Self, SourceError>
+    fn start<F>(what: String, paced: bool, open: F) -> Result<Self, SourceError>
     where
         F: FnOnce() -> opencv::Result<videoio::VideoCapture> + Send + 'static,
     {
@@ -431,10 +464,10 @@ impl LiveGrabber {
                     }
                 };
                 let _ = opened_tx.send(Ok(()));
-                grab_loop(capture, &thread_shared, &thread_what);
+                grab_loop(capture, &thread_shared, &thread_what, paced);
             })
             .map_err(|_| SourceError::GrabberDied { what: what.clone() })?;
-        match opened_rx.recv() {
+        match opened_rx.recv_timeout(LIVE_OPEN_TIMEOUT) {
             Ok(Ok(())) => Ok(Self {
                 shared,
                 thread: Some(thread),
@@ -444,7 +477,17 @@ impl LiveGrabber {
                 let _ = thread.join();
                 Err(e)
             }
-            Err(_) => {
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                // The thread is still blocked in OpenCV's open: leave it, tell it to stop.
+                if let Ok(mut m) = shared.0.lock() {
+                    m.stop = true;
+                }
+                Err(SourceError::OpenTimeout {
+                    what,
+                    seconds: LIVE_OPEN_TIMEOUT.as_secs_f64(),
+                })
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
                 let _ = thread.join();
                 Err(SourceError::GrabberDied { what })
             }
@@ -477,12 +520,38 @@ impl LiveGrabber {
     }
 }
 
-fn grab_loop(mut capture: videoio::VideoCapture, shared: &(Mutex<Mailbox>, Condvar), what: &str) {
+/// How long a live source may take to open and deliver its stream's parameters.
+pub const LIVE_OPEN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(15);
+
+fn grab_loop(
+    mut capture: videoio::VideoCapture,
+    shared: &(Mutex<Mailbox>, Condvar),
+    what: &str,
+    paced: bool,
+) {
     let (lock, cvar) = shared;
     let mut index = 0u64;
+    let period_ns = if paced {
+        capture
+            .get(videoio::CAP_PROP_FPS)
+            .ok()
+            .filter(|f| *f > 0.0 && f.is_finite())
+            .map(|f| (1e9 / f) as u64)
+    } else {
+        None
+    };
+    let start_ns = monotonic_ns();
     loop {
         if lock.lock().map(|m| m.stop).unwrap_or(true) {
             break;
+        }
+        if let Some(p) = period_ns {
+            // Frame `index` is due at start + index * period (no drift from read times).
+            let due = start_ns + index * p;
+            let now = monotonic_ns();
+            if due > now {
+                std::thread::sleep(std::time::Duration::from_nanos(due - now));
+            }
         }
         let mut image = Mat::default();
         let result = capture.read(&mut image);
@@ -527,9 +596,8 @@ impl Drop for LiveGrabber {
         if let Ok(mut m) = self.shared.0.lock() {
             m.stop = true;
         }
-        // A capture blocked in read() returns at the next frame or at its own timeout.
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        // A capture blocked in read() on a silent stream may never return: do not wait
+        // for it. The thread ends at its next frame; the process may exit before.
+        drop(self.thread.take());
     }
 }

@@ -869,3 +869,211 @@ fn publisher_process_to_subscriber_over_iceoryx2() {
     }
     eprintln!("received {} of {N} frames", frames.len());
 }
+
+#[test]
+fn live_source_drops_stale_frames_and_counts_them() {
+    let dir = scratch("live");
+    let path = dir.join("fast.avi");
+    const N: usize = 40;
+    // 100 fps: a frame every 10 ms, consumed every 35 ms.
+    let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut w = videoio::VideoWriter::new(
+        path.to_str().unwrap(),
+        fourcc,
+        100.0,
+        Size::new(64, 48),
+        true,
+    )
+    .unwrap();
+    for i in 0..N {
+        w.write(&blank(64, 48, [i as f64 * 6.0, 0.0, 0.0])).unwrap();
+    }
+    w.release().unwrap();
+    let spec = SourceSpec::parse(&format!("live:{}", path.display())).unwrap();
+    assert_eq!(spec, SourceSpec::LiveVideo(path.clone()));
+    let mut source = FrameSource::open(&spec).unwrap();
+    assert!(source.is_live());
+    let started = Instant::now();
+    let mut indices = Vec::new();
+    while let Some(f) = source.next_frame().unwrap() {
+        // The newest frame: its blue level encodes its index (MJPG keeps flat colours).
+        let blue = f.image.data_bytes().unwrap()[0] as f64;
+        assert!(
+            (blue - f.index as f64 * 6.0).abs() <= 3.0,
+            "frame {} blue {blue}",
+            f.index
+        );
+        indices.push(f.index);
+        std::thread::sleep(Duration::from_millis(35));
+    }
+    let elapsed = started.elapsed();
+    assert!(indices.windows(2).all(|w| w[1] > w[0]), "{indices:?}");
+    assert_eq!(
+        indices.len() as u64 + source.dropped(),
+        N as u64,
+        "{indices:?} dropped {}",
+        source.dropped()
+    );
+    assert!(
+        source.dropped() >= N as u64 / 2,
+        "dropped {}",
+        source.dropped()
+    );
+    // Paced at the file's rate: 40 frames at 100 fps take about 0.4 s, not the decode time.
+    assert!(elapsed >= Duration::from_millis(380), "{elapsed:?}");
+}
+
+/// Splits an H.264 Annex B byte stream into NAL units.
+fn annex_b_nals(data: &[u8]) -> Vec<&[u8]> {
+    let mut starts = Vec::new();
+    let mut i = 0;
+    while i + 3 <= data.len() {
+        if data[i] == 0 && data[i + 1] == 0 && data[i + 2] == 1 {
+            starts.push(i + 3);
+            i += 3;
+        } else {
+            i += 1;
+        }
+    }
+    let mut nals = Vec::new();
+    for (k, &s) in starts.iter().enumerate() {
+        let mut e = starts.get(k + 1).map_or(data.len(), |&n| n - 3);
+        while e > s && data[e - 1] == 0 {
+            e -= 1; // the zero of a 4-byte start code, trailing zeros
+        }
+        if e > s {
+            nals.push(&data[s..e]);
+        }
+    }
+    nals
+}
+
+/// RTP packets (RFC 6184, packetization-mode 1) of one NAL unit.
+fn rtp_packets(nal: &[u8], seq: &mut u16, ts: u32, marker: bool) -> Vec<Vec<u8>> {
+    const MTU: usize = 1200;
+    let header = |seq: u16, marker: bool| {
+        let mut h = vec![0x80, if marker { 0x80 | 96 } else { 96 }];
+        h.extend_from_slice(&seq.to_be_bytes());
+        h.extend_from_slice(&ts.to_be_bytes());
+        h.extend_from_slice(&0x1234_5678u32.to_be_bytes());
+        h
+    };
+    let mut out = Vec::new();
+    if nal.len() <= MTU {
+        let mut p = header(*seq, marker);
+        p.extend_from_slice(nal);
+        out.push(p);
+        *seq = seq.wrapping_add(1);
+        return out;
+    }
+    let (head, body) = (nal[0], &nal[1..]);
+    let chunks: Vec<&[u8]> = body.chunks(MTU).collect();
+    for (i, c) in chunks.iter().enumerate() {
+        let last = i + 1 == chunks.len();
+        let mut p = header(*seq, marker && last);
+        p.push((head & 0xE0) | 28);
+        p.push(if i == 0 { 0x80 } else { 0 } | if last { 0x40 } else { 0 } | (head & 0x1F));
+        p.extend_from_slice(c);
+        out.push(p);
+        *seq = seq.wrapping_add(1);
+    }
+    out
+}
+
+#[test]
+fn sdp_rtp_h264_stream_end_to_end() {
+    let dir = scratch("rtp");
+    let h264 = dir.join("blobs.h264");
+    let pos = blob_positions(11);
+    let fourcc = videoio::VideoWriter::fourcc('H', '2', '6', '4').unwrap();
+    let mut w = videoio::VideoWriter::new(
+        h264.to_str().unwrap(),
+        fourcc,
+        30.0,
+        Size::new(512, 512),
+        true,
+    )
+    .unwrap();
+    assert!(
+        w.is_opened().unwrap(),
+        "OpenCV's FFmpeg cannot encode H.264 (libx264 missing?)"
+    );
+    for _ in 0..30 {
+        w.write(&blob_image(&pos, &[])).unwrap();
+    }
+    w.release().unwrap();
+    let stream = std::fs::read(&h264).unwrap();
+    let nals = annex_b_nals(&stream);
+    assert!(
+        nals.iter().any(|n| n[0] & 0x1F == 7),
+        "no SPS in the encoded stream"
+    );
+
+    // A port of our own (the Bebop's 55004 may be in use by an emulator on this machine).
+    let port = 40000 + 2 * (std::process::id() % 5000) as u16;
+    let sdp = dir.join("stream.sdp");
+    std::fs::write(
+        &sdp,
+        format!(
+            "v=0\no=- 0 0 IN IP4 127.0.0.1\ns=crossvs test\nc=IN IP4 127.0.0.1\nt=0 0\n\
+             m=video {port} RTP/AVP 96\na=rtpmap:96 H264/90000\na=fmtp:96 packetization-mode=1\n"
+        ),
+    )
+    .unwrap();
+
+    // The sender loops the clip at 30 fps until told to stop (at most 30 s).
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = {
+        let stop = stop.clone();
+        let nals: Vec<Vec<u8>> = nals.iter().map(|n| n.to_vec()).collect();
+        std::thread::spawn(move || {
+            let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            let (mut seq, mut ts) = (1u16, 0u32);
+            let end = Instant::now() + Duration::from_secs(30);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) && Instant::now() < end {
+                for n in &nals {
+                    let vcl = matches!(n[0] & 0x1F, 1 | 5);
+                    for p in rtp_packets(n, &mut seq, ts, vcl) {
+                        let _ = sock.send_to(&p, ("127.0.0.1", port));
+                    }
+                    if vcl {
+                        ts = ts.wrapping_add(3000);
+                        std::thread::sleep(Duration::from_millis(33));
+                        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                            return;
+                        }
+                    }
+                }
+            }
+        })
+    };
+
+    let result = (|| {
+        let mut source = FrameSource::open(&SourceSpec::parse(sdp.to_str().unwrap())?)?;
+        assert!(source.is_live());
+        let mut last = None;
+        for _ in 0..8 {
+            match source.next_frame()? {
+                Some(f) => last = Some(f),
+                None => break,
+            }
+        }
+        Ok::<_, SourceError>(last)
+    })();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    sender.join().unwrap();
+    let frame = result
+        .unwrap()
+        .expect("no frame decoded from the RTP stream");
+    assert_eq!((frame.width(), frame.height()), (512, 512));
+    let rt = runtime();
+    let mut p = pipeline(&rt, "kp_blobs", None, false);
+    let r = p.process(&frame).unwrap();
+    for (k, &(x, y)) in pos.iter().enumerate() {
+        let kp = r.frame.keypoints[k];
+        assert!(
+            kp.is_usable() && (kp.u_px - x).hypot(kp.v_px - y) < 1.0,
+            "keypoint {k}: {kp:?} vs ({x}, {y})"
+        );
+    }
+}
