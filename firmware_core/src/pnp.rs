@@ -22,8 +22,6 @@
 //! always finite, with every inlier in front of the camera.
 
 use core::fmt;
-#[cfg(test)]
-extern crate std;
 
 use nalgebra::{
     Cholesky, Matrix3, Matrix6, Point3, SMatrix, SVector, SymmetricEigen, Translation3,
@@ -47,12 +45,31 @@ const SQP_MAX_ITERATIONS: u32 = 15;
 /// SQP stops when the squared norm of a step falls below this.
 const SQP_STEP_TOLERANCE_SQ: f64 = 1e-20;
 
+/// World points whose scatter has second eigenvalue below about this fraction of the first
+/// (see [`Problem::new`]) count as collinear.
+const COLLINEAR_TOLERANCE: f64 = 1e-10;
+
+/// Eigenvectors of Omega tried beyond its null space (each from one or both signs).
+const SQPNP_EXTRA_STARTS: usize = 1;
+
+/// sqrt(3): the Frobenius norm of a rotation matrix, the scale of SQPnP's starting points.
+const SQRT_3: f64 = 1.732_050_807_568_877_2;
+
+/// An eigenvector of Omega scaled by sqrt(3) whose `|M M' - I|_F` is below this is treated
+/// as nearly a rotation: SQP starts only from it, not also from its opposite.
+const NEARLY_ROTATION: f64 = 0.1;
+
 /// Eigenvalues of Omega below this fraction of the largest count as its null space.
 const NULL_SPACE_RELATIVE_TOLERANCE: f64 = 1e-7;
 
 /// LM stops when the rotation step (radians) and the translation step relative to the
-/// object's distance both fall below this.
-const LM_STEP_TOLERANCE: f64 = 1e-13;
+/// object's distance both fall below this. Near the minimum the error after a step is far
+/// below the step itself (quadratic convergence without noise).
+const LM_STEP_TOLERANCE: f64 = 1e-10;
+
+/// The same for the adaptive (classification) pass: 1e-4 rad moves a residual by about
+/// 0.05 px at 500 px focal length, irrelevant to the inlier test.
+const LM_COARSE_STEP_TOLERANCE: f64 = 1e-4;
 
 /// Largest LM damping before the refinement gives up improving.
 const LM_MAX_DAMPING: f64 = 1e12;
@@ -321,12 +338,16 @@ impl Problem {
         if !(size.is_finite() && size > 0.0 && scatter.iter().all(|v| v.is_finite())) {
             return Err(PnpError::Degenerate);
         }
-        // Collinear (or coincident) world points leave the rotation about their line free.
-        let eig = SymmetricEigen::try_new(scatter / (size * size), 1e-14, 100)
-            .ok_or(PnpError::Degenerate)?;
-        let mut ev = [eig.eigenvalues.x, eig.eigenvalues.y, eig.eigenvalues.z];
-        ev.sort_unstable_by(f64::total_cmp);
-        if ev[1].is_nan() || ev[1] <= 1e-10 * ev[2] {
+        // Collinear (or coincident) world points leave the rotation about their line free:
+        // the scatter matrix then has rank 1. Its second invariant (the sum of its principal
+        // 2x2 minors, l1 l2 + l1 l3 + l2 l3 for eigenvalues l1 >= l2 >= l3) lies between
+        // l1 l2 and 3 l1 l2, and its trace between l1 and 3 l1, so comparing the invariant
+        // with the squared trace bounds l2 / l1 within a constant factor.
+        let s = scatter / (size * size);
+        let trace = s.trace();
+        let minors = s.m11 * s.m22 - s.m12 * s.m21 + s.m11 * s.m33 - s.m13 * s.m31 + s.m22 * s.m33
+            - s.m23 * s.m32;
+        if minors.is_nan() || minors <= COLLINEAR_TOLERANCE * trace * trace {
             return Err(PnpError::Degenerate);
         }
         problem.centroid = centroid;
@@ -507,10 +528,31 @@ impl Quadratic {
                 stack(&(-r2), &r1, &z),
             ]);
             let n = tangent - hm * hth.solve(&(hm.transpose() * tangent));
-            let on = self.omega * n;
-            let reduced = n.transpose() * on;
-            let rhs = -(on.transpose() * (r + step_range));
-            let step_null = reduced.try_inverse()? * rhs;
+            // Newton step on the Lagrangian: multipliers from H lambda = 2 Omega r (least
+            // squares) and the Hessian 2 Omega - sum lambda_k hess(h_k) = 2 Omega - L (x) I3.
+            // It converges quadratically also where the minimum's cost is not zero; where
+            // its reduced Hessian is not positive definite (far from a minimum), the step
+            // with the Hessian 2 Omega of the paper is taken instead.
+            let grad = self.omega * r * 2.0;
+            let [l11, l22, l33, l12, l13, l23]: [f64; 6] =
+                hth.solve(&(hm.transpose() * grad)).into();
+            #[rustfmt::skip]
+            let lagrange = Matrix3::new(
+                2.0 * l11, l12, l13,
+                l12, 2.0 * l22, l23,
+                l13, l23, 2.0 * l33,
+            );
+            let hessian = self.omega * 2.0 - lagrange.kronecker(&Matrix3::identity());
+            let hn = hessian * n;
+            let newton = Cholesky::new(n.transpose() * hn)
+                .map(|c| c.solve(&(-(n.transpose() * (grad + hessian * step_range)))));
+            let step_null = match newton {
+                Some(step) => step,
+                None => {
+                    let on = self.omega * n;
+                    (n.transpose() * on).try_inverse()? * -(on.transpose() * (r + step_range))
+                }
+            };
             let step = step_range + n * step_null;
             r += step;
             if !r.iter().all(|v| v.is_finite()) {
@@ -556,14 +598,31 @@ fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
         let lambda = eig.eigenvalues.get(k).copied().unwrap_or(f64::INFINITY);
         if rank >= min_starts {
             // Starting at sqrt(3) e_k costs 3 lambda_k: once the best minimum is below that,
-            // the remaining eigenvectors cannot start closer to a better one.
+            // the remaining eigenvectors cannot start closer to a better one. A spectrum so
+            // flat that this never happens means gross outliers (a meaningless optimum, left
+            // to RANSAC) or no structure at all: the extra starts are capped.
+            if rank >= min_starts + SQPNP_EXTRA_STARTS {
+                break;
+            }
             match best {
                 Some((cost, _)) if cost <= 3.0 * lambda => break,
                 _ => {}
             }
         }
-        let e = eig.eigenvectors.column(k).into_owned();
-        for sign in [1.0, -1.0] {
+        let mut e = eig.eigenvectors.column(k).into_owned() * SQRT_3;
+        if mat_of(&e).determinant() < 0.0 {
+            e = -e;
+        }
+        // An eigenvector that is nearly a rotation starts SQP next to its minimum; the
+        // opposite sign is then a reflection of it, far from any better one.
+        let m = mat_of(&e);
+        let nearly_rotation = (m * m.transpose() - Matrix3::identity()).norm() < NEARLY_ROTATION;
+        let signs: &[f64] = if nearly_rotation {
+            &[1.0]
+        } else {
+            &[1.0, -1.0]
+        };
+        for &sign in signs {
             let Some(start) = nearest_rotation(&mat_of(&(e * sign))) else {
                 continue;
             };
@@ -646,116 +705,321 @@ fn residual(
     e.iter().all(|v| v.is_finite()).then_some((pc, e))
 }
 
-/// Median of the residual norms of the points in `mask` in front of the camera.
-fn median_residual(problem: &Problem, mask: u32, pose: &CentredPose) -> Option<f64> {
+/// Median of `values` (reordered in place); `None` when empty.
+fn median_of(values: &mut [f64]) -> Option<f64> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    let (below, mid, _) = values.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let upper = *mid;
+    if n % 2 == 1 {
+        return Some(upper);
+    }
+    let lower = below.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    Some(0.5 * (lower + upper))
+}
+
+/// Inliers at one pose: residual within the threshold, in front of the camera.
+#[derive(Clone, Copy)]
+struct Classification {
+    mask: u32,
+    /// Sum of the inliers' squared residual norms.
+    sq: f64,
+}
+
+/// Residual statistics of all used points at one pose (one pass).
+struct Survey {
+    classification: Classification,
+    /// Median residual norm over the points in front of the camera.
+    median: Option<f64>,
+}
+
+fn survey(problem: &Problem, pose: &CentredPose, threshold: f64) -> Survey {
     let rot = pose.rotation.to_rotation_matrix().into_inner();
     let min_depth = problem.min_depth();
     let mut norms = [0.0f64; MAX_PNP_POINTS];
     let mut n = 0usize;
-    for (_, p, x, _) in problem.points(mask) {
+    let mut classification = Classification { mask: 0, sq: 0.0 };
+    for (i, p, x, _) in problem.points(problem.active) {
         if let Some((_, e)) = residual(&rot, &pose.translation, p, x, min_depth) {
+            let r2 = e.norm_squared();
+            if r2 <= threshold * threshold {
+                classification.mask |= 1 << i;
+                classification.sq += r2;
+            }
             if let Some(slot) = norms.get_mut(n) {
-                *slot = e.norm();
+                *slot = libm::sqrt(r2);
                 n += 1;
             }
         }
     }
-    let used = norms.get_mut(..n)?;
-    if used.is_empty() {
-        return None;
+    Survey {
+        classification,
+        median: norms.get_mut(..n).and_then(median_of),
     }
-    used.sort_unstable_by(f64::total_cmp);
-    let mid = n / 2;
-    if n % 2 == 1 {
-        used.get(mid).copied()
-    } else {
-        Some(0.5 * (used.get(mid - 1).copied()? + used.get(mid).copied()?))
-    }
-}
-
-/// Robust cost over the points of `front`; infinite if one of them left the front.
-fn robust_cost(problem: &Problem, front: u32, pose: &CentredPose, loss: RobustLoss, k: f64) -> f64 {
-    let rot = pose.rotation.to_rotation_matrix().into_inner();
-    let min_depth = problem.min_depth();
-    let mut cost = 0.0;
-    for (_, p, x, w) in problem.points(front) {
-        match residual(&rot, &pose.translation, p, x, min_depth) {
-            Some((_, e)) => cost += w * rho(loss, e.norm(), k),
-            None => return f64::INFINITY,
-        }
-    }
-    cost
 }
 
 /// How [`levenberg_marquardt`] weighs the points.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Mode {
     /// Robust scale and trimming gate adapt to the median residual every iteration: finds
-    /// the basin from a distant start despite gross outliers.
+    /// the basin from a distant start despite gross outliers. Stops at a coarse tolerance:
+    /// it only has to classify the points.
     Adaptive,
     /// The configured robust scale, no trimming: a fixed objective, so the result does not
-    /// depend on the starting point.
+    /// depend on the starting point. Runs to full precision.
     Fixed,
 }
 
-/// Weighted robust LM on the reprojection error of the points in `mask`, from `pose`.
-/// Returns the refined pose and the iterations done.
+/// Robust scale and trimming gate of an objective.
+#[derive(Clone, Copy, PartialEq)]
+struct Weighting {
+    scale: f64,
+    gate: f64,
+}
+
+impl Weighting {
+    fn new(mode: Mode, config: &PnpConfig, median: f64) -> Self {
+        match mode {
+            // Wide while the pose is far off, down to the configured scale and the outlier
+            // threshold once it fits.
+            Mode::Adaptive => Self {
+                scale: config.robust_scale.max(SCALE_PER_MEDIAN * median),
+                gate: config.outlier_threshold.max(GATE_PER_MEDIAN * median),
+            },
+            Mode::Fixed => Self {
+                scale: config.robust_scale,
+                gate: f64::INFINITY,
+            },
+        }
+    }
+}
+
+/// Projections and residuals of all used points at one pose.
+struct Residuals {
+    /// Projection (u, v) and inverse depth per point.
+    proj: [Vector3<f64>; MAX_PNP_POINTS],
+    /// Residual vector and its norm per point.
+    err: [Vector3<f64>; MAX_PNP_POINTS],
+    /// Points in front of the camera.
+    front: u32,
+    classification: Classification,
+    /// Median residual norm over the points of the fitted mask in front of the camera.
+    median: Option<f64>,
+}
+
+/// Projects every used point at `pose`, classifies it against `threshold`, and takes the
+/// median residual over `mask`.
+fn evaluate(
+    problem: &Problem,
+    pose: &CentredPose,
+    mask: u32,
+    threshold: f64,
+    want_median: bool,
+) -> Residuals {
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let min_depth = problem.min_depth();
+    let th2 = threshold * threshold;
+    let mut res = Residuals {
+        proj: [Vector3::zeros(); MAX_PNP_POINTS],
+        err: [Vector3::zeros(); MAX_PNP_POINTS],
+        front: 0,
+        classification: Classification { mask: 0, sq: 0.0 },
+        median: None,
+    };
+    let mut norms = [0.0f64; MAX_PNP_POINTS];
+    let mut n_norms = 0usize;
+    let inputs = problem.world.iter().zip(problem.image.iter());
+    let outputs = res.proj.iter_mut().zip(res.err.iter_mut());
+    for (i, ((p, x), (proj, err))) in inputs.zip(outputs).enumerate() {
+        let bit = 1u32 << i;
+        if problem.active & bit == 0 {
+            continue;
+        }
+        let Some((pc, e)) = residual(&rot, &pose.translation, p, x, min_depth) else {
+            continue;
+        };
+        let inv_z = 1.0 / pc.z;
+        let r2 = e.norm_squared();
+        let r = libm::sqrt(r2);
+        *proj = Vector3::new(pc.x * inv_z, pc.y * inv_z, inv_z);
+        *err = Vector3::new(e.x, e.y, r);
+        res.front |= bit;
+        if r2 <= th2 {
+            res.classification.mask |= bit;
+            res.classification.sq += r2;
+        }
+        if want_median && mask & bit != 0 {
+            if let Some(slot) = norms.get_mut(n_norms) {
+                *slot = r;
+                n_norms += 1;
+            }
+        }
+    }
+    if want_median {
+        res.median = norms.get_mut(..n_norms).and_then(median_of);
+    }
+    res
+}
+
+/// The points of `mask` in front of the camera with a residual within the gate.
+fn within_gate(res: &Residuals, mask: u32, gate: f64) -> u32 {
+    let mut set = 0u32;
+    for (i, err) in res.err.iter().enumerate() {
+        let bit = 1u32 << i;
+        if mask & res.front & bit != 0 && err.z <= gate {
+            set |= bit;
+        }
+    }
+    set
+}
+
+/// Robust cost of the points of `set`; `None` if one is not in front of the camera.
+fn robust_cost(
+    problem: &Problem,
+    res: &Residuals,
+    set: u32,
+    loss: RobustLoss,
+    scale: f64,
+) -> Option<f64> {
+    if set & !res.front != 0 {
+        return None;
+    }
+    let mut cost = 0.0;
+    for (i, (err, w)) in res.err.iter().zip(problem.weight.iter()).enumerate() {
+        if set & (1u32 << i) != 0 {
+            cost += w * rho(loss, err.z, scale);
+        }
+    }
+    Some(cost)
+}
+
+/// The robust (IRLS) normal equations `J' W J`, `J' W e` of the points of `set`.
+fn normal_equations(
+    problem: &Problem,
+    res: &Residuals,
+    set: u32,
+    loss: RobustLoss,
+    scale: f64,
+) -> (Matrix6<f64>, Vector6<f64>) {
+    let mut upper = [0.0f64; 20];
+    let mut gradient = [0.0f64; 6];
+    let items = res
+        .proj
+        .iter()
+        .zip(res.err.iter())
+        .zip(problem.weight.iter());
+    for (i, ((proj, err), w)) in items.enumerate() {
+        if set & (1u32 << i) == 0 {
+            continue;
+        }
+        let wi = w * irls_weight(loss, err.z, scale);
+        let (u, v, iz) = (proj.x, proj.y, proj.z);
+        // d(u, v) / d(omega, v) for the left perturbation p_c' = exp(omega) p_c + v:
+        // ju = (-uv, 1 + u^2, -v, 1/z, 0, -u/z), jv = (-(1 + v^2), uv, u, 0, 1/z, -v/z).
+        let uv = u * v;
+        let [a1, a2, a3, a4, a6] = [-uv, 1.0 + u * u, -v, iz, -u * iz];
+        let [b1, b2, b3, b5, b6] = [-(1.0 + v * v), uv, u, iz, -v * iz];
+        let (eu, ev) = (err.x * wi, err.y * wi);
+        let (wa1, wa2, wa3, wa4, wa6) = (wi * a1, wi * a2, wi * a3, wi * a4, wi * a6);
+        let (wb1, wb2, wb3, wb5, wb6) = (wi * b1, wi * b2, wi * b3, wi * b5, wi * b6);
+        // Upper triangle row by row, without entry (3, 4) = a4 a5 + b4 b5 = 0.
+        let terms = [
+            wa1 * a1 + wb1 * b1,
+            wa1 * a2 + wb1 * b2,
+            wa1 * a3 + wb1 * b3,
+            wa1 * a4,
+            wb1 * b5,
+            wa1 * a6 + wb1 * b6,
+            wa2 * a2 + wb2 * b2,
+            wa2 * a3 + wb2 * b3,
+            wa2 * a4,
+            wb2 * b5,
+            wa2 * a6 + wb2 * b6,
+            wa3 * a3 + wb3 * b3,
+            wa3 * a4,
+            wb3 * b5,
+            wa3 * a6 + wb3 * b6,
+            wa4 * a4,
+            wa4 * a6,
+            wb5 * b5,
+            wb5 * b6,
+            wa6 * a6 + wb6 * b6,
+        ];
+        for (acc, t) in upper.iter_mut().zip(terms) {
+            *acc += t;
+        }
+        let grad = [
+            a1 * eu + b1 * ev,
+            a2 * eu + b2 * ev,
+            a3 * eu + b3 * ev,
+            a4 * eu,
+            b5 * ev,
+            a6 * eu + b6 * ev,
+        ];
+        for (acc, g) in gradient.iter_mut().zip(grad) {
+            *acc += g;
+        }
+    }
+    let [u00, u01, u02, u03, u04, u05, u11, u12, u13, u14, u15, u22, u23, u24, u25, u33, u35, u44, u45, u55] =
+        upper;
+    #[rustfmt::skip]
+    let jtj = Matrix6::new(
+        u00, u01, u02, u03, u04, u05,
+        u01, u11, u12, u13, u14, u15,
+        u02, u12, u22, u23, u24, u25,
+        u03, u13, u23, u33, 0.0, u35,
+        u04, u14, u24, 0.0, u44, u45,
+        u05, u15, u25, u35, u45, u55,
+    );
+    (jtj, Vector6::from(gradient))
+}
+
+/// What [`levenberg_marquardt`] returns.
+struct Refined {
+    pose: CentredPose,
+    iterations: u32,
+    /// Classification of all used points at `pose`.
+    classification: Classification,
+    /// The points whose fixed objective `pose` minimises to full precision, if it does.
+    fitted: Option<u32>,
+}
+
+/// Weighted robust LM on the reprojection error of the points in `mask`, from `start`.
 fn levenberg_marquardt(
     problem: &Problem,
     mask: u32,
     start: &CentredPose,
     config: &PnpConfig,
     mode: Mode,
-) -> (CentredPose, u32) {
+) -> Refined {
     let loss = config.robust_loss;
-    let min_depth = problem.min_depth();
+    let threshold = config.outlier_threshold;
+    let adaptive = mode == Mode::Adaptive;
+    // The adaptive objective equals the fixed one on the points within the threshold once
+    // its weighting reaches the floor; from there on it runs to full precision.
+    let floor = Weighting {
+        scale: config.robust_scale,
+        gate: threshold,
+    };
     let mut pose = *start;
+    let mut res = evaluate(problem, &pose, mask, threshold, adaptive);
+    let mut fitted = None;
     let mut damping = 1e-4;
     let mut iterations = 0;
+    let mut previous_step = f64::INFINITY;
     while iterations < config.max_refine_iterations {
-        iterations += 1;
-        let (k, gate) = match mode {
-            Mode::Fixed => (config.robust_scale, f64::INFINITY),
-            Mode::Adaptive => {
-                let Some(median) = median_residual(problem, mask, &pose) else {
-                    break;
-                };
-                // Wide while the pose is far off, down to the configured scale and outlier
-                // threshold once it fits.
-                (
-                    config.robust_scale.max(SCALE_PER_MEDIAN * median),
-                    config.outlier_threshold.max(GATE_PER_MEDIAN * median),
-                )
-            }
-        };
-        let rot = pose.rotation.to_rotation_matrix().into_inner();
-        let mut jtj = Matrix6::zeros();
-        let mut jte = Vector6::zeros();
-        let mut cost = 0.0;
-        let mut front = 0u32;
-        for (i, p, x, w) in problem.points(mask) {
-            let Some((pc, e)) = residual(&rot, &pose.translation, p, x, min_depth) else {
-                continue;
-            };
-            let r = e.norm();
-            if r > gate {
-                continue;
-            }
-            front |= 1 << i;
-            cost += w * rho(loss, r, k);
-            let wi = w * irls_weight(loss, r, k);
-            let inv_z = 1.0 / pc.z;
-            let u = pc.x * inv_z;
-            let v = pc.y * inv_z;
-            // d(u, v) / d(omega, v) for the left perturbation p_c' = exp(omega) p_c + v.
-            let ju = Vector6::new(-u * v, 1.0 + u * u, -v, inv_z, 0.0, -u * inv_z);
-            let jv = Vector6::new(-(1.0 + v * v), u * v, u, 0.0, inv_z, -v * inv_z);
-            jtj += (ju * ju.transpose() + jv * jv.transpose()) * wi;
-            jte += (ju * e.x + jv * e.y) * wi;
-        }
-        if front.count_ones() < 3 {
+        let weighting = Weighting::new(mode, config, res.median.unwrap_or(0.0));
+        let set = within_gate(&res, mask, weighting.gate);
+        if set.count_ones() < 3 {
             break;
         }
+        let Some(cost) = robust_cost(problem, &res, set, loss, weighting.scale) else {
+            break;
+        };
+        let (jtj, jte) = normal_equations(problem, &res, set, loss, weighting.scale);
+        iterations += 1;
         let mut accepted = None;
         while damping <= LM_MAX_DAMPING {
             let a = jtj + Matrix6::from_diagonal(&jtj.diagonal().map(|d| damping * d.max(1e-12)));
@@ -771,99 +1035,131 @@ fn levenberg_marquardt(
                 rotation: UnitQuaternion::new_normalize((dq * pose.rotation).into_inner()),
                 translation: dq * pose.translation + shift,
             };
-            let trial_cost = robust_cost(problem, front, &trial, loss, k);
-            if trial.is_finite() && trial_cost <= cost {
-                damping = (damping * 0.1).max(1e-12);
-                accepted = Some((trial, delta));
-                break;
+            if trial.is_finite() {
+                let at_trial = evaluate(problem, &trial, mask, threshold, adaptive);
+                let trial_cost = robust_cost(problem, &at_trial, set, loss, weighting.scale);
+                if trial_cost.is_some_and(|c| c <= cost) {
+                    damping = (damping * 0.1).max(1e-12);
+                    accepted = Some((trial, delta, at_trial));
+                    break;
+                }
             }
             damping *= 10.0;
         }
-        let Some((trial, delta)) = accepted else {
+        let Some((trial, delta, at_trial)) = accepted else {
             break;
         };
         pose = trial;
-        let rot_step = delta.fixed_rows::<3>(0).norm();
-        let t_step = delta.fixed_rows::<3>(3).norm();
+        res = at_trial;
+        let tolerance = if adaptive && weighting != floor {
+            LM_COARSE_STEP_TOLERANCE
+        } else {
+            LM_STEP_TOLERANCE
+        };
+        // Step size in radians (translation relative to the object's distance); with the
+        // contraction rate seen from the previous step, the distance still to go is about
+        // step * rate / (1 - rate).
         let depth = pose.translation.norm().max(problem.size);
-        if rot_step < LM_STEP_TOLERANCE && t_step < LM_STEP_TOLERANCE * depth {
+        let step = delta
+            .fixed_rows::<3>(0)
+            .norm()
+            .max(delta.fixed_rows::<3>(3).norm() / depth);
+        let rate = step / previous_step;
+        let to_go = if previous_step.is_finite() && rate < 0.5 {
+            step * rate / (1.0 - rate)
+        } else {
+            step
+        };
+        previous_step = step;
+        if step < tolerance || to_go < 0.01 * tolerance {
+            if tolerance == LM_STEP_TOLERANCE {
+                fitted = Some(set);
+            }
             break;
         }
     }
-    (pose, iterations)
-}
-
-/// Inliers (residual within the threshold, in front of the camera) among the used points,
-/// with the sum of squared inlier residuals.
-fn classify(problem: &Problem, pose: &CentredPose, threshold: f64) -> (u32, f64) {
-    let rot = pose.rotation.to_rotation_matrix().into_inner();
-    let min_depth = problem.min_depth();
-    let mut mask = 0u32;
-    let mut sq = 0.0;
-    for (i, p, x, _) in problem.points(problem.active) {
-        if let Some((_, e)) = residual(&rot, &pose.translation, p, x, min_depth) {
-            let r2 = e.norm_squared();
-            if r2 <= threshold * threshold {
-                mask |= 1 << i;
-                sq += r2;
-            }
-        }
+    Refined {
+        pose,
+        iterations,
+        classification: res.classification,
+        fitted,
     }
-    (mask, sq)
 }
 
 /// A finished candidate.
 #[derive(Clone, Copy)]
 struct Candidate {
     pose: CentredPose,
-    mask: u32,
-    sq: f64,
+    classification: Classification,
     iterations: u32,
 }
 
 impl Candidate {
     fn count(&self) -> u32 {
-        self.mask.count_ones()
+        self.classification.mask.count_ones()
     }
 
     /// More inliers win; equal counts, the smaller residual.
     fn better_than(&self, other: &Candidate) -> bool {
-        self.count() > other.count() || (self.count() == other.count() && self.sq < other.sq)
+        self.count() > other.count()
+            || (self.count() == other.count() && self.classification.sq < other.classification.sq)
     }
 
     fn into_solution(self, problem: &Problem) -> PnpSolution {
         let count = self.count();
         PnpSolution {
             camera_from_world: self.pose.to_pose(problem),
-            inlier_mask: self.mask,
+            inlier_mask: self.classification.mask,
             inlier_count: count,
-            rms_residual: libm::sqrt(self.sq / f64::from(count.max(1))),
+            rms_residual: libm::sqrt(self.classification.sq / f64::from(count.max(1))),
             iterations: self.iterations,
         }
     }
 }
 
-/// Adaptive robust LM over all used points, then rounds of fixed-objective LM on the inliers
-/// and re-classification.
+/// Refinement from `start`: an adaptive robust LM pass over all used points (skipped when
+/// the start already fits at noise level, where it would equal the fixed objective on the
+/// points within the threshold), then rounds of fixed-objective LM on the inliers and
+/// re-classification.
 fn polish(problem: &Problem, start: &CentredPose, config: &PnpConfig) -> Candidate {
-    let (mut pose, mut iterations) =
-        levenberg_marquardt(problem, problem.active, start, config, Mode::Adaptive);
-    let (mut mask, mut sq) = classify(problem, &pose, config.outlier_threshold);
+    let at_start = survey(problem, start, config.outlier_threshold);
+    let mut pose = *start;
+    let mut classification = at_start.classification;
+    let mut iterations = 0;
     let mut fitted = 0;
+    let Some(median) = at_start.median else {
+        return Candidate {
+            pose,
+            classification,
+            iterations,
+        };
+    };
+    let fits = Weighting::new(Mode::Adaptive, config, median)
+        == Weighting {
+            scale: config.robust_scale,
+            gate: config.outlier_threshold,
+        };
+    if !fits || classification.mask.count_ones() < MIN_PNP_POINTS {
+        let r = levenberg_marquardt(problem, problem.active, start, config, Mode::Adaptive);
+        pose = r.pose;
+        classification = r.classification;
+        iterations = r.iterations;
+        fitted = r.fitted.unwrap_or(0);
+    }
     for _ in 0..RECLASSIFY_ROUNDS {
+        let mask = classification.mask;
         if mask == fitted || mask.count_ones() < MIN_PNP_POINTS {
             break;
         }
         fitted = mask;
-        let (refit, it) = levenberg_marquardt(problem, mask, &pose, config, Mode::Fixed);
-        pose = refit;
-        iterations += it;
-        (mask, sq) = classify(problem, &pose, config.outlier_threshold);
+        let r = levenberg_marquardt(problem, mask, &pose, config, Mode::Fixed);
+        pose = r.pose;
+        classification = r.classification;
+        iterations += r.iterations;
     }
     Candidate {
         pose,
-        mask,
-        sq,
+        classification,
         iterations,
     }
 }
@@ -1273,7 +1569,7 @@ pub fn solve_pnp(
         Ok(start) => Some(polish(&problem, start, config)),
         Err(_) => None,
     };
-    let all_agree = best.is_some_and(|c| c.mask == problem.active);
+    let all_agree = best.is_some_and(|c| c.classification.mask == problem.active);
     if !all_agree && config.max_hypotheses > 0 {
         let seed = best.map(|c| c.pose);
         if let Some(hypothesis) = ransac(&problem, config, seed.as_ref()) {
@@ -1332,6 +1628,7 @@ fn check_enough(problem: &Problem, config: &PnpConfig) -> Result<(), PnpError> {
 
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
     use crate::camera::CameraIntrinsics;
     use crate::geometry::{perturb_left, rotation_angle};
