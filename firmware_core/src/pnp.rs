@@ -324,6 +324,10 @@ impl Problem {
                 needed: MIN_PNP_POINTS,
             });
         }
+        // Only relative weights matter: scale the largest to 1 so that tiny confidences do
+        // not drown the normal equations in rounding.
+        let max_weight = problem.weight.iter().copied().fold(0.0, f64::max);
+        problem.weight.iter_mut().for_each(|w| *w /= max_weight);
         let centroid = sum / f64::from(problem.active_count);
         let mut scatter = Matrix3::zeros();
         let mut sq = 0.0;
@@ -2035,6 +2039,92 @@ mod tests {
             }
         }
         assert!(hits > 450, "{hits} near-exact of 500");
+    }
+
+    /// The global solve must land on the same minimum as LM started at the ground truth (the
+    /// maximum-likelihood estimate next to it), for the car, its near-planar side and
+    /// random planar and non-planar sets.
+    #[test]
+    fn global_solve_finds_the_minimum_next_to_the_truth() {
+        let mut rng = ChaCha8Rng::seed_from_u64(90);
+        let car = car_metres();
+        let side: Vec<_> = car.iter().step_by(2).copied().collect();
+        let wheels: Vec<_> = car[..4].to_vec();
+        let config = config_for_noise(1.0);
+        let mut sets = vec![("car", car), ("side", side), ("wheels", wheels)];
+        for k in 0..10 {
+            sets.push(("planar", planar_points(&mut rng, 6 + k, 0.0)));
+            sets.push(("random", random_points(&mut rng, 6 + k, [1.5, 1.0, 0.8])));
+        }
+        let mut agree = 0;
+        let mut total = 0;
+        for (name, points) in &sets {
+            for trial in 0..20 {
+                let case = noisy_case(&mut rng, points, 4.0..10.0, 1.0, 0);
+                let w = ones(points.len());
+                let Ok(ml) = refine_pnp(&case.truth, points, &case.image, &w, &config) else {
+                    continue;
+                };
+                let global = solve_pnp(points, &case.image, &w, &config)
+                    .unwrap_or_else(|e| panic!("{name} trial {trial}: {e}"));
+                total += 1;
+                let (rot, trans) = pose_errors(&global.camera_from_world, &ml.camera_from_world);
+                if rot < 1e-7 && trans < 1e-7 {
+                    agree += 1;
+                } else {
+                    // Another minimum is acceptable only if it fits at least as well.
+                    assert!(
+                        global.inlier_count > ml.inlier_count
+                            || global.rms_residual <= ml.rms_residual * (1.0 + 1e-9),
+                        "{name} trial {trial}: worse minimum, rms {} vs {}",
+                        global.rms_residual,
+                        ml.rms_residual
+                    );
+                }
+            }
+        }
+        // Four coplanar wheel centres have two near-equal minima now and then.
+        std::println!("{agree} of {total} agree");
+        assert!(agree * 100 >= total * 97, "{agree} of {total} agree");
+    }
+
+    #[test]
+    fn options_change_the_work_not_the_answer() {
+        let mut rng = ChaCha8Rng::seed_from_u64(100);
+        let car = car_metres();
+        let w = ones(car.len());
+        for trial in 0..50 {
+            let case = noisy_case(&mut rng, &car, 4.0..8.0, 1.0, 2);
+            let base = config_for_noise(1.0);
+            let a = solve_pnp(&car, &case.image, &w, &base).unwrap();
+            // Deterministic: the same call gives the same bits.
+            assert_eq!(a, solve_pnp(&car, &case.image, &w, &base).unwrap());
+            // Scaling all weights changes nothing.
+            let half: Vec<f64> = w.iter().map(|v| v * 0.5).collect();
+            let b = solve_pnp(&car, &case.image, &half, &base).unwrap();
+            let (rot, trans) = pose_errors(&a.camera_from_world, &b.camera_from_world);
+            assert!(rot < 1e-9 && trans < 1e-9, "trial {trial}: weights scaled");
+            assert_eq!(a.inlier_mask, b.inlier_mask);
+            // The Cauchy loss rejects the same outliers and lands close by.
+            let cauchy = PnpConfig {
+                robust_loss: RobustLoss::Cauchy,
+                ..base
+            };
+            let c = solve_pnp(&car, &case.image, &w, &cauchy).unwrap();
+            assert_eq!(a.inlier_mask, c.inlier_mask, "trial {trial}: Cauchy");
+            let (rot, _) = pose_errors(&c.camera_from_world, &case.truth);
+            assert!(rot.to_degrees() < 2.0, "trial {trial}: Cauchy off by {rot}");
+        }
+        // Without refinement the SQPnP pose comes back as it is (exact without noise).
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 0.0, 0);
+        let raw = PnpConfig {
+            max_refine_iterations: 0,
+            ..PnpConfig::default()
+        };
+        let sol = solve_pnp(&car, &case.image, &w, &raw).unwrap();
+        assert_eq!(sol.iterations, 0);
+        let (rot, trans) = pose_errors(&sol.camera_from_world, &case.truth);
+        assert!(rot < 1e-6 && trans < 1e-6);
     }
 
     #[test]
