@@ -212,7 +212,7 @@ pub struct RunResult {
     pub source_car: String,
     /// Target car name.
     pub target_car: String,
-    /// The servo reported Converged (the last tick's state).
+    /// The servo reported Converged at some tick and still does on the last tick.
     pub converged: bool,
     /// Ticks until the servo first reported Converged, or all ticks run if it never did.
     pub iterations: u64,
@@ -421,9 +421,11 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
         }
         if s.state == ServoState::Converged {
             first_converged.get_or_insert(tick);
-            if scenario.stop_on_converged {
-                break;
-            }
+        }
+        if scenario.stop_on_converged
+            && first_converged.is_some_and(|t| tick >= t + scenario.settle_ticks)
+        {
+            break;
         }
         vehicle.apply(&out.command, dt_s)?;
     }
@@ -449,7 +451,8 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
         mode: scenario.mode,
         source_car: scenario.source.name.clone(),
         target_car: scenario.target.model.name.clone(),
-        converged: last.is_some_and(|r| r.state == ServoState::Converged),
+        converged: first_converged.is_some()
+            && last.is_some_and(|r| r.state == ServoState::Converged),
         iterations: first_converged.map_or(ticks, |t| t + 1),
         ticks,
         servo_ticks: records

@@ -452,9 +452,12 @@ pub struct ScenarioFile {
     /// Longest simulated time, seconds (default 60).
     #[serde(default = "default_duration")]
     pub duration_s: f64,
-    /// End the run on the tick the servo reports Converged (default true).
+    /// End the run once the servo has reported Converged (default true) ...
     #[serde(default = "default_true")]
     pub stop_on_converged: bool,
+    /// ... and this much longer, seconds, servoing on (default 0).
+    #[serde(default)]
+    pub settle_after_converged_s: f64,
     /// The source car.
     pub source: SourceToml,
     /// The target car.
@@ -491,8 +494,10 @@ pub struct Scenario {
     pub frame_every_ticks: u64,
     /// Capture-to-publish latency, nanoseconds.
     pub latency_ns: u64,
-    /// End on Converged.
+    /// End on Converged ...
     pub stop_on_converged: bool,
+    /// ... after this many more ticks.
+    pub settle_ticks: u64,
     /// The source car (its own frame).
     pub source: CarModel,
     /// The target car in the world.
@@ -859,6 +864,14 @@ impl ScenarioFile {
             frame_every_ticks,
             latency_ns: seconds_to_ns(latency_ms * 1e-3),
             stop_on_converged: self.stop_on_converged,
+            settle_ticks: (finite_in(
+                "settle_after_converged_s",
+                self.settle_after_converged_s,
+                0.0,
+                3600.0,
+                "s",
+            )? * tick_rate)
+                .round() as u64,
             source,
             target,
             source_from_desired_camera,

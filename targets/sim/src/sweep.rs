@@ -27,7 +27,7 @@ use crate::scenario::{
 pub enum Transformation {
     /// 10 to 30 degrees of azimuth.
     Small,
-    /// 90 to 180 degrees of azimuth.
+    /// 70 to 110 degrees of azimuth (side view to front or back view).
     Large,
 }
 
@@ -36,7 +36,7 @@ impl Transformation {
     pub fn azimuth_range_deg(self) -> (f64, f64) {
         match self {
             Self::Small => (10.0, 30.0),
-            Self::Large => (90.0, 180.0),
+            Self::Large => (70.0, 110.0),
         }
     }
 }
@@ -58,6 +58,8 @@ pub struct SweepConfig {
     pub time_constant_s: f64,
     /// Longest run, seconds.
     pub duration_s: f64,
+    /// Servoing on after the first Converged before the errors are taken, seconds.
+    pub settle_s: f64,
     /// Servo ticks per second.
     pub tick_rate_hz: f64,
     /// PBVS gain, 1/s.
@@ -80,6 +82,7 @@ impl Default for SweepConfig {
             mode: Mode::FourDof,
             time_constant_s: 0.3,
             duration_s: 60.0,
+            settle_s: 5.0,
             tick_rate_hz: 30.0,
             gain: 0.3,
             max_linear_m_s: 3.5,
@@ -182,6 +185,7 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
         tick_rate_hz: config.tick_rate_hz,
         duration_s: config.duration_s,
         stop_on_converged: true,
+        settle_after_converged_s: config.settle_s,
         source: SourceToml {
             car: cars[spec.source].name.clone(),
         },
@@ -230,10 +234,14 @@ pub struct TrialOutcome {
 }
 
 /// Runs trials on `threads` worker threads; outcomes in the order of `specs`.
+///
+/// With `keep_runs`, each trial's result, time series and scenario (TOML) go to
+/// `keep_runs/<trial name>/`.
 pub fn run_trials(
     config: &SweepConfig,
     specs: &[TrialSpec],
     cars: &[CarModel],
+    keep_runs: Option<&std::path::Path>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Vec<TrialOutcome> {
     let next = AtomicUsize::new(0);
@@ -250,7 +258,20 @@ pub fn run_trials(
                     .resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone())
                     .map_err(TrialError::from)
                     .and_then(|s| run(&s).map_err(TrialError::from))
-                    .map(|o| o.result)
+                    .and_then(|o| {
+                        if let Some(dir) = keep_runs {
+                            let dir = dir.join(&file.name);
+                            crate::experiment::write_run(&dir, &o, false)?;
+                            let text = toml::to_string(&file).unwrap_or_default();
+                            std::fs::write(dir.join("scenario.toml"), text).map_err(|source| {
+                                ExperimentError::Io {
+                                    path: dir.join("scenario.toml"),
+                                    source,
+                                }
+                            })?;
+                        }
+                        Ok(o.result)
+                    })
                     .map_err(|e| e.to_string());
                 let outcome = TrialOutcome {
                     spec: spec.clone(),

@@ -42,6 +42,10 @@ pub struct Args {
     /// Skip the PNG plot.
     #[arg(long)]
     no_plots: bool,
+    /// Also write every trial's result.json, timeseries.csv and scenario.toml under
+    /// OUT/trials/.
+    #[arg(long)]
+    keep_runs: bool,
 }
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
@@ -91,7 +95,8 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     let cars = builtin_cars()?;
     let specs = trial_specs(&config, cars.len());
     let started = std::time::Instant::now();
-    let outcomes = run_trials(&config, &specs, &cars, &|done, total| {
+    let keep = args.keep_runs.then(|| args.out.join("trials"));
+    let outcomes = run_trials(&config, &specs, &cars, keep.as_deref(), &|done, total| {
         if done % 10 == 0 || done == total {
             eprint!("\r{done}/{total} trials");
             let _ = std::io::stderr().flush();
