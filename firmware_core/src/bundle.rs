@@ -39,7 +39,8 @@ pub const MAX_OBSERVATION_WEIGHT: f64 = 1.0e6;
 /// Levenberg-Marquardt settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BundleConfig {
-    /// Most trial steps (accepted or rejected) per call. Default 4; 0 only evaluates the cost.
+    /// Most trial steps (accepted or rejected) per call. Default 6 (a new keyframe usually
+    /// converges in 4-7); 0 only evaluates the cost.
     pub max_iterations: u32,
     /// Huber threshold on the reprojection-error norm, normalised image units. Residuals
     /// below it count quadratically, above it linearly. Default 0.005 (about 2.7 px at the
@@ -60,7 +61,7 @@ pub struct BundleConfig {
 impl Default for BundleConfig {
     fn default() -> Self {
         Self {
-            max_iterations: 4,
+            max_iterations: 6,
             robust_scale: 0.005,
             initial_lambda: 1e-4,
             min_depth_m: 1e-3,
@@ -870,7 +871,7 @@ pub fn bundle_adjust(problem: &mut BundleProblem, config: &BundleConfig) -> Bund
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::geometry::{exp_so3, theta_u};
     use crate::triangulation::tests::{look_at, project};
@@ -988,7 +989,7 @@ mod tests {
         let mut s = scene(1, 0.0, (0.0, 0.0), 0.0);
         let before = s.problem.clone();
         let cfg = BundleConfig {
-            max_iterations: 10,
+            max_iterations: 4,
             ..BundleConfig::default()
         };
         let report = bundle_adjust(&mut s.problem, &cfg);
