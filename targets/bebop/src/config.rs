@@ -73,6 +73,9 @@ pub struct SafetyLimits {
     /// No outward motion commanded at or beyond this horizontal distance from the
     /// take-off point, m. Default 20, range 1..=1000.
     pub geofence_radius_m: f64,
+    /// Near the ceiling or the fence, the speed towards it is limited to the remaining
+    /// distance divided by this time, s. Default 1.0, range 0.1..=10.
+    pub boundary_lookahead_s: f64,
     /// At or below this battery charge the link lands the drone, percent. Default 15, range 0..=50.
     pub battery_floor_pct: f64,
 }
@@ -85,6 +88,7 @@ impl Default for SafetyLimits {
             max_yaw_rate_rad_s: 1.0,
             max_altitude_m: 8.0,
             geofence_radius_m: 20.0,
+            boundary_lookahead_s: 1.0,
             battery_floor_pct: 15.0,
         }
     }
@@ -242,6 +246,12 @@ impl BebopConfig {
         check("safety.max_yaw_rate_rad_s", l.max_yaw_rate_rad_s, 0.0, 3.5)?;
         check("safety.max_altitude_m", l.max_altitude_m, 0.5, 150.0)?;
         check("safety.geofence_radius_m", l.geofence_radius_m, 1.0, 1000.0)?;
+        check(
+            "safety.boundary_lookahead_s",
+            l.boundary_lookahead_s,
+            0.1,
+            10.0,
+        )?;
         check("safety.battery_floor_pct", l.battery_floor_pct, 0.0, 50.0)?;
         let g = &self.tracking;
         check("tracking.kp_rad_per_m_s", g.kp_rad_per_m_s, 0.0, 1.0)?;

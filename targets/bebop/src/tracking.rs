@@ -161,7 +161,10 @@ impl LimitFlags {
 }
 
 /// Applies the safety limits to a body set-point, given the position in the odometry
-/// frame (FLU at take-off, m) and the yaw in that frame (rad).
+/// frame (FLU at take-off, m) and the yaw in that frame (rad): horizontal speed scaled
+/// to `max_speed_m_s`, vertical speed and yaw rate clamped, climb limited to
+/// `(max_altitude - z) / boundary_lookahead_s` and outward speed to
+/// `(geofence_radius - r) / boundary_lookahead_s` (zero at and beyond the boundary).
 pub fn limit_command(
     sp: BodySetpoint,
     limits: &SafetyLimits,
@@ -189,19 +192,25 @@ pub fn limit_command(
     f.rate = vz != out[2] || wz != out[3];
     out[2] = vz;
     out[3] = wz;
-    if position_odom_m[2] >= limits.max_altitude_m && out[2] > 0.0 {
-        out[2] = 0.0;
+    // Near a boundary the speed towards it may not exceed distance / lookahead, so
+    // the drone slows down smoothly and stops at the boundary.
+    let t = limits.boundary_lookahead_s.max(1e-3);
+    let climb_max = ((limits.max_altitude_m - position_odom_m[2]) / t).max(0.0);
+    if out[2] > climb_max {
+        out[2] = climb_max;
         f.altitude = true;
     }
     let r = position_odom_m[0].hypot(position_odom_m[1]);
-    if r >= limits.geofence_radius_m && yaw_odom.is_finite() {
+    if r > 1e-6 && yaw_odom.is_finite() {
         let radial = [position_odom_m[0] / r, position_odom_m[1] / r];
         let v_odom = rotate_z([out[0], out[1], 0.0], yaw_odom);
         let outward = v_odom[0] * radial[0] + v_odom[1] * radial[1];
-        if outward > 0.0 {
+        let outward_max = ((limits.geofence_radius_m - r) / t).max(0.0);
+        if outward > outward_max {
+            let cut = outward - outward_max;
             let v = [
-                v_odom[0] - outward * radial[0],
-                v_odom[1] - outward * radial[1],
+                v_odom[0] - cut * radial[0],
+                v_odom[1] - cut * radial[1],
                 0.0,
             ];
             let b = rotate_z(v, -yaw_odom);
@@ -309,6 +318,12 @@ mod tests {
         let (c, f) = limit_command([0.0, 1.0, 0.0, 0.0], &l, [20.0, 0.0, 1.0], yaw);
         assert!(!f.geofence);
         assert_eq!(c, [0.0, 1.0, 0.0, 0.0]);
+        // Approaching: 0.5 m from the fence and 0.2 m below the ceiling with a 1 s
+        // lookahead, at most 0.5 m/s outward and 0.2 m/s up.
+        let (c, f) = limit_command([1.0, 0.0, 0.5, 0.0], &l, [19.5, 0.0, 7.8], 0.0);
+        assert!(f.geofence && f.altitude);
+        assert!((c[0] - 0.5).abs() < 1e-9 && c[1].abs() < 1e-9, "{c:?}");
+        assert!((c[2] - 0.2).abs() < 1e-9, "{c:?}");
     }
 
     /// Closed loop against the emulator's flight model with the Bebop's 5 Hz navdata:

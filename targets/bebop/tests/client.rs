@@ -207,15 +207,31 @@ fn client_takes_off_tracks_velocity_steps_and_lands() {
         "odometry error {err:.2} m over {dist:.2} m"
     );
 
-    // Keep the trace for the README figure.
-    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("bebop-step-response.csv");
+    // Keep the trace for the README figure (docs/step_response.svg is a copy).
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let out = dir.join("bebop-step-response.csv");
     let (t0, t1, _, _) = windows[0];
     let mut csv = String::from("t_s,forward_m_s,left_m_s\n");
+    let mut fwd = Vec::new();
+    let mut left = Vec::new();
     for r in rows.iter().filter(|r| r.t_s >= t0 - 0.5 && r.t_s < t1) {
         let v = rotate_z(r.vel, -r.yaw);
         csv.push_str(&format!("{:.3},{:.4},{:.4}\n", r.t_s - t0, v[0], v[1]));
+        fwd.push((r.t_s - t0, v[0]));
+        left.push((r.t_s - t0, v[1]));
     }
     std::fs::write(&out, csv).unwrap();
+    common::write_svg(
+        &dir.join("bebop-step-response.svg"),
+        "BebopLink velocity step 0 -> 1.0 m/s forward (emulator ground truth, 5 Hz navdata)",
+        "time since the step, s",
+        "velocity in the heading frame, m/s",
+        &[
+            ("forward (commanded 1.0)", "#1f77b4", fwd),
+            ("left (commanded 0)", "#ff7f0e", left),
+        ],
+        1.0,
+    );
     println!("forward step trace: {}", out.display());
 }
 
@@ -310,5 +326,75 @@ fn client_hovers_through_link_loss_and_reconnects() {
         link.wait_for(Duration::from_secs(2), |s| s == FlyingState::Landed)
             .unwrap(),
         FlyingState::Landed
+    );
+}
+
+#[test]
+fn a_second_controller_is_refused_as_busy() {
+    let log = temp_path("client-busy.csv");
+    let emu = Emu::start(0, 0, &log, &[]);
+    let first = BebopLink::connect(config(&emu)).expect("first controller");
+    let err = BebopLink::connect(config(&emu)).expect_err("second controller must be refused");
+    match err {
+        crossvs_bebop::client::BebopError::Handshake {
+            source: crossvs_bebop::handshake::HandshakeError::Refused { status },
+            ..
+        } => assert_eq!(status, crossvs_bebop::handshake::STATUS_BUSY),
+        other => panic!("unexpected error: {other}"),
+    }
+    assert!(first.status().link_up);
+}
+
+#[test]
+fn safety_limits_geofence_ceiling_and_battery_floor() {
+    let log = temp_path("client-safety.csv");
+    let model = temp_path("model.toml");
+    // 60 % per minute: 1 % a second.
+    std::fs::write(&model, "battery_drain_pct_per_min = 60.0\n").unwrap();
+    let emu = Emu::start(
+        0,
+        0,
+        &log,
+        &["--battery", "30", "--model", model.to_str().unwrap()],
+    );
+    let mut c = config(&emu);
+    c.safety.geofence_radius_m = 2.0;
+    c.safety.max_altitude_m = 1.6;
+    c.safety.battery_floor_pct = 20.0;
+    let link = Arc::new(BebopLink::connect(c).expect("connect"));
+    link.take_off().unwrap();
+    link.wait_for(Duration::from_secs(6), |s| s == FlyingState::Hovering)
+        .expect("hovering");
+    let cmd = Commander::start(Arc::clone(&link));
+    // Forward and up, 1 m/s and 0.5 m/s, for as long as the battery lasts.
+    cmd.set(Some([1.0, 0.0, 0.5, 0.0]));
+    assert!(
+        wait_until(Duration::from_secs(6), || link.status().limits.geofence),
+        "geofence never acted"
+    );
+    assert!(
+        wait_until(Duration::from_secs(20), || link.status().battery_landing),
+        "battery floor never landed the drone"
+    );
+    link.wait_for(Duration::from_secs(10), |s| s == FlyingState::Landed)
+        .expect("landed at the battery floor");
+    drop(cmd);
+    let rows = read_log(&log);
+    let max_r = rows
+        .iter()
+        .map(|r| r.pos[0].hypot(r.pos[1]))
+        .fold(0.0, f64::max);
+    let max_z = rows.iter().map(|r| r.pos[2]).fold(0.0, f64::max);
+    let landed_at = rows.iter().find(|r| r.state == "landing").unwrap();
+    println!(
+        "max distance {max_r:.2} m (fence 2.0), max altitude {max_z:.2} m (ceiling 1.6), landing began at battery {:.1} %",
+        landed_at.battery
+    );
+    assert!(max_r > 1.8 && max_r < 2.1, "max distance {max_r:.2} m");
+    assert!(max_z > 1.45 && max_z < 1.65, "max altitude {max_z:.2} m");
+    assert!(
+        landed_at.battery <= 20.5 && landed_at.battery > 18.0,
+        "{}",
+        landed_at.battery
     );
 }

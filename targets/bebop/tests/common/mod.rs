@@ -198,3 +198,89 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
     }
     f()
 }
+
+/// One chart series: label, colour, points.
+pub type Series<'a> = (&'a str, &'a str, Vec<(f64, f64)>);
+
+/// Writes a small SVG line chart: `series` as (label, colour, points), a horizontal
+/// `reference` line with its ±5 % band.
+pub fn write_svg(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series<'_>],
+    reference: f64,
+) {
+    let (w, h, m) = (720.0, 400.0, 60.0);
+    let pts = series.iter().flat_map(|s| s.2.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, 0.0f64, reference * 1.2);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let sx = |x: f64| m + (x - x0) / (x1 - x0) * (w - 2.0 * m);
+    let sy = |y: f64| h - m - (y - y0) / (y1 - y0) * (h - 2.0 * m);
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
+<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+<text x=\"{}\" y=\"24\" text-anchor=\"middle\" font-size=\"15\">{title}</text>\n\
+<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{x_label}</text>\n\
+<text x=\"16\" y=\"{}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {})\">{y_label}</text>\n",
+        w / 2.0,
+        w / 2.0,
+        h - 14.0,
+        h / 2.0,
+        h / 2.0
+    );
+    s.push_str(&format!(
+        "<rect x=\"{m}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"#e8f0e8\"/>\n",
+        sy(reference * 1.05),
+        w - 2.0 * m,
+        sy(reference * 0.95) - sy(reference * 1.05)
+    ));
+    s.push_str(&format!(
+        "<line x1=\"{m}\" y1=\"{0}\" x2=\"{1}\" y2=\"{0}\" stroke=\"#888\" stroke-dasharray=\"5,4\"/>\n",
+        sy(reference),
+        w - m
+    ));
+    // Axes and ticks.
+    s.push_str(&format!(
+        "<polyline points=\"{m},{m} {m},{0} {1},{0}\" fill=\"none\" stroke=\"black\"/>\n",
+        h - m,
+        w - m
+    ));
+    for i in 0..=5 {
+        let x = x0 + (x1 - x0) * f64::from(i) / 5.0;
+        let y = y0 + (y1 - y0) * f64::from(i) / 5.0;
+        s.push_str(&format!(
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{x:.1}</text>\n<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{y:.2}</text>\n",
+            sx(x),
+            h - m + 16.0,
+            m - 6.0,
+            sy(y) + 4.0
+        ));
+    }
+    for (k, (label, colour, points)) in series.iter().enumerate() {
+        let p: Vec<String> = points
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
+            .collect();
+        s.push_str(&format!(
+            "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>\n",
+            p.join(" ")
+        ));
+        let ly = m + 16.0 * k as f64;
+        s.push_str(&format!(
+            "<line x1=\"{}\" y1=\"{ly}\" x2=\"{}\" y2=\"{ly}\" stroke=\"{colour}\" stroke-width=\"2\"/><text x=\"{}\" y=\"{}\">{label}</text>\n",
+            w - m - 200.0,
+            w - m - 175.0,
+            w - m - 170.0,
+            ly + 4.0
+        ));
+    }
+    s.push_str("</svg>\n");
+    std::fs::write(path, s).unwrap();
+}
