@@ -43,6 +43,8 @@ pub struct BenchOptions {
     pub height: u32,
     /// iceoryx2 service to publish on.
     pub service: String,
+    /// ONNX Runtime intra-op spinning.
+    pub spinning: bool,
 }
 
 /// Why the benchmark failed.
@@ -72,6 +74,8 @@ pub const STAGES: [&str; 7] = [
 pub struct ThreadResult {
     /// Intra-op threads.
     pub threads: usize,
+    /// The machine's 1-minute load average after the row (other processes' load skews timings).
+    pub load_after: String,
     /// One histogram per entry of [`STAGES`].
     pub stages: Vec<Histogram<u64>>,
 }
@@ -88,6 +92,8 @@ pub struct BenchReport {
     pub runtime_version: String,
     /// Timed frames per thread count.
     pub frames: usize,
+    /// ONNX Runtime intra-op spinning.
+    pub spinning: bool,
     /// Per thread count.
     pub results: Vec<ThreadResult>,
 }
@@ -96,7 +102,7 @@ impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "model {:?}{}, frames {}x{}, ONNX Runtime {} (CPU), {} timed frames per row",
+            "model {:?}{}, frames {}x{}, ONNX Runtime {} (CPU, spinning {}), {} timed frames per row",
             self.model,
             self.detector
                 .as_ref()
@@ -105,6 +111,7 @@ impl fmt::Display for BenchReport {
             self.size.0,
             self.size.1,
             self.runtime_version,
+            if self.spinning { "on" } else { "off" },
             self.frames
         )?;
         writeln!(f, "| threads | stage | p50 ms | p99 ms | max ms |")?;
@@ -124,6 +131,9 @@ impl fmt::Display for BenchReport {
                     h.max() as f64 / 1000.0
                 )?;
             }
+        }
+        for r in &self.results {
+            writeln!(f, "threads {}: {}", r.threads, r.load_after)?;
         }
         Ok(())
     }
@@ -190,6 +200,16 @@ pub fn write_synthetic_video(
     Ok(())
 }
 
+/// The 1-minute load average and the number of CPUs, in words.
+fn load_average() -> String {
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "?".into());
+    let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("load {load} on {cpus} CPUs")
+}
+
 fn histogram() -> Result<Histogram<u64>, BenchError> {
     Histogram::<u64>::new_with_bounds(1, 600_000_000, 3).map_err(stage_err)
 }
@@ -222,6 +242,7 @@ fn run_on_video(
     for &threads in &options.threads {
         let session = SessionOptions {
             intra_threads: threads,
+            intra_spinning: options.spinning,
         };
         let keypoints = KeypointModel::load(runtime, &options.model, session).map_err(stage_err)?;
         let detector = match &options.detector {
@@ -281,7 +302,11 @@ fn run_on_video(
                 h.record(us(v)).map_err(stage_err)?;
             }
         }
-        results.push(ThreadResult { threads, stages });
+        results.push(ThreadResult {
+            threads,
+            load_after: load_average(),
+            stages,
+        });
     }
     Ok(BenchReport {
         model: options.model.clone(),
@@ -289,6 +314,7 @@ fn run_on_video(
         size: (options.width, options.height),
         runtime_version: runtime.version().to_string(),
         frames: options.frames,
+        spinning: options.spinning,
         results,
     })
 }

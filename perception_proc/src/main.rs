@@ -60,6 +60,9 @@ struct ModelArgs {
     /// ONNX Runtime intra-op threads per model (0: one per core).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Idle ONNX Runtime threads sleep instead of spinning (frees cores for other processes).
+    #[arg(long)]
+    no_spin: bool,
     /// Keypoints below this confidence are flagged LOW_CONFIDENCE.
     #[arg(long, default_value_t = 0.3)]
     threshold: f32,
@@ -124,6 +127,9 @@ struct BenchArgs {
     /// Video frame size, `WIDTHxHEIGHT` (the Bebop 2 streams 856x480).
     #[arg(long, default_value = "856x480")]
     size: String,
+    /// Idle ONNX Runtime threads sleep instead of spinning.
+    #[arg(long)]
+    no_spin: bool,
     /// iceoryx2 service the benchmark publishes on (not the live one by default).
     #[arg(long, default_value = "crossvs/bench/keypoints")]
     service: String,
@@ -144,6 +150,7 @@ fn load_pipeline(args: &ModelArgs, camera_id: u32) -> anyhow::Result<(Runtime, P
     tracing::info!(path = ?runtime.path(), version = runtime.version(), "ONNX Runtime loaded");
     let options = SessionOptions {
         intra_threads: args.threads,
+        intra_spinning: !args.no_spin,
     };
     let keypoints = KeypointModel::load(&runtime, &args.model, options)?;
     let detector = match &args.detector {
@@ -297,6 +304,7 @@ fn bench_cmd(args: BenchArgs) -> anyhow::Result<()> {
         width: w,
         height: h,
         service: args.service,
+        spinning: !args.no_spin,
     };
     let report = bench::run(&runtime, &options)?;
     print!("{report}");

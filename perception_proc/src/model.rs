@@ -81,11 +81,17 @@ pub(crate) struct LoadedModel {
 pub struct SessionOptions {
     /// Threads ONNX Runtime uses inside one operator (0: ONNX Runtime's default, one per core).
     pub intra_threads: usize,
+    /// Let idle intra-op threads spin-wait for work (ONNX Runtime's default). Spinning cuts
+    /// latency on an idle machine and wastes cores that other processes (the servo) need.
+    pub intra_spinning: bool,
 }
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        Self { intra_threads: 1 }
+        Self {
+            intra_threads: 1,
+            intra_spinning: true,
+        }
     }
 }
 
@@ -113,6 +119,11 @@ pub(crate) fn load(
     builder = builder
         .with_inter_threads(1)
         .map_err(|e| load_err(e.to_string()))?;
+    if !options.intra_spinning {
+        builder = builder
+            .with_intra_op_spinning(false)
+            .map_err(|e| load_err(e.to_string()))?;
+    }
     let session = builder
         .commit_from_file(path)
         .map_err(|e| load_err(e.to_string()))?;

@@ -1077,3 +1077,55 @@ fn sdp_rtp_h264_stream_end_to_end() {
         );
     }
 }
+
+#[test]
+fn bench_subcommand_reports_every_stage() {
+    let lib = common::ort_lib();
+    let service = format!("crossvs/test/bench-{}", std::process::id());
+    let out = Command::new(BIN)
+        .args(["bench", "--model"])
+        .arg(model("kp_constant"))
+        .args(["--detector"])
+        .arg(model("det_yolov8"))
+        .args([
+            "--ort-lib",
+            lib.to_str().unwrap(),
+            "--frames",
+            "3",
+            "--warmup",
+            "1",
+        ])
+        .args([
+            "--threads",
+            "1,2",
+            "--size",
+            "320x240",
+            "--service",
+            &service,
+            "--no-spin",
+        ])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for threads in ["1", "2"] {
+        for stage in [
+            "capture",
+            "detect",
+            "preprocess",
+            "inference",
+            "decode",
+            "publish",
+            "total",
+        ] {
+            let row = format!("| {threads} | {stage} | ");
+            assert!(stdout.contains(&row), "missing {row:?} in\n{stdout}");
+        }
+    }
+    assert!(stdout.contains("spinning off"), "{stdout}");
+}
