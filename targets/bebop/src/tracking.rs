@@ -271,10 +271,13 @@ mod tests {
     #[test]
     fn stale_or_invalid_is_hover_and_resets() {
         let mut t = VelocityTracker::new(TrackingGains::default());
+        // Outside the integral band (0.3 m/s) nothing integrates; inside it does.
+        t.update(&input(Some([1.0, 0.0, 0.0, 0.0]), [0.0; 3], 0.0), 0.025);
+        assert_eq!(t.integral()[0], 0.0);
         for _ in 0..10 {
-            t.update(&input(Some([1.0, 0.0, 0.0, 0.0]), [0.0; 3], 0.0), 0.025);
+            t.update(&input(Some([0.2, 0.0, 0.0, 0.0]), [0.0; 3], 0.0), 0.025);
         }
-        assert!(t.integral()[0] > 0.0);
+        assert!((t.integral()[0] - 0.05).abs() < 1e-12, "{:?}", t.integral());
         assert_eq!(t.update(&input(None, [0.0; 3], 0.0), 0.025), Pcmd::HOVER);
         assert_eq!(t.integral(), [0.0; 2]);
         assert_eq!(
