@@ -2,15 +2,38 @@
 //!
 //! Two entry points:
 //!
-//! - [`solve_pnp`]: the global solve, used at start-up and on re-acquisition. A globally
-//!   optimal SQPnP solve (Terzakis & Lourakis, "A Consistently Fast and Globally Optimal
-//!   Solution to the Perspective-n-Point Problem", ECCV 2020) of the weighted object-space
-//!   error, followed by a robust, confidence-weighted Levenberg-Marquardt refinement of the
-//!   reprojection error. When some correspondences disagree with that solution, a
-//!   deterministic RANSAC over 4-point subsets (SQPnP on each subset, MSAC scoring, adaptive
-//!   stopping, hard cap on hypotheses) looks for a better consensus.
-//! - [`refine_pnp`]: the per-tick local refinement from a prior pose (robust LM only, the same
-//!   outlier classification), a few microseconds in release builds.
+//! - [`solve_pnp`], the global solve (start-up, re-acquisition):
+//!   1. SQPnP (Terzakis & Lourakis, "A Consistently Fast and Globally Optimal Solution to
+//!      the Perspective-n-Point Problem", ECCV 2020) over all weighted points: the 9x9
+//!      matrix Omega of the weighted object-space error (the optimal translation eliminated
+//!      in closed form, `t = P r`), its eigenvectors with the smallest eigenvalues (all of
+//!      its numerical null space, which holds 3 extra directions for planar point sets),
+//!      SQP from the nearest rotation of each (both signs, unless the eigenvector already
+//!      is nearly a rotation), the feasible minimum with most points in front of the
+//!      camera kept.
+//!   2. Robust, confidence-weighted Levenberg-Marquardt on the reprojection error (below).
+//!   3. When some points are outliers of that pose: a deterministic RANSAC (3-point P3P
+//!      hypotheses, MSAC scoring, adaptive stopping at `ransac_confidence`, at most
+//!      `max_hypotheses` samples, a fixed-seed LCG inside the call), the best hypothesis
+//!      refined the same way; the candidate with more inliers (then the smaller residual)
+//!      wins.
+//! - [`refine_pnp`], the per-tick refinement from the previous pose: step 2 only.
+//!
+//! The refinement: an adaptive pass over all points (Huber or Cauchy scale and a trimming
+//! gate that follow the median residual, so that a distant prior converges and gross
+//! outliers lose all influence), then the configured objective (weights times the robust
+//! loss at `robust_scale`, no trimming) on the points within `outlier_threshold`,
+//! re-classified and re-fitted until the inlier set is stable (at most 3 rounds). The
+//! adaptive pass is skipped when the start already fits at noise level. Without noise the
+//! result is exact to rounding (quadratic convergence).
+//!
+//! Departures from the paper, for a bounded per-call cost: SQP takes Newton steps on the
+//! Lagrangian (quadratic convergence also where the minimum's cost is not zero; the
+//! paper's Omega-only step where the reduced Hessian is indefinite), at most 15 per start;
+//! beyond the null space at most one more eigenvector is tried (the paper keeps going while
+//! the best cost exceeds 3 lambda of the next one; that only happens with gross outliers,
+//! which RANSAC handles). Tests check that the global solve lands on the minimum next to
+//! the ground truth for the car, its near-planar side view, planar and random point sets.
 //!
 //! Image points are UNDISTORTED NORMALISED image coordinates `(x/z, y/z)` (see
 //! [`crate::camera::CameraIntrinsics::undistort`]); residuals and thresholds are in the same
@@ -19,7 +42,22 @@
 //!
 //! Everything runs on fixed-size stack storage (at most [`MAX_PNP_POINTS`] correspondences);
 //! every loop has an iteration cap; every failure is a typed [`PnpError`] and an `Ok` result is
-//! always finite, with every inlier in front of the camera.
+//! always finite, with at least `min_inliers` inliers, each in front of the camera and within
+//! the outlier threshold.
+//!
+//! Accuracy (the 14-keypoint mean car in metres, Bebop 2 intrinsics, camera 4-8 m away, all
+//! keypoints in view, Gaussian pixel noise sigma, `outlier_threshold` max(8 px, 4 sigma),
+//! `robust_scale` max(3 px, 1.5 sigma); 400 views each, test
+//! `noisy_car_is_at_least_as_accurate_as_the_reference`): median rotation / translation
+//! error 0.13 deg / 0.46 cm at 0.5 px, 0.26 deg / 0.94 cm at 1 px, 1.28 deg / 4.9 cm at
+//! 5 px. The project's reference for OpenCV's SQPNP on views of that description:
+//! 0.19 / 0.66, 0.38 / 1.35, 1.97 / 6.9. With 1-3 of the 14 keypoints replaced by random
+//! pixels the medians stay within 1.3x of the clean ones (test `gross_outliers_are_rejected`).
+//!
+//! Cost (`cargo bench -p firmware_core --bench pnp`, release, 14 keypoints, 1 px noise; a
+//! shared 2-core machine under load, so upper bounds): `refine_pnp` from the previous
+//! tick's pose ~4.6 us, from 10 deg / 0.5 m off ~7 us; `solve_pnp` ~11 us, ~66 us with 3
+//! gross outliers, ~26 us on the 7 near-coplanar points of a side view.
 
 use core::fmt;
 
@@ -104,24 +142,25 @@ pub enum RobustLoss {
 /// Tuning of [`solve_pnp`] and [`refine_pnp`]. Validated on every call.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PnpConfig {
-    /// LM iterations cap for refinement, per refinement pass (at most
-    /// `1 + 3` passes per call). Default 30; 0 disables refinement.
+    /// LM iterations cap for refinement, per refinement pass (at most 4 passes per refined
+    /// candidate). Default 30; 0 disables refinement (the starting pose is only classified).
     pub max_refine_iterations: u32,
     /// Residual (normalised image units, i.e. pixels / focal) above which a point is an
     /// outlier. Must be finite and > 0. Default 8 px / 500 px = 0.016.
     pub outlier_threshold: f64,
     /// Huber (or Cauchy) scale for the robust loss, normalised units. Must be finite and > 0.
-    /// It is a floor: while the pose is far off (a distant prior) or the noise is larger, the
-    /// scale in use grows to 1.5 x the median residual, so that convergence from afar and
-    /// efficiency under heavy noise do not depend on this value. Default 3 px / 500 px.
+    /// The final fit uses exactly this scale; about 1.5 x the image noise sigma is
+    /// efficient. The classification pass before it uses at least 1.5 x the median residual
+    /// (so that a distant prior converges). Default 3 px / 500 px.
     pub robust_scale: f64,
     /// Minimum number of inliers for a valid solution. Values below
     /// [`MIN_PNP_POINTS`] act as [`MIN_PNP_POINTS`]. Default 4.
     pub min_inliers: u32,
     /// Robust loss of the refinement. Default [`RobustLoss::Huber`].
     pub robust_loss: RobustLoss,
-    /// Cap on RANSAC hypotheses in [`solve_pnp`] (each one a 4-point SQPnP solve); bounds the
-    /// call's cost when the all-points solution leaves outliers. 0 disables RANSAC. Default 64.
+    /// Cap on RANSAC samples in [`solve_pnp`] (each a 3-point P3P solve giving up to 4 poses
+    /// to score); bounds the call's cost when the all-points solution leaves outliers.
+    /// 0 disables RANSAC. Default 64.
     pub max_hypotheses: u32,
     /// Probability (in (0, 1)) that RANSAC has drawn at least one outlier-free subset when it
     /// stops early. Default 0.999.
@@ -522,7 +561,19 @@ impl Quadratic {
                 stack(&r3, &z, &r1),
                 stack(&z, &r3, &r2),
             ]);
-            let hth = Cholesky::new(hm.transpose() * hm)?;
+            // H' H from the six row dot products (H is sparse).
+            let (n1, n2, n3) = (r1.norm_squared(), r2.norm_squared(), r3.norm_squared());
+            let (d12, d13, d23) = (r1.dot(&r2), r1.dot(&r3), r2.dot(&r3));
+            #[rustfmt::skip]
+            let hth = Matrix6::new(
+                4.0 * n1, 0.0, 0.0, 2.0 * d12, 2.0 * d13, 0.0,
+                0.0, 4.0 * n2, 0.0, 2.0 * d12, 0.0, 2.0 * d23,
+                0.0, 0.0, 4.0 * n3, 0.0, 2.0 * d13, 2.0 * d23,
+                2.0 * d12, 2.0 * d12, 0.0, n1 + n2, d23, d13,
+                2.0 * d13, 0.0, 2.0 * d13, d23, n1 + n3, d12,
+                0.0, 2.0 * d23, 2.0 * d23, d13, d12, n2 + n3,
+            );
+            let hth = Cholesky::new(hth)?;
             // Minimum-norm step onto the linearised constraints.
             let step_range = hm * hth.solve(&(-h));
             // Tangent directions [e_k]x R, projected onto the null space of H'.
@@ -1566,8 +1617,7 @@ pub fn solve_pnp(
     config: &PnpConfig,
 ) -> Result<PnpSolution, PnpError> {
     config.validate()?;
-    let problem = Problem::new(world_points, image_points, weights)?;
-    check_enough(&problem, config)?;
+    let problem = load(world_points, image_points, weights, config)?;
     let direct = sqpnp(&problem, problem.active);
     let mut best = match &direct {
         Ok(start) => Some(polish(&problem, start, config)),
@@ -1606,8 +1656,7 @@ pub fn refine_pnp(
     if !pose_is_finite(initial_camera_from_world) {
         return Err(PnpError::NonFinitePrior);
     }
-    let problem = Problem::new(world_points, image_points, weights)?;
-    check_enough(&problem, config)?;
+    let problem = load(world_points, image_points, weights, config)?;
     let start = CentredPose::from_pose(initial_camera_from_world, &problem);
     if !start.is_finite() {
         return Err(PnpError::Degenerate);
@@ -1619,15 +1668,25 @@ pub fn refine_pnp(
     accept(&problem, candidate, config)
 }
 
-fn check_enough(problem: &Problem, config: &PnpConfig) -> Result<(), PnpError> {
+/// Validates the correspondences against the configuration's `min_inliers`.
+fn load(
+    world_points: &[Point3<f64>],
+    image_points: &[Vector2<f64>],
+    weights: &[f64],
+    config: &PnpConfig,
+) -> Result<Problem, PnpError> {
     let needed = config.needed_inliers();
+    let problem = Problem::new(world_points, image_points, weights).map_err(|e| match e {
+        PnpError::TooFewPoints { found, .. } => PnpError::TooFewPoints { found, needed },
+        other => other,
+    })?;
     if problem.active_count < needed {
         return Err(PnpError::TooFewPoints {
             found: problem.active_count,
             needed,
         });
     }
-    Ok(())
+    Ok(problem)
 }
 
 #[cfg(test)]
@@ -2287,6 +2346,13 @@ mod tests {
             min_inliers: 6,
             ..cfg
         };
+        assert_eq!(
+            solve_pnp(&car[..3], &case.image[..3], &w[..3], &strict),
+            Err(PnpError::TooFewPoints {
+                found: 3,
+                needed: 6
+            })
+        );
         assert_eq!(
             solve_pnp(&car[..5], &case.image[..5], &w[..5], &strict),
             Err(PnpError::TooFewPoints {
