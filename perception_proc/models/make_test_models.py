@@ -18,6 +18,8 @@ Models (keypoint models: input `image` 1x3x256x256 float RGB, output 1x14x64x64)
   64x64, and multiplies heatmap k by a mask that keeps only tile k of a 4x4 grid of 16x16
   cells. A red blob drawn in the image region that lands in tile k becomes keypoint k's
   peak: the test knows where it drew each blob.
+- kp_dynamic.onnx: kp_blobs with dynamic input and heatmap sizes (1x3xHxW -> 1x14xhxw),
+  without size metadata: the sizes must come from a sidecar JSON (the test writes it).
 - kp_wrong_rank.onnx: output 1x14x4096 (rank 3): must be refused with a clear error.
 - kp_gray_input.onnx: input 1x1x256x256: must be refused with a clear error.
 
@@ -131,7 +133,7 @@ def kp_constant(out_dir):
           "peaks_heatmap_cells": peaks, "names": NAMES}, kp_metadata())
 
 
-def kp_blobs(out_dir):
+def kp_blobs(out_dir, name="kp_blobs", dynamic=False):
     mean = (0.5, 0.4, 0.3)
     std = (0.25, 0.5, 0.5)
     masks = np.zeros((1, K, HM_H, HM_W), np.float32)
@@ -151,12 +153,17 @@ def kp_blobs(out_dir):
         helper.make_node("AveragePool", ["red"], ["pooled"], kernel_shape=[4, 4], strides=[4, 4]),
         helper.make_node("Mul", ["pooled", "masks"], ["heatmaps"]),
     ]
+    if dynamic:
+        inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, "height", "width"])
+        out = helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, K, "hm_height", "hm_width"])
+    else:
+        inp = image_input()
+        out = helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, K, HM_H, HM_W])
     model = make_model(
-        nodes, [image_input()],
-        [helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, K, HM_H, HM_W])],
+        nodes, [inp], [out],
         [starts, ends, axes, std_r, mean_r, numpy_helper.from_array(masks, "masks")],
-        "kp_blobs")
-    save(model, out_dir, "kp_blobs",
+        name)
+    save(model, out_dir, name,
          {"input": [1, 3, IN_H, IN_W], "heatmap": [1, K, HM_H, HM_W], "tile_cells": tile,
           "tiles": "keypoint k keeps heatmap rows 16*(k//4)..+16, columns 16*(k%4)..+16",
           "channel": "red", "mean": mean, "std": std}, kp_metadata(mean, std))
@@ -242,6 +249,7 @@ def main():
     os.makedirs(out_dir, exist_ok=True)
     kp_constant(out_dir)
     kp_blobs(out_dir)
+    kp_blobs(out_dir, "kp_dynamic", dynamic=True)
     kp_wrong(out_dir)
     detectors(out_dir)
 

@@ -107,10 +107,14 @@ impl KeypointPublisher {
         let node_name: NodeName = "crossvs-perception"
             .try_into()
             .map_err(|e| ipc_err("node name")(&e))?;
+        // The binary handles SIGINT/SIGTERM itself (to print its counters).
         let node = NodeBuilder::new()
             .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| ipc_err("node creation")(&e))?;
+        // A perception process killed earlier leaves its publisher behind; free its slot.
+        let _ = node.try_cleanup_dead_nodes();
         let service = open_or_create(&node, &name)?;
         let publisher = service
             .publisher_builder()

@@ -1129,3 +1129,55 @@ fn bench_subcommand_reports_every_stage() {
     }
     assert!(stdout.contains("spinning off"), "{stdout}");
 }
+
+#[test]
+fn dynamic_model_takes_its_sizes_from_the_sidecar() {
+    let rt = runtime();
+    let dir = scratch("dynamic");
+    let m = dir.join("kp_dynamic.onnx");
+    std::fs::copy(model("kp_dynamic"), &m).unwrap();
+    let opts = SessionOptions::default();
+    let e = KeypointModel::load(&rt, &m, opts).unwrap_err();
+    assert!(e.to_string().contains("input height is dynamic"), "{e}");
+
+    std::fs::write(
+        dir.join("kp_dynamic.json"),
+        r#"{"input_width": 256, "input_height": 256, "heatmap_width": 64, "heatmap_height": 64}"#,
+    )
+    .unwrap();
+    let keypoints = KeypointModel::load(&rt, &m, opts).unwrap();
+    let spec = keypoints.spec();
+    assert_eq!(
+        (
+            spec.input_width,
+            spec.input_height,
+            spec.heatmap_width,
+            spec.heatmap_height
+        ),
+        (256, 256, 64, 64)
+    );
+    let config = PipelineConfig {
+        tracking: false,
+        ..PipelineConfig::default()
+    };
+    let mut p = Perception::new(keypoints, None, config.clone()).unwrap();
+    let pos = blob_positions(3);
+    let r = p.process(&frame_of(blob_image(&pos, &[]))).unwrap();
+    for (k, &(x, y)) in pos.iter().enumerate() {
+        let kp = r.frame.keypoints[k];
+        assert!((kp.u_px - x).hypot(kp.v_px - y) < 0.5, "keypoint {k}");
+    }
+
+    // A sidecar that contradicts what ONNX Runtime infers for the output is refused.
+    std::fs::write(
+        dir.join("kp_dynamic.json"),
+        r#"{"input_width": 256, "input_height": 256, "heatmap_width": 32, "heatmap_height": 32}"#,
+    )
+    .unwrap();
+    let e = KeypointModel::load(&rt, &m, opts).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("heatmap height is 64 in the model but 32"),
+        "{e}"
+    );
+}
