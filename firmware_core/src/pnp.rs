@@ -71,6 +71,12 @@ use crate::geometry::{exp_so3, pose_is_finite, rotation_from_matrix, Pose};
 /// Most correspondences one call accepts (the bits of [`PnpSolution::inlier_mask`]).
 pub const MAX_PNP_POINTS: usize = 32;
 
+/// Largest accepted [`PnpConfig::max_refine_iterations`] (bounds the cost of a call).
+pub const MAX_REFINE_ITERATIONS_LIMIT: u32 = 1000;
+
+/// Largest accepted [`PnpConfig::max_hypotheses`] (bounds the cost of a call).
+pub const MAX_HYPOTHESES_LIMIT: u32 = 10_000;
+
 /// Fewest correspondences with a positive weight that determine a pose.
 pub const MIN_PNP_POINTS: u32 = 4;
 
@@ -143,7 +149,8 @@ pub enum RobustLoss {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PnpConfig {
     /// LM iterations cap for refinement, per refinement pass (at most 4 passes per refined
-    /// candidate). Default 30; 0 disables refinement (the starting pose is only classified).
+    /// candidate). At most [`MAX_REFINE_ITERATIONS_LIMIT`]. Default 30; 0 disables
+    /// refinement (the starting pose is only classified).
     pub max_refine_iterations: u32,
     /// Residual (normalised image units, i.e. pixels / focal) above which a point is an
     /// outlier. Must be finite and > 0. Default 8 px / 500 px = 0.016.
@@ -160,7 +167,7 @@ pub struct PnpConfig {
     pub robust_loss: RobustLoss,
     /// Cap on RANSAC samples in [`solve_pnp`] (each a 3-point P3P solve giving up to 4 poses
     /// to score); bounds the call's cost when the all-points solution leaves outliers.
-    /// 0 disables RANSAC. Default 64.
+    /// 0 disables RANSAC; at most [`MAX_HYPOTHESES_LIMIT`]. Default 64.
     pub max_hypotheses: u32,
     /// Probability (in (0, 1)) that RANSAC has drawn at least one outlier-free subset when it
     /// stops early. Default 0.999.
@@ -186,7 +193,13 @@ impl PnpConfig {
     pub fn validate(&self) -> Result<(), PnpError> {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let confidence_ok = self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0;
-        if !(positive(self.outlier_threshold) && positive(self.robust_scale) && confidence_ok) {
+        let bounded = self.max_refine_iterations <= MAX_REFINE_ITERATIONS_LIMIT
+            && self.max_hypotheses <= MAX_HYPOTHESES_LIMIT;
+        if !(positive(self.outlier_threshold)
+            && positive(self.robust_scale)
+            && confidence_ok
+            && bounded)
+        {
             return Err(PnpError::InvalidConfig);
         }
         Ok(())
@@ -786,6 +799,8 @@ struct Classification {
 /// Residual statistics of all used points at one pose (one pass).
 struct Survey {
     classification: Classification,
+    /// Number of used points in front of the camera.
+    in_front: u32,
     /// Median residual norm over the points in front of the camera.
     median: Option<f64>,
 }
@@ -811,6 +826,7 @@ fn survey(problem: &Problem, pose: &CentredPose, threshold: f64) -> Survey {
     }
     Survey {
         classification,
+        in_front: n as u32,
         median: norms.get_mut(..n).and_then(median_of),
     }
 }
@@ -1177,7 +1193,21 @@ impl Candidate {
 /// points within the threshold), then rounds of fixed-objective LM on the inliers and
 /// re-classification.
 fn polish(problem: &Problem, start: &CentredPose, config: &PnpConfig) -> Candidate {
-    let at_start = survey(problem, start, config.outlier_threshold);
+    polish_surveyed(
+        problem,
+        start,
+        &survey(problem, start, config.outlier_threshold),
+        config,
+    )
+}
+
+/// [`polish`] with the start's survey already taken.
+fn polish_surveyed(
+    problem: &Problem,
+    start: &CentredPose,
+    at_start: &Survey,
+    config: &PnpConfig,
+) -> Candidate {
     let mut pose = *start;
     let mut classification = at_start.classification;
     let mut iterations = 0;
@@ -1210,7 +1240,7 @@ fn polish(problem: &Problem, start: &CentredPose, config: &PnpConfig) -> Candida
         let r = levenberg_marquardt(problem, mask, &pose, config, Mode::Fixed);
         pose = r.pose;
         classification = r.classification;
-        iterations += r.iterations;
+        iterations = iterations.saturating_add(r.iterations);
     }
     Candidate {
         pose,
@@ -1661,10 +1691,11 @@ pub fn refine_pnp(
     if !start.is_finite() {
         return Err(PnpError::Degenerate);
     }
-    if count_in_front(&problem, problem.active, &start) < config.needed_inliers() {
+    let at_start = survey(&problem, &start, config.outlier_threshold);
+    if at_start.in_front < config.needed_inliers() {
         return Err(PnpError::BehindCamera);
     }
-    let candidate = polish(&problem, &start, config);
+    let candidate = polish_surveyed(&problem, &start, &at_start, config);
     accept(&problem, candidate, config)
 }
 
@@ -2464,6 +2495,14 @@ mod tests {
             },
             PnpConfig {
                 ransac_confidence: 1.0,
+                ..cfg
+            },
+            PnpConfig {
+                max_refine_iterations: MAX_REFINE_ITERATIONS_LIMIT + 1,
+                ..cfg
+            },
+            PnpConfig {
+                max_hypotheses: MAX_HYPOTHESES_LIMIT + 1,
                 ..cfg
             },
         ] {
