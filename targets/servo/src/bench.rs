@@ -42,15 +42,15 @@ fn percentiles(h: &Histogram<u64>) -> Percentiles {
 }
 
 fn histogram() -> Histogram<u64> {
-    // Auto-resizing, 3 significant digits: never fails, grows only while warming up.
-    let mut h = Histogram::new(3).unwrap_or_else(|_| unreachable_histogram());
-    h.auto(true);
-    h
-}
-
-fn unreachable_histogram() -> Histogram<u64> {
-    // `Histogram::new(3)` only fails for more than 5 significant digits.
-    Histogram::new(2).unwrap_or_else(|_| std::process::abort())
+    // 1 ns .. 60 s at 3 significant digits; values beyond are clamped to the top.
+    match Histogram::new_with_bounds(1, 60_000_000_000, 3) {
+        Ok(h) => h,
+        Err(_) => {
+            let mut h = Histogram::new(3).unwrap_or_else(|_| std::process::abort());
+            h.auto(true);
+            h
+        }
+    }
 }
 
 /// Wake-up jitter of a loop run.

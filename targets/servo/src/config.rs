@@ -397,10 +397,16 @@ fn unit_quaternion(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, Conf
     Ok(UnitQuaternion::from_quaternion(quat))
 }
 
+/// The `format` of the desired-keypoints files of `crossvs-perception desired`.
+pub const DESIRED_FORMAT: &str = "crossvs.desired_keypoints.v1";
+
 /// One keypoint of a desired-view JSON file.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DesiredKeypointJson {
+    /// Position in the category's order (default: its position in the list).
+    #[serde(default)]
+    pub index: Option<usize>,
     /// Keypoint name (informational; the order is the category's).
     #[serde(default)]
     pub name: Option<String>,
@@ -410,14 +416,33 @@ pub struct DesiredKeypointJson {
     pub v_px: f64,
     /// Detector confidence, [0, 1].
     pub confidence: f32,
-    /// Whether the detector reported it.
+    /// Whether the detector reported it as usable.
     pub detected: bool,
+    /// `shm_schemas::keypoint_flags` bits (informational; `detected` decides).
+    #[serde(default)]
+    pub flags: Option<u32>,
 }
 
-/// A desired-view JSON file: the image size and the keypoints in the category's order.
+/// A desired-view JSON file (the format `crossvs-perception desired` writes): the image
+/// size and the keypoints in the category's order.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DesiredKeypointsJson {
+    /// [`DESIRED_FORMAT`] when present.
+    #[serde(default)]
+    pub format: Option<String>,
+    /// The image the keypoints came from (informational).
+    #[serde(default)]
+    pub image: Option<String>,
+    /// The keypoint model used (informational).
+    #[serde(default)]
+    pub model: Option<String>,
+    /// The confidence threshold applied (informational).
+    #[serde(default)]
+    pub confidence_threshold: Option<f32>,
+    /// The detector box (informational).
+    #[serde(default)]
+    pub bbox: Option<serde_json::Value>,
     /// Image width, pixels.
     pub image_width_px: u32,
     /// Image height, pixels.
@@ -429,6 +454,14 @@ pub struct DesiredKeypointsJson {
 impl DesiredKeypointsJson {
     /// The keypoints as a frame (times 0).
     pub fn to_frame(&self) -> Result<KeypointFrame, ConfigError> {
+        if let Some(f) = &self.format {
+            if f != DESIRED_FORMAT {
+                return Err(ConfigError::field(
+                    "desired.keypoints",
+                    format!("format `{f}`, expected `{DESIRED_FORMAT}`"),
+                ));
+            }
+        }
         if self.keypoints.len() > MAX_KEYPOINTS {
             return Err(ConfigError::field(
                 "desired.keypoints",
@@ -445,7 +478,18 @@ impl DesiredKeypointsJson {
             keypoint_count: self.keypoints.len() as u32,
             ..KeypointFrame::default()
         };
-        for (slot, k) in frame.keypoints.iter_mut().zip(self.keypoints.iter()) {
+        for (i, k) in self.keypoints.iter().enumerate() {
+            let index = k.index.unwrap_or(i);
+            let slot = frame
+                .keypoints
+                .get_mut(index)
+                .filter(|_| index < self.keypoints.len())
+                .ok_or_else(|| {
+                    ConfigError::field(
+                        "desired.keypoints",
+                        format!("keypoint index {index} is out of range"),
+                    )
+                })?;
             if k.detected {
                 *slot = Keypoint::detected(k.u_px, k.v_px, k.confidence);
             }

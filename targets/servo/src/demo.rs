@@ -15,8 +15,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crossvs_sim::experiment::{
-    ground_truth, pose_errors, write_run, GroundTruth, RunOutput, RunResult, TickRecord as SimTick,
-    ViewReport, WrittenRun,
+    ground_truth, map_error, pose_errors, write_run, GroundTruth, RunOutput, RunResult,
+    TickRecord as SimTick, ViewReport, WrittenRun,
 };
 use crossvs_sim::scenario::{
     AdaptiveGainToml, IntrinsicsToml, Mode, Scenario, ScenarioFile, ViewToml,
@@ -33,7 +33,8 @@ use crate::config::{
     ConfigFile, ControlToml, DesiredToml, IpcToml, LinkKind, LinkToml, LogToml, ModeToml,
     MountToml, ServoToml, SimLinkToml, SourceToml,
 };
-use crate::flightlog::{pose_from_array, read_log, TickRecord};
+use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
+use crate::host::{build_servo, replay_tick};
 use crate::ipc::{create_node, subscriber};
 use crate::rate::RealtimeOptions;
 use crate::signals;
@@ -83,6 +84,9 @@ pub enum DemoError {
     /// Interrupted by SIGINT/SIGTERM; every process was stopped.
     #[error("interrupted; every process was stopped")]
     Interrupted,
+    /// The core refused the logged config.
+    #[error("the flight log's config: {0}")]
+    Servo(String),
     /// The servo produced no tick.
     #[error("the flight log has no tick")]
     EmptyLog,
@@ -375,23 +379,36 @@ fn view_report(car: &PlacedCar, camera: &Pose) -> ViewReport {
     }
 }
 
-/// Judges a flight log against the ground truth: the sim's time series and result.
+/// Judges a flight log against the ground truth: the sim's time series and result. The
+/// core is rerun on the logged inputs (it is deterministic) to recover what the log does
+/// not carry: the reconstruction's map (its error against the true keypoints) and its
+/// keyframe count.
 pub fn judge(
     scenario: &Scenario,
-    records: &[TickRecord],
+    log: &LogContents,
     final_ground_truth: Option<&GroundTruthPose>,
 ) -> Result<(RunOutput, GroundTruth), DemoError> {
+    let records: &[TickRecord] = &log.records;
     let truth = ground_truth(
         &scenario.source,
         &scenario.source_from_desired_camera,
         &scenario.target,
     )?;
+    let file = ConfigFile::from_toml_str(&log.header.config_toml, "the flight log's config")?;
+    let resolved = file.resolve_with(
+        log.header.source_model,
+        firmware_core::servo::DesiredView {
+            source_from_camera: log.header.desired_source_from_camera,
+        },
+    )?;
+    let mut servo = build_servo(&resolved).map_err(|e| DemoError::Servo(e.to_string()))?;
     let mount = scenario.vehicle.body_from_camera();
     let first = records.first().ok_or(DemoError::EmptyLog)?;
     let t0 = first.now_ns;
     let sim: Vec<SimTick> = records
         .iter()
         .map(|r| {
+            replay_tick(&mut servo, r);
             let o = &r.outputs;
             let camera = body_pose(&r.vehicle.position_m, &r.vehicle.orientation_wxyz) * mount;
             SimTick {
@@ -415,8 +432,11 @@ pub fn judge(
                 keypoints_used: o.keypoints_used,
                 map_points: o.map_points,
                 reprojection_rms_px: o.reprojection_rms_px,
-                // The reconstruction is not in the flight log.
-                map_error_m: f64::NAN,
+                map_error_m: map_error(
+                    &servo.reconstruction().points(),
+                    &truth.target_keypoints_world,
+                ),
+                keyframes: servo.reconstruction().keyframe_count(),
             }
         })
         .collect();
@@ -645,7 +665,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         });
     }
     let log = read_log(&flight_log)?;
-    let (output, _) = judge(&scenario, &log.records, last_gt.as_ref())?;
+    let (output, _) = judge(&scenario, &log, last_gt.as_ref())?;
     let written = write_run(&o.out, &output, o.plots)?;
     Ok(DemoOutcome {
         result: output.result,

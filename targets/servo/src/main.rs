@@ -72,11 +72,67 @@ enum Command {
         #[arg(long)]
         fifo_priority: Option<u8>,
     },
+    /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
+    BenchJitter {
+        /// Rates to measure, Hz.
+        #[arg(long, default_values_t = [50.0, 200.0])]
+        rate_hz: Vec<f64>,
+        /// Seconds per rate.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// SCHED_FIFO priority (a warning when refused).
+        #[arg(long)]
+        fifo_priority: Option<u8>,
+        /// Pin to this CPU.
+        #[arg(long)]
+        cpu: Option<u16>,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Latency from KeypointFrame publish to the command leaving the servo (p50, p99).
+    BenchLatency {
+        /// The servo config (its source car and desired view make the frames).
+        #[arg(long)]
+        config: PathBuf,
+        /// Servo loop rates, Hz.
+        #[arg(long, default_values_t = [50.0, 200.0])]
+        rate_hz: Vec<f64>,
+        /// Frame rate of the publisher, Hz.
+        #[arg(long, default_value_t = 30.0)]
+        frame_rate_hz: f64,
+        /// Seconds per rate.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Rerun the core on a flight log and check the outputs are bit-identical.
     Replay {
         /// The flight log (MCAP).
         log: PathBuf,
     },
+}
+
+/// A valid frame for the latency benchmark: the source car seen from the desired view.
+fn bench_frame(
+    file: &crossvs_servo::config::ConfigFile,
+    base: &std::path::Path,
+) -> anyhow::Result<shm_schemas::KeypointFrame> {
+    let car = crossvs_sim::cars::resolve_car(&file.source.car, base)?;
+    let (_, desired) = file.load_inputs(base)?;
+    let intrinsics = file
+        .camera
+        .resolve()
+        .map_err(|e| anyhow::anyhow!("camera: {e}"))?;
+    let camera = crossvs_sim::world::KeypointCamera::ideal(intrinsics);
+    let placed = crossvs_sim::world::PlacedCar {
+        model: car,
+        world_from_car: firmware_core::geometry::Pose::identity(),
+    };
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+    Ok(camera.observe(&desired.source_from_camera, &placed, &mut rng, 0, 0, 0))
 }
 
 fn main() -> ExitCode {
@@ -212,6 +268,66 @@ impl Command {
                 } else {
                     ExitCode::from(3)
                 })
+            }
+            Command::BenchJitter {
+                rate_hz,
+                seconds,
+                fifo_priority,
+                cpu,
+                json,
+            } => {
+                let rt = crossvs_servo::rate::RealtimeOptions {
+                    fifo_priority,
+                    cpu,
+                    lock_memory: fifo_priority.is_some(),
+                };
+                for r in rate_hz {
+                    let ticks = (r * seconds).round().max(1.0) as u64;
+                    let rep = crossvs_servo::bench::jitter(r, ticks, &rt)?;
+                    if json {
+                        println!("{}", serde_json::to_string(&rep)?);
+                    } else {
+                        let w = &rep.wake_latency;
+                        println!(
+                            "jitter {:>6.1} Hz, {} ticks: wake-up latency p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us; overruns {}, misses {} [{}]",
+                            rep.rate_hz, w.samples, w.p50_us, w.p99_us, w.p999_us, w.max_us, rep.overruns, rep.misses, rep.realtime
+                        );
+                    }
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::BenchLatency {
+                config,
+                rate_hz,
+                frame_rate_hz,
+                seconds,
+                json,
+            } => {
+                let (file, _) = crossvs_servo::config::ConfigFile::load(&config)?;
+                let base = config.parent().unwrap_or(std::path::Path::new("."));
+                let frame = bench_frame(&file, base)?;
+                for r in rate_hz {
+                    let mut f = file.clone();
+                    f.rate_hz = r;
+                    let resolved = f.resolve(base)?;
+                    let rep = crossvs_servo::bench::publish_to_command(
+                        &resolved,
+                        frame,
+                        frame_rate_hz,
+                        seconds,
+                    )?;
+                    if json {
+                        println!("{}", serde_json::to_string(&rep)?);
+                    } else {
+                        let c = &rep.publish_to_command;
+                        let v = &rep.publish_to_receive;
+                        println!(
+                            "latency at {:>6.1} Hz, frames at {:.1} Hz, {} frames: publish -> command p50 {:.1} us, p99 {:.1} us, max {:.1} us (publish -> receive p50 {:.1} us, p99 {:.1} us)",
+                            rep.rate_hz, rep.frame_rate_hz, c.samples, c.p50_us, c.p99_us, c.max_us, v.p50_us, v.p99_us
+                        );
+                    }
+                }
+                Ok(ExitCode::SUCCESS)
             }
             Command::Replay { log } => {
                 let report = replay::replay(&log)?;

@@ -188,6 +188,24 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
     })
 }
 
+/// The core's outputs for every logged tick, recomputed (no comparison, no sequence
+/// checks): for comparing two replays with each other.
+pub fn replay_outputs(log: &LogContents) -> Result<Vec<CoreOutputs>, ReplayError> {
+    let file = ConfigFile::from_toml_str(&log.header.config_toml, "the log's config_toml")?;
+    let resolved = file.resolve_with(
+        log.header.source_model,
+        firmware_core::servo::DesiredView {
+            source_from_camera: log.header.desired_source_from_camera,
+        },
+    )?;
+    let mut servo = build_servo(&resolved).map_err(ReplayError::Servo)?;
+    Ok(log
+        .records
+        .iter()
+        .map(|r| replay_tick(&mut servo, r))
+        .collect())
+}
+
 fn other_build(log: &LogContents) -> Option<String> {
     (log.header.build_id != crate::flightlog::BUILD_ID).then(|| log.header.build_id.clone())
 }

@@ -1,0 +1,75 @@
+//! The multi-process closed loop (servo process + synthetic perception process over
+//! iceoryx2, launched by `crossvs_servo::demo`) converges to the desired pose induced from
+//! the TRUE target model, judged from the ground-truth pose the simulated vehicle
+//! published.
+
+use crossvs_sim::experiment::ground_truth;
+use crossvs_sim::scenario::load_scenario;
+use crossvs_tests::{demo_options, temp_dir, write_scenario};
+use firmware_core::geometry::{rotation_angle, Pose};
+use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
+
+#[test]
+fn multi_process_closed_loop_converges_to_the_ground_truth() {
+    let dir = temp_dir("closed-loop");
+    let scenario_path = write_scenario(&dir, "");
+    let options = demo_options("closed-loop", scenario_path.clone(), dir.join("out"));
+    let outcome = crossvs_servo::demo::run_demo(&options).expect("the demo runs");
+    let r = &outcome.result;
+    assert!(r.converged, "not converged: {r:#?}");
+
+    // Independent check from the ground truth the simulated vehicle published over
+    // iceoryx2 after its final hold, against the induced desired pose of the true target.
+    let scenario = load_scenario(&scenario_path).unwrap();
+    let truth = ground_truth(
+        &scenario.source,
+        &scenario.source_from_desired_camera,
+        &scenario.target,
+    )
+    .unwrap();
+    let gt = outcome
+        .final_ground_truth
+        .expect("ground truth received over iceoryx2");
+    let [w, x, y, z] = gt.orientation_wxyz;
+    let world_from_body = Pose::from_parts(
+        Translation3::new(gt.position_m[0], gt.position_m[1], gt.position_m[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+    );
+    let camera = world_from_body * scenario.vehicle.body_from_camera();
+    let rel = truth.world_from_desired_camera.inverse() * camera;
+    let position_error = rel.translation.vector.norm();
+    let rotation_error_deg = rotation_angle(&rel.rotation).to_degrees();
+    assert!(
+        position_error < 0.15,
+        "final position error {position_error} m vs ground truth"
+    );
+    assert!(
+        position_error / truth.camera_target_distance_m < 0.025,
+        "relative error {}",
+        position_error / truth.camera_target_distance_m
+    );
+    assert!(
+        rotation_error_deg < 2.0,
+        "final rotation error {rotation_error_deg} deg"
+    );
+    // The result agrees with the independent computation, and the run had work to do.
+    assert!((r.final_position_error_m - position_error).abs() < 1e-9);
+    assert!(
+        r.initial_errors.position_m > 1.0,
+        "initial error {}",
+        r.initial_errors.position_m
+    );
+    assert!(r.final_yaw_error_deg.abs() < 2.0);
+
+    // The files: result.json with the fields of `crossvs-sim run`, and a flight log that
+    // replays bit-identically.
+    let json = std::fs::read_to_string(&outcome.written.result_json).unwrap();
+    let parsed: crossvs_sim::experiment::RunResult = serde_json::from_str(&json).unwrap();
+    // (serde_json's float printing is not guaranteed to round-trip the last bit.)
+    assert_eq!(parsed.converged, r.converged);
+    assert_eq!(parsed.ticks, r.ticks);
+    assert!((parsed.final_position_error_m - r.final_position_error_m).abs() < 1e-12);
+    let replayed = crossvs_tests::replay_with_binary(&outcome.flight_log);
+    assert_eq!(replayed.code, 0, "{replayed:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
