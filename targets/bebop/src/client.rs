@@ -362,6 +362,14 @@ impl std::fmt::Debug for BebopLink {
 }
 
 impl BebopLink {
+    /// Connects to the drone (or emulator) at `drone` with the default configuration and
+    /// a handshake timeout.
+    pub fn connect_to(drone: SocketAddr, timeout: Duration) -> Result<Self, BebopError> {
+        let mut config = BebopConfig::for_drone(drone);
+        config.connect_timeout_ms = timeout.as_millis().clamp(100, 30_000) as u64;
+        Self::connect(config)
+    }
+
     /// Connects with the link's own clock ([`InstantClock`]).
     pub fn connect(config: BebopConfig) -> Result<Self, BebopError> {
         Self::connect_with_clock(config, Arc::new(InstantClock::new()))

@@ -398,3 +398,30 @@ fn safety_limits_geofence_ceiling_and_battery_floor() {
         landed_at.battery
     );
 }
+
+#[test]
+fn connect_times_out_on_a_silent_drone() {
+    // Accepts TCP but never answers the handshake.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    let t0 = Instant::now();
+    let err = BebopLink::connect_to(addr, Duration::from_millis(300)).expect_err("no answer");
+    assert!(
+        matches!(
+            err,
+            crossvs_bebop::client::BebopError::HandshakeTimeout {
+                timeout_ms: 300,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(t0.elapsed() < Duration::from_millis(1000));
+    drop(listener);
+    // Nothing listening: a typed I/O error, at once.
+    let err = BebopLink::connect_to(addr, Duration::from_millis(300)).expect_err("refused");
+    assert!(
+        matches!(err, crossvs_bebop::client::BebopError::Io { .. }),
+        "{err}"
+    );
+}

@@ -138,6 +138,9 @@ fn handshake(mut stream: TcpStream, core: &Mutex<Core>, c2d_port: u16, busy_time
     let _ = stream.flush();
 }
 
+/// A controller silent for this long is considered gone.
+const CONTROLLER_LOST: Duration = Duration::from_secs(5);
+
 const CSV_HEADER: &str = "t_s,seq,x_m,y_m,z_m,qw,qx,qy,qz,vx_m_s,vy_m_s,vz_m_s,roll_rad,pitch_rad,yaw_rad,\
 flying_state,battery_pct,max_tilt_deg,max_altitude_m,max_vertical_speed_m_s,max_rotation_speed_deg_s,\
 pcmd_flag,pcmd_roll,pcmd_pitch,pcmd_yaw,pcmd_gaz,controller";
@@ -345,6 +348,15 @@ fn main() -> Result<()> {
                 }
             }
             seq += 1;
+        }
+        // libARNetworkAL's rule: a peer silent for 5 s is gone; stop talking to it
+        // (the PCMD watchdog already hovers the drone).
+        if c.controller
+            .as_ref()
+            .is_some_and(|k| now.duration_since(k.last_rx) > CONTROLLER_LOST)
+        {
+            warn!("controller silent for 5 s: disconnected");
+            c.controller = None;
         }
         if c.controller.is_some() {
             if now >= next_navdata {
