@@ -35,6 +35,41 @@
 //! which RANSAC handles). Tests check that the global solve lands on the minimum next to
 //! the ground truth for the car, its near-planar side view, planar and random point sets.
 //!
+//! ```
+//! use firmware_core::geometry::Pose;
+//! use firmware_core::nalgebra::{Point3, Translation3, UnitQuaternion, Vector2};
+//! use firmware_core::pnp::{refine_pnp, solve_pnp, PnpConfig};
+//!
+//! // A box of 8 corners (metres) seen from 6 m, one corner observed badly.
+//! let world: Vec<Point3<f64>> = (0..8)
+//!     .map(|i| Point3::new((i & 1) as f64 * 2.0, (i >> 1 & 1) as f64, (i >> 2) as f64 * 0.8))
+//!     .collect();
+//! let truth = Pose::from_parts(
+//!     Translation3::new(-1.0, -0.4, 6.0),
+//!     UnitQuaternion::from_euler_angles(0.3, -0.5, 0.1),
+//! );
+//! let mut image: Vec<Vector2<f64>> = world
+//!     .iter()
+//!     .map(|p| {
+//!         let c = truth * p;
+//!         Vector2::new(c.x / c.z, c.y / c.z)
+//!     })
+//!     .collect();
+//! image[5].x += 0.1; // about 50 px off: an outlier
+//! let weights = [1.0; 8];
+//! let config = PnpConfig::default();
+//!
+//! let solution = solve_pnp(&world, &image, &weights, &config)?;
+//! assert_eq!(solution.inlier_mask, 0b1101_1111);
+//! let error = solution.camera_from_world.rotation.angle_to(&truth.rotation);
+//! assert!(error < 1e-9);
+//!
+//! // Next tick: refine from the last pose.
+//! let next = refine_pnp(&solution.camera_from_world, &world, &image, &weights, &config)?;
+//! assert_eq!(next.inlier_count, 7);
+//! # Ok::<(), firmware_core::pnp::PnpError>(())
+//! ```
+//!
 //! Image points are UNDISTORTED NORMALISED image coordinates `(x/z, y/z)` (see
 //! [`crate::camera::CameraIntrinsics::undistort`]); residuals and thresholds are in the same
 //! normalised units (pixels divided by the focal length). World points are in any consistent
