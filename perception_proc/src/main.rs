@@ -87,6 +87,9 @@ struct RunArgs {
     /// Stop after this many frames.
     #[arg(long)]
     max_frames: Option<u64>,
+    /// How long a camera or stream may take to deliver its first frame, seconds.
+    #[arg(long, default_value_t = 15.0)]
+    open_timeout_s: f64,
     /// Wait until a subscriber is connected before the first frame (at most this many seconds).
     #[arg(long)]
     wait_subscriber_s: Option<f64>,
@@ -183,7 +186,13 @@ fn load_pipeline(args: &ModelArgs, camera_id: u32) -> anyhow::Result<(Runtime, P
 fn run(args: RunArgs) -> anyhow::Result<()> {
     let spec = SourceSpec::parse(&args.source)?;
     // Opened before any other thread starts: an SDP source sets FFmpeg's options variable.
-    let mut source = FrameSource::open(&spec)?;
+    if !(args.open_timeout_s > 0.0 && args.open_timeout_s.is_finite()) {
+        bail!("--open-timeout-s must be a positive number of seconds");
+    }
+    let mut source = FrameSource::open_with_timeout(
+        &spec,
+        std::time::Duration::from_secs_f64(args.open_timeout_s),
+    )?;
     let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id)?;
     let mut publisher = KeypointPublisher::new(&args.service)?;
     let stop = Arc::new(AtomicBool::new(false));

@@ -210,6 +210,16 @@ impl FrameSource {
     /// [`SDP_FFMPEG_OPTIONS`] unless it is already set (call this before starting other
     /// threads that read the environment).
     pub fn open(spec: &SourceSpec) -> Result<Self, SourceError> {
+        Self::open_with_timeout(spec, LIVE_OPEN_TIMEOUT)
+    }
+
+    /// [`FrameSource::open`] with the time a live source may take to open (and, for a
+    /// stream, to receive enough packets to know its format) instead of
+    /// [`LIVE_OPEN_TIMEOUT`].
+    pub fn open_with_timeout(
+        spec: &SourceSpec,
+        open_timeout: std::time::Duration,
+    ) -> Result<Self, SourceError> {
         let (what, kind) = match spec {
             SourceSpec::Image(path) => {
                 if !path.is_file() {
@@ -238,7 +248,7 @@ impl FrameSource {
             SourceSpec::Camera(index) => {
                 let what = format!("camera {index}");
                 let index = *index;
-                let grabber = LiveGrabber::start(what.clone(), false, move || {
+                let grabber = LiveGrabber::start(what.clone(), false, open_timeout, move || {
                     videoio::VideoCapture::new(index, videoio::CAP_ANY)
                 })?;
                 (what, Kind::Live(grabber))
@@ -252,7 +262,7 @@ impl FrameSource {
                     std::env::set_var(FFMPEG_OPTIONS_ENV, SDP_FFMPEG_OPTIONS);
                 }
                 let path_str = path.to_string_lossy().into_owned();
-                let grabber = LiveGrabber::start(what.clone(), false, move || {
+                let grabber = LiveGrabber::start(what.clone(), false, open_timeout, move || {
                     videoio::VideoCapture::from_file(&path_str, videoio::CAP_FFMPEG)
                 })?;
                 (what, Kind::Live(grabber))
@@ -263,7 +273,7 @@ impl FrameSource {
                     return Err(SourceError::NotFound { path: path.clone() });
                 }
                 let path = path.clone();
-                let grabber = LiveGrabber::start(what.clone(), true, move || {
+                let grabber = LiveGrabber::start(what.clone(), true, open_timeout, move || {
                     videoio::VideoCapture::from_file(&path, videoio::CAP_FFMPEG)
                 })?;
                 (what, Kind::Live(grabber))
@@ -432,7 +442,12 @@ struct LiveGrabber {
 impl LiveGrabber {
     /// Opens the capture on a new thread (so a blocking open of a stream does not need to
     /// be `Send`) and waits for it to report whether the open worked.
-    fn start<F>(what: String, paced: bool, open: F) -> Result<Self, SourceError>
+    fn start<F>(
+        what: String,
+        paced: bool,
+        open_timeout: std::time::Duration,
+        open: F,
+    ) -> Result<Self, SourceError>
     where
         F: FnOnce() -> opencv::Result<videoio::VideoCapture> + Send + 'static,
     {
@@ -467,7 +482,7 @@ impl LiveGrabber {
                 grab_loop(capture, &thread_shared, &thread_what, paced);
             })
             .map_err(|_| SourceError::GrabberDied { what: what.clone() })?;
-        match opened_rx.recv_timeout(LIVE_OPEN_TIMEOUT) {
+        match opened_rx.recv_timeout(open_timeout) {
             Ok(Ok(())) => Ok(Self {
                 shared,
                 thread: Some(thread),
@@ -484,7 +499,7 @@ impl LiveGrabber {
                 }
                 Err(SourceError::OpenTimeout {
                     what,
-                    seconds: LIVE_OPEN_TIMEOUT.as_secs_f64(),
+                    seconds: open_timeout.as_secs_f64(),
                 })
             }
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {

@@ -1181,3 +1181,35 @@ fn dynamic_model_takes_its_sizes_from_the_sidecar() {
         "{e}"
     );
 }
+
+#[test]
+fn silent_stream_and_missing_camera_fail_cleanly() {
+    let dir = scratch("silent");
+    let sdp = dir.join("silent.sdp");
+    let port = 45001 + 2 * (std::process::id() % 2000) as u16;
+    std::fs::write(
+        &sdp,
+        format!(
+            "v=0\no=- 0 0 IN IP4 127.0.0.1\ns=silent\nc=IN IP4 127.0.0.1\nt=0 0\n\
+             m=video {port} RTP/AVP 96\na=rtpmap:96 H264/90000\n"
+        ),
+    )
+    .unwrap();
+    let started = Instant::now();
+    let r = FrameSource::open_with_timeout(&SourceSpec::Sdp(sdp), Duration::from_secs(2));
+    // Either FFmpeg gives up by itself or the open times out; never a hang.
+    assert!(r.is_err(), "a silent stream opened");
+    assert!(started.elapsed() < Duration::from_secs(10));
+    if let Err(SourceError::OpenTimeout { seconds, .. }) = r {
+        assert_eq!(seconds, 2.0);
+    }
+    // No /dev/video99 here: a typed error, quickly.
+    let r = FrameSource::open_with_timeout(&SourceSpec::Camera(99), Duration::from_secs(5));
+    assert!(
+        matches!(
+            r,
+            Err(SourceError::OpenFailed { .. }) | Err(SourceError::OpenCv(_))
+        ),
+        "{r:?}"
+    );
+}
