@@ -1933,6 +1933,31 @@ mod tests {
     }
 
     #[test]
+    fn units_do_not_matter() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let car = car_metres();
+        let config = PnpConfig::default();
+        for trial in 0..20 {
+            let case = noisy_case(&mut rng, &car, 3.0..15.0, 1.0, 1);
+            let w = ones(car.len());
+            let metres = solve_pnp(&car, &case.image, &w, &config).unwrap();
+            for scale in [1e-3, 1e3, 1e6] {
+                let scaled: Vec<_> = car.iter().map(|p| p * scale).collect();
+                let sol = solve_pnp(&scaled, &case.image, &w, &config).unwrap();
+                let (rot, _) = pose_errors(&sol.camera_from_world, &metres.camera_from_world);
+                let t = metres.camera_from_world.translation.vector * scale;
+                let rel = (sol.camera_from_world.translation.vector - t).norm() / t.norm();
+                // Both runs stop within the LM tolerance of the same minimum.
+                assert!(
+                    rot < 1e-8 && rel < 1e-8,
+                    "trial {trial}, scale {scale}: {rot:e} rad, {rel:e} relative"
+                );
+                assert_eq!(sol.inlier_mask, metres.inlier_mask);
+            }
+        }
+    }
+
+    #[test]
     fn noise_free_random_sets_are_exact() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         for n in [4, 5, 6, 8, 12, 20, 32] {
