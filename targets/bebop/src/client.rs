@@ -584,6 +584,11 @@ impl BebopLink {
         Ok(())
     }
 
+    /// Hover now: drops the set-point (the next PCMD, within 25 ms, is all zeros).
+    pub fn hold(&self) {
+        self.shared.lock().setpoint = None;
+    }
+
     /// The drone's state as odometry: FLU at take-off (x along the heading at take-off,
     /// y left, z up), position dead-reckoned from the reported speed with the reported
     /// altitude as z.

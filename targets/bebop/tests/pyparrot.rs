@@ -22,7 +22,8 @@ fn venv_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// The venv's python, creating the venv and installing pyparrot when missing.
+/// A python with pyparrot: `$CROSSVS_PYTHON` (set by scripts/setup.sh) when it has it,
+/// else the venv under target/, created and filled on first use.
 fn python() -> PathBuf {
     let dir = venv_dir();
     let py = dir.join("bin/python");
@@ -34,6 +35,11 @@ fn python() -> PathBuf {
             .status()
             .is_ok_and(|s| s.success())
     };
+    if let Some(shared) = std::env::var_os("CROSSVS_PYTHON").map(PathBuf::from) {
+        if ready(&shared) {
+            return shared;
+        }
+    }
     if ready(&py) {
         return py;
     }
