@@ -728,7 +728,7 @@ fn handle_event(shared: &Shared, g: &mut Inner, now: u64, ev: SessionEvent) {
             speed_x,
             speed_y,
             speed_z,
-        } => {
+        } if speed_x.is_finite() && speed_y.is_finite() && speed_z.is_finite() => {
             t.speed_ned = [speed_x, speed_y, speed_z];
             if let (Some(odom), Some(last)) = (t.odom, t.last_speed_ns) {
                 let dt = (now.saturating_sub(last) as f64 * 1e-9).min(0.5);
@@ -741,7 +741,9 @@ fn handle_event(shared: &Shared, g: &mut Inner, now: u64, ev: SessionEvent) {
             t.last_speed_ns = Some(now);
             t.last_navdata_ns = shared.clock.now_ns();
         }
-        Message::AttitudeChanged { roll, pitch, yaw } => {
+        Message::AttitudeChanged { roll, pitch, yaw }
+            if roll.is_finite() && pitch.is_finite() && yaw.is_finite() =>
+        {
             t.attitude = [roll, pitch, yaw];
             if !t.have_attitude && t.flying_state.is_some() {
                 t.odom = Some(OdomFrame::at_heading(f64::from(yaw)));

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crossvs_bebop::frame::{encode_frame, FrameIter, FrameType};
 use crossvs_bebop::handshake::{object_end, parse_response, ConnectRequest, ConnectResponse};
-use crossvs_bebop::message::{Message, Pcmd};
+use crossvs_bebop::message::{FlyingState, Message, Pcmd};
 use crossvs_bebop::session::{Role, Session, SessionEvent};
 
 /// Tracks the largest single allocation (this test binary only).
@@ -238,4 +238,57 @@ fn handshake_parsers_never_panic_or_allocate_without_bound() {
     assert!(ConnectRequest::parse(deep.as_bytes()).is_err());
     assert!(accepted > 0, "mutations must keep some inputs valid");
     println!("{n} handshake inputs, {accepted} accepted");
+}
+
+#[test]
+fn emulated_drone_stays_finite_on_any_command() {
+    use crossvs_bebop::emu::{Drone, ModelParams};
+    let mut rng = Rng(seed() ^ 0xabcd);
+    let corpus = corpus();
+    let mut drone = Drone::new(ModelParams::default(), [0.0; 3], 0.0, 100.0);
+    let n = iters() / 10;
+    let mut handled = 0u64;
+    let mut airborne = 0u64;
+    for i in 0..n {
+        // Mostly take-off / PCMD / settings with random arguments, sometimes noise.
+        let mut p = match rng.below(6) {
+            0 => Message::TakeOff.to_bytes(),
+            1 => Message::SetMaxTilt(0.0).to_bytes(),
+            2 => Message::SetMaxAltitude(0.0).to_bytes(),
+            3 => Message::SetMaxVerticalSpeed(0.0).to_bytes(),
+            _ => corpus[rng.below(corpus.len() as u64) as usize].clone(),
+        };
+        for b in p.iter_mut().skip(4) {
+            *b = rng.byte();
+        }
+        if let Ok(m) = Message::decode(&p) {
+            drone.handle(&m);
+            handled += 1;
+        }
+        if i % 16 == 0 {
+            let dt = f64::from_bits(rng.next()); // any f64: NaN, infinities, huge
+            drone.step(dt);
+            drone.step(0.01);
+            airborne += u64::from(drone.flying_state().is_airborne());
+        }
+        if i % 5000 == 0 && drone.flying_state() == FlyingState::Landed {
+            drone.handle(&Message::TakeOff);
+        }
+        let p = drone.pose();
+        assert!(
+            p.position_m
+                .iter()
+                .chain(&p.velocity_m_s)
+                .all(|v| v.is_finite())
+                && p.roll.is_finite()
+                && p.pitch.is_finite()
+                && p.yaw.is_finite(),
+            "{p:?} after {i} commands"
+        );
+    }
+    assert!(handled > n / 2);
+    assert!(
+        airborne > n / 100,
+        "the drone must fly during the run: {airborne}"
+    );
 }
