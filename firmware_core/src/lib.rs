@@ -11,7 +11,6 @@
         clippy::indexing_slicing
     )
 )]
-
 // `!(x > limit)` is how this crate rejects NaN together with small values: keep it.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
