@@ -89,10 +89,13 @@
 //! 0.19 / 0.66, 0.38 / 1.35, 1.97 / 6.9. With 1-3 of the 14 keypoints replaced by random
 //! pixels the medians stay within 1.3x of the clean ones (test `gross_outliers_are_rejected`).
 //!
-//! Cost (`cargo bench -p firmware_core --bench pnp`, release, 14 keypoints, 1 px noise; a
-//! shared 2-core machine under load, so upper bounds): `refine_pnp` from the previous
-//! tick's pose ~4.6 us, from 10 deg / 0.5 m off ~7 us; `solve_pnp` ~11 us, ~66 us with 3
-//! gross outliers, ~26 us on the 7 near-coplanar points of a side view.
+//! Cost (`cargo bench -p firmware_core --bench pnp`, release, 14 keypoints, 1 px noise,
+//! criterion medians; measured on a shared 2-core machine while other builds ran, so the
+//! spread between runs is 2x and these are upper bounds): `refine_pnp` from the previous
+//! tick's pose 4.6-10 us, from 10 deg / 0.5 m off 7-16 us; `solve_pnp` 11-32 us, 66-134 us
+//! with 3 of the 14 keypoints replaced by random pixels, 26-35 us on the 7 near-coplanar
+//! keypoints of a side view. Process CPU time (`perf stat`, best of 6 runs of 10 000 calls):
+//! refine 4.1 us, solve 9.8 us.
 
 use core::fmt;
 
