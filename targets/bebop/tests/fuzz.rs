@@ -197,6 +197,7 @@ fn handshake_parsers_never_panic_or_allocate_without_bound() {
         br#"{"status": -3999, "c2d_port": 54321}"#.to_vec(),
     ];
     let alphabet = b"{}[]\",:0123456789-.eE \\truefalsnul\0";
+    let baseline = LARGEST.load(Ordering::Relaxed);
     let mut buf = Vec::with_capacity(8192);
     let n = iters();
     let mut accepted = 0u64;
@@ -237,7 +238,13 @@ fn handshake_parsers_never_panic_or_allocate_without_bound() {
     let deep = "{\"a\":".repeat(600);
     assert!(ConnectRequest::parse(deep.as_bytes()).is_err());
     assert!(accepted > 0, "mutations must keep some inputs valid");
-    println!("{n} handshake inputs, {accepted} accepted");
+    let largest = LARGEST.load(Ordering::Relaxed);
+    // Inputs are at most MAX_HANDSHAKE_LEN (4 KiB) bytes before anything is parsed.
+    assert!(
+        largest <= baseline.max(64 * 1024),
+        "largest allocation {largest} bytes"
+    );
+    println!("{n} handshake inputs, {accepted} accepted, largest allocation {largest} B");
 }
 
 #[test]
