@@ -1213,3 +1213,65 @@ fn silent_stream_and_missing_camera_fail_cleanly() {
         "{r:?}"
     );
 }
+
+#[test]
+fn benchmark_model_scripts_fit_the_contracts() {
+    // Small versions of the benchmark models (same code, fewer stacks and pixels).
+    let dir = scratch("bench-models");
+    let py = common::python();
+    let scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let hg = dir.join("hourglass.onnx");
+    let yolo = dir.join("yolo.onnx");
+    for (script, out, extra) in [
+        (
+            "make_hourglass_model.py",
+            &hg,
+            vec!["--stacks", "2", "--features", "32", "--size", "64"],
+        ),
+        // 96 px: 189 candidates, more than the 84 rows, as in real exports (8400 at 640).
+        ("make_yolo_model.py", &yolo, vec!["--size", "96"]),
+    ] {
+        let o = Command::new(&py)
+            .arg(scripts.join(script))
+            .arg(out)
+            .args(&extra)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{script}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let rt = runtime();
+    let kp = KeypointModel::load(&rt, &hg, SessionOptions::default()).unwrap();
+    let spec = kp.spec();
+    assert_eq!(
+        (spec.input_width, spec.heatmap_width, spec.num_keypoints),
+        (64, 16, 14)
+    );
+    assert_eq!(spec.output_name, "stack1");
+    assert_eq!(spec.names[13], "R_B_RoofTop");
+    let mut d = Detector::load(
+        &rt,
+        &yolo,
+        SessionOptions::default(),
+        DetectorConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        (d.layout(), d.car_class(), d.input_size()),
+        (YoloLayout::V8, 2, (96, 96))
+    );
+    // Random weights with the class bias at -10: no car, and no error.
+    assert!(d
+        .detect(&blank(96, 64, [0.0, 0.0, 0.0]))
+        .unwrap()
+        .is_empty());
+    let mut p = Perception::new(kp, Some(d), PipelineConfig::default()).unwrap();
+    let r = p
+        .process(&frame_of(blank(96, 64, [50.0, 50.0, 50.0])))
+        .unwrap();
+    assert_eq!(r.box_source, BoxSource::FullFrame);
+    assert_eq!(r.frame.keypoint_count, 14);
+}
