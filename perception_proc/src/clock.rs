@@ -18,19 +18,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn is_monotonic_and_tracks_std() {
+    fn is_the_clock_std_instant_uses() {
+        // std's Instant is CLOCK_MONOTONIC on Linux: an interval measured with it inside an
+        // interval measured here cannot be longer (no timing tolerance needed).
         let a = monotonic_ns();
         let t = std::time::Instant::now();
         std::thread::sleep(std::time::Duration::from_millis(20));
+        let inner = t.elapsed().as_nanos() as u64;
         let b = monotonic_ns();
-        let std_ns = t.elapsed().as_nanos() as u64;
-        assert!(b > a);
-        // std's Instant is CLOCK_MONOTONIC on Linux too: both measured the same sleep.
-        assert!(
-            (b - a).abs_diff(std_ns) < 5_000_000,
-            "{} vs {}",
-            b - a,
-            std_ns
-        );
+        assert!(inner >= 20_000_000);
+        assert!(b - a >= inner, "outer {} ns < inner {inner} ns", b - a);
+        assert!(b - a < inner + 1_000_000_000);
     }
 }
