@@ -346,8 +346,8 @@ fn handshake(
     Ok(accepted.c2d_port)
 }
 
-/// The link to one Bebop. Dropping it stops its threads (the drone then hovers on its
-/// own PCMD watchdog); land first.
+/// The link to one Bebop. Dropping it (or [`BebopLink::close`]) sends a last hover PCMD
+/// and stops its threads; land first.
 pub struct BebopLink {
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,
@@ -682,6 +682,21 @@ impl BebopLink {
     }
 
     fn stop(&mut self) {
+        if self.shared.stop.load(Ordering::Relaxed) {
+            return;
+        }
+        // A last hover, so the drone does not keep the last set-point until its own
+        // watchdog expires.
+        {
+            let now = self.shared.clock.now_ns();
+            let mut g = self.shared.lock();
+            let g = &mut *g;
+            g.setpoint = None;
+            let _ = g
+                .session
+                .send_message(now, &Message::Pcmd(Pcmd::HOVER), &mut g.out);
+            self.shared.flush(g);
+        }
         self.shared.stop.store(true, Ordering::Relaxed);
         self.shared.changed.notify_all();
         for t in self.threads.drain(..) {

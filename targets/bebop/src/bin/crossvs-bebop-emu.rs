@@ -247,12 +247,12 @@ fn main() -> Result<()> {
         Some(p) if p.as_os_str() == "-" => Some(Box::new(std::io::stdout())),
         Some(p) => Some(Box::new(BufWriter::new(std::fs::File::create(p)?))),
     };
+    println!("crossvs-bebop-emu ready tcp={tcp_port} udp={c2d_port}");
+    std::io::stdout().flush()?;
     if let Some(w) = log.as_mut() {
         writeln!(w, "{CSV_HEADER}")?;
         w.flush()?;
     }
-    println!("crossvs-bebop-emu ready tcp={tcp_port} udp={c2d_port}");
-    std::io::stdout().flush()?;
     info!(tcp_port, c2d_port, "listening");
 
     let t0 = Instant::now();
