@@ -927,7 +927,7 @@ pub const NO_KEYPOINTS: KeypointSet = EMPTY_KEYPOINT_SET;
 mod tests {
     use super::*;
     use crate::category::CAR;
-    use nalgebra::{Translation3, UnitQuaternion};
+    use nalgebra::Translation3;
     use proptest::prelude::*;
     use shm_schemas::{vehicle_flags, Keypoint};
 
