@@ -184,6 +184,8 @@ pub struct TickRecord {
     /// RMS distance between the servo's reconstructed keypoints and the true ones (both in
     /// the world frame: the odometry is exact), metres; NaN with an empty map.
     pub map_error_m: f64,
+    /// Keyframes in the reconstruction's window.
+    pub keyframes: u32,
 }
 
 /// A spherical view in the result.
@@ -411,6 +413,7 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
             map_points: s.map_points,
             reprojection_rms_px: s.reprojection_rms_px,
             map_error_m,
+            keyframes: servo.reconstruction().keyframe_count(),
         });
         last_status = Some(s);
         if servo_start.is_none()
@@ -521,7 +524,7 @@ est_desired_x_m,est_desired_y_m,est_desired_z_m,\
 cmd_frame,cmd_vx,cmd_vy,cmd_vz,cmd_wx,cmd_wy,cmd_wz,\
 position_error_m,rotation_error_deg,yaw_error_deg,keypoint_error_px,\
 est_position_error_m,est_rotation_error_deg,est_yaw_error_deg,\
-keypoints_detected,keypoints_used,map_points,reprojection_rms_px,map_error_m";
+keypoints_detected,keypoints_used,map_points,reprojection_rms_px,map_error_m,keyframes";
 
 fn push_pose(s: &mut String, p: Option<&Pose>) {
     match p {
@@ -594,12 +597,13 @@ pub fn to_csv(records: &[TickRecord]) -> String {
         );
         let _ = writeln!(
             s,
-            ",{},{},{},{},{}",
+            ",{},{},{},{},{},{}",
             r.keypoints_detected,
             r.keypoints_used,
             r.map_points,
             opt(r.reprojection_rms_px),
-            opt(r.map_error_m)
+            opt(r.map_error_m),
+            r.keyframes
         );
     }
     s

@@ -517,20 +517,29 @@ pub fn plot_sweep(
         let areas = root.split_evenly((1, panels.len().max(1)));
         for (area, (y_desc, curves)) in areas.iter().zip(panels.iter()) {
             let xs = range_of(curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)));
-            let hi = curves
+            // Log scale: the p90 of the worst noise levels is orders above the medians.
+            let positive: Vec<f64> = curves
                 .iter()
-                .flat_map(|c| c.points.iter().map(|p| p.2.max(p.1)))
-                .filter(|v| v.is_finite())
-                .fold(0.0, f64::max);
+                .flat_map(|c| c.points.iter().flat_map(|p| [p.1, p.2]))
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .collect();
+            let lo = positive.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = positive.iter().copied().fold(0.0, f64::max);
+            let (lo, hi) = if lo.is_finite() && hi > lo {
+                (lo / 1.5, hi * 1.5)
+            } else {
+                (1e-3, 1.0)
+            };
             let mut chart = ChartBuilder::on(area)
                 .margin(15)
                 .x_label_area_size(40)
                 .y_label_area_size(70)
-                .build_cartesian_2d(xs.0..xs.1, 0.0..(hi * 1.1).max(1e-9))?;
+                .build_cartesian_2d(xs.0..xs.1, (lo..hi).log_scale())?;
             chart
                 .configure_mesh()
                 .x_desc("noise sigma [px]")
                 .y_desc(*y_desc)
+                .y_label_formatter(&|v| format!("{v}"))
                 .label_style(("sans-serif", 15))
                 .draw()?;
             for (i, c) in curves.iter().enumerate() {

@@ -77,7 +77,7 @@ impl Default for SweepConfig {
         Self {
             sigmas_px: vec![0.5, 1.0, 2.0, 3.0, 4.0, 5.0],
             transformations: vec![Transformation::Small, Transformation::Large],
-            trials: 10,
+            trials: 20,
             seed: 8,
             mode: Mode::FourDof,
             time_constant_s: 0.3,

@@ -65,6 +65,15 @@ pub fn run_scenario_file(
     )
 }
 
+/// Four significant digits, scientific for tiny values.
+fn short(v: f64) -> String {
+    if v != 0.0 && v.abs() < 1e-3 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
 /// Prints a result's headline figures and where the files are.
 pub fn print_summary(r: &RunResult, w: &WrittenRun) {
     println!(
@@ -83,13 +92,13 @@ pub fn print_summary(r: &RunResult, w: &WrittenRun) {
         r.final_state
     );
     println!(
-        "  final error vs ground truth: position {:.4} m ({:.3} % of {:.2} m), rotation {:.3} deg, yaw {:.3} deg, keypoints {:.2} px",
-        r.final_position_error_m,
-        100.0 * r.final_relative_position_error,
+        "  final error vs ground truth: position {} m ({} % of {:.2} m), rotation {} deg, yaw {} deg, keypoints {} px",
+        short(r.final_position_error_m),
+        short(100.0 * r.final_relative_position_error),
         r.camera_target_distance_m,
-        r.final_rotation_error_deg,
-        r.final_yaw_error_deg,
-        r.final_keypoint_error_px
+        short(r.final_rotation_error_deg),
+        short(r.final_yaw_error_deg),
+        short(r.final_keypoint_error_px)
     );
     println!(
         "  view of the target: initial az {:.1} el {:.1} d {:.2} m -> achieved az {:.1} el {:.1} d {:.2} m (desired az {:.1} el {:.1} d {:.2} m)",

@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long)]
     out: PathBuf,
     /// Trials per transformation class and noise level.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 20)]
     trials: usize,
     /// Noise levels, pixels, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "0.5,1,2,3,4,5")]
