@@ -82,12 +82,20 @@ fn pyparrot_takes_off_sets_limits_flies_forward_and_lands() {
     let log = temp_path("pyparrot-pose.csv");
     // Heading 30 deg left of north, so "forward" is not a world axis.
     let heading_deg = 30.0f64;
-    let _emu = Emu::start(
-        44444,
-        0,
-        &log,
-        &["--start-yaw-deg", &heading_deg.to_string()],
-    );
+    // Another test of the workspace may hold 44444 for a while: wait for it (30 s).
+    let args = ["--start-yaw-deg".to_string(), heading_deg.to_string()];
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let t_wait = Instant::now();
+    let _emu = loop {
+        if let Some(e) = Emu::try_start(44444, 0, &log, &args) {
+            break e;
+        }
+        assert!(
+            t_wait.elapsed() < Duration::from_secs(30),
+            "TCP 44444 on 127.0.0.1 stayed busy for 30 s: pyparrot needs it"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/pyparrot/fly.py");
     let mut child = Command::new(&py)
         .arg("-u")

@@ -31,6 +31,19 @@ pub fn temp_path(name: &str) -> PathBuf {
 impl Emu {
     /// Starts the emulator with `extra` arguments and waits for its ready line.
     pub fn start(tcp_port: u16, udp_port: u16, pose_log: &Path, extra: &[&str]) -> Self {
+        Self::try_start(tcp_port, udp_port, pose_log, extra).unwrap_or_else(|| {
+            panic!("emulator did not start; is TCP port {tcp_port} / UDP {udp_port} free?")
+        })
+    }
+
+    /// Like [`Emu::start`], `None` when the emulator exits before its ready line (a port
+    /// in use).
+    pub fn try_start(
+        tcp_port: u16,
+        udp_port: u16,
+        pose_log: &Path,
+        extra: &[&str],
+    ) -> Option<Self> {
         let mut child = Command::new(env!("CARGO_BIN_EXE_crossvs-bebop-emu"))
             .args(["--tcp-port", &tcp_port.to_string()])
             .args(["--c2d-port", &udp_port.to_string()])
@@ -47,21 +60,22 @@ impl Emu {
         BufReader::new(stdout)
             .read_line(&mut line)
             .expect("read ready line");
-        let port = |key: &str| -> u16 {
+        let port = |key: &str| -> Option<u16> {
             line.split_whitespace()
                 .find_map(|w| w.strip_prefix(key))
                 .and_then(|p| p.parse().ok())
-                .unwrap_or_else(|| {
-                    panic!("emulator did not start (ready line {line:?}); is port {tcp_port} free?")
-                })
         };
-        let (tcp_port, udp_port) = (port("tcp="), port("udp="));
-        Self {
+        let (Some(tcp_port), Some(udp_port)) = (port("tcp="), port("udp=")) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        };
+        Some(Self {
             child: Some(child),
             tcp_port,
             udp_port,
             pose_log: pose_log.to_path_buf(),
-        }
+        })
     }
 
     fn signal(&self, sig: &str) {
