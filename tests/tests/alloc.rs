@@ -159,3 +159,100 @@ fn the_loop_body_allocates_nothing_per_tick_after_warm_up() {
     assert_eq!(summary.dropped, 0);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_loop_body_with_iceoryx2_ports_allocates_nothing_per_tick_after_warm_up() {
+    use crossvs_servo::ipc::{create_node, publisher, send, ServoPorts};
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let dir = temp_dir("alloc-ipc");
+    let path = write_scenario(&dir, "");
+    let file = ScenarioFile::load(&path).unwrap();
+    let scenario = file.resolve(&dir).unwrap();
+    let prefix = crossvs_tests::unique_prefix("alloc-ipc");
+    let config = config_from_scenario(&file, &scenario, &dir, &prefix, None)
+        .resolve(&dir)
+        .unwrap();
+    let mut ports = ServoPorts::open(
+        &format!("alloc-servo-{}", std::process::id()),
+        &config.services,
+        true,
+    )
+    .unwrap();
+    let camera_node = create_node(&format!("alloc-camera-{}", std::process::id())).unwrap();
+    let camera =
+        publisher::<shm_schemas::KeypointFrame>(&camera_node, &config.services.keypoints).unwrap();
+    let monitor = crossvs_servo::ipc::subscriber::<shm_schemas::Telemetry>(
+        &camera_node,
+        &config.services.telemetry,
+    )
+    .unwrap();
+    let mut link = SimLink::new(
+        &config.sim_link.unwrap(),
+        config.servo.mode,
+        config.servo.body_from_camera,
+    );
+    let mut host = ServoHost::new(build_servo(&config).unwrap());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let mount = scenario.vehicle.body_from_camera();
+    let period = config.period_ns;
+    let (warm_up, measured) = (1_000u64, 3_000u64);
+    let mut received = 0;
+    let mut drops = 0u64;
+    for tick in 0..warm_up + measured {
+        let now = 1_000_000_000 + tick * period;
+        if tick % 2 == 0 {
+            let gt = link.ground_truth().unwrap();
+            let (p, q) = (gt.position_m, gt.orientation_wxyz);
+            let body = crossvs_servo::flightlog::pose_from_array(&[
+                p[0], p[1], p[2], q[0], q[1], q[2], q[3],
+            ]);
+            let f = scenario.camera.observe(
+                &(body * mount),
+                &scenario.target,
+                &mut rng,
+                tick,
+                now - period,
+                now - period / 2,
+            );
+            assert!(send(&camera, &f));
+        }
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let record = counted(|| {
+            ports.drain_keypoints(|f| host.offer_frame(f));
+            let record = host.tick(
+                now,
+                &mut link,
+                &TickTiming {
+                    deadline_ns: now,
+                    ..TickTiming::default()
+                },
+            );
+            let ok = ports.out.telemetry(&telemetry(&record));
+            let gt_ok = link
+                .ground_truth()
+                .is_some_and(|g| ports.out.ground_truth(&g));
+            (record, ok, gt_ok)
+        });
+        let (record, ok, gt_ok) = record;
+        drops += u64::from(!ok) + u64::from(!gt_ok);
+        // The real loop sleeps between ticks; give the output thread a moment too.
+        std::thread::sleep(std::time::Duration::from_micros(200));
+        let n = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        if tick >= warm_up {
+            assert_eq!(n, 0, "tick {tick} allocated {n} times");
+            received += u64::from(record.outputs.processed_frame != u64::MAX);
+        }
+    }
+    assert!(received > measured / 3, "frames processed {received}");
+    // The output thread delivered the telemetry: the newest sample is the last tick's.
+    ports.out.finish();
+    let mut last = None;
+    while let Ok(Some(s)) = monitor.receive() {
+        last = Some(s.payload().tick);
+    }
+    assert!(last.is_some(), "no telemetry arrived");
+    // A full ring drops and counts, never blocks: every drop is accounted for.
+    assert_eq!(ports.out.failures(), drops);
+    assert!(drops < (warm_up + measured) / 10, "{drops} samples dropped");
+    let _ = std::fs::remove_dir_all(&dir);
+}

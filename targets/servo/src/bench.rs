@@ -162,17 +162,11 @@ pub fn publish_to_command(
     while monotonic_ns() < end {
         let wake = rate.wait();
         let mut newest: Option<(u64, u64)> = None;
-        loop {
-            match sub.receive() {
-                Ok(Some(s)) => {
-                    let f = s.payload();
-                    to_receive
-                        .saturating_record(monotonic_ns().saturating_sub(f.publish_time_ns).max(1));
-                    newest = Some((f.sequence, f.publish_time_ns));
-                    host.offer_frame(f);
-                }
-                _ => break,
-            }
+        while let Ok(Some(s)) = sub.receive() {
+            let f = s.payload();
+            to_receive.saturating_record(monotonic_ns().saturating_sub(f.publish_time_ns).max(1));
+            newest = Some((f.sequence, f.publish_time_ns));
+            host.offer_frame(f);
         }
         let now = monotonic_ns();
         let record = host.tick(

@@ -882,3 +882,162 @@ pub fn load_config(path: &Path) -> Result<(Resolved, String), ConfigError> {
     let base = path.parent().unwrap_or(Path::new("."));
     Ok((file.resolve(base)?, text))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crossvs_sim::cars::builtin_car;
+    use crossvs_sim::world::{KeypointCamera, PlacedCar};
+    use firmware_core::geometry::rotation_angle;
+
+    fn example() -> (ConfigFile, PathBuf) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let (file, _) = ConfigFile::load(&dir.join("sim_4dof.toml")).unwrap();
+        (file, dir)
+    }
+
+    fn field_of(edit: &str) -> String {
+        let (_, dir) = example();
+        let text = std::fs::read_to_string(dir.join("sim_4dof.toml")).unwrap();
+        // Later keys of a table override nothing in TOML: apply the edit by replacing lines.
+        let (key, value) = edit.split_once('=').unwrap();
+        let (table, key) = key.trim().rsplit_once('.').unwrap_or(("", key.trim()));
+        let mut out = String::new();
+        let mut current = String::new();
+        let mut done = false;
+        for line in text.lines() {
+            let t = line.trim();
+            if t.starts_with('[') {
+                if !done && current == table {
+                    out.push_str(&format!("{key} = {}\n", value.trim()));
+                    done = true;
+                }
+                current = t[1..t.find(']').unwrap_or(t.len())].to_string();
+            }
+            if current == table && t.split('=').next().map(str::trim) == Some(key) {
+                continue;
+            }
+            out.push_str(line);
+            out.push('\n');
+        }
+        if !done {
+            out.push_str(&format!("\n[{table}]\n{key} = {}\n", value.trim()));
+        }
+        match ConfigFile::from_toml_str(&out, "edited").and_then(|f| f.resolve(&dir)) {
+            Ok(_) => "ok".into(),
+            Err(e) => e
+                .field_name()
+                .map(str::to_string)
+                .unwrap_or_else(|| e.to_string()),
+        }
+    }
+
+    #[test]
+    fn the_example_config_resolves() {
+        let (file, dir) = example();
+        let r = file.resolve(&dir).unwrap();
+        assert_eq!(r.period_ns, 20_000_000);
+        assert_eq!(r.servo.mode, ControlMode::Quadcopter4Dof);
+        assert_eq!(r.servo.min_keypoints, 6);
+        assert_eq!(r.services.keypoints, shm_schemas::KEYPOINTS_SERVICE);
+        assert_eq!(r.services.telemetry, shm_schemas::TELEMETRY_SERVICE);
+        assert_eq!(r.services.ground_truth, shm_schemas::GROUND_TRUTH_SERVICE);
+        assert!(r.sim_link.is_some());
+        // The TOML written back parses to the same file.
+        let again = ConfigFile::from_toml_str(&file.to_toml().unwrap(), "again").unwrap();
+        assert_eq!(again, file);
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        assert_eq!(field_of("servo.min_keypoints = 2"), "servo.min_keypoints");
+        assert_eq!(
+            field_of("servo.stale_timeout_s = -1.0"),
+            "servo.stale_timeout_s"
+        );
+        assert_eq!(field_of("control.gain = 0.0"), "control.gain");
+        assert_eq!(
+            field_of("control.max_linear_m_s = nan"),
+            "control.max_linear_m_s"
+        );
+        assert_eq!(field_of("camera.fx = -3.0"), "camera.fx");
+        assert_eq!(
+            field_of("mount.forward_tilt_deg = 95.0"),
+            "mount.forward_tilt_deg"
+        );
+        assert_eq!(
+            field_of("realtime.fifo_priority = 0"),
+            "realtime.fifo_priority"
+        );
+        assert_eq!(field_of("ipc.prefix = \"a b\""), "ipc.prefix");
+        assert_eq!(
+            field_of("link.sim.command_timeout_s = 0.0"),
+            "link.sim.command_timeout_s"
+        );
+        assert_eq!(
+            field_of("link.sim.initial_orientation_wxyz = [2.0, 0.0, 0.0, 0.0]"),
+            "link.sim.initial_orientation_wxyz"
+        );
+        assert_eq!(
+            field_of("desired.view.distance_m = -2.0"),
+            "desired.view.distance_m"
+        );
+        assert_eq!(field_of("source.car = \"no_such_car\""), "source.car");
+        // Unknown fields and wrong types: the parser's message names the key.
+        let unknown = field_of("servo.min_keypointz = 6");
+        assert!(unknown.contains("min_keypointz"), "{unknown}");
+        let typed = field_of("rate_hz = \"fast\"");
+        assert!(typed.contains("rate_hz"), "{typed}");
+        assert_eq!(field_of("rate_hz = 0.5"), "rate_hz");
+    }
+
+    #[test]
+    fn desired_keypoints_in_the_perception_format_give_the_true_view() {
+        // The source car seen from a known pose, written as `crossvs-perception desired`
+        // writes it; PnP must recover that pose.
+        let (mut file, _) = example();
+        let dir = std::env::temp_dir().join(format!("crossvs-desired-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let car = builtin_car("sedan_compact").unwrap();
+        let view = file.desired.view.clone().unwrap();
+        let truth = view.resolve(&car, "desired.view").unwrap();
+        let camera = KeypointCamera::ideal(firmware_core::camera::CameraIntrinsics::bebop2());
+        let placed = PlacedCar {
+            model: car,
+            world_from_car: Pose::identity(),
+        };
+        let px = camera.project(&truth, &placed);
+        let keypoints: Vec<serde_json::Value> = px
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let (u, v, d) = p.map_or((0.0, 0.0, false), |p| (p.x, p.y, true));
+                serde_json::json!({"index": i, "name": firmware_core::category::CAR_KEYPOINT_NAMES[i],
+                    "u_px": u, "v_px": v, "confidence": if d { 0.9 } else { 0.0 }, "detected": d, "flags": u32::from(d)})
+            })
+            .collect();
+        let json = serde_json::json!({"format": DESIRED_FORMAT, "image": "desired.png",
+            "image_width_px": 856, "image_height_px": 480, "model": "hourglass.onnx",
+            "confidence_threshold": 0.3, "bbox": null, "keypoints": keypoints});
+        std::fs::write(dir.join("desired.json"), json.to_string()).unwrap();
+        file.desired = DesiredToml {
+            keypoints: Some("desired.json".into()),
+            view: None,
+        };
+        let (_, desired) = file.load_inputs(&dir).unwrap();
+        let rel = truth.inverse() * desired.source_from_camera;
+        assert!(
+            rel.translation.vector.norm() < 1e-3,
+            "{}",
+            rel.translation.vector.norm()
+        );
+        assert!(rotation_angle(&rel.rotation) < 1e-4);
+        // A wrong image size is refused, naming the field.
+        let mut wrong = json.clone();
+        wrong["image_width_px"] = serde_json::json!(640);
+        std::fs::write(dir.join("desired.json"), wrong.to_string()).unwrap();
+        let e = file.load_inputs(&dir).unwrap_err();
+        assert_eq!(e.field_name(), Some("desired.keypoints"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

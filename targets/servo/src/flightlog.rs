@@ -136,7 +136,7 @@ pub fn pose_from_array(a: &[f64; 7]) -> Pose {
 
 /// One tick: the core's inputs (tick time, frame, vehicle state), its outputs and the
 /// host's timings and counters.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct TickRecord {
     /// Tick number since start (0-based, consecutive).
     pub tick: u64,
@@ -168,28 +168,6 @@ pub struct TickRecord {
     pub vehicle: VehicleState,
     /// The core's outputs.
     pub outputs: CoreOutputs,
-}
-
-impl Default for TickRecord {
-    fn default() -> Self {
-        Self {
-            tick: 0,
-            now_ns: 0,
-            deadline_ns: 0,
-            wake_latency_ns: 0,
-            previous_work_ns: 0,
-            core_ns: 0,
-            has_frame: 0,
-            link_flags: 0,
-            frames_received: 0,
-            frames_rejected_host: 0,
-            overruns: 0,
-            skipped: 0,
-            frame: KeypointFrame::default(),
-            vehicle: VehicleState::default(),
-            outputs: CoreOutputs::default(),
-        }
-    }
 }
 
 /// The byte layout of a tick message: `(field, type)` in order, little-endian, no padding.
@@ -769,7 +747,7 @@ fn finite_or_null(v: f64) -> serde_json::Value {
 fn telemetry_json(r: &TickRecord) -> serde_json::Value {
     let o = &r.outputs;
     let frame_age =
-        (r.has_frame == 1).then(|| (r.now_ns as f64 - r.frame.capture_time_ns as f64) * 1e-6);
+        (r.has_frame == 1).then_some((r.now_ns as f64 - r.frame.capture_time_ns as f64) * 1e-6);
     serde_json::json!({
         "tick": r.tick,
         "time_s": r.now_ns as f64 * 1e-9,

@@ -115,6 +115,11 @@ impl ServoHost {
         self.tick
     }
 
+    /// Frames offered (received) so far.
+    pub fn frames_received(&self) -> u64 {
+        self.frames_received
+    }
+
     /// Frames rejected by the host so far.
     pub fn frames_rejected(&self) -> u64 {
         self.frames_rejected
@@ -223,5 +228,89 @@ pub fn telemetry(record: &TickRecord) -> Telemetry {
         frames_rejected: o.frames_rejected + record.frames_rejected_host,
         stale_ticks: o.stale_ticks,
         overruns: record.overruns,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigFile;
+    use crate::link::SimLink;
+    use firmware_core::servo::HoldReason;
+    use shm_schemas::Keypoint;
+    use std::path::Path;
+
+    fn host() -> (ServoHost, SimLink, Resolved) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let (file, _) = ConfigFile::load(&dir.join("sim_4dof.toml")).unwrap();
+        let r = file.resolve(&dir).unwrap();
+        let link = SimLink::new(&r.sim_link.unwrap(), r.servo.mode, r.servo.body_from_camera);
+        (ServoHost::new(build_servo(&r).unwrap()), link, r)
+    }
+
+    fn frame(sequence: u64, capture: u64, publish: u64) -> KeypointFrame {
+        let mut f = KeypointFrame {
+            sequence,
+            capture_time_ns: capture,
+            publish_time_ns: publish,
+            image_width_px: 856,
+            image_height_px: 480,
+            keypoint_count: 14,
+            ..KeypointFrame::default()
+        };
+        for (i, k) in f.keypoints.iter_mut().take(14).enumerate() {
+            *k = Keypoint::detected(100.0 + 40.0 * i as f64, 200.0 + 5.0 * i as f64, 0.9);
+        }
+        f
+    }
+
+    #[test]
+    fn frames_from_the_future_or_going_back_are_rejected_and_never_reach_the_core() {
+        let (mut h, mut link, _) = host();
+        let t = TickTiming::default();
+        let now = 10_000_000_000;
+        h.offer_frame(&frame(0, now + 1_000, now + 2_000));
+        let r = h.tick(now, &mut link, &t);
+        assert_eq!(r.has_frame, 0);
+        assert_eq!(r.frames_rejected_host, 1);
+        assert_eq!(r.outputs.hold_reason, HoldReason::NoFrame as u32);
+        h.offer_frame(&frame(1, now, now + 10));
+        let r = h.tick(now + 20_000_000, &mut link, &t);
+        assert_eq!(r.has_frame, 1);
+        assert_eq!(r.frame.sequence, 1);
+        // Captured before the accepted one; and a NaN keypoint.
+        h.offer_frame(&frame(2, now - 5, now + 30_000_000));
+        let mut bad = frame(3, now + 30_000_000, now + 30_000_000);
+        bad.keypoints[4].v_px = f64::NAN;
+        h.offer_frame(&bad);
+        let r = h.tick(now + 40_000_000, &mut link, &t);
+        assert_eq!(r.frame.sequence, 1);
+        assert_eq!(r.frames_rejected_host, 3);
+        assert_eq!(telemetry(&r).frames_rejected, 3);
+        assert_eq!(r.frames_received, 4);
+    }
+
+    #[test]
+    fn a_stale_frame_holds_within_the_timeout_plus_one_tick() {
+        let (mut h, mut link, cfg) = host();
+        let period = cfg.period_ns;
+        let t = TickTiming::default();
+        let capture = 5_000_000_000;
+        h.offer_frame(&frame(0, capture, capture + 1_000));
+        let mut now = capture + period;
+        let mut first_stale = None;
+        while now < capture + cfg.servo.stale_timeout_ns + 3 * period {
+            let r = h.tick(now, &mut link, &t);
+            if r.outputs.hold_reason == HoldReason::StaleKeypoints as u32 {
+                first_stale.get_or_insert(now);
+                assert_eq!(r.outputs.command.hold, 1);
+                assert_eq!(r.outputs.command.linear_m_s, [0.0; 3]);
+            } else {
+                assert!(now - capture <= cfg.servo.stale_timeout_ns);
+            }
+            now += period;
+        }
+        let first = first_stale.expect("a stale hold");
+        assert!(first - capture <= cfg.servo.stale_timeout_ns + period);
     }
 }

@@ -7,7 +7,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_schemas::{GroundTruthPose, KeypointFrame, Telemetry};
 
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+
 use crate::config::ServiceNames;
+use crate::ring::{ring, Producer};
 
 /// Why an iceoryx2 port could not be set up or used.
 #[derive(Debug, thiserror::Error)]
@@ -94,17 +98,142 @@ pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     }
 }
 
+/// The servo's outgoing ports on their own thread. iceoryx2 0.10 allocates a small shared
+/// state on the heap for every loaned sample, so the loop only pushes into preallocated
+/// rings and wakes this thread (no allocation, no blocking); the thread sends.
+pub struct OutputThread {
+    telemetry: Producer<Telemetry>,
+    ground_truth: Producer<GroundTruthPose>,
+    stop: Arc<AtomicBool>,
+    failures: Arc<AtomicU64>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl OutputThread {
+    /// Starts the thread with its own node (`<node_name>-out`), a Telemetry publisher and,
+    /// with `ground_truth`, a GroundTruthPose publisher; waits until they exist.
+    pub fn start(
+        node_name: &str,
+        names: &ServiceNames,
+        ground_truth: bool,
+    ) -> Result<Self, IpcError> {
+        let (telemetry, mut tel_rx) = ring::<Telemetry>(256);
+        let (gt_tx, mut gt_rx) = ring::<GroundTruthPose>(256);
+        let stop = Arc::new(AtomicBool::new(false));
+        let failures = Arc::new(AtomicU64::new(0));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), IpcError>>();
+        let (stop_t, failures_t) = (Arc::clone(&stop), Arc::clone(&failures));
+        let (node_name, names) = (format!("{node_name}-out"), names.clone());
+        let thread = std::thread::Builder::new()
+            .name("crossvs-out".into())
+            .spawn(move || {
+                let setup = (|| -> Result<_, IpcError> {
+                    let node = create_node(&node_name)?;
+                    let tel = publisher::<Telemetry>(&node, &names.telemetry)?;
+                    let gt = if ground_truth {
+                        Some(publisher::<GroundTruthPose>(&node, &names.ground_truth)?)
+                    } else {
+                        None
+                    };
+                    Ok((node, tel, gt))
+                })();
+                let (_node, tel, gt) = match setup {
+                    Ok(v) => {
+                        let _ = ready_tx.send(Ok(()));
+                        v
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                loop {
+                    let stopping = stop_t.load(Ordering::Acquire);
+                    while let Some(t) = tel_rx.pop() {
+                        if !send(&tel, &t) {
+                            failures_t.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    while let Some(g) = gt_rx.pop() {
+                        if let Some(p) = &gt {
+                            if !send(p, &g) {
+                                failures_t.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                    }
+                    if stopping {
+                        break;
+                    }
+                    std::thread::park_timeout(std::time::Duration::from_millis(5));
+                }
+            })
+            .map_err(|e| setup("output thread", e))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(e),
+            Err(e) => return Err(setup("output thread", e)),
+        }
+        Ok(Self {
+            telemetry,
+            ground_truth: gt_tx,
+            stop,
+            failures,
+            thread: Some(thread),
+        })
+    }
+
+    fn wake(&self) {
+        if let Some(t) = &self.thread {
+            t.thread().unpark();
+        }
+    }
+
+    /// Queues a Telemetry sample; false when the ring is full (counted).
+    pub fn telemetry(&mut self, t: &Telemetry) -> bool {
+        let ok = self.telemetry.push(t);
+        self.wake();
+        ok
+    }
+
+    /// Queues a ground-truth sample; false when the ring is full (counted).
+    pub fn ground_truth(&mut self, g: &GroundTruthPose) -> bool {
+        let ok = self.ground_truth.push(g);
+        self.wake();
+        ok
+    }
+
+    /// Samples dropped (full rings) or refused by iceoryx2, so far.
+    pub fn failures(&self) -> u64 {
+        self.failures.load(Ordering::Relaxed)
+            + self.telemetry.dropped()
+            + self.ground_truth.dropped()
+    }
+
+    /// Sends what is queued and stops the thread.
+    pub fn finish(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        self.wake();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for OutputThread {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
 /// The servo process's ports.
 pub struct ServoPorts {
     /// Keeps the node alive.
     pub node: Node<ipc::Service>,
     /// KeypointFrames from perception.
     pub keypoints: Subscriber<ipc::Service, KeypointFrame, ()>,
-    /// Telemetry out.
-    pub telemetry: Publisher<ipc::Service, Telemetry, ()>,
-    /// The simulated vehicle's true pose out (simulated links only).
-    pub ground_truth: Option<Publisher<ipc::Service, GroundTruthPose, ()>>,
-    /// Samples iceoryx2 refused to send or receive, since start.
+    /// Telemetry and ground truth out, through the output thread.
+    pub out: OutputThread,
+    /// Samples iceoryx2 refused to receive, since start.
     pub errors: u64,
 }
 
@@ -117,22 +246,16 @@ impl ServoPorts {
     ) -> Result<Self, IpcError> {
         let node = create_node(node_name)?;
         let keypoints = subscriber::<KeypointFrame>(&node, &names.keypoints)?;
-        let telemetry = publisher::<Telemetry>(&node, &names.telemetry)?;
-        let ground_truth = if ground_truth {
-            Some(publisher::<GroundTruthPose>(&node, &names.ground_truth)?)
-        } else {
-            None
-        };
+        let out = OutputThread::start(node_name, names, ground_truth)?;
         Ok(Self {
             node,
             keypoints,
-            telemetry,
-            ground_truth,
+            out,
             errors: 0,
         })
     }
 
-    /// Hands every waiting KeypointFrame to `f`, oldest first.
+    /// Hands every waiting KeypointFrame to `f`, oldest first. Does not allocate.
     pub fn drain_keypoints(&mut self, mut f: impl FnMut(&KeypointFrame)) {
         loop {
             match self.keypoints.receive() {

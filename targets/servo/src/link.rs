@@ -232,7 +232,7 @@ mod tests {
         let held = link.state(300_000_000).unwrap();
         assert_ne!(
             moved.position_m,
-            config().initial_world_from_body.translation.vector.into()
+            <[f64; 3]>::from(config().initial_world_from_body.translation.vector)
         );
         assert_eq!(moved.position_m, held.position_m);
     }

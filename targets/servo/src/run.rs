@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use crate::config::Resolved;
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
-use crate::ipc::{send, IpcError, ServoPorts};
+use crate::ipc::{IpcError, ServoPorts};
 use crate::link::{LinkError, SimLink, VehicleLink};
 use crate::rate::{apply_realtime, monotonic_ns, RateLoop};
 use crate::signals;
@@ -58,7 +58,7 @@ pub struct RunSummary {
     pub overruns: u64,
     /// Skipped deadlines.
     pub skipped: u64,
-    /// Frames received / rejected by the host.
+    /// Frames received from iceoryx2.
     pub frames_received: u64,
     /// Frames the host rejected.
     pub frames_rejected_host: u64,
@@ -126,7 +126,6 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
     let end = config.duration_ns.map(|d| start.saturating_add(d));
     let mut rate = RateLoop::new(config.period_ns, start + config.period_ns);
     let mut previous_work_ns = 0;
-    let mut publish_failures = 0u64;
     let mut final_state = 0;
     let mut now = start;
     while !signals::stop_requested() && end.is_none_or(|e| now < e) {
@@ -142,13 +141,9 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
         };
         let record = host.tick(now, link, &timing);
         final_state = record.outputs.state;
-        if !send(&ports.telemetry, &telemetry(&record)) {
-            publish_failures += 1;
-        }
-        if let (Some(p), Some(gt)) = (&ports.ground_truth, link.ground_truth()) {
-            if !send(p, &gt) {
-                publish_failures += 1;
-            }
+        ports.out.telemetry(&telemetry(&record));
+        if let Some(gt) = link.ground_truth() {
+            ports.out.ground_truth(&gt);
         }
         if let Some(log) = log.as_mut() {
             log.push(&record);
@@ -159,10 +154,10 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
     // Zero velocity first, then the log.
     let hold = link.hold(monotonic_ns());
     if let Some(gt) = link.ground_truth() {
-        if let Some(p) = &ports.ground_truth {
-            send(p, &gt);
-        }
+        ports.out.ground_truth(&gt);
     }
+    ports.out.finish();
+    let publish_failures = ports.out.failures();
     let log_summary = match log.take() {
         Some(l) => Some(l.finish()?),
         None => None,
@@ -172,7 +167,7 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
         ticks: host.ticks(),
         overruns: rate.overruns(),
         skipped: rate.skipped(),
-        frames_received: 0,
+        frames_received: host.frames_received(),
         frames_rejected_host: host.frames_rejected(),
         final_state,
         log: log_summary,

@@ -68,7 +68,7 @@ fn pose_of(gt: &GroundTruthPose) -> Option<Pose> {
         .iter()
         .chain(gt.orientation_wxyz.iter())
         .all(|v| v.is_finite());
-    if !finite || !(q.norm() > 0.5) {
+    if !finite || q.norm() <= 0.5 {
         return None;
     }
     let [px, py, pz] = gt.position_m;
