@@ -10,9 +10,9 @@
 //! 3. `.cache/onnxruntime/libonnxruntime.so*` in the working directory or any parent,
 //! 4. the same under every parent of the running executable (so binaries in `target/`
 //!    find the project's copy),
-//! 5. the ONNX Runtime wheel inside the project's test venv,
-//!    `target/perception-venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so*`,
-//!    under the same parents.
+//! 5. the ONNX Runtime wheel inside the project's venv (`.venv`, made by
+//!    scripts/setup.sh) or the test venv (`target/perception-venv`):
+//!    `lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so*`, under the same parents.
 
 use std::ffi::{CStr, CString};
 use std::path::{Path, PathBuf};
@@ -205,23 +205,28 @@ pub fn locate(explicit: Option<&Path>) -> Result<(PathBuf, &'static str), Runtim
         }
     }
     for root in &roots {
-        let lib = root.join("target/perception-venv/lib");
-        let Ok(entries) = std::fs::read_dir(&lib) else {
-            continue;
-        };
-        for e in entries.flatten() {
-            let capi = e.path().join("site-packages/onnxruntime/capi");
-            if let Some(p) = newest_lib_in(&capi) {
-                return Ok((p, "target/perception-venv"));
+        for venv in [".venv", "target/perception-venv"] {
+            if let Some(p) = wheel_lib_in_venv(&root.join(venv)) {
+                return Ok((p, "a venv's onnxruntime wheel"));
             }
         }
     }
     Err(RuntimeError::NotFound {
-        looked_at:
-            "--ort-lib, ORT_DYLIB_PATH, .cache/onnxruntime/ and target/perception-venv/ under the \
+        looked_at: "--ort-lib, ORT_DYLIB_PATH, .cache/onnxruntime/, .venv/ and target/perception-venv/ under the \
                     working directory, the executable's folder and their parents"
-                .into(),
+            .into(),
     })
+}
+
+/// The onnxruntime wheel's library inside a venv (`lib/python3*/site-packages/onnxruntime/capi/`).
+fn wheel_lib_in_venv(venv: &Path) -> Option<PathBuf> {
+    for e in std::fs::read_dir(venv.join("lib")).ok()?.flatten() {
+        let capi = e.path().join("site-packages/onnxruntime/capi");
+        if let Some(p) = newest_lib_in(&capi) {
+            return Some(p);
+        }
+    }
+    None
 }
 
 /// The `libonnxruntime.so*` file with the longest (most specific) name in `dir`.

@@ -4,8 +4,9 @@
 //! `target/perception-venv` is created on first use (`python3 -m venv`, then
 //! `pip install onnx numpy onnxruntime`) and reused; the models are written by
 //! `models/make_test_models.py` into `target/perception-test-models/<script hash>/`.
-//! Set `CROSSVS_PERCEPTION_PYTHON` to use another Python that has onnx and numpy, and
-//! `ORT_DYLIB_PATH` to use another ONNX Runtime library.
+//! `CROSSVS_PERCEPTION_PYTHON` (or the project's `CROSSVS_PYTHON`, set by
+//! scripts/setup.sh) names another Python that has onnx and numpy, `ORT_DYLIB_PATH` another
+//! ONNX Runtime library; with both set no venv is created.
 #![allow(dead_code)]
 
 use std::hash::{Hash, Hasher};
@@ -68,11 +69,30 @@ fn venv_dir() -> PathBuf {
     target_dir().join("perception-venv")
 }
 
-/// A Python with onnx, numpy and onnxruntime: `CROSSVS_PERCEPTION_PYTHON` or the venv.
+/// True when `py` runs and imports onnx and numpy.
+fn has_onnx(py: &Path) -> bool {
+    Command::new(py)
+        .args(["-c", "import onnx, numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// A Python with onnx and numpy: `CROSSVS_PERCEPTION_PYTHON`, else the project's
+/// `CROSSVS_PYTHON` (scripts/setup.sh) when it has them, else target/perception-venv.
 pub fn python() -> PathBuf {
     if let Some(p) = std::env::var_os("CROSSVS_PERCEPTION_PYTHON") {
         return PathBuf::from(p);
     }
+    if let Some(p) = std::env::var_os("CROSSVS_PYTHON").map(PathBuf::from) {
+        if has_onnx(&p) {
+            return p;
+        }
+    }
+    venv_python()
+}
+
+/// target/perception-venv's Python, creating the venv (onnx, numpy, onnxruntime) if needed.
+fn venv_python() -> PathBuf {
     let venv = venv_dir();
     let py = venv.join("bin/python");
     let ready = venv.join(".crossvs-ready");
@@ -137,7 +157,8 @@ pub fn ort_lib() -> PathBuf {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
         return PathBuf::from(p);
     }
-    python();
+    // Make sure the venv (with its onnxruntime wheel) exists.
+    let _ = venv_python();
     let lib = venv_dir().join("lib");
     for e in std::fs::read_dir(&lib).expect("venv lib").flatten() {
         let capi = e.path().join("site-packages/onnxruntime/capi");
