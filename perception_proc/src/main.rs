@@ -212,7 +212,26 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     tracing::info!(source = source.description(), service = %args.service, "publishing");
     let mut processed = 0u64;
     let mut failed = 0u64;
+    let mut window = Window::default();
+    let mut window_start = std::time::Instant::now();
     while !stop.load(Ordering::Relaxed) {
+        if window_start.elapsed() >= std::time::Duration::from_secs(5) && window.frames > 0 {
+            let secs = window_start.elapsed().as_secs_f64();
+            tracing::info!(
+                fps = format!("{:.1}", window.frames as f64 / secs),
+                latency_mean_ms = format!(
+                    "{:.1}",
+                    window.latency_ns_sum as f64 / window.frames as f64 / 1e6
+                ),
+                latency_max_ms = format!("{:.1}", window.latency_ns_max as f64 / 1e6),
+                usable_keypoints_mean =
+                    format!("{:.1}", window.usable as f64 / window.frames as f64),
+                dropped_total = source.dropped(),
+                "capture-to-publish over the last {secs:.0} s"
+            );
+            window = Window::default();
+            window_start = std::time::Instant::now();
+        }
         if args.max_frames.is_some_and(|m| processed >= m) {
             break;
         }
@@ -223,6 +242,17 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             Ok(result) => {
                 publisher.publish(result.frame)?;
                 processed += 1;
+                let latency_ns =
+                    perception_proc::clock::monotonic_ns().saturating_sub(frame.capture_time_ns);
+                window.frames += 1;
+                window.latency_ns_sum += latency_ns;
+                window.latency_ns_max = window.latency_ns_max.max(latency_ns);
+                window.usable += result
+                    .frame
+                    .keypoints()
+                    .iter()
+                    .filter(|k| k.is_usable())
+                    .count() as u64;
             }
             Err(e) => {
                 failed += 1;
@@ -239,6 +269,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         failed
     );
     Ok(())
+}
+
+/// Counters of the periodic status line.
+#[derive(Default)]
+struct Window {
+    frames: u64,
+    latency_ns_sum: u64,
+    latency_ns_max: u64,
+    usable: u64,
 }
 
 fn install_stop_handler(stop: Arc<AtomicBool>) {

@@ -179,11 +179,22 @@ pub fn runtime() -> Runtime {
     Runtime::load(Some(&lib)).unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// A per-test scratch folder under target/tmp.
+/// A per-test scratch folder under target/tmp (earlier runs' folders of the same test are
+/// removed: each test runs once per run).
 pub fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("perception")
-        .join(format!("{name}-{}", std::process::id()));
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("perception");
+    if let Ok(entries) = std::fs::read_dir(&root) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if n.strip_prefix(name)
+                .and_then(|rest| rest.strip_prefix('-'))
+                .is_some_and(|pid| pid.chars().all(|c| c.is_ascii_digit()))
+            {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    let d = root.join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
