@@ -25,7 +25,6 @@ use nalgebra::{
 };
 
 use crate::geometry::{perturb_left, point_is_finite, pose_is_finite, Pose};
-use crate::triangulation::residual_and_jacobian;
 
 /// Most views in one problem.
 pub const MAX_BA_VIEWS: usize = 10;
@@ -39,8 +38,10 @@ pub const MAX_OBSERVATION_WEIGHT: f64 = 1.0e6;
 /// Levenberg-Marquardt settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BundleConfig {
-    /// Most trial steps (accepted or rejected) per call. Default 6 (a new keyframe usually
-    /// converges in 4-7); 0 only evaluates the cost.
+    /// Most trial steps (accepted or rejected) per call. Default 3: a call costs roughly
+    /// 15-30 us per step for 8 free views and 14 points (see the crate README), and the
+    /// reconstruction calls again at every keyframe, warm-started, so convergence (4-7 steps
+    /// after a new keyframe) is spread over keyframes. 0 only evaluates the cost.
     pub max_iterations: u32,
     /// Huber threshold on the reprojection-error norm, normalised image units. Residuals
     /// below it count quadratically, above it linearly. Default 0.005 (about 2.7 px at the
@@ -61,7 +62,7 @@ pub struct BundleConfig {
 impl Default for BundleConfig {
     fn default() -> Self {
         Self {
-            max_iterations: 6,
+            max_iterations: 3,
             robust_scale: 0.005,
             initial_lambda: 1e-4,
             min_depth_m: 1e-3,
@@ -522,16 +523,6 @@ struct Layout {
     free_points: [bool; MAX_BA_POINTS],
 }
 
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    #[rustfmt::skip]
-    let m = Matrix3::new(
-        0.0, -v.z, v.y,
-        v.z, 0.0, -v.x,
-        -v.y, v.x, 0.0,
-    );
-    m
-}
-
 fn linearize(
     problem: &BundleProblem,
     active: &[u32; MAX_BA_VIEWS],
@@ -556,7 +547,7 @@ fn linearize(
         if *mask == 0 {
             continue;
         }
-        for (k, ((((o, p), free_point), v), gp)) in row
+        for (k, ((((o, p), free_point), vblock), gp)) in row
             .iter()
             .zip(&problem.points)
             .zip(&layout.free_points)
@@ -567,36 +558,47 @@ fn linearize(
             if mask & (1 << k) == 0 {
                 continue;
             }
-            let pc = Point3::from(r * p + pose.translation.vector);
-            let Some((e, jp)) = residual_and_jacobian(&pc, &o.image_point) else {
+            let pc = r * p + pose.translation.vector;
+            if !(pc.z > 0.0) {
                 continue;
-            };
+            }
+            let inv_z = 1.0 / pc.z;
+            let u = pc.x * inv_z;
+            let v = pc.y * inv_z;
+            let e = Vector2::new(u - o.image_point.x, v - o.image_point.y);
             let wt = o.weight * huber(e.norm_squared(), cfg.robust_scale).1;
-            let j_point = jp * r.matrix();
+            // d(u, v) / d(point): rows of R combined by the projection's derivative.
+            let m = r.matrix();
+            let (r0, r1, r2) = (
+                m.row(0).transpose(),
+                m.row(1).transpose(),
+                m.row(2).transpose(),
+            );
+            let jpu = (r0 - r2 * u) * inv_z;
+            let jpv = (r1 - r2 * v) * inv_z;
             if *free_point {
-                let jtw = j_point.transpose() * wt;
-                *v += jtw * j_point;
-                *gp += jtw * e;
+                vblock.ger(wt, &jpu, &jpu, 1.0);
+                vblock.ger(wt, &jpv, &jpv, 1.0);
+                *gp += (jpu * e.x + jpv * e.y) * wt;
             }
             let Some(f) = *free_view else {
                 continue;
             };
-            let mut j_pose = nalgebra::Matrix2x6::zeros();
-            j_pose
-                .fixed_view_mut::<2, 3>(0, 0)
-                .copy_from(&(jp * (-skew(&pc.coords))));
-            j_pose.fixed_view_mut::<2, 3>(0, 3).copy_from(&jp);
-            let jtw = j_pose.transpose() * wt;
-            if let (Some(u), Some(gc)) = (lin.u.get_mut(f), lin.gc.get_mut(f)) {
-                *u += jtw * j_pose;
-                *gc += jtw * e;
+            // d(u, v) / d(omega, t) for the left perturbation p_c' = exp(omega) p_c + t.
+            let ju = Vector6::new(-u * v, 1.0 + u * u, -v, inv_z, 0.0, -u * inv_z);
+            let jv = Vector6::new(-(1.0 + v * v), u * v, u, 0.0, inv_z, -v * inv_z);
+            if let (Some(ub), Some(gc)) = (lin.u.get_mut(f), lin.gc.get_mut(f)) {
+                ub.ger(wt, &ju, &ju, 1.0);
+                ub.ger(wt, &jv, &jv, 1.0);
+                *gc += (ju * e.x + jv * e.y) * wt;
             }
             if *free_point {
                 if let (Some(w), Some(c)) = (
                     lin.w.get_mut(k).and_then(|wr| wr.get_mut(f)),
                     lin.coupled.get_mut(k),
                 ) {
-                    *w = jtw * j_point;
+                    w.ger(wt, &ju, &jpu, 0.0);
+                    w.ger(wt, &jv, &jpv, 1.0);
                     *c |= 1 << f;
                 }
             }
@@ -670,8 +672,7 @@ fn solve_step(
                 if coupled & (1 << f2) == 0 {
                     continue;
                 }
-                let mut block = solver.s.fixed_view_mut::<6, 6>(6 * f1, 6 * f2);
-                block -= y * w2.transpose();
+                schur_update(solver.s.as_mut_slice(), 6 * f1, 6 * f2, &y, w2);
             }
         }
     }
@@ -701,44 +702,91 @@ fn solve_step(
     Some(())
 }
 
+/// `S[row0.., col0..] -= y * w^T` on a 6x6 block of the column-major reduced camera system.
+fn schur_update(s: &mut [f64], row0: usize, col0: usize, y: &Matrix6x3<f64>, w: &Matrix6x3<f64>) {
+    const STRIDE: usize = MAX_CAMERA_PARAMS;
+    let y0 = y.column(0).into_owned();
+    let y1 = y.column(1).into_owned();
+    let y2 = y.column(2).into_owned();
+    let (w0, w1, w2) = (
+        w.column(0).into_owned(),
+        w.column(1).into_owned(),
+        w.column(2).into_owned(),
+    );
+    let rows = w0.iter().zip(w1.iter()).zip(w2.iter());
+    for (c, ((a, b), d)) in rows.enumerate() {
+        let start = (col0 + c) * STRIDE + row0;
+        let Some(col) = s.get_mut(start..start + 6) else {
+            return;
+        };
+        let update = y0 * *a + y1 * *b + y2 * *d;
+        for (dst, u) in col.iter_mut().zip(update.iter()) {
+            *dst -= u;
+        }
+    }
+}
+
+/// Dot product over the common length with four independent accumulators (a fixed order,
+/// so the result is deterministic, without serialising on one floating-point add chain).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (a.get(..n).unwrap_or(&[]), b.get(..n).unwrap_or(&[]));
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for ((s, xi), yi) in acc.iter_mut().zip(x).zip(y) {
+            *s += xi * yi;
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    let [a0, a1, a2, a3] = acc;
+    (a0 + a1) + (a2 + a3) + tail
+}
+
 /// In-place Cholesky `A = U^T U` of the leading `n x n` block of a column-major square
 /// matrix with stride `MAX_CAMERA_PARAMS` (upper triangle read, `U` written there), then the
 /// solve of `A x = b` in place of `b`. `None` when `A` is not numerically positive definite.
 fn cholesky_solve_upper(a: &mut [f64], b: &mut [f64], n: usize) -> Option<()> {
     const STRIDE: usize = MAX_CAMERA_PARAMS;
+    // Reciprocals of U's diagonal: multiplications instead of divisions on the critical path.
+    let mut inv_diag = [0.0f64; MAX_CAMERA_PARAMS];
     for i in 0..n {
         let (left, right) = a.split_at_mut_checked(i * STRIDE)?;
         let col_i = right.get_mut(..=i)?;
-        for j in 0..i {
-            let col_j = left.get(j * STRIDE..=j * STRIDE + j)?;
+        for (j, inv) in inv_diag.iter().enumerate().take(i) {
+            let col_j = left.get(j * STRIDE..j * STRIDE + j)?;
             let (head, rest) = col_i.split_at_mut(j);
-            let dot: f64 = head.iter().zip(col_j).map(|(x, y)| x * y).sum();
-            let diag = col_j.get(j)?;
+            let d = dot(head, col_j);
             let x = rest.first_mut()?;
-            *x = (*x - dot) / diag;
+            *x = (*x - d) * inv;
         }
         let (head, last) = col_i.split_at_mut(i);
         let x = last.first_mut()?;
-        let s = *x - head.iter().map(|v| v * v).sum::<f64>();
+        let s = *x - dot(head, head);
         if !(s > 0.0 && s.is_finite()) {
             return None;
         }
         *x = libm::sqrt(s);
+        *inv_diag.get_mut(i)? = 1.0 / *x;
     }
     // U^T y = b.
     for i in 0..n {
         let col_i = a.get(i * STRIDE..=i * STRIDE + i)?;
         let (head, rest) = b.split_at_mut_checked(i)?;
-        let dot: f64 = col_i.iter().zip(head.iter()).map(|(x, y)| x * y).sum();
+        let d = dot(col_i, head);
         let x = rest.first_mut()?;
-        *x = (*x - dot) / col_i.get(i)?;
+        *x = (*x - d) * inv_diag.get(i)?;
     }
     // U x = y, column by column from the last.
     for i in (0..n).rev() {
         let col_i = a.get(i * STRIDE..=i * STRIDE + i)?;
         let (head, rest) = b.split_at_mut_checked(i)?;
         let x = rest.first_mut()?;
-        *x /= col_i.get(i)?;
+        *x *= inv_diag.get(i)?;
         let xi = *x;
         for (h, u) in head.iter_mut().zip(col_i) {
             *h -= u * xi;
