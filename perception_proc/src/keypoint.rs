@@ -463,11 +463,16 @@ pub fn decode_keypoints(
             let peak = match &peaks {
                 Ok(p) => Ok(p[k]),
                 // One bad channel must not hide the others: decode per channel.
-                Err(_) => crate::decode::decode_heatmap(
-                    &heatmaps.data[k * plane..(k + 1) * plane],
-                    heatmaps.width,
-                    heatmaps.height,
-                ),
+                // (A data length that does not match the dimensions decodes nothing.)
+                Err(_) => match heatmaps.data.get(k * plane..(k + 1) * plane) {
+                    Some(h) if heatmaps.data.len() == heatmaps.channels * plane => {
+                        crate::decode::decode_heatmap(h, heatmaps.width, heatmaps.height)
+                    }
+                    _ => Err(crate::decode::DecodeError::WrongLength {
+                        expected: heatmaps.channels * plane,
+                        found: heatmaps.data.len(),
+                    }),
+                },
             };
             let Ok(peak) = peak else {
                 return Keypoint {
@@ -499,4 +504,50 @@ pub fn decode_keypoints(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decode::gaussian_heatmap;
+
+    fn crop() -> CropTransform {
+        CropTransform::letterbox(256, 256, 256, 256).unwrap()
+    }
+
+    #[test]
+    fn bad_heatmaps_decode_to_undetected_keypoints() {
+        let mut data = gaussian_heatmap(64, 64, 10.0, 20.0, 1.5, 0.9);
+        data.extend(vec![f32::NAN; 64 * 64]);
+        let h = Heatmaps {
+            channels: 2,
+            width: 64,
+            height: 64,
+            data,
+        };
+        let k = decode_keypoints(&h, &crop(), 256, 256, 0.3);
+        // Identity crop, stride 4: cell (10, 20) is pixel (41.5, 81.5).
+        assert!((k[0].u_px - 41.5).abs() < 1e-3 && (k[0].v_px - 81.5).abs() < 1e-3);
+        assert!(k[0].is_usable());
+        assert_eq!(k[1].flags, keypoint_flags::LOW_CONFIDENCE);
+
+        let short = Heatmaps {
+            channels: 3,
+            width: 64,
+            height: 64,
+            data: vec![0.5; 100],
+        };
+        let k = decode_keypoints(&short, &crop(), 256, 256, 0.3);
+        assert_eq!(k.len(), 3);
+        assert!(k.iter().all(|k| k.flags & keypoint_flags::DETECTED == 0));
+
+        let empty = Heatmaps {
+            channels: 2,
+            width: 0,
+            height: 64,
+            data: vec![],
+        };
+        let k = decode_keypoints(&empty, &crop(), 256, 256, 0.3);
+        assert!(k.iter().all(|k| k.flags & keypoint_flags::DETECTED == 0));
+    }
 }
