@@ -388,3 +388,55 @@ fn scenario_files_with_bad_fields_are_rejected_naming_the_field() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn run_outputs_are_well_formed() {
+    let mut file = scenario(&exact_6dof(
+        "sedan_compact",
+        "van",
+        10.0,
+        (0.0, 10.0, 6.0),
+        (90.0, 10.0, 7.0),
+    ));
+    file.duration_s = 8.0;
+    file.camera.noise_px = 0.5;
+    let out = run(&file.resolve(Path::new(".")).unwrap()).unwrap();
+    let csv = to_csv(&out.records);
+    let mut lines = csv.lines();
+    let columns = lines.next().unwrap().split(',').count();
+    let mut rows = 0;
+    for line in lines {
+        assert_eq!(line.split(',').count(), columns, "{line}");
+        rows += 1;
+    }
+    assert_eq!(rows, out.records.len());
+    assert_eq!(out.result.ticks as usize, rows);
+    // result.json parses back into the same result
+    let json = serde_json::to_string(&out.result).unwrap();
+    let back: crossvs_sim::experiment::RunResult = serde_json::from_str(&json).unwrap();
+    assert_eq!(
+        back.final_position_error_m,
+        out.result.final_position_error_m
+    );
+    // plots: PNG files when a font is installed, a NoFont error naming the remedy otherwise
+    let dir = std::env::temp_dir().join(format!("crossvs-sim-plots-{}", std::process::id()));
+    let written = crossvs_sim::experiment::write_run(&dir, &out, true).unwrap();
+    match crossvs_sim::plots::ensure_font() {
+        Ok(_) => {
+            assert_eq!(written.plots.len(), 3, "{:?}", written.plot_error);
+            for p in &written.plots {
+                let bytes = std::fs::read(p).unwrap();
+                assert!(
+                    bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"),
+                    "{}",
+                    p.display()
+                );
+            }
+        }
+        Err(e) => {
+            assert!(written.plots.is_empty());
+            assert!(e.to_string().contains("fonts-dejavu-core"));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
