@@ -231,6 +231,7 @@ impl Detector {
 
     /// Cars in an 8-bit BGR image, after NMS, highest score first.
     pub fn detect(&mut self, image: &Mat) -> Result<Vec<Detection>, ModelError> {
+        model::check_bgr(image)?;
         let (w, h) = (image.cols().max(0) as u32, image.rows().max(0) as u32);
         let lb = CropTransform::letterbox(w, h, self.input_width, self.input_height).ok_or_else(
             || ModelError::Description {

@@ -352,6 +352,7 @@ impl KeypointModel {
 
     /// Warps the crop out of `image` (8-bit BGR) and normalises it into the input buffer.
     pub fn preprocess(&mut self, image: &Mat, crop: &CropTransform) -> Result<(), ModelError> {
+        model::check_bgr(image)?;
         model::warp(
             image,
             crop.affine_matrix(),

@@ -64,6 +64,16 @@ pub enum ModelError {
         /// The shape produced.
         found: Vec<i64>,
     },
+    /// The image handed to a model is not 8-bit 3-channel BGR (or is empty).
+    #[error("model input image must be 8-bit BGR and non-empty, got OpenCV type {typ} ({width}x{height})")]
+    BadImage {
+        /// OpenCV type code.
+        typ: i32,
+        /// Width.
+        width: i32,
+        /// Height.
+        height: i32,
+    },
     /// OpenCV failed while preparing the input.
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
@@ -220,6 +230,19 @@ pub(crate) fn bgr_to_planar_rgb(
 
 /// Warps `image` through the 2x3 affine `matrix` (image to destination pixels) into a
 /// `width x height` 8-bit image, bilinear, constant `fill` outside.
+/// Checks that `image` is a non-empty 8-bit BGR image.
+pub(crate) fn check_bgr(image: &opencv::core::Mat) -> Result<(), ModelError> {
+    use opencv::prelude::MatTraitConst;
+    if image.typ() != opencv::core::CV_8UC3 || image.empty() {
+        return Err(ModelError::BadImage {
+            typ: image.typ(),
+            width: image.cols(),
+            height: image.rows(),
+        });
+    }
+    Ok(())
+}
+
 pub(crate) fn warp(
     image: &opencv::core::Mat,
     matrix: [[f64; 3]; 2],

@@ -546,6 +546,22 @@ fn bad_models_give_clear_errors() {
     let e =
         Detector::load(&rt, &model("kp_constant"), opts, DetectorConfig::default()).unwrap_err();
     assert!(matches!(e, ModelError::Contract { .. }), "{e}");
+    // A gray image is refused by the models (the pipeline only passes BGR frames).
+    let gray = Mat::new_rows_cols_with_default(
+        48,
+        64,
+        opencv::core::CV_8UC1,
+        opencv::core::Scalar::all(0.0),
+    )
+    .unwrap();
+    let mut d = Detector::load(&rt, &model("det_yolov8"), opts, DetectorConfig::default()).unwrap();
+    assert!(matches!(d.detect(&gray), Err(ModelError::BadImage { .. })));
+    let mut kp = KeypointModel::load(&rt, &model("kp_constant"), opts).unwrap();
+    let crop = CropTransform::letterbox(64, 48, 256, 256).unwrap();
+    assert!(matches!(
+        kp.preprocess(&gray, &crop),
+        Err(ModelError::BadImage { .. })
+    ));
 
     let dir = scratch("corrupt");
     let corrupt = dir.join("corrupt.onnx");
