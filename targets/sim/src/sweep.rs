@@ -68,6 +68,8 @@ pub struct SweepConfig {
     pub max_linear_m_s: f64,
     /// Angular speed limit, rad/s.
     pub max_angular_rad_s: f64,
+    /// Sideways move of the stereo initialisation, metres (None: the servo's default).
+    pub stereo_baseline_m: Option<f64>,
     /// Worker threads.
     pub threads: usize,
 }
@@ -87,6 +89,7 @@ impl Default for SweepConfig {
             gain: 0.3,
             max_linear_m_s: 3.5,
             max_angular_rad_s: 0.6,
+            stereo_baseline_m: None,
             threads: 2,
         }
     }
@@ -204,6 +207,7 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
             gain: Some(config.gain),
             max_linear_m_s: Some(config.max_linear_m_s),
             max_angular_rad_s: Some(config.max_angular_rad_s),
+            stereo_baseline_m: config.stereo_baseline_m,
             ..ServoToml::default()
         },
         vehicle: VehicleToml {

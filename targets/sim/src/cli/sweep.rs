@@ -33,6 +33,9 @@ pub struct Args {
     /// Quadcopter velocity time constant, seconds (4dof).
     #[arg(long, default_value_t = 0.3)]
     time_constant: f64,
+    /// Sideways move of the servo's stereo initialisation, metres (default: the servo's).
+    #[arg(long)]
+    stereo_baseline: Option<f64>,
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -90,6 +93,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         time_constant_s: args.time_constant,
         duration_s: args.duration,
         threads: args.threads,
+        stereo_baseline_m: args.stereo_baseline,
         ..SweepConfig::default()
     };
     let cars = builtin_cars()?;
