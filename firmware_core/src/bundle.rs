@@ -39,7 +39,7 @@ pub const MAX_OBSERVATION_WEIGHT: f64 = 1.0e6;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BundleConfig {
     /// Most trial steps (accepted or rejected) per call. Default 3: a call costs roughly
-    /// 15-30 us per step for 8 free views and 14 points (see the crate README), and the
+    /// 15-30 us per step for 8 free views and 14 points (`benches/bundle.rs`), and the
     /// reconstruction calls again at every keyframe, warm-started, so convergence (4-7 steps
     /// after a new keyframe) is spread over keyframes. 0 only evaluates the cost.
     pub max_iterations: u32,
@@ -577,8 +577,14 @@ fn linearize(
             let jpu = (r0 - r2 * u) * inv_z;
             let jpv = (r1 - r2 * v) * inv_z;
             if *free_point {
-                vblock.ger(wt, &jpu, &jpu, 1.0);
-                vblock.ger(wt, &jpv, &jpv, 1.0);
+                rank2_update(
+                    vblock.as_mut_slice(),
+                    wt,
+                    jpu.as_slice(),
+                    jpu.as_slice(),
+                    jpv.as_slice(),
+                    jpv.as_slice(),
+                );
                 *gp += (jpu * e.x + jpv * e.y) * wt;
             }
             let Some(f) = *free_view else {
@@ -588,8 +594,14 @@ fn linearize(
             let ju = Vector6::new(-u * v, 1.0 + u * u, -v, inv_z, 0.0, -u * inv_z);
             let jv = Vector6::new(-(1.0 + v * v), u * v, u, 0.0, inv_z, -v * inv_z);
             if let (Some(ub), Some(gc)) = (lin.u.get_mut(f), lin.gc.get_mut(f)) {
-                ub.ger(wt, &ju, &ju, 1.0);
-                ub.ger(wt, &jv, &jv, 1.0);
+                rank2_update(
+                    ub.as_mut_slice(),
+                    wt,
+                    ju.as_slice(),
+                    ju.as_slice(),
+                    jv.as_slice(),
+                    jv.as_slice(),
+                );
                 *gc += (ju * e.x + jv * e.y) * wt;
             }
             if *free_point {
@@ -597,8 +609,15 @@ fn linearize(
                     lin.w.get_mut(k).and_then(|wr| wr.get_mut(f)),
                     lin.coupled.get_mut(k),
                 ) {
-                    w.ger(wt, &ju, &jpu, 0.0);
-                    w.ger(wt, &jv, &jpv, 1.0);
+                    w.fill(0.0);
+                    rank2_update(
+                        w.as_mut_slice(),
+                        wt,
+                        ju.as_slice(),
+                        jpu.as_slice(),
+                        jv.as_slice(),
+                        jpv.as_slice(),
+                    );
                     *c |= 1 << f;
                 }
             }
@@ -702,26 +721,43 @@ fn solve_step(
     Some(())
 }
 
-/// `S[row0.., col0..] -= y * w^T` on a 6x6 block of the column-major reduced camera system.
+/// `S[row0.., col0..] -= y * w^T` on a 6x6 block of the column-major reduced camera system
+/// (slice loops: nalgebra's element iterators do not vectorise).
 fn schur_update(s: &mut [f64], row0: usize, col0: usize, y: &Matrix6x3<f64>, w: &Matrix6x3<f64>) {
     const STRIDE: usize = MAX_CAMERA_PARAMS;
-    let y0 = y.column(0).into_owned();
-    let y1 = y.column(1).into_owned();
-    let y2 = y.column(2).into_owned();
-    let (w0, w1, w2) = (
-        w.column(0).into_owned(),
-        w.column(1).into_owned(),
-        w.column(2).into_owned(),
-    );
-    let rows = w0.iter().zip(w1.iter()).zip(w2.iter());
-    for (c, ((a, b), d)) in rows.enumerate() {
+    let mut yc = y.as_slice().chunks_exact(6);
+    let mut wc = w.as_slice().chunks_exact(6);
+    let (Some(y0), Some(y1), Some(y2), Some(w0), Some(w1), Some(w2)) = (
+        yc.next(),
+        yc.next(),
+        yc.next(),
+        wc.next(),
+        wc.next(),
+        wc.next(),
+    ) else {
+        return;
+    };
+    for (c, ((a, b), d)) in w0.iter().zip(w1).zip(w2).enumerate() {
         let start = (col0 + c) * STRIDE + row0;
         let Some(col) = s.get_mut(start..start + 6) else {
             return;
         };
-        let update = y0 * *a + y1 * *b + y2 * *d;
-        for (dst, u) in col.iter_mut().zip(update.iter()) {
-            *dst -= u;
+        for (((dst, p), q), r) in col.iter_mut().zip(y0).zip(y1).zip(y2) {
+            *dst -= p * a + q * b + r * d;
+        }
+    }
+}
+
+/// `M += wt (a1 b1^T + a2 b2^T)` on a column-major matrix with `a1.len()` rows.
+fn rank2_update(m: &mut [f64], wt: f64, a1: &[f64], b1: &[f64], a2: &[f64], b2: &[f64]) {
+    let rows = a1.len();
+    if rows == 0 {
+        return;
+    }
+    for (col, (x1, x2)) in m.chunks_exact_mut(rows).zip(b1.iter().zip(b2)) {
+        let (x1, x2) = (wt * x1, wt * x2);
+        for ((d, p), q) in col.iter_mut().zip(a1).zip(a2) {
+            *d += p * x1 + q * x2;
         }
     }
 }
