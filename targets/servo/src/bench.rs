@@ -198,3 +198,58 @@ pub fn publish_to_command(
         publish_to_receive: percentiles(&to_receive),
     })
 }
+
+/// Timing statistics of a recorded run (from its flight log).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LogStats {
+    /// Ticks in the log.
+    pub ticks: u64,
+    /// Loop overruns at the end of the run.
+    pub overruns: u64,
+    /// Skipped deadlines at the end of the run.
+    pub skipped: u64,
+    /// Wake-up latency (woke - deadline).
+    pub wake_latency: Percentiles,
+    /// Time of the core's `tick`.
+    pub core: Percentiles,
+    /// The whole loop body of the previous tick (drain, link, core, queueing).
+    pub loop_work: Percentiles,
+    /// From a frame's publish time to the end of the core tick that first used it.
+    pub publish_to_command: Percentiles,
+    /// From a frame's capture time to the end of the core tick that first used it.
+    pub capture_to_command: Percentiles,
+}
+
+/// Timing statistics of a flight log's records.
+pub fn log_stats(records: &[crate::flightlog::TickRecord]) -> LogStats {
+    let (mut wake, mut core, mut work, mut p2c, mut c2c) = (
+        histogram(),
+        histogram(),
+        histogram(),
+        histogram(),
+        histogram(),
+    );
+    for r in records {
+        wake.saturating_record(r.wake_latency_ns.max(1));
+        core.saturating_record(r.core_ns.max(1));
+        if r.previous_work_ns > 0 {
+            work.saturating_record(r.previous_work_ns);
+        }
+        if r.has_frame == 1 && r.outputs.processed_frame == r.frame.sequence {
+            let done = r.now_ns + r.core_ns;
+            p2c.saturating_record(done.saturating_sub(r.frame.publish_time_ns).max(1));
+            c2c.saturating_record(done.saturating_sub(r.frame.capture_time_ns).max(1));
+        }
+    }
+    let last = records.last();
+    LogStats {
+        ticks: records.len() as u64,
+        overruns: last.map_or(0, |r| r.overruns),
+        skipped: last.map_or(0, |r| r.skipped),
+        wake_latency: percentiles(&wake),
+        core: percentiles(&core),
+        loop_work: percentiles(&work),
+        publish_to_command: percentiles(&p2c),
+        capture_to_command: percentiles(&c2c),
+    }
+}

@@ -121,6 +121,14 @@ enum Command {
         #[arg(long, default_value = "crossvs")]
         prefix: String,
     },
+    /// Timing statistics of a flight log (wake-up latency, core time, frame to command).
+    LogStats {
+        /// The flight log (MCAP).
+        log: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Rerun the core on a flight log and check the outputs are bit-identical.
     Replay {
         /// The flight log (MCAP).
@@ -361,6 +369,33 @@ impl Command {
                 config.resolve(out.parent().unwrap_or(std::path::Path::new(".")))?;
                 std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
                 println!("wrote {}", out.display());
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::LogStats { log, json } => {
+                let contents = crossvs_servo::flightlog::read_log(&log)?;
+                let st = crossvs_servo::bench::log_stats(&contents.records);
+                if json {
+                    println!("{}", serde_json::to_string(&st)?);
+                } else {
+                    let p = |n: &str, x: &crossvs_servo::bench::Percentiles| {
+                        println!(
+                            "  {n:<22} p50 {:>9.1} us  p99 {:>9.1} us  p99.9 {:>9.1} us  max {:>9.1} us  ({} samples)",
+                            x.p50_us, x.p99_us, x.p999_us, x.max_us, x.samples
+                        )
+                    };
+                    println!(
+                        "{}: {} ticks, {} overruns, {} skipped deadlines",
+                        log.display(),
+                        st.ticks,
+                        st.overruns,
+                        st.skipped
+                    );
+                    p("wake-up latency", &st.wake_latency);
+                    p("core tick", &st.core);
+                    p("loop body", &st.loop_work);
+                    p("publish -> command", &st.publish_to_command);
+                    p("capture -> command", &st.capture_to_command);
+                }
                 Ok(ExitCode::SUCCESS)
             }
             Command::Replay { log } => {
