@@ -12,6 +12,26 @@
 //! * `track/keyframe` and `track/plain`: a whole `Reconstruction::track` call with a full
 //!   window (10 views), on a frame that becomes a keyframe (PnP + bundle adjustment) and on
 //!   one that does not (PnP only).
+//!
+//! Medians measured 2026-12-14 on the shared 2-core development VM (x86-64 baseline target,
+//! release profile) while other builds ran (load average 3-5), so they are upper bounds;
+//! `BUNDLE_BENCH_LOOP=3000 perf stat -e task-clock target/release/deps/bundle-*` (CPU time
+//! only) gave 26 us for one step and 66 us for the default call at 10 x 14.
+//!
+//! | views (free) x points | 1 LM step, us | default call (<= 3 steps), us |
+//! |---|---|---|
+//! | 4 (2) x 6 | 3.7 | 7.5 |
+//! | 4 (2) x 14 | 5.7 | 13.3 |
+//! | 6 (4) x 10 | 8.7 | 28.9 |
+//! | 6 (4) x 14 | 10.1 | 38.9 |
+//! | 8 (6) x 10 | 13.4 | 53.2 |
+//! | 8 (6) x 14 | 16.1 | 63.7 |
+//! | 10 (8) x 6 | 16.6 | 70.9 |
+//! | 10 (8) x 10 | 20.7 | 86.1 |
+//! | 10 (8) x 14 | 24.7 | 104.6 |
+//! | 10 (8) x 16 | 32.3 | 114.6 |
+//!
+//! `track/keyframe` (full window, 7-10 keypoints per view): 81 us; `track/plain`: 4.1 us.
 
 use criterion::{criterion_group, BatchSize, Criterion};
 use firmware_core::bundle::{bundle_adjust, BundleConfig, BundleProblem};
