@@ -267,6 +267,14 @@ impl ManagedChild {
         };
         let out = std::fs::File::create(log_file).map_err(io)?;
         let err = out.try_clone().map_err(io)?;
+        // If the launcher dies without cleaning up (SIGKILL), the child gets SIGTERM.
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut command, || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
         let child = command
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
