@@ -236,41 +236,65 @@ pub fn pbvs_4dof(current: &LevelPose, desired: &LevelPose, lambda: f64) -> Twist
     }
 }
 
-fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
-    let n = v.norm();
-    if n > max {
-        v * (max / n)
+/// The largest factor in [0, 1] that brings `|linear|` under `max_linear` and `|angular|`
+/// under `max_angular`.
+fn common_scale(
+    linear: &Vector3<f64>,
+    angular: &Vector3<f64>,
+    max_linear: f64,
+    max_angular: f64,
+) -> f64 {
+    let mut k: f64 = 1.0;
+    let (l, a) = (linear.norm(), angular.norm());
+    if l > max_linear {
+        k = k.min(max_linear / l);
+    }
+    if a > max_angular {
+        k = k.min(max_angular / a);
+    }
+    if k.is_finite() {
+        k.max(0.0)
     } else {
-        v
+        0.0
     }
 }
 
-/// Scales the linear and angular parts (separately, keeping their directions) to the limits.
+/// Scales the whole twist by one factor so both parts are within the limits. One factor
+/// for both keeps the 6-vector's direction: translation and rotation still converge
+/// together, which keeps the target in view (scaling them separately lets the rotation run
+/// ahead of the translation when one limit binds).
 pub fn saturate(twist: &Twist, limits: &VelocityLimits) -> Twist {
+    let k = common_scale(
+        &twist.linear,
+        &twist.angular,
+        limits.max_linear_m_s,
+        limits.max_angular_rad_s,
+    );
     Twist {
-        linear: clamp_norm(twist.linear, limits.max_linear_m_s),
-        angular: clamp_norm(twist.angular, limits.max_angular_rad_s),
+        linear: twist.linear * k,
+        angular: twist.angular * k,
     }
 }
 
-/// Limits the change from `previous` to `next` over `dt_s` seconds to the acceleration limits.
+/// Limits the change from `previous` to `next` over `dt_s` seconds to the acceleration
+/// limits, scaling the change of both parts by one factor (as [`saturate`]).
 pub fn rate_limit(previous: &Twist, next: &Twist, dt_s: f64, limits: &VelocityLimits) -> Twist {
     let dt = if dt_s.is_finite() && dt_s > 0.0 {
         dt_s
     } else {
         0.0
     };
+    let dv = next.linear - previous.linear;
+    let dw = next.angular - previous.angular;
+    let k = common_scale(
+        &dv,
+        &dw,
+        limits.max_linear_accel_m_s2 * dt,
+        limits.max_angular_accel_rad_s2 * dt,
+    );
     Twist {
-        linear: previous.linear
-            + clamp_norm(
-                next.linear - previous.linear,
-                limits.max_linear_accel_m_s2 * dt,
-            ),
-        angular: previous.angular
-            + clamp_norm(
-                next.angular - previous.angular,
-                limits.max_angular_accel_rad_s2 * dt,
-            ),
+        linear: previous.linear + dv * k,
+        angular: previous.angular + dw * k,
     }
 }
 
@@ -353,11 +377,14 @@ mod tests {
             angular: Vector3::new(0.0, 0.0, -2.0),
         };
         let s = saturate(&t, &limits);
+        // linear 5 m/s over 1.0 -> 0.2; angular 2 rad/s over 0.5 -> 0.25: one factor, 0.2
         assert!((s.linear - Vector3::new(0.6, 0.8, 0.0)).norm() < 1e-12);
-        assert!((s.angular.z + 0.5).abs() < 1e-12);
+        assert!((s.angular.z + 0.4).abs() < 1e-12);
         let r = rate_limit(&Twist::default(), &s, 0.1, &limits);
         assert!((r.linear.norm() - 0.1).abs() < 1e-12);
         assert!(r.linear.cross(&s.linear).norm() < 1e-12);
+        // both parts scaled by the same factor: the 6-vector keeps its direction
+        assert!((r.angular.z + 0.04).abs() < 1e-12);
         let g = GainSchedule::Adaptive {
             at_zero: 1.666,
             at_infinity: 0.1666,
