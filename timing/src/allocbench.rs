@@ -4,16 +4,19 @@
 //! - `core tick`: `Servo::tick` alone, in the closed loop of [`crate::coretick`];
 //! - `host loop body`: what the servo process does per tick after its sleep, with the
 //!   process's own code: drain the keypoint subscriber (iceoryx2) into
-//!   `ServoHost::offer_frame`, `ServoHost::tick` (vehicle link state, core tick, command
-//!   out on crossvs-servo's `SimLink`), the Telemetry message published on iceoryx2, the
-//!   tick's record pushed into the flight log's ring. The simulated camera publishes the
-//!   frames from outside the counted region (that is the perception process's work), and
-//!   the flight log's writer thread is not counted (counts are per thread).
+//!   `ServoHost::offer_frame` (`ServoPorts::drain_keypoints`), `ServoHost::tick` (vehicle
+//!   link state, core tick, command out on crossvs-servo's `SimLink`), Telemetry and the
+//!   simulated ground truth queued for the output thread (`ServoPorts::out`), the tick's
+//!   record pushed into the flight log's ring: the body of `crossvs_servo::run`. The
+//!   simulated camera publishes the frames from outside the counted region (that is the
+//!   perception process's work); the output and flight-log writer threads are not counted
+//!   (counts are per thread: they are not the loop thread).
 
-use crossvs_servo::config::SimLinkConfig;
+use crossvs_servo::config::{ServiceNames, SimLinkConfig};
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
 use crossvs_servo::host::{telemetry, ServoHost, TickTiming};
-use crossvs_servo::link::SimLink;
+use crossvs_servo::ipc::ServoPorts;
+use crossvs_servo::link::{SimLink, VehicleLink};
 use crossvs_sim::scenario::Scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -40,13 +43,17 @@ pub struct AllocResult {
     pub first_allocating_ticks: Vec<u64>,
     /// Per step of the loop body (empty for the core tick alone).
     pub steps: Vec<(String, AllocCounts)>,
+    /// Allocations plus reallocations in every tick but each run's first.
+    pub after_first_tick: u64,
+    /// Caveats of the run.
+    pub notes: Vec<String>,
 }
 
 /// The steps of the host loop body, in order.
 pub const HOST_STEPS: [&str; 4] = [
     "drain keypoints (iceoryx2 receive, offer_frame)",
     "ServoHost::tick (link state, core, command)",
-    "Telemetry publish (iceoryx2 send)",
+    "Telemetry + ground truth out (output thread rings)",
     "flight log ring push",
 ];
 
@@ -71,6 +78,9 @@ impl AllocResult {
             }
         }
         self.max_per_tick = self.max_per_tick.max(c.acquisitions());
+        if tick > 0 {
+            self.after_first_tick += c.acquisitions();
+        }
     }
 
     /// Allocations plus reallocations per tick, on average.
@@ -127,21 +137,19 @@ pub fn host_loop(
         .iter()
         .map(|n| ((*n).to_string(), AllocCounts::default()))
         .collect();
-    let unique = format!(
+    let prefix = format!(
         "crossvs-timing/alloc/{}-{}",
         std::process::id(),
         crate::clock::monotonic_ns()
     );
-    let node = crossvs_servo::ipc::create_node("crossvs-timing-alloc")?;
-    let keypoints_out =
-        crossvs_servo::ipc::publisher::<KeypointFrame>(&node, &format!("{unique}/keypoints"))?;
-    let keypoints_in =
-        crossvs_servo::ipc::subscriber::<KeypointFrame>(&node, &format!("{unique}/keypoints"))?;
-    let telemetry_out =
-        crossvs_servo::ipc::publisher::<Telemetry>(&node, &format!("{unique}/telemetry"))?;
-    // A subscriber, so that telemetry samples are delivered somewhere (as in the demo).
-    let telemetry_in =
-        crossvs_servo::ipc::subscriber::<Telemetry>(&node, &format!("{unique}/telemetry"))?;
+    let names = ServiceNames::with_prefix(&prefix);
+    // The servo process's own ports: keypoint subscriber, output thread for telemetry and
+    // ground truth.
+    let mut ports = ServoPorts::open("crossvs-timing-alloc", &names, true)?;
+    // Perception's side and the telemetry consumer, on a node of their own.
+    let peer = crossvs_servo::ipc::create_node("crossvs-timing-alloc-peer")?;
+    let keypoints_out = crossvs_servo::ipc::publisher::<KeypointFrame>(&peer, &names.keypoints)?;
+    let telemetry_in = crossvs_servo::ipc::subscriber::<Telemetry>(&peer, &names.telemetry)?;
 
     let servo = coretick::build_servo(scenario)?;
     let mut host = ServoHost::new(servo);
@@ -163,7 +171,6 @@ pub fn host_loop(
     let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed);
     let start_ns = 1_000_000_000u64;
     let mut sequence = 0;
-    let mut sent_failures = 0u64;
     for tick in 0..=scenario.max_ticks {
         let now = start_ns + tick * scenario.tick_period_ns;
         // Perception's side, not counted.
@@ -184,43 +191,47 @@ pub fn host_loop(
             deadline_ns: now,
             ..TickTiming::default()
         };
-        // The servo process's loop body, counted step by step.
-        let ((), drain) = count_allocations(|| {
-            while let Ok(Some(sample)) = keypoints_in.receive() {
-                host.offer_frame(&sample);
+        // The servo process's loop body (crossvs_servo::run), counted step by step.
+        let ((), drain) = count_allocations(|| ports.drain_keypoints(|f| host.offer_frame(f)));
+        let (record, core) = count_allocations(|| host.tick(now, &mut link, &timing));
+        let (_, publish) = count_allocations(|| {
+            ports.out.telemetry(&telemetry(&record));
+            if let Some(gt) = link.ground_truth() {
+                ports.out.ground_truth(&gt);
             }
         });
-        let (record, core) = count_allocations(|| host.tick(now, &mut link, &timing));
-        let (ok, send) =
-            count_allocations(|| crossvs_servo::ipc::send(&telemetry_out, &telemetry(&record)));
         let (_, push) = count_allocations(|| log.push(&record));
-        sent_failures += u64::from(!ok);
-        let steps = [drain, core, send, push];
+        let steps = [drain, core, publish, push];
         for (total, c) in r.steps.iter_mut().zip(&steps) {
-            total.1.allocations += c.allocations;
-            total.1.reallocations += c.reallocations;
-            total.1.deallocations += c.deallocations;
-            total.1.bytes += c.bytes;
+            total.1 = sum(&total.1, c);
         }
-        let c = steps
-            .iter()
-            .fold(AllocCounts::default(), |a, c| AllocCounts {
-                allocations: a.allocations + c.allocations,
-                reallocations: a.reallocations + c.reallocations,
-                deallocations: a.deallocations + c.deallocations,
-                bytes: a.bytes + c.bytes,
-            });
+        let c = steps.iter().fold(AllocCounts::default(), |a, c| sum(&a, c));
         r.add(tick, &c);
         // The telemetry consumer's side, not counted.
         while let Ok(Some(_)) = telemetry_in.receive() {}
     }
+    ports.out.finish();
+    let failures = ports.out.failures();
     log.finish()?;
     let _ = std::fs::remove_file(log_path);
-    if sent_failures > 0 {
-        r.name
-            .push_str(&format!(", {sent_failures} telemetry sends refused"));
+    if failures > 0 {
+        r.notes.push(format!(
+            "{}: {failures} telemetry/ground-truth samples dropped by the output thread's rings: \
+             this loop runs on simulated time as fast as it can, far faster than real time, \
+             and the output thread drains every 5 ms (no effect on the counts)",
+            scenario.name
+        ));
     }
     Ok(r)
+}
+
+fn sum(a: &AllocCounts, b: &AllocCounts) -> AllocCounts {
+    AllocCounts {
+        allocations: a.allocations + b.allocations,
+        reallocations: a.reallocations + b.reallocations,
+        deallocations: a.deallocations + b.deallocations,
+        bytes: a.bytes + b.bytes,
+    }
 }
 
 /// Turns results into the `alloc` section; `installed` says whether the counting allocator
@@ -247,6 +258,7 @@ pub fn section(results: &[AllocResult], installed: bool, runs: u32) -> crate::re
             r.ticks.to_string(),
             r.ticks_with_allocations.to_string(),
             r.total.acquisitions().to_string(),
+            r.after_first_tick.to_string(),
             r.total.deallocations.to_string(),
             r.total.bytes.to_string(),
             r.max_per_tick.to_string(),
@@ -254,6 +266,9 @@ pub fn section(results: &[AllocResult], installed: bool, runs: u32) -> crate::re
         ]);
     }
     s.tables.push(t);
+    for r in results {
+        s.notes.extend(r.notes.iter().cloned());
+    }
     let mut steps = Table::new(
         "host loop body by step: allocator calls over the whole run",
         &["loop", "step", "allocs+reallocs", "frees", "bytes"],
@@ -298,6 +313,15 @@ pub fn section(results: &[AllocResult], installed: bool, runs: u32) -> crate::re
                 Some(total == 0),
             )
         });
+        if installed && !rows.is_empty() {
+            let later: u64 = rows.iter().map(|r| r.after_first_tick).sum();
+            s.goals.push(Goal::new(
+                &format!("allocations per tick, {label}, every tick after each run's first"),
+                "0",
+                format!("{later}"),
+                Some(later == 0),
+            ));
+        }
     }
     s.results = serde_json::json!({ "loops": results, "counting_allocator_installed": installed });
     s

@@ -9,6 +9,8 @@ pub mod corebench;
 pub mod coretick;
 pub mod ipc;
 pub mod jitter;
+#[cfg(feature = "perception")]
+pub mod perception;
 pub mod plot;
 pub mod pnpbench;
 pub mod rate;

@@ -41,6 +41,8 @@ enum Command {
     Core(CoreArgs),
     /// Allocations per tick: the core tick and the servo process's loop body.
     Alloc(AllocArgs),
+    /// Keypoint-model inference latency, 1 and 2 intra-op threads.
+    Perception(PerceptionArgs),
     /// Everything with short durations, plus report.md.
     All(AllArgs),
     /// Peer side of `ipc` (spawned by it).
@@ -120,6 +122,31 @@ struct AllocArgs {
 }
 
 #[derive(Args, Clone)]
+struct PerceptionArgs {
+    /// Keypoint model (ONNX).
+    #[arg(long, default_value = "target/perception-bench/hourglass8.onnx")]
+    model: PathBuf,
+    /// Detector model (ONNX), run before the keypoint model.
+    #[arg(long)]
+    detector: Option<PathBuf>,
+    /// Intra-op thread counts.
+    #[arg(long, value_delimiter = ',', default_values_t = [1usize, 2])]
+    threads: Vec<usize>,
+    /// Timed frames per thread count.
+    #[arg(long, default_value_t = 20)]
+    frames: usize,
+    /// Interleaved rounds.
+    #[arg(long, default_value_t = 2)]
+    rounds: u32,
+    /// Turn ONNX Runtime's intra-op spinning off.
+    #[arg(long)]
+    no_spin: bool,
+    /// ONNX Runtime library (default: perception_proc's search: ORT_DYLIB_PATH, .venv, ...).
+    #[arg(long)]
+    ort_lib: Option<PathBuf>,
+}
+
+#[derive(Args, Clone)]
 struct AllArgs {
     /// Seconds per rate and mode for `jitter`.
     #[arg(long, default_value_t = 2.0)]
@@ -130,6 +157,9 @@ struct AllArgs {
     /// PnP problems per noise level for `core`.
     #[arg(long, default_value_t = 1000)]
     pnp_problems: usize,
+    /// Timed frames per thread count for `perception`.
+    #[arg(long, default_value_t = 10)]
+    perception_frames: usize,
 }
 
 fn emit(mut section: Section, out: &Path) -> anyhow::Result<Section> {
@@ -265,6 +295,41 @@ fn run_alloc(args: &AllocArgs, out: &Path) -> anyhow::Result<Section> {
     emit(allocbench::section(&results, installed, args.runs), out)
 }
 
+#[cfg(feature = "perception")]
+fn run_perception(args: &PerceptionArgs, out: &Path) -> anyhow::Result<Section> {
+    use crossvs_timing::perception;
+    let config = perception::PerceptionConfig {
+        model: args.model.clone(),
+        detector: args.detector.clone(),
+        threads: args.threads.clone(),
+        frames: args.frames,
+        rounds: args.rounds,
+        spinning: !args.no_spin,
+        ort_lib: args.ort_lib.clone(),
+        ..perception::PerceptionConfig::default()
+    };
+    let results = perception::measure(&config)?;
+    let mut section = perception::section(&config, &results);
+    add_plot(&mut section, out, "perception.png", |path| {
+        let series: Vec<(String, &LatencyHistogram)> = results
+            .rows
+            .iter()
+            .filter_map(|r| {
+                r.stages
+                    .last()
+                    .map(|h| (format!("{} thread(s): whole frame", r.threads), h))
+            })
+            .collect();
+        plot::plot_distributions(path, "perception time per frame", &series)
+    });
+    emit(section, out)
+}
+
+#[cfg(not(feature = "perception"))]
+fn run_perception(_: &PerceptionArgs, _: &Path) -> anyhow::Result<Section> {
+    anyhow::bail!("this build has no `perception` feature (perception_proc, ONNX Runtime)")
+}
+
 fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     let started = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -294,6 +359,16 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     };
     sections.push(("core", run_core(&core_args, out)));
     sections.push(("alloc", run_alloc(&AllocArgs { runs: 1 }, out)));
+    let perception_args = PerceptionArgs {
+        model: PathBuf::from("target/perception-bench/hourglass8.onnx"),
+        detector: None,
+        threads: vec![1, 2],
+        frames: args.perception_frames,
+        rounds: 2,
+        no_spin: false,
+        ort_lib: None,
+    };
+    sections.push(("perception", run_perception(&perception_args, out)));
     let machine = crossvs_timing::report::MachineInfo::probe();
     let mut md = format!(
         "# crossvs timing report\n\nMachine: {} CPUs, {}, Linux {}. Started at Unix time {started}. \
@@ -375,6 +450,7 @@ fn main() -> anyhow::Result<()> {
         Command::Jitter(args) => run_jitter(args, &cli.out).map(|_| ()),
         Command::Core(args) => run_core(args, &cli.out).map(|_| ()),
         Command::Alloc(args) => run_alloc(args, &cli.out).map(|_| ()),
+        Command::Perception(args) => run_perception(args, &cli.out).map(|_| ()),
         Command::All(args) => run_all(args, &cli.out),
         Command::IpcPeer { .. } => Ok(()),
     }

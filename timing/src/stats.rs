@@ -46,6 +46,27 @@ impl LatencyHistogram {
             .saturating_record(value_ns.min(MAX_TRACKABLE_NS));
     }
 
+    /// Records `count` samples of one duration, ns.
+    pub fn record_n(&mut self, value_ns: u64, count: u64) {
+        if value_ns > MAX_TRACKABLE_NS {
+            self.saturated += count;
+        }
+        self.histogram
+            .saturating_record_n(value_ns.min(MAX_TRACKABLE_NS), count);
+    }
+
+    /// A histogram of another's samples scaled by `factor` (e.g. microseconds to ns).
+    pub fn from_scaled(other: &Histogram<u64>, factor: u64) -> Self {
+        let mut h = Self::new();
+        for v in other.iter_recorded() {
+            h.record_n(
+                v.value_iterated_to().saturating_mul(factor),
+                v.count_at_value(),
+            );
+        }
+        h
+    }
+
     /// Adds every sample of `other`.
     pub fn merge(&mut self, other: &LatencyHistogram) {
         // Both histograms share the same bounds, so adding cannot go out of range.
@@ -236,6 +257,17 @@ mod tests {
                 "bins must tile the range"
             );
         }
+    }
+
+    #[test]
+    fn scaled_copy_keeps_counts_and_scales_values() {
+        let mut us = Histogram::<u64>::new_with_bounds(1, 1_000_000, 3).unwrap();
+        us.record_n(500, 3).unwrap();
+        us.record(2_000).unwrap();
+        let h = LatencyHistogram::from_scaled(&us, 1_000);
+        assert_eq!(h.count(), 4);
+        assert!((h.quantile_ns(0.5) as f64 - 500_000.0).abs() <= 500.0);
+        assert!((h.summary().max_ns as f64 - 2_000_000.0).abs() <= 2_000.0);
     }
 
     #[test]
