@@ -176,6 +176,7 @@ pub fn demo_options(
         restart_after_s: 2.0,
         perception_args: Vec::new(),
         realtime: crossvs_servo::rate::RealtimeOptions::default(),
+        vehicle_process: false,
     }
 }
 

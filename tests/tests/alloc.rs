@@ -176,6 +176,7 @@ fn the_loop_body_with_iceoryx2_ports_allocates_nothing_per_tick_after_warm_up() 
         &format!("alloc-servo-{}", std::process::id()),
         &config.services,
         true,
+        false,
     )
     .unwrap();
     let camera_node = create_node(&format!("alloc-camera-{}", std::process::id())).unwrap();

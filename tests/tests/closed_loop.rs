@@ -11,9 +11,21 @@ use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
 #[test]
 fn multi_process_closed_loop_converges_to_the_ground_truth() {
-    let dir = temp_dir("closed-loop");
+    closed_loop("closed-loop", false);
+}
+
+/// Three processes: the simulated vehicle on its own (`crossvs-servo sim-vehicle`), the
+/// servo talking to it over iceoryx2 (`link.kind = "sim_process"`), the perception.
+#[test]
+fn closed_loop_with_a_separate_vehicle_process_converges_to_the_ground_truth() {
+    closed_loop("closed-loop-vehicle", true);
+}
+
+fn closed_loop(name: &str, vehicle_process: bool) {
+    let dir = temp_dir(name);
     let scenario_path = write_scenario(&dir, "");
-    let options = demo_options("closed-loop", scenario_path.clone(), dir.join("out"));
+    let mut options = demo_options(name, scenario_path.clone(), dir.join("out"));
+    options.vehicle_process = vehicle_process;
     let outcome = crossvs_servo::demo::run_demo(&options).expect("the demo runs");
     let r = &outcome.result;
     assert!(r.converged, "not converged: {r:#?}");

@@ -176,6 +176,10 @@ pub enum LinkKind {
     /// The simulated vehicle inside this process ([`crate::link::SimLink`]).
     #[default]
     Sim,
+    /// The simulated vehicle in its own process (`crossvs-servo sim-vehicle`), over
+    /// iceoryx2 `<prefix>/vehicle_state` and `<prefix>/velocity_command`
+    /// ([`crate::ipc::IpcLink`]).
+    SimProcess,
 }
 
 /// `[link.sim]`: the simulated vehicle's initial state and dynamics.
@@ -206,11 +210,15 @@ fn default_command_timeout() -> f64 {
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct LinkToml {
-    /// `"sim"` (default).
+    /// `"sim"` (default) or `"sim_process"`.
     #[serde(default)]
     pub kind: LinkKind,
-    /// Settings of the simulated vehicle.
+    /// Settings of the simulated vehicle (both kinds).
     pub sim: Option<SimLinkToml>,
+    /// `sim_process`: the vehicle state is invalid (the core holds) when older than this,
+    /// seconds (default 0.2).
+    #[serde(default)]
+    pub state_timeout_s: Option<f64>,
 }
 
 /// `[ipc]`: iceoryx2 names.
@@ -313,6 +321,10 @@ pub struct ServiceNames {
     pub telemetry: String,
     /// The simulated vehicle's true pose out.
     pub ground_truth: String,
+    /// VehicleState from a vehicle process.
+    pub vehicle_state: String,
+    /// VelocityCommand to a vehicle process.
+    pub velocity_command: String,
 }
 
 impl ServiceNames {
@@ -323,6 +335,8 @@ impl ServiceNames {
             keypoints: format!("{prefix}/keypoints"),
             telemetry: format!("{prefix}/telemetry"),
             ground_truth: format!("{prefix}/sim/ground_truth"),
+            vehicle_state: format!("{prefix}/vehicle_state"),
+            velocity_command: format!("{prefix}/velocity_command"),
         }
     }
 }
@@ -353,8 +367,12 @@ pub struct Resolved {
     pub source_model: KeypointSet,
     /// The desired view.
     pub desired: DesiredView,
-    /// The simulated vehicle (when `link.kind = "sim"`).
+    /// The vehicle link.
+    pub link_kind: LinkKind,
+    /// The simulated vehicle (in this process or its own).
     pub sim_link: Option<SimLinkConfig>,
+    /// `sim_process`: oldest usable vehicle state, nanoseconds.
+    pub state_timeout_ns: u64,
     /// iceoryx2 service names.
     pub services: ServiceNames,
 }
@@ -740,12 +758,19 @@ impl ConfigFile {
             other => ConfigError::field("servo", other.to_string()),
         })?;
 
+        let state_timeout_ns = seconds_to_ns(finite_in(
+            "link.state_timeout_s",
+            self.link.state_timeout_s.unwrap_or(0.2),
+            0.001,
+            10.0,
+            "s",
+        )?);
         let sim_link = match self.link.kind {
-            LinkKind::Sim => {
+            LinkKind::Sim | LinkKind::SimProcess => {
                 let sim = self.link.sim.as_ref().ok_or_else(|| {
                     ConfigError::field(
                         "link.sim",
-                        "missing: `link.kind = \"sim\"` needs [link.sim]",
+                        "missing: a simulated vehicle link needs [link.sim]",
                     )
                 })?;
                 for (i, p) in sim.initial_position_m.iter().enumerate() {
@@ -791,7 +816,9 @@ impl ConfigFile {
             servo,
             source_model,
             desired,
+            link_kind: self.link.kind,
             sim_link,
+            state_timeout_ns,
             services: ServiceNames::with_prefix(&self.ipc.prefix),
         })
     }

@@ -120,6 +120,9 @@ pub struct DemoOptions {
     pub perception_args: Vec<String>,
     /// Real-time settings of the servo.
     pub realtime: RealtimeOptions,
+    /// Run the simulated vehicle as its own process (`crossvs-servo sim-vehicle`) and the
+    /// servo with `link.kind = "sim_process"`.
+    pub vehicle_process: bool,
 }
 
 /// What the demo produced.
@@ -247,6 +250,7 @@ pub fn config_from_scenario(
                 time_constant_s,
                 command_timeout_s: 0.5,
             }),
+            state_timeout_s: None,
         },
         log: LogToml::default(),
     }
@@ -562,6 +566,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let scenario = file.resolve(scenario_dir)?;
     let mut config = config_from_scenario(&file, &scenario, scenario_dir, &o.prefix, o.rate_hz);
     config.realtime = o.realtime;
+    if o.vehicle_process {
+        config.link.kind = crate::config::LinkKind::SimProcess;
+    }
     // The config must be valid before any process starts.
     config.resolve(&o.out)?;
     let servo_config = o.out.join("servo.toml");
@@ -585,6 +592,22 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         .arg(&flight_log)
         .arg("--node-name")
         .arg(format!("crossvs-servo-{}", std::process::id()));
+    // The vehicle first (the servo holds on a missing vehicle state until it is up).
+    let mut vehicle = if o.vehicle_process {
+        let mut c = Command::new(&o.servo_bin);
+        c.arg("sim-vehicle")
+            .arg("--config")
+            .arg(&servo_config)
+            .arg("--node-name")
+            .arg(format!("crossvs-sim-vehicle-{}", std::process::id()));
+        Some(ManagedChild::spawn(
+            "crossvs-servo sim-vehicle",
+            c,
+            &o.out.join("vehicle.log"),
+        )?)
+    } else {
+        None
+    };
     let mut servo = ManagedChild::spawn("crossvs-servo", servo_cmd, &o.out.join("servo.log"))?;
     // Scenario paths in the copy are relative to the original folder: use the original.
     let mut perception = ManagedChild::spawn(
@@ -617,6 +640,13 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             break;
         }
         if start.elapsed().as_secs_f64() >= duration {
+            break;
+        }
+        if let Some(status) = vehicle.as_mut().and_then(ManagedChild::exited) {
+            failure = Some(DemoError::ChildFailed {
+                what: "crossvs-servo sim-vehicle".into(),
+                status,
+            });
             break;
         }
         if let Some(status) = servo.exited() {
@@ -659,12 +689,23 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     // Perception first (no new frames), then the servo: it holds, flushes its log, exits.
     perception.stop(Duration::from_secs(3));
     let servo_status = servo.stop(Duration::from_secs(10));
+    // The vehicle last: it applies the servo's final hold and publishes its final pose.
+    std::thread::sleep(Duration::from_millis(50));
+    let vehicle_status = vehicle
+        .as_mut()
+        .and_then(|v| v.stop(Duration::from_secs(3)));
     std::thread::sleep(Duration::from_millis(20));
     while let Ok(Some(s)) = gt.receive() {
         last_gt = Some(*s.payload());
     }
     if let Some(f) = failure {
         return Err(f);
+    }
+    if let Some(status) = vehicle_status.filter(|s| !s.success()) {
+        return Err(DemoError::ChildFailed {
+            what: "crossvs-servo sim-vehicle (at shutdown)".into(),
+            status,
+        });
     }
     if let Some(status) = servo_status.filter(|s| !s.success()) {
         return Err(DemoError::ChildFailed {

@@ -5,7 +5,9 @@
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shm_schemas::{GroundTruthPose, KeypointFrame, Telemetry};
+use shm_schemas::{
+    CommandFrame, GroundTruthPose, KeypointFrame, Telemetry, VehicleState, VelocityCommand,
+};
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -104,21 +106,26 @@ pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 pub struct OutputThread {
     telemetry: Producer<Telemetry>,
     ground_truth: Producer<GroundTruthPose>,
+    commands: Option<Producer<VelocityCommand>>,
     stop: Arc<AtomicBool>,
     failures: Arc<AtomicU64>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl OutputThread {
-    /// Starts the thread with its own node (`<node_name>-out`), a Telemetry publisher and,
-    /// with `ground_truth`, a GroundTruthPose publisher; waits until they exist.
+    /// Starts the thread with its own node (`<node_name>-out`), a Telemetry publisher,
+    /// with `ground_truth` a GroundTruthPose publisher, with `commands` a VelocityCommand
+    /// publisher (for [`IpcLink`], see [`OutputThread::take_command_sender`]); waits until
+    /// they exist.
     pub fn start(
         node_name: &str,
         names: &ServiceNames,
         ground_truth: bool,
+        commands: bool,
     ) -> Result<Self, IpcError> {
         let (telemetry, mut tel_rx) = ring::<Telemetry>(256);
         let (gt_tx, mut gt_rx) = ring::<GroundTruthPose>(256);
+        let (cmd_tx, mut cmd_rx) = ring::<VelocityCommand>(64);
         let stop = Arc::new(AtomicBool::new(false));
         let failures = Arc::new(AtomicU64::new(0));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), IpcError>>();
@@ -135,9 +142,17 @@ impl OutputThread {
                     } else {
                         None
                     };
-                    Ok((node, tel, gt))
+                    let cmd = if commands {
+                        Some(publisher::<VelocityCommand>(
+                            &node,
+                            &names.velocity_command,
+                        )?)
+                    } else {
+                        None
+                    };
+                    Ok((node, tel, gt, cmd))
                 })();
-                let (_node, tel, gt) = match setup {
+                let (_node, tel, gt, cmd) = match setup {
                     Ok(v) => {
                         let _ = ready_tx.send(Ok(()));
                         v
@@ -149,6 +164,14 @@ impl OutputThread {
                 };
                 loop {
                     let stopping = stop_t.load(Ordering::Acquire);
+                    // Commands first: they are the latency-critical output.
+                    while let Some(c) = cmd_rx.pop() {
+                        if let Some(p) = &cmd {
+                            if !send(p, &c) {
+                                failures_t.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                    }
                     while let Some(t) = tel_rx.pop() {
                         if !send(&tel, &t) {
                             failures_t.fetch_add(1, Ordering::Relaxed);
@@ -176,6 +199,7 @@ impl OutputThread {
         Ok(Self {
             telemetry,
             ground_truth: gt_tx,
+            commands: commands.then_some(cmd_tx),
             stop,
             failures,
             thread: Some(thread),
@@ -200,6 +224,13 @@ impl OutputThread {
         let ok = self.ground_truth.push(g);
         self.wake();
         ok
+    }
+
+    /// The sending end for velocity commands (once; when started with `commands`).
+    pub fn take_command_sender(&mut self) -> Option<CommandSender> {
+        let producer = self.commands.take()?;
+        let thread = self.thread.as_ref()?.thread().clone();
+        Some(CommandSender { producer, thread })
     }
 
     /// Samples dropped (full rings) or refused by iceoryx2, so far.
@@ -238,15 +269,17 @@ pub struct ServoPorts {
 }
 
 impl ServoPorts {
-    /// Opens the servo's services.
+    /// Opens the servo's services (`commands`: also a VelocityCommand publisher, for
+    /// [`IpcLink`]).
     pub fn open(
         node_name: &str,
         names: &ServiceNames,
         ground_truth: bool,
+        commands: bool,
     ) -> Result<Self, IpcError> {
         let node = create_node(node_name)?;
         let keypoints = subscriber::<KeypointFrame>(&node, &names.keypoints)?;
-        let out = OutputThread::start(node_name, names, ground_truth)?;
+        let out = OutputThread::start(node_name, names, ground_truth, commands)?;
         Ok(Self {
             node,
             keypoints,
@@ -267,5 +300,88 @@ impl ServoPorts {
                 }
             }
         }
+    }
+}
+
+/// Queues velocity commands for the [`OutputThread`] (ring push and wake-up: no
+/// allocation, no blocking).
+pub struct CommandSender {
+    producer: Producer<VelocityCommand>,
+    thread: std::thread::Thread,
+}
+
+impl CommandSender {
+    /// Queues a command; false (counted) when the ring is full.
+    pub fn send(&mut self, c: &VelocityCommand) -> bool {
+        let ok = self.producer.push(c);
+        self.thread.unpark();
+        ok
+    }
+}
+
+/// A vehicle in another process over iceoryx2: VehicleState in (latest wins; missing or
+/// older than the timeout is an error, so the core holds), VelocityCommand out through the
+/// servo's [`OutputThread`]. Does not allocate.
+pub struct IpcLink {
+    states: Subscriber<ipc::Service, VehicleState, ()>,
+    commands: CommandSender,
+    latest: Option<VehicleState>,
+    timeout_ns: u64,
+    frame: CommandFrame,
+}
+
+impl IpcLink {
+    /// Subscribes to `names.vehicle_state` on `node`; commands go through `commands`;
+    /// `frame` is the command frame the vehicle takes.
+    pub fn open(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        commands: CommandSender,
+        timeout_ns: u64,
+        frame: CommandFrame,
+    ) -> Result<Self, IpcError> {
+        Ok(Self {
+            states: subscriber::<VehicleState>(node, &names.vehicle_state)?,
+            commands,
+            latest: None,
+            timeout_ns,
+            frame,
+        })
+    }
+}
+
+impl crate::link::VehicleLink for IpcLink {
+    fn state(&mut self, now_ns: u64) -> Result<VehicleState, crate::link::LinkError> {
+        while let Ok(Some(s)) = self.states.receive() {
+            self.latest = Some(*s.payload());
+        }
+        match self.latest {
+            Some(s) if now_ns.saturating_sub(s.time_ns) <= self.timeout_ns => Ok(s),
+            Some(s) => Err(crate::link::LinkError::StateTimeout {
+                age_ns: now_ns.saturating_sub(s.time_ns),
+            }),
+            None => Err(crate::link::LinkError::Down),
+        }
+    }
+
+    fn send(&mut self, c: &VelocityCommand) -> Result<(), crate::link::LinkError> {
+        if c.frame != self.frame {
+            return Err(crate::link::LinkError::Refused(
+                crossvs_sim::vehicle::VehicleError::WrongFrame {
+                    expected: self.frame,
+                    found: c.frame,
+                },
+            ));
+        }
+        if self.commands.send(c) {
+            Ok(())
+        } else {
+            Err(crate::link::LinkError::Down)
+        }
+    }
+
+    fn hold(&mut self, now_ns: u64) -> Result<(), crate::link::LinkError> {
+        let c = VelocityCommand::hold(now_ns, self.frame);
+        self.send(&c)
     }
 }

@@ -71,6 +71,10 @@ enum Command {
         /// SCHED_FIFO priority for the servo loop.
         #[arg(long)]
         fifo_priority: Option<u8>,
+        /// Run the simulated vehicle as its own process (`sim-vehicle`, over iceoryx2)
+        /// instead of inside the servo.
+        #[arg(long)]
+        vehicle_process: bool,
     },
     /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
     BenchJitter {
@@ -128,6 +132,22 @@ enum Command {
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+    },
+    /// The simulated vehicle of a config (`[link.sim]`) as its own process, for
+    /// `link.kind = "sim_process"`: commands in, state and ground truth out over iceoryx2.
+    SimVehicle {
+        /// The servo config (its `[link.sim]`, control mode, mount and prefix).
+        #[arg(long)]
+        config: PathBuf,
+        /// iceoryx2 service prefix; overrides `ipc.prefix`.
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Integration and publishing rate, Hz.
+        #[arg(long, default_value_t = 200.0)]
+        rate_hz: f64,
+        /// iceoryx2 node name.
+        #[arg(long, default_value = "crossvs-sim-vehicle")]
+        node_name: String,
     },
     /// Rerun the core on a flight log and check the outputs are bit-identical.
     Replay {
@@ -231,6 +251,7 @@ impl Command {
                 restart_after_s,
                 sim_bin,
                 fifo_priority,
+                vehicle_process,
             } => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
@@ -248,6 +269,7 @@ impl Command {
                     kill_perception_at_s,
                     restart_after_s,
                     perception_args: Vec::new(),
+                    vehicle_process,
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
                         cpu: None,
@@ -396,6 +418,23 @@ impl Command {
                     p("publish -> command", &st.publish_to_command);
                     p("capture -> command", &st.capture_to_command);
                 }
+                Ok(ExitCode::SUCCESS)
+            }
+            Command::SimVehicle {
+                config,
+                prefix,
+                rate_hz,
+                node_name,
+            } => {
+                signals::install().context("installing the SIGINT/SIGTERM handler")?;
+                let (mut file, _) = crossvs_servo::config::ConfigFile::load(&config)?;
+                if let Some(p) = prefix {
+                    file.ipc.prefix = p;
+                }
+                let base = config.parent().unwrap_or(std::path::Path::new("."));
+                let resolved = file.resolve(base)?;
+                let refused = crossvs_servo::run::run_sim_vehicle(&resolved, &node_name, rate_hz)?;
+                eprintln!("crossvs-servo sim-vehicle: stopped ({refused} commands refused)");
                 Ok(ExitCode::SUCCESS)
             }
             Command::Replay { log } => {

@@ -8,13 +8,15 @@
 
 use std::path::PathBuf;
 
-use crate::config::Resolved;
+use crate::config::{LinkKind, Resolved};
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
-use crate::ipc::{IpcError, ServoPorts};
+use crate::ipc::{IpcError, IpcLink, ServoPorts};
 use crate::link::{LinkError, SimLink, VehicleLink};
 use crate::rate::{apply_realtime, monotonic_ns, RateLoop};
 use crate::signals;
+use firmware_core::servo::ControlMode;
+use shm_schemas::CommandFrame;
 
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
@@ -74,11 +76,32 @@ pub struct RunSummary {
     pub stop_signal: i32,
 }
 
-/// Runs the servo process until a signal or the configured duration.
+/// Runs the servo process until a signal or the configured duration, with the vehicle
+/// link of the config.
 pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunError> {
     let sim = config.sim_link.ok_or(RunError::NoLink)?;
-    let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
-    run_with_link(config, options, &mut link)
+    match config.link_kind {
+        LinkKind::Sim => {
+            let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
+            run_with_link(config, options, &mut link)
+        }
+        LinkKind::SimProcess => {
+            let mut ports = ServoPorts::open(&options.node_name, &config.services, false, true)?;
+            let commands = ports.out.take_command_sender().ok_or(RunError::NoLink)?;
+            let frame = match config.servo.mode {
+                ControlMode::FreeCamera6Dof => CommandFrame::Camera,
+                ControlMode::Quadcopter4Dof => CommandFrame::Body,
+            };
+            let mut link = IpcLink::open(
+                &ports.node,
+                &config.services,
+                commands,
+                config.state_timeout_ns,
+                frame,
+            )?;
+            run_with_ports(config, options, &mut ports, &mut link)
+        }
+    }
 }
 
 /// Runs the servo process with a given vehicle link.
@@ -91,7 +114,18 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
         &options.node_name,
         &config.services,
         link.ground_truth().is_some(),
+        false,
     )?;
+    run_with_ports(config, options, &mut ports, link)
+}
+
+/// Runs the servo loop on opened ports with a given vehicle link.
+pub fn run_with_ports<L: VehicleLink + ?Sized>(
+    config: &Resolved,
+    options: &RunOptions,
+    ports: &mut ServoPorts,
+    link: &mut L,
+) -> Result<RunSummary, RunError> {
     let servo = build_servo(config).map_err(RunError::Servo)?;
     let mut host = ServoHost::new(servo);
     let log_path = options
@@ -175,4 +209,50 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
         publish_failures,
         stop_signal: signals::stop_signal(),
     })
+}
+
+/// `crossvs-servo sim-vehicle`: the simulated vehicle of the config (`[link.sim]`) as its
+/// own process. At `rate_hz` it applies the latest VelocityCommand from
+/// `<prefix>/velocity_command`, integrates, and publishes VehicleState on
+/// `<prefix>/vehicle_state` and the true pose on `<prefix>/sim/ground_truth`; it stops
+/// by itself when commands stop (`command_timeout_s`). Runs until SIGINT/SIGTERM; returns
+/// the number of commands the vehicle refused.
+pub fn run_sim_vehicle(config: &Resolved, node_name: &str, rate_hz: f64) -> Result<u64, RunError> {
+    use crate::ipc::{create_node, publisher, send, subscriber};
+    use shm_schemas::{GroundTruthPose, VehicleState, VelocityCommand};
+    let sim = config.sim_link.ok_or(RunError::NoLink)?;
+    let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
+    let node = create_node(node_name)?;
+    let commands = subscriber::<VelocityCommand>(&node, &config.services.velocity_command)?;
+    let states = publisher::<VehicleState>(&node, &config.services.vehicle_state)?;
+    let truth = publisher::<GroundTruthPose>(&node, &config.services.ground_truth)?;
+    let mut rate = RateLoop::at_rate(rate_hz).map_err(|e| {
+        RunError::Ipc(IpcError::Setup {
+            what: "sim-vehicle rate".into(),
+            message: e.to_string(),
+        })
+    })?;
+    let mut refused = 0u64;
+    while !signals::stop_requested() {
+        rate.wait();
+        let mut latest = None;
+        while let Ok(Some(c)) = commands.receive() {
+            latest = Some(*c.payload());
+        }
+        let now = monotonic_ns();
+        // Integrate up to now under the previous command, then take the new one.
+        let state = link.state(now);
+        if let Some(c) = latest {
+            if link.send(&c).is_err() {
+                refused += 1;
+            }
+        }
+        if let Ok(s) = state {
+            send(&states, &s);
+        }
+        if let Some(g) = link.ground_truth() {
+            send(&truth, &g);
+        }
+    }
+    Ok(refused)
 }
