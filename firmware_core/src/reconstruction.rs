@@ -563,7 +563,13 @@ impl Reconstruction {
 
     fn push_keyframe(&mut self, kf: KeyFrame) {
         if self.window_len >= MAX_WINDOW_KEYFRAMES {
-            self.window.rotate_left(1);
+            // Drop the most redundant keyframe, not the oldest: the one whose neighbours are
+            // closest together. The window then spans the whole flight instead of its last
+            // metres, which keeps the parallax that triangulation and BA live on.
+            let evict = redundant_keyframe(self.window.get(..self.window_len).unwrap_or(&[]));
+            if let Some(tail) = self.window.get_mut(evict..) {
+                tail.rotate_left(1);
+            }
             if let Some(slot) = self.window.last_mut() {
                 *slot = kf;
             }
@@ -621,6 +627,22 @@ impl Reconstruction {
         }
         Some(report)
     }
+}
+
+/// Index of the keyframe whose removal loses the least coverage: among the inner keyframes
+/// (the oldest and the newest always stay), the one whose neighbours' centres are closest.
+fn redundant_keyframe(window: &[KeyFrame]) -> usize {
+    let mut best = (0usize, f64::INFINITY);
+    for (i, triple) in window.windows(3).enumerate() {
+        if let [a, _, c] = triple {
+            let gap =
+                (camera_centre(&a.camera_from_world) - camera_centre(&c.camera_from_world)).norm();
+            if gap < best.1 {
+                best = (i + 1, gap);
+            }
+        }
+    }
+    best.0
 }
 
 /// Whether the camera moved far enough from `reference` (baseline or rotation).

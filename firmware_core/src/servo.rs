@@ -54,7 +54,7 @@ pub struct ServoConfig {
     pub min_keypoints: u32,
     /// Keypoints with a lower confidence are ignored, in [0, 1], default 0.3.
     pub min_confidence: f32,
-    /// Sideways move of the stereo initialisation, metres, default 0.4.
+    /// Sideways move of the stereo initialisation, metres, default 1.0 (at 6-8 m from a car, 0.4 m left the reconstruction too flat: 1.2 % median error at 1 px against 0.6 %).
     pub stereo_baseline_m: f64,
     /// Speed of the sideways move, m/s, default 0.3 (positive: towards camera +x, right).
     pub stereo_speed_m_s: f64,
@@ -85,7 +85,7 @@ impl Default for ServoConfig {
             stale_timeout_ns: 300_000_000,
             min_keypoints: 6,
             min_confidence: 0.3,
-            stereo_baseline_m: 0.4,
+            stereo_baseline_m: 1.0,
             stereo_speed_m_s: 0.3,
             still_speed_m_s: 0.02,
             stereo_timeout_ns: 20_000_000_000,

@@ -258,7 +258,7 @@ fn one_pixel_noise_stays_within_one_percent_and_one_degree() {
     // classes; the full curve comes from `crossvs-sim sweep` (README).
     let config = SweepConfig {
         sigmas_px: vec![1.0],
-        trials: 4,
+        trials: 12,
         seed: 21,
         ..SweepConfig::default()
     };
