@@ -131,7 +131,7 @@ pub struct ServoToml {
     pub min_keypoints: Option<u32>,
     /// Keypoints below this confidence are ignored, [0, 1] (default 0.3).
     pub min_confidence: Option<f32>,
-    /// Sideways move of the stereo initialisation, metres (default 0.4).
+    /// Sideways move of the stereo initialisation, metres (default 1.0).
     pub stereo_baseline_m: Option<f64>,
     /// Speed of that move, m/s, non-zero (default 0.3).
     pub stereo_speed_m_s: Option<f64>,
@@ -180,6 +180,67 @@ pub enum LinkKind {
     /// iceoryx2 `<prefix>/vehicle_state` and `<prefix>/velocity_command`
     /// ([`crate::ipc::IpcLink`]).
     SimProcess,
+    /// A Parrot Bebop (or `crossvs-bebop-emu`) over ARSDK3 on Wi-Fi
+    /// ([`crate::bebop_link::BebopVehicle`]); settings in `[link.bebop]`. 4-DOF only.
+    Bebop,
+}
+
+/// `[link.bebop] on_exit`: what the link does with the drone when the servo stops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ExitAction {
+    /// Land and wait until landed (default).
+    #[default]
+    Land,
+    /// Hover in place (zero velocity) and leave the drone to its pilot.
+    Hover,
+}
+
+/// `[link.bebop]`: the Bebop link. The ARSDK3 connection, drone settings and the link's
+/// own safety limits are `[link.bebop.arsdk]` (`crossvs_bebop::config::BebopConfig`, its
+/// `[link.bebop.arsdk.settings]`, `[link.bebop.arsdk.safety]`,
+/// `[link.bebop.arsdk.tracking]`).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BebopLinkToml {
+    /// Take off at start-up and wait until hovering (default true). False: the servo
+    /// waits for the drone to be airborne (holding until then).
+    #[serde(default = "default_true")]
+    pub take_off: bool,
+    /// Longest wait for hovering after take-off, seconds, 1..=60 (default 10).
+    #[serde(default = "default_take_off_timeout")]
+    pub take_off_timeout_s: f64,
+    /// `"land"` (default) or `"hover"` when the servo stops (SIGINT/SIGTERM, duration).
+    #[serde(default)]
+    pub on_exit: ExitAction,
+    /// Longest wait for the landing to finish, seconds, 1..=120 (default 20).
+    #[serde(default = "default_land_timeout")]
+    pub land_timeout_s: f64,
+    /// Connection, drone settings, safety limits and velocity tracking gains.
+    #[serde(default)]
+    pub arsdk: crossvs_bebop::config::BebopConfig,
+}
+
+impl Default for BebopLinkToml {
+    fn default() -> Self {
+        Self {
+            take_off: true,
+            take_off_timeout_s: default_take_off_timeout(),
+            on_exit: ExitAction::Land,
+            land_timeout_s: default_land_timeout(),
+            arsdk: crossvs_bebop::config::BebopConfig::default(),
+        }
+    }
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_take_off_timeout() -> f64 {
+    10.0
+}
+fn default_land_timeout() -> f64 {
+    20.0
 }
 
 /// `[link.sim]`: the simulated vehicle's initial state and dynamics.
@@ -215,8 +276,11 @@ pub struct LinkToml {
     pub kind: LinkKind,
     /// Settings of the simulated vehicle (both kinds).
     pub sim: Option<SimLinkToml>,
-    /// `sim_process`: the vehicle state is invalid (the core holds) when older than this,
-    /// seconds (default 0.2).
+    /// Settings of the Bebop link (`kind = "bebop"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bebop: Option<BebopLinkToml>,
+    /// `sim_process` and `bebop`: the vehicle state is invalid (the core holds) when older
+    /// than this, seconds (default 0.2; bebop 1.0, its navdata comes at 5 Hz).
     #[serde(default)]
     pub state_timeout_s: Option<f64>,
 }
@@ -352,6 +416,23 @@ pub struct SimLinkConfig {
     pub command_timeout_ns: u64,
 }
 
+/// The Bebop link, resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BebopLinkConfig {
+    /// The ARSDK3 link's configuration (validated).
+    pub arsdk: crossvs_bebop::config::BebopConfig,
+    /// Take off at start-up.
+    pub take_off: bool,
+    /// Longest wait for hovering, nanoseconds.
+    pub take_off_timeout_ns: u64,
+    /// What happens when the servo stops.
+    pub on_exit: ExitAction,
+    /// Longest wait for the landing, nanoseconds.
+    pub land_timeout_ns: u64,
+    /// Oldest usable vehicle state, nanoseconds.
+    pub state_timeout_ns: u64,
+}
+
 /// A validated configuration.
 #[derive(Clone, Debug)]
 pub struct Resolved {
@@ -371,7 +452,9 @@ pub struct Resolved {
     pub link_kind: LinkKind,
     /// The simulated vehicle (in this process or its own).
     pub sim_link: Option<SimLinkConfig>,
-    /// `sim_process`: oldest usable vehicle state, nanoseconds.
+    /// The Bebop link (`kind = "bebop"`).
+    pub bebop_link: Option<BebopLinkConfig>,
+    /// `sim_process`, `bebop`: oldest usable vehicle state, nanoseconds.
     pub state_timeout_ns: u64,
     /// iceoryx2 service names.
     pub services: ServiceNames,
@@ -760,7 +843,13 @@ impl ConfigFile {
 
         let state_timeout_ns = seconds_to_ns(finite_in(
             "link.state_timeout_s",
-            self.link.state_timeout_s.unwrap_or(0.2),
+            self.link
+                .state_timeout_s
+                .unwrap_or(if self.link.kind == LinkKind::Bebop {
+                    1.0
+                } else {
+                    0.2
+                }),
             0.001,
             10.0,
             "s",
@@ -807,6 +896,11 @@ impl ConfigFile {
                     )?),
                 })
             }
+            LinkKind::Bebop => None,
+        };
+        let bebop_link = match self.link.kind {
+            LinkKind::Bebop => Some(self.resolve_bebop(servo.mode, state_timeout_ns)?),
+            LinkKind::Sim | LinkKind::SimProcess => None,
         };
 
         Ok(Resolved {
@@ -818,6 +912,7 @@ impl ConfigFile {
             desired,
             link_kind: self.link.kind,
             sim_link,
+            bebop_link,
             state_timeout_ns,
             services: ServiceNames::with_prefix(&self.ipc.prefix),
         })
@@ -894,6 +989,54 @@ impl ConfigFile {
             }
         };
         Ok((source_model, desired))
+    }
+
+    fn resolve_bebop(
+        &self,
+        mode: ControlMode,
+        state_timeout_ns: u64,
+    ) -> Result<BebopLinkConfig, ConfigError> {
+        if mode != ControlMode::Quadcopter4Dof {
+            return Err(ConfigError::field(
+                "control.mode",
+                "the bebop link takes body-frame 4-DOF commands: use mode = \"4dof\"",
+            ));
+        }
+        let b = self.link.bebop.as_ref().ok_or_else(|| {
+            ConfigError::field(
+                "link.bebop",
+                "missing: a bebop link needs [link.bebop] (at least [link.bebop.arsdk] drone)",
+            )
+        })?;
+        b.arsdk.validate().map_err(|e| {
+            ConfigError::field(format!("link.bebop.arsdk.{}", e.field), e.to_string())
+        })?;
+        if b.arsdk.drone.port() == 0 {
+            return Err(ConfigError::field(
+                "link.bebop.arsdk.drone",
+                "the drone's TCP port must not be 0",
+            ));
+        }
+        Ok(BebopLinkConfig {
+            arsdk: b.arsdk.clone(),
+            take_off: b.take_off,
+            take_off_timeout_ns: seconds_to_ns(finite_in(
+                "link.bebop.take_off_timeout_s",
+                b.take_off_timeout_s,
+                1.0,
+                60.0,
+                "s",
+            )?),
+            on_exit: b.on_exit,
+            land_timeout_ns: seconds_to_ns(finite_in(
+                "link.bebop.land_timeout_s",
+                b.land_timeout_s,
+                1.0,
+                120.0,
+                "s",
+            )?),
+            state_timeout_ns,
+        })
     }
 
     /// [`ConfigFile::load_inputs`] then [`ConfigFile::resolve_with`].
@@ -1016,6 +1159,77 @@ mod tests {
         let typed = field_of("rate_hz = \"fast\"");
         assert!(typed.contains("rate_hz"), "{typed}");
         assert_eq!(field_of("rate_hz = 0.5"), "rate_hz");
+    }
+
+    fn bebop_field_of(edit: impl Fn(&mut ConfigFile)) -> Result<Resolved, String> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let (mut file, _) = ConfigFile::load(&dir.join("bebop.toml")).unwrap();
+        edit(&mut file);
+        file.resolve(&dir)
+            .map_err(|e| e.field_name().map_or_else(|| e.to_string(), str::to_string))
+    }
+
+    #[test]
+    fn the_bebop_config_resolves_and_bad_values_name_their_field() {
+        let r = bebop_field_of(|_| {}).unwrap();
+        assert_eq!(r.link_kind, LinkKind::Bebop);
+        assert!(r.sim_link.is_none());
+        let b = r.bebop_link.as_ref().unwrap();
+        assert_eq!(b.arsdk.drone.to_string(), "192.168.42.1:44444");
+        assert!(b.take_off);
+        assert_eq!(b.on_exit, ExitAction::Land);
+        assert_eq!(b.take_off_timeout_ns, 10_000_000_000);
+        assert_eq!(b.state_timeout_ns, 1_000_000_000);
+        assert_eq!(b.arsdk.safety.battery_floor_pct, 20.0);
+        assert_eq!(b.arsdk.settings.max_tilt_deg, 12.0);
+        // The TOML written back parses to the same file.
+        let again = ConfigFile::from_toml_str(&r.file.to_toml().unwrap(), "again").unwrap();
+        assert_eq!(again, r.file);
+
+        // 6-DOF (camera-frame twists) cannot be flown by the Bebop.
+        let six = bebop_field_of(|f| f.control.mode = ModeToml::SixDof).unwrap_err();
+        assert_eq!(six, "control.mode");
+        assert_eq!(
+            bebop_field_of(|f| f.link.bebop = None).unwrap_err(),
+            "link.bebop"
+        );
+        assert_eq!(
+            bebop_field_of(
+                |f| f.link.bebop.as_mut().unwrap().arsdk.safety.max_speed_m_s = f64::NAN
+            )
+            .unwrap_err(),
+            "link.bebop.arsdk.safety.max_speed_m_s"
+        );
+        assert_eq!(
+            bebop_field_of(|f| f.link.bebop.as_mut().unwrap().arsdk.settings.max_tilt_deg = 60.0)
+                .unwrap_err(),
+            "link.bebop.arsdk.settings.max_tilt_deg"
+        );
+        assert_eq!(
+            bebop_field_of(|f| f.link.bebop.as_mut().unwrap().take_off_timeout_s = 0.0)
+                .unwrap_err(),
+            "link.bebop.take_off_timeout_s"
+        );
+        assert_eq!(
+            bebop_field_of(|f| f.link.bebop.as_mut().unwrap().arsdk.drone.set_port(0)).unwrap_err(),
+            "link.bebop.arsdk.drone"
+        );
+        // Unknown keys and bad values in the TOML: the parser names them.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let text = std::fs::read_to_string(dir.join("bebop.toml")).unwrap();
+        for (from, to, key) in [
+            ("on_exit = \"land\"", "on_exit = \"crash\"", "on_exit"),
+            ("max_speed_m_s = 1.0", "max_sped_m_s = 1.0", "max_sped_m_s"),
+            (
+                "drone = \"192.168.42.1:44444\"",
+                "drone = \"bebop\"",
+                "drone",
+            ),
+        ] {
+            assert!(text.contains(from), "{from}");
+            let e = ConfigFile::from_toml_str(&text.replacen(from, to, 1), "edited").unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        }
     }
 
     #[test]

@@ -250,6 +250,7 @@ pub fn config_from_scenario(
                 time_constant_s,
                 command_timeout_s: 0.5,
             }),
+            bebop: None,
             state_timeout_s: None,
         },
         log: LogToml::default(),

@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod bebop_link;
 pub mod bench;
 pub mod config;
 pub mod demo;

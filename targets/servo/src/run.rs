@@ -8,6 +8,7 @@
 
 use std::path::PathBuf;
 
+use crate::bebop_link::{BebopVehicle, BebopVehicleError};
 use crate::config::{LinkKind, Resolved};
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
@@ -36,6 +37,9 @@ pub enum RunError {
     /// The final hold could not be sent.
     #[error("final hold: {0}")]
     Hold(#[from] LinkError),
+    /// The Bebop could not start (connect, take off) or finish (land).
+    #[error(transparent)]
+    Bebop(#[from] BebopVehicleError),
 }
 
 /// Options of one run besides the config.
@@ -79,13 +83,14 @@ pub struct RunSummary {
 /// Runs the servo process until a signal or the configured duration, with the vehicle
 /// link of the config.
 pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunError> {
-    let sim = config.sim_link.ok_or(RunError::NoLink)?;
     match config.link_kind {
         LinkKind::Sim => {
+            let sim = config.sim_link.ok_or(RunError::NoLink)?;
             let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
             run_with_link(config, options, &mut link)
         }
         LinkKind::SimProcess => {
+            config.sim_link.ok_or(RunError::NoLink)?;
             let mut ports = ServoPorts::open(&options.node_name, &config.services, false, true)?;
             let commands = ports.out.take_command_sender().ok_or(RunError::NoLink)?;
             let frame = match config.servo.mode {
@@ -100,6 +105,16 @@ pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunErr
                 frame,
             )?;
             run_with_ports(config, options, &mut ports, &mut link)
+        }
+        LinkKind::Bebop => {
+            let bebop = config.bebop_link.as_ref().ok_or(RunError::NoLink)?;
+            let mut vehicle = BebopVehicle::start(bebop)?;
+            let summary = run_with_link(config, options, &mut vehicle);
+            // Land (or hover) whatever the loop's outcome; the loop's error comes first.
+            let finished = vehicle.finish();
+            let summary = summary?;
+            finished?;
+            Ok(summary)
         }
     }
 }

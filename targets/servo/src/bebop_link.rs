@@ -1,0 +1,324 @@
+//! The Bebop as the servo's vehicle: [`VehicleLink`] for `crossvs_bebop`'s ARSDK3 client
+//! ([`BebopLink`]), and [`BebopVehicle`], the link with the servo's start-up and shutdown
+//! (connect on the servo's clock, take off, wait until hovering; land or hover at the end).
+//!
+//! The Bebop takes body-frame 4-DOF set-points (`linear_m_s` FLU, `angular_rad_s[2]` yaw
+//! rate); camera-frame commands are refused. Its odometry (`VehicleState`) is FLU at
+//! take-off, stamped with the servo's monotonic clock; the pose is marked invalid (the core
+//! holds) while the drone is not airborne, and the state is an error while the link is down.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crossvs_bebop::client::{BebopError, BebopLink, Clock};
+use crossvs_bebop::message::FlyingState;
+use crossvs_sim::vehicle::VehicleError;
+use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
+
+use crate::config::{BebopLinkConfig, ExitAction};
+use crate::link::{LinkError, VehicleLink};
+use crate::rate::monotonic_ns;
+use crate::signals;
+
+/// The servo's clock (`CLOCK_MONOTONIC`, [`monotonic_ns`]) for the Bebop link, so that
+/// `VehicleState::time_ns` and the servo's tick times are on one time base.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ServoClock;
+
+impl Clock for ServoClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// Refuses what the Bebop cannot fly: a frame other than the body frame, non-finite values.
+fn check_command(command: &VelocityCommand) -> Result<(), LinkError> {
+    if command.frame != CommandFrame::Body {
+        return Err(LinkError::Refused(VehicleError::WrongFrame {
+            expected: CommandFrame::Body,
+            found: command.frame,
+        }));
+    }
+    if !command
+        .linear_m_s
+        .iter()
+        .chain(command.angular_rad_s.iter())
+        .all(|v| v.is_finite())
+    {
+        return Err(LinkError::Refused(VehicleError::NonFinite));
+    }
+    Ok(())
+}
+
+/// The odometry for the servo: `POSE_VALID` only while airborne (a landed or landing
+/// drone does not follow set-points, so the core must hold).
+fn servo_state(mut state: VehicleState) -> Result<VehicleState, LinkError> {
+    if state.flags & vehicle_flags::LINK_UP == 0 {
+        return Err(LinkError::Down);
+    }
+    if state.flags & vehicle_flags::FLYING == 0 {
+        state.flags &= !vehicle_flags::POSE_VALID;
+    }
+    Ok(state)
+}
+
+impl VehicleLink for BebopLink {
+    /// The drone's odometry; [`LinkError::Down`] while the link is down. Connect with
+    /// [`BebopLink::connect_with_clock`] and [`ServoClock`] so its times are the servo's.
+    fn state(&mut self, _now_ns: u64) -> Result<VehicleState, LinkError> {
+        servo_state(BebopLink::state(self))
+    }
+
+    /// The set-point, held by the link for its `command_timeout_ms` (then hover).
+    fn send(&mut self, command: &VelocityCommand) -> Result<(), LinkError> {
+        check_command(command)?;
+        if !self.status().link_up {
+            return Err(LinkError::Down);
+        }
+        BebopLink::send(self, command).map_err(|e| match e {
+            BebopError::UnsupportedFrame(found) => LinkError::Refused(VehicleError::WrongFrame {
+                expected: CommandFrame::Body,
+                found,
+            }),
+            _ => LinkError::Down,
+        })
+    }
+
+    /// Hover now (the next PCMD, within 25 ms, is all zeros).
+    fn hold(&mut self, _now_ns: u64) -> Result<(), LinkError> {
+        BebopLink::hold(self);
+        Ok(())
+    }
+}
+
+/// Why the Bebop vehicle could not start or finish.
+#[derive(Debug, thiserror::Error)]
+pub enum BebopVehicleError {
+    /// Connecting (handshake, settings) failed.
+    #[error("connecting to the Bebop at {addr}: {source}")]
+    Connect {
+        /// The drone's address.
+        addr: std::net::SocketAddr,
+        /// Why.
+        source: BebopError,
+    },
+    /// Take-off was refused or did not reach hovering in time.
+    #[error("take-off: {0}")]
+    TakeOff(BebopError),
+    /// The battery is at or below the configured floor: no take-off.
+    #[error("battery at {battery_pct} %, at or below the floor of {floor_pct} %: no take-off")]
+    LowBattery {
+        /// Reported charge, percent.
+        battery_pct: u8,
+        /// `link.bebop.arsdk.safety.battery_floor_pct`.
+        floor_pct: f64,
+    },
+    /// SIGINT/SIGTERM during start-up (the drone was told to land).
+    #[error("stopped by a signal during start-up")]
+    Interrupted,
+    /// Landing was refused or did not finish in time.
+    #[error("landing: {0}")]
+    Land(BebopError),
+}
+
+/// A [`BebopLink`] with the servo's start-up and shutdown.
+#[derive(Debug)]
+pub struct BebopVehicle {
+    link: BebopLink,
+    config: BebopLinkConfig,
+}
+
+/// Waits for `pred` in short slices, so that SIGINT/SIGTERM ends the wait.
+fn wait_flying_state(
+    link: &BebopLink,
+    timeout: Duration,
+    pred: impl Fn(FlyingState) -> bool + Copy,
+    interruptible: bool,
+) -> Result<FlyingState, Option<BebopError>> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let left = timeout.saturating_sub(t0.elapsed());
+        let slice = left.min(Duration::from_millis(100));
+        match link.wait_for(slice, pred) {
+            Ok(s) => return Ok(s),
+            Err(e) if left <= slice => return Err(Some(e)),
+            Err(_) => {}
+        }
+        if interruptible && signals::stop_requested() {
+            return Err(None);
+        }
+    }
+}
+
+impl BebopVehicle {
+    /// Connects on the servo's clock, then (with `take_off`) checks the battery, takes off
+    /// and waits until hovering. SIGINT/SIGTERM during the take-off lands the drone and
+    /// returns [`BebopVehicleError::Interrupted`].
+    pub fn start(config: &BebopLinkConfig) -> Result<Self, BebopVehicleError> {
+        let addr = config.arsdk.drone;
+        let link = BebopLink::connect_with_clock(config.arsdk.clone(), Arc::new(ServoClock))
+            .map_err(|source| BebopVehicleError::Connect { addr, source })?;
+        let status = link.status();
+        tracing::info!(
+            %addr,
+            flying_state = ?status.flying_state,
+            battery_pct = ?status.battery_pct,
+            "bebop link up"
+        );
+        if config.take_off {
+            let floor = config.arsdk.safety.battery_floor_pct;
+            if let Some(b) = status.battery_pct {
+                if f64::from(b) <= floor {
+                    return Err(BebopVehicleError::LowBattery {
+                        battery_pct: b,
+                        floor_pct: floor,
+                    });
+                }
+            }
+            if !status.flying_state.is_some_and(FlyingState::is_airborne) {
+                link.take_off().map_err(BebopVehicleError::TakeOff)?;
+                let timeout = Duration::from_nanos(config.take_off_timeout_ns);
+                match wait_flying_state(&link, timeout, FlyingState::is_airborne, true) {
+                    Ok(s) => tracing::info!(state = ?s, "airborne"),
+                    Err(e) => {
+                        let _ = link.land();
+                        return Err(e.map_or(BebopVehicleError::Interrupted, |e| {
+                            BebopVehicleError::TakeOff(e)
+                        }));
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            link,
+            config: config.clone(),
+        })
+    }
+
+    /// The ARSDK3 link.
+    pub fn link(&self) -> &BebopLink {
+        &self.link
+    }
+
+    /// Hovers, then (`on_exit = "land"`) lands and waits until landed; closes the link.
+    pub fn finish(self) -> Result<(), BebopVehicleError> {
+        self.link.hold();
+        let result = match self.config.on_exit {
+            ExitAction::Hover => {
+                tracing::info!("leaving the drone hovering");
+                Ok(())
+            }
+            ExitAction::Land => {
+                let airborne_or_busy = self
+                    .link
+                    .status()
+                    .flying_state
+                    .is_some_and(|s| s != FlyingState::Landed);
+                if airborne_or_busy {
+                    tracing::info!("landing");
+                    self.link
+                        .land()
+                        .map_err(BebopVehicleError::Land)
+                        .and_then(|_| {
+                            wait_flying_state(
+                                &self.link,
+                                Duration::from_nanos(self.config.land_timeout_ns),
+                                |s| s == FlyingState::Landed,
+                                false,
+                            )
+                            .map(|_| ())
+                            .map_err(|e| BebopVehicleError::Land(e.unwrap_or(BebopError::LinkDown)))
+                        })
+                } else {
+                    Ok(())
+                }
+            }
+        };
+        self.link.close();
+        result
+    }
+}
+
+impl VehicleLink for BebopVehicle {
+    /// The drone's odometry; [`LinkError::StateTimeout`] when it is older than
+    /// `link.state_timeout_s`.
+    fn state(&mut self, now_ns: u64) -> Result<VehicleState, LinkError> {
+        let s = VehicleLink::state(&mut self.link, now_ns)?;
+        let age_ns = now_ns.saturating_sub(s.time_ns);
+        if age_ns > self.config.state_timeout_ns {
+            return Err(LinkError::StateTimeout { age_ns });
+        }
+        Ok(s)
+    }
+
+    fn send(&mut self, command: &VelocityCommand) -> Result<(), LinkError> {
+        VehicleLink::send(&mut self.link, command)
+    }
+
+    fn hold(&mut self, now_ns: u64) -> Result<(), LinkError> {
+        VehicleLink::hold(&mut self.link, now_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(flags: u32) -> VehicleState {
+        VehicleState {
+            time_ns: 5,
+            flags,
+            battery_percent: 80,
+            position_m: [1.0, 2.0, 3.0],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            velocity_m_s: [0.0; 3],
+            angular_velocity_rad_s: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn the_pose_is_valid_only_while_flying_and_linked() {
+        let all = vehicle_flags::POSE_VALID | vehicle_flags::FLYING | vehicle_flags::LINK_UP;
+        assert_eq!(servo_state(state(all)).unwrap().flags, all);
+        let landed = servo_state(state(vehicle_flags::POSE_VALID | vehicle_flags::LINK_UP));
+        assert_eq!(landed.unwrap().flags & vehicle_flags::POSE_VALID, 0);
+        assert_eq!(
+            servo_state(state(vehicle_flags::POSE_VALID | vehicle_flags::FLYING)),
+            Err(LinkError::Down)
+        );
+    }
+
+    #[test]
+    fn only_finite_body_commands_pass() {
+        let mut c = VelocityCommand {
+            time_ns: 0,
+            frame: CommandFrame::Body,
+            hold: 0,
+            linear_m_s: [0.5, 0.0, 0.0],
+            angular_rad_s: [0.0, 0.0, 0.1],
+        };
+        assert_eq!(check_command(&c), Ok(()));
+        c.frame = CommandFrame::Camera;
+        assert_eq!(
+            check_command(&c),
+            Err(LinkError::Refused(VehicleError::WrongFrame {
+                expected: CommandFrame::Body,
+                found: CommandFrame::Camera
+            }))
+        );
+        c.frame = CommandFrame::Body;
+        c.linear_m_s[1] = f64::NAN;
+        assert_eq!(
+            check_command(&c),
+            Err(LinkError::Refused(VehicleError::NonFinite))
+        );
+    }
+
+    #[test]
+    fn the_servo_clock_is_the_loops_clock() {
+        let a = monotonic_ns();
+        let b = ServoClock.now_ns();
+        let c = monotonic_ns();
+        assert!(a <= b && b <= c);
+    }
+}

@@ -1,0 +1,192 @@
+//! The servo's Bebop link against the real ARSDK3 peer `crossvs-bebop-emu` (a separate
+//! process on free UDP/TCP ports): connect from `config/bebop.toml`, take off, a body-frame
+//! velocity through the `VehicleLink` trait, then land. The motion is judged on the
+//! emulator's ground-truth pose log, not on the link's own odometry.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crossvs_servo::bebop_link::BebopVehicle;
+use crossvs_servo::config::ConfigFile;
+use crossvs_servo::link::{LinkError, VehicleLink};
+use crossvs_servo::rate::monotonic_ns;
+use shm_schemas::{vehicle_flags, CommandFrame, VelocityCommand};
+
+/// `target/debug/crossvs-bebop-emu`, built when missing.
+fn emulator_binary() -> PathBuf {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| manifest.join("../../target"));
+    let bin = target.join("debug").join("crossvs-bebop-emu");
+    if !bin.exists() {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let ok = Command::new(cargo)
+            .args(["build", "-p", "crossvs-bebop", "--bin", "crossvs-bebop-emu"])
+            .current_dir(manifest)
+            .status()
+            .expect("run cargo build for the emulator")
+            .success();
+        assert!(
+            ok,
+            "cargo build -p crossvs-bebop --bin crossvs-bebop-emu failed"
+        );
+    }
+    bin
+}
+
+/// The emulator process, killed on drop.
+struct Emu {
+    child: Child,
+    tcp_port: u16,
+}
+
+impl Emu {
+    fn start(pose_log: &Path, start_yaw_deg: f64) -> Self {
+        let mut child = Command::new(emulator_binary())
+            .args(["--bind", "127.0.0.1", "--tcp-port", "0", "--c2d-port", "0"])
+            .args(["--start", "0", "0", "0"])
+            .args(["--start-yaw-deg", &start_yaw_deg.to_string()])
+            .arg("--pose-log")
+            .arg(pose_log)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn crossvs-bebop-emu");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .expect("the emulator's ready line");
+        let tcp_port = line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("tcp="))
+            .and_then(|p| p.parse().ok())
+            .unwrap_or_else(|| panic!("no tcp port in {line:?}"));
+        Self { child, tcp_port }
+    }
+}
+
+impl Drop for Emu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Ground-truth rows: (position NWU m, flying state).
+fn read_pose_log(path: &Path) -> Vec<([f64; 3], String)> {
+    let text = std::fs::read_to_string(path).expect("pose log");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).expect(n);
+    let (x, st) = (col("x_m"), col("flying_state"));
+    lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() != header.len() {
+                return None;
+            }
+            let n = |i: usize| f[i].parse::<f64>().ok();
+            Some(([n(x)?, n(x + 1)?, n(x + 2)?], f[st].to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("servo-bebop-emu");
+    std::fs::create_dir_all(&dir).unwrap();
+    let pose_log = dir.join(format!("pose-{}.csv", std::process::id()));
+    let yaw0 = 30f64;
+    let emu = Emu::start(&pose_log, yaw0);
+
+    // The example config, pointed at the emulator.
+    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
+    let b = file.link.bebop.as_mut().unwrap();
+    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
+    b.arsdk.d2c_port = 0;
+    let resolved = file.resolve(&config_dir).unwrap();
+    let bebop = resolved.bebop_link.as_ref().unwrap();
+
+    let t0 = Instant::now();
+    let mut vehicle = BebopVehicle::start(bebop).expect("connect and take off");
+    let started = vehicle.state(monotonic_ns()).unwrap();
+    assert_ne!(started.flags & vehicle_flags::FLYING, 0, "{started:?}");
+    assert_ne!(started.flags & vehicle_flags::POSE_VALID, 0, "{started:?}");
+    // The state is on the servo's clock: not in the future, and fresh.
+    let now = monotonic_ns();
+    assert!(started.time_ns <= now && now - started.time_ns < 1_000_000_000);
+
+    // A camera-frame twist is refused by the link.
+    let mut cmd = VelocityCommand {
+        time_ns: now,
+        frame: CommandFrame::Camera,
+        hold: 0,
+        linear_m_s: [0.0, 0.0, 0.5],
+        angular_rad_s: [0.0; 3],
+    };
+    assert!(matches!(vehicle.send(&cmd), Err(LinkError::Refused(_))));
+
+    // 0.5 m/s forward and 0.2 m/s left in the body frame for 2.5 s, at the servo's 25 Hz.
+    let (vx, vy) = (0.5, 0.2);
+    cmd.frame = CommandFrame::Body;
+    cmd.linear_m_s = [vx, vy, 0.0];
+    let move_start = Instant::now();
+    while move_start.elapsed() < Duration::from_millis(2500) {
+        let now = monotonic_ns();
+        vehicle.state(now).unwrap();
+        cmd.time_ns = now;
+        vehicle.send(&cmd).unwrap();
+        std::thread::sleep(Duration::from_millis(40));
+    }
+    vehicle.hold(monotonic_ns()).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    let moved = vehicle.state(monotonic_ns()).unwrap();
+    vehicle.finish().expect("land");
+    let elapsed = t0.elapsed();
+    drop(emu);
+
+    let rows = read_pose_log(&pose_log);
+    let first_hover = rows
+        .iter()
+        .position(|r| r.1 == "hovering")
+        .expect("hovering in the log");
+    let landing = rows
+        .iter()
+        .position(|r| r.1 == "landing")
+        .expect("landing in the log");
+    assert_eq!(rows.last().unwrap().1, "landed", "ends landed");
+    let (p0, p1) = (rows[first_hover].0, rows[landing].0);
+    let d = [p1[0] - p0[0], p1[1] - p0[1]];
+    // World NWU; the heading is yaw0 counter-clockwise from north.
+    let (c, s) = (yaw0.to_radians().cos(), yaw0.to_radians().sin());
+    let forward = d[0] * c + d[1] * s;
+    let left = -d[0] * s + d[1] * c;
+    eprintln!(
+        "true displacement: forward {forward:.3} m, left {left:.3} m, up {:.3} m; \
+         odometry x {:.3} y {:.3}; {:.1} s in all",
+        p1[2] - p0[2],
+        moved.position_m[0] - started.position_m[0],
+        moved.position_m[1] - started.position_m[1],
+        elapsed.as_secs_f64()
+    );
+    // 2.5 s at (0.5, 0.2) m/s is (1.25, 0.5) m without lag and braking; the drone's tilt
+    // lag and braking take some of it. The direction must be the commanded one.
+    assert!(forward > 0.7 && forward < 2.0, "forward {forward}");
+    assert!(left > 0.2 && left < 0.9, "left {left}");
+    let angle = left.atan2(forward).to_degrees();
+    let commanded = vy.atan2(vx).to_degrees();
+    assert!((angle - commanded).abs() < 10.0, "{angle} vs {commanded}");
+    assert!((p1[2] - p0[2]).abs() < 0.2, "altitude held");
+    // The link's own odometry (FLU at take-off) agrees with the truth.
+    let odom = [
+        moved.position_m[0] - started.position_m[0],
+        moved.position_m[1] - started.position_m[1],
+    ];
+    assert!((odom[0] - forward).abs() < 0.3, "{odom:?} vs {forward}");
+    assert!((odom[1] - left).abs() < 0.3, "{odom:?} vs {left}");
+    std::fs::remove_file(&pose_log).ok();
+}
