@@ -145,7 +145,7 @@ pub fn host_loop(
     let names = ServiceNames::with_prefix(&prefix);
     // The servo process's own ports: keypoint subscriber, output thread for telemetry and
     // ground truth.
-    let mut ports = ServoPorts::open("crossvs-timing-alloc", &names, true)?;
+    let mut ports = ServoPorts::open("crossvs-timing-alloc", &names, true, false)?;
     // Perception's side and the telemetry consumer, on a node of their own.
     let peer = crossvs_servo::ipc::create_node("crossvs-timing-alloc-peer")?;
     let keypoints_out = crossvs_servo::ipc::publisher::<KeypointFrame>(&peer, &names.keypoints)?;

@@ -7,6 +7,7 @@ pub mod babench;
 pub mod clock;
 pub mod corebench;
 pub mod coretick;
+pub mod e2e;
 pub mod ipc;
 pub mod jitter;
 #[cfg(feature = "perception")]

@@ -43,6 +43,8 @@ enum Command {
     Alloc(AllocArgs),
     /// Keypoint-model inference latency, 1 and 2 intra-op threads.
     Perception(PerceptionArgs),
+    /// Frame capture to servo command in the multi-process demo (from the flight log).
+    E2e(E2eArgs),
     /// Everything with short durations, plus report.md.
     All(AllArgs),
     /// Peer side of `ipc` (spawned by it).
@@ -147,6 +149,25 @@ struct PerceptionArgs {
 }
 
 #[derive(Args, Clone)]
+struct E2eArgs {
+    /// Servo loop rates, Hz (one demo each).
+    #[arg(long, value_delimiter = ',', default_values_t = [50.0, 200.0])]
+    rates: Vec<f64>,
+    /// Seconds per demo.
+    #[arg(long, default_value_t = 15.0)]
+    duration_s: f64,
+    /// The crossvs-servo binary (default: next to this one).
+    #[arg(long)]
+    servo_bin: Option<PathBuf>,
+    /// The crossvs-sim binary, built with `--features ipc` (default: next to this one).
+    #[arg(long)]
+    sim_bin: Option<PathBuf>,
+    /// Run the simulated vehicle as its own process (servo commands over iceoryx2).
+    #[arg(long)]
+    vehicle_process: bool,
+}
+
+#[derive(Args, Clone)]
 struct AllArgs {
     /// Seconds per rate and mode for `jitter`.
     #[arg(long, default_value_t = 2.0)]
@@ -160,6 +181,9 @@ struct AllArgs {
     /// Timed frames per thread count for `perception`.
     #[arg(long, default_value_t = 10)]
     perception_frames: usize,
+    /// Seconds per servo rate for `e2e`.
+    #[arg(long, default_value_t = 10.0)]
+    e2e_duration_s: f64,
 }
 
 fn emit(mut section: Section, out: &Path) -> anyhow::Result<Section> {
@@ -330,6 +354,40 @@ fn run_perception(_: &PerceptionArgs, _: &Path) -> anyhow::Result<Section> {
     anyhow::bail!("this build has no `perception` feature (perception_proc, ONNX Runtime)")
 }
 
+fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
+    use crossvs_timing::e2e;
+    let exe = std::env::current_exe().context("finding this executable")?;
+    let dir = exe.parent().unwrap_or(Path::new("."));
+    let config = e2e::E2eConfig {
+        rates_hz: args.rates.clone(),
+        duration_s: args.duration_s,
+        servo_bin: args
+            .servo_bin
+            .clone()
+            .unwrap_or_else(|| dir.join("crossvs-servo")),
+        sim_bin: args
+            .sim_bin
+            .clone()
+            .unwrap_or_else(|| dir.join("crossvs-sim")),
+        vehicle_process: args.vehicle_process,
+    };
+    let runs = e2e::measure(&config, out)?;
+    let mut section = e2e::section(&config, &runs);
+    add_plot(&mut section, out, "e2e.png", |path| {
+        let series: Vec<(String, &LatencyHistogram)> = runs
+            .iter()
+            .map(|r| {
+                (
+                    format!("{} Hz servo: capture -> command", r.rate_hz),
+                    &r.capture_to_command,
+                )
+            })
+            .collect();
+        plot::plot_distributions(path, "frame capture -> servo command", &series)
+    });
+    emit(section, out)
+}
+
 fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     let started = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -369,6 +427,14 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         ort_lib: None,
     };
     sections.push(("perception", run_perception(&perception_args, out)));
+    let e2e_args = E2eArgs {
+        rates: vec![50.0, 200.0],
+        duration_s: args.e2e_duration_s,
+        servo_bin: None,
+        sim_bin: None,
+        vehicle_process: false,
+    };
+    sections.push(("e2e", run_e2e(&e2e_args, out)));
     let machine = crossvs_timing::report::MachineInfo::probe();
     let mut md = format!(
         "# crossvs timing report\n\nMachine: {} CPUs, {}, Linux {}. Started at Unix time {started}. \
@@ -451,6 +517,7 @@ fn main() -> anyhow::Result<()> {
         Command::Core(args) => run_core(args, &cli.out).map(|_| ()),
         Command::Alloc(args) => run_alloc(args, &cli.out).map(|_| ()),
         Command::Perception(args) => run_perception(args, &cli.out).map(|_| ()),
+        Command::E2e(args) => run_e2e(args, &cli.out).map(|_| ()),
         Command::All(args) => run_all(args, &cli.out),
         Command::IpcPeer { .. } => Ok(()),
     }

@@ -1,0 +1,302 @@
+//! `e2e`: latency from a frame's capture timestamp to the servo command that first used it
+//! leaving the servo, in crossvs-servo's multi-process demo (`crossvs_servo::demo`:
+//! `crossvs-servo run` + `crossvs-sim keypoints` as separate processes over iceoryx2),
+//! read back from the servo's own flight log.
+//!
+//! Per frame, at the first tick whose record carries it (a new `frame.sequence`), from the
+//! record's timestamps (all CLOCK_MONOTONIC, one clock for every process):
+//! - capture -> publish: `publish_time_ns - capture_time_ns` (the synthetic perception's
+//!   own delay; the scenario asks for no simulated latency);
+//! - publish -> tick: `now_ns - publish_time_ns` (iceoryx2 plus the wait for the servo's
+//!   next tick: up to one loop period);
+//! - tick -> command: `core_ns`, the core's tick (the command is handed to the vehicle link
+//!   right after; the link's state read before the core is not in the log, so this is a
+//!   lower bound by that read);
+//! - capture -> command: `now_ns + core_ns - capture_time_ns`.
+//!
+//! The servo rates run one after the other (each a full demo), in one invocation.
+
+use std::path::{Path, PathBuf};
+
+use crossvs_servo::demo::{run_demo, DemoError, DemoOptions};
+use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
+use crossvs_servo::rate::RealtimeOptions;
+use serde::Serialize;
+
+use crate::report::{Goal, Section, Table};
+use crate::stats::{format_ns, LatencyHistogram, Summary};
+
+/// The scenario of the run (written next to the results).
+pub const SCENARIO: &str = include_str!("../scenarios/e2e_4dof.toml");
+
+/// Settings of the `e2e` benchmark.
+#[derive(Clone, Debug, Serialize)]
+pub struct E2eConfig {
+    /// Servo loop rates, Hz (one demo each).
+    pub rates_hz: Vec<f64>,
+    /// Seconds per demo.
+    pub duration_s: f64,
+    /// The `crossvs-servo` binary.
+    pub servo_bin: PathBuf,
+    /// The `crossvs-sim` binary (with its `ipc` feature).
+    pub sim_bin: PathBuf,
+    /// Run the simulated vehicle as its own process (commands over iceoryx2).
+    pub vehicle_process: bool,
+}
+
+/// Why the benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum E2eError {
+    /// A binary is missing.
+    #[error(
+        "{0:?} not found: build the demo's processes first (`cargo build --release -p \
+         crossvs-servo && cargo build --release -p crossvs-sim --features ipc`) or pass \
+         --servo-bin / --sim-bin"
+    )]
+    MissingBinary(PathBuf),
+    /// The sim binary lacks the synthetic perception.
+    #[error(
+        "{0:?} has no `keypoints` subcommand: rebuild it with `cargo build --release -p \
+         crossvs-sim --features ipc`"
+    )]
+    SimWithoutIpc(PathBuf),
+    /// Writing the scenario failed.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The demo failed.
+    #[error("demo at {rate_hz} Hz: {source}")]
+    Demo {
+        /// Servo rate.
+        rate_hz: f64,
+        /// The error.
+        source: DemoError,
+    },
+    /// The flight log could not be read.
+    #[error("flight log: {0}")]
+    Log(#[from] LogError),
+}
+
+/// Latency components of one demo.
+#[derive(Clone, Debug, Default)]
+pub struct E2eRun {
+    /// Servo rate, Hz.
+    pub rate_hz: f64,
+    /// Ticks in the log.
+    pub ticks: u64,
+    /// Frames that reached the core.
+    pub frames: u64,
+    /// capture -> publish.
+    pub capture_to_publish: LatencyHistogram,
+    /// publish -> tick.
+    pub publish_to_tick: LatencyHistogram,
+    /// tick -> command (core).
+    pub tick_to_command: LatencyHistogram,
+    /// capture -> command.
+    pub capture_to_command: LatencyHistogram,
+    /// Whether the servo converged.
+    pub converged: bool,
+}
+
+/// Collects the latency components of the frames in `records` (first use of each frame).
+pub fn components(rate_hz: f64, records: &[TickRecord]) -> E2eRun {
+    let mut run = E2eRun {
+        rate_hz,
+        ticks: records.len() as u64,
+        ..E2eRun::default()
+    };
+    let mut last_sequence: Option<u64> = None;
+    for r in records {
+        if r.has_frame != 1 || last_sequence == Some(r.frame.sequence) {
+            continue;
+        }
+        last_sequence = Some(r.frame.sequence);
+        let f = &r.frame;
+        run.frames += 1;
+        run.capture_to_publish
+            .record(f.publish_time_ns.saturating_sub(f.capture_time_ns));
+        run.publish_to_tick
+            .record(r.now_ns.saturating_sub(f.publish_time_ns));
+        run.tick_to_command.record(r.core_ns);
+        run.capture_to_command
+            .record((r.now_ns + r.core_ns).saturating_sub(f.capture_time_ns));
+    }
+    run.converged = records
+        .iter()
+        .any(|r| r.outputs.state == firmware_core::servo::ServoState::Converged as u32);
+    run
+}
+
+/// Runs one demo per rate under `out/e2e-<rate>hz/`.
+pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> {
+    for bin in [&config.servo_bin, &config.sim_bin] {
+        if !bin.is_file() {
+            return Err(E2eError::MissingBinary(bin.clone()));
+        }
+    }
+    // `crossvs-sim` without its `ipc` feature has no `keypoints` subcommand.
+    let has_keypoints = std::process::Command::new(&config.sim_bin)
+        .args(["keypoints", "--help"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has_keypoints {
+        return Err(E2eError::SimWithoutIpc(config.sim_bin.clone()));
+    }
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| E2eError::Io { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let scenario = out.join("e2e_scenario.toml");
+    std::fs::write(&scenario, SCENARIO).map_err(io(&scenario))?;
+    let mut runs = Vec::new();
+    for &rate_hz in &config.rates_hz {
+        let dir = out.join(format!("e2e-{rate_hz}hz"));
+        let options = DemoOptions {
+            scenario: scenario.clone(),
+            out: dir,
+            prefix: format!(
+                "crossvs-timing/e2e/{}-{}",
+                std::process::id(),
+                crate::clock::monotonic_ns()
+            ),
+            servo_bin: config.servo_bin.clone(),
+            sim_bin: config.sim_bin.clone(),
+            rate_hz: Some(rate_hz),
+            duration_s: Some(config.duration_s),
+            plots: false,
+            kill_perception_at_s: None,
+            restart_after_s: 2.0,
+            perception_args: Vec::new(),
+            realtime: RealtimeOptions::default(),
+            vehicle_process: config.vehicle_process,
+        };
+        let outcome = run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
+        let log = read_log(&outcome.flight_log)?;
+        runs.push(components(rate_hz, &log.records));
+    }
+    Ok(runs)
+}
+
+#[derive(Serialize)]
+struct RunJson {
+    rate_hz: f64,
+    ticks: u64,
+    frames: u64,
+    converged: bool,
+    capture_to_publish: Summary,
+    publish_to_tick: Summary,
+    tick_to_command: Summary,
+    capture_to_command: Summary,
+}
+
+/// Turns runs into the `e2e` section.
+pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
+    let mut s = Section::new(
+        "e2e",
+        serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
+    );
+    let mut t = Table::new(
+        format!(
+            "frame capture -> servo command, multi-process demo (crossvs-servo run + crossvs-sim \
+             keypoints over iceoryx2, 25 Hz keypoints), {:.0} s per servo rate, from the flight log",
+            config.duration_s
+        ),
+        &["servo rate", "frames", "component", "p50", "p99", "p99.9", "max"],
+    );
+    let mut json = Vec::new();
+    for r in runs {
+        for (name, h) in [
+            ("capture -> publish (perception)", &r.capture_to_publish),
+            ("publish -> tick (IPC + wait for tick)", &r.publish_to_tick),
+            ("tick -> command (core)", &r.tick_to_command),
+            ("capture -> command", &r.capture_to_command),
+        ] {
+            let sum = h.summary();
+            t.push(vec![
+                format!("{} Hz", r.rate_hz),
+                r.frames.to_string(),
+                name.to_string(),
+                format_ns(sum.p50_ns),
+                format_ns(sum.p99_ns),
+                format_ns(sum.p999_ns),
+                format_ns(sum.max_ns),
+            ]);
+        }
+        json.push(RunJson {
+            rate_hz: r.rate_hz,
+            ticks: r.ticks,
+            frames: r.frames,
+            converged: r.converged,
+            capture_to_publish: r.capture_to_publish.summary(),
+            publish_to_tick: r.publish_to_tick.summary(),
+            tick_to_command: r.tick_to_command.summary(),
+            capture_to_command: r.capture_to_command.summary(),
+        });
+    }
+    s.tables.push(t);
+    s.goals.push(Goal::new(
+        "capture -> PCMD datagram leaving for the drone",
+        "measured",
+        "no Bebop vehicle link in crossvs-servo yet".into(),
+        None,
+    ));
+    s.notes.push(
+        "the servo's log has no timestamp after VehicleLink::send: tick -> command is the \
+         core's time (the link's state read before it is not logged), a lower bound"
+            .into(),
+    );
+    s.results = serde_json::json!({ "runs": json });
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_schemas::KeypointFrame;
+
+    fn record(now_ns: u64, core_ns: u64, frame: Option<(u64, u64, u64)>) -> TickRecord {
+        let mut r = TickRecord {
+            now_ns,
+            core_ns,
+            ..TickRecord::default()
+        };
+        if let Some((sequence, capture, publish)) = frame {
+            r.has_frame = 1;
+            r.frame = KeypointFrame {
+                sequence,
+                capture_time_ns: capture,
+                publish_time_ns: publish,
+                ..KeypointFrame::default()
+            };
+        }
+        r
+    }
+
+    #[test]
+    fn each_frame_counts_once_at_its_first_tick() {
+        let records = [
+            record(1_000, 10, None),
+            record(2_000, 20, Some((0, 1_500, 1_600))),
+            record(3_000, 30, Some((0, 1_500, 1_600))),
+            record(4_000, 40, Some((1, 3_500, 3_700))),
+        ];
+        let r = components(50.0, &records);
+        assert_eq!(r.ticks, 4);
+        assert_eq!(r.frames, 2);
+        // Frame 0: capture 1500 -> publish 1600 -> tick 2000 -> command 2020.
+        // Frame 1: capture 3500 -> publish 3700 -> tick 4000 -> command 4040.
+        assert_eq!(r.capture_to_publish.summary().min_ns, 100);
+        assert_eq!(r.capture_to_publish.summary().max_ns, 200);
+        assert_eq!(r.publish_to_tick.summary().min_ns, 300);
+        assert_eq!(r.publish_to_tick.summary().max_ns, 400);
+        assert_eq!(r.capture_to_command.summary().min_ns, 520);
+        assert_eq!(r.capture_to_command.summary().max_ns, 540);
+    }
+}
