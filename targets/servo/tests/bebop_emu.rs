@@ -190,3 +190,92 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     assert!((odom[1] - left).abs() < 0.3, "{odom:?} vs {left}");
     std::fs::remove_file(&pose_log).ok();
 }
+
+#[test]
+fn servo_run_takes_off_holds_and_lands_on_sigint() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("servo-bebop-emu");
+    std::fs::create_dir_all(&dir).unwrap();
+    let id = std::process::id();
+    let pose_log = dir.join(format!("run-pose-{id}.csv"));
+    let emu = Emu::start(&pose_log, 0.0);
+
+    // The example config, pointed at the emulator, without real-time privileges.
+    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
+    let b = file.link.bebop.as_mut().unwrap();
+    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
+    b.arsdk.d2c_port = 0;
+    file.realtime.fifo_priority = None;
+    file.realtime.lock_memory = false;
+    file.log.path = None;
+    let config = dir.join(format!("bebop-{id}.toml"));
+    std::fs::write(&config, file.to_toml().unwrap()).unwrap();
+    let flight_log = dir.join(format!("flight-{id}.mcap"));
+
+    let mut servo = Command::new(env!("CARGO_BIN_EXE_crossvs-servo"))
+        .arg("run")
+        .arg("--config")
+        .arg(&config)
+        .arg("--log")
+        .arg(&flight_log)
+        .args(["--prefix", &format!("crossvs/bebop-test-{id}")])
+        .args(["--node-name", &format!("bebop-test-{id}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn crossvs-servo");
+    // Take-off is 2 s; then the loop runs (no keypoints: the core holds).
+    let airborne = Instant::now();
+    let mut hovered = false;
+    while airborne.elapsed() < Duration::from_secs(8) && !hovered {
+        std::thread::sleep(Duration::from_millis(100));
+        if std::fs::metadata(&pose_log).is_ok() {
+            hovered = read_pose_log(&pose_log).iter().any(|r| r.1 == "hovering");
+        }
+    }
+    assert!(hovered, "the servo took off");
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: kill(2) on our own child's pid.
+    let rc = unsafe { libc::kill(servo.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = servo.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(15) {
+            let _ = servo.kill();
+            panic!("the servo did not finish after SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    drop(emu);
+    assert!(status.success(), "{status}");
+    let rows = read_pose_log(&pose_log);
+    let states: Vec<&str> = rows.iter().fold(Vec::new(), |mut v, r| {
+        if v.last() != Some(&r.1.as_str()) {
+            v.push(r.1.as_str());
+        }
+        v
+    });
+    assert_eq!(
+        states,
+        ["landed", "takingoff", "hovering", "landing", "landed"],
+        "no motion commanded without keypoints, then landed"
+    );
+    // Without keypoints the core holds: the drone stayed where it took off.
+    let hover: Vec<[f64; 3]> = rows
+        .iter()
+        .filter(|r| r.1 == "hovering")
+        .map(|r| r.0)
+        .collect();
+    let (a, z) = (hover[0], hover[hover.len() - 1]);
+    assert!(
+        ((z[0] - a[0]).powi(2) + (z[1] - a[1]).powi(2)).sqrt() < 0.05,
+        "{a:?} -> {z:?}"
+    );
+    assert!(std::fs::metadata(&flight_log).unwrap().len() > 0);
+    for f in [&pose_log, &config, &flight_log] {
+        std::fs::remove_file(f).ok();
+    }
+}
