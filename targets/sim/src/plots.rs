@@ -539,7 +539,7 @@ pub fn plot_sweep(
                 .configure_mesh()
                 .x_desc("noise sigma [px]")
                 .y_desc(*y_desc)
-                .y_label_formatter(&|v| format!("{v}"))
+                .y_label_formatter(&|v| format!("{}", (v * 1e3).round() / 1e3))
                 .label_style(("sans-serif", 15))
                 .draw()?;
             for (i, c) in curves.iter().enumerate() {
