@@ -153,6 +153,14 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         move |source| E2eError::Io { path, source }
     };
     std::fs::create_dir_all(out).map_err(io(out))?;
+    // Private copies: a rebuild of the workspace's binaries during the run (another build
+    // in the same target folder) must not swap them under the demo.
+    let bin_dir = out.join("e2e-bin");
+    std::fs::create_dir_all(&bin_dir).map_err(io(&bin_dir))?;
+    let servo_bin = bin_dir.join("crossvs-servo");
+    let sim_bin = bin_dir.join("crossvs-sim");
+    std::fs::copy(&config.servo_bin, &servo_bin).map_err(io(&servo_bin))?;
+    std::fs::copy(&config.sim_bin, &sim_bin).map_err(io(&sim_bin))?;
     let scenario = out.join("e2e_scenario.toml");
     std::fs::write(&scenario, SCENARIO).map_err(io(&scenario))?;
     let mut runs = Vec::new();
@@ -166,8 +174,8 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
                 std::process::id(),
                 crate::clock::monotonic_ns()
             ),
-            servo_bin: config.servo_bin.clone(),
-            sim_bin: config.sim_bin.clone(),
+            servo_bin: servo_bin.clone(),
+            sim_bin: sim_bin.clone(),
             rate_hz: Some(rate_hz),
             duration_s: Some(config.duration_s),
             plots: false,
@@ -181,6 +189,7 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         let log = read_log(&outcome.flight_log)?;
         runs.push(components(rate_hz, &log.records));
     }
+    let _ = std::fs::remove_dir_all(&bin_dir);
     Ok(runs)
 }
 
