@@ -94,6 +94,18 @@ fn read_pose_log(path: &Path) -> Vec<([f64; 3], String)> {
         .collect()
 }
 
+/// Waits (up to 3 s) until the pose log's last row says `landed`: the client sees the
+/// landed state in navdata before the emulator's 50 Hz log has written it.
+fn wait_for_landed_row(path: &Path) {
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        if read_pose_log(path).last().is_some_and(|r| r.1 == "landed") {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 #[test]
 fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("servo-bebop-emu");
@@ -147,6 +159,7 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     let moved = vehicle.state(monotonic_ns()).unwrap();
     vehicle.finish().expect("land");
     let elapsed = t0.elapsed();
+    wait_for_landed_row(&pose_log);
     drop(emu);
 
     let rows = read_pose_log(&pose_log);
@@ -249,6 +262,7 @@ fn servo_run_takes_off_holds_and_lands_on_sigint() {
         }
         std::thread::sleep(Duration::from_millis(50));
     };
+    wait_for_landed_row(&pose_log);
     drop(emu);
     assert!(status.success(), "{status}");
     let rows = read_pose_log(&pose_log);
