@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The main job: a closed-loop cross-instance servo run on the simulated drone (side view of
-# one car -> front view of another), printing the result and where the plots are.
+# The main job: the multi-process closed-loop demo on the simulated drone. The simulated
+# quadcopter, the synthetic perception and the servo run as separate processes over
+# iceoryx2; a camera drone servos from the side view of one car to the front view given on
+# another. Prints the result and where the plots, CSV and flight log are.
 #   OUT=dir ./scripts/demo.sh      (default out/demo)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,5 +10,6 @@ cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
 source .cache/env.sh
 out=${OUT:-out/demo}
-cargo build --release -p crossvs-sim --bin crossvs-sim
-exec target/release/crossvs-sim demo --out "$out"
+cargo build --release -p crossvs-servo -p crossvs-sim --features crossvs-sim/ipc --bins
+exec target/release/crossvs-servo demo --vehicle-process \
+    --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out"
