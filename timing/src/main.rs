@@ -184,6 +184,12 @@ struct AllArgs {
     /// Seconds per servo rate for `e2e`.
     #[arg(long, default_value_t = 10.0)]
     e2e_duration_s: f64,
+    /// The crossvs-servo binary for `e2e` (default: next to this one).
+    #[arg(long)]
+    servo_bin: Option<PathBuf>,
+    /// The crossvs-sim binary for `e2e`, built with `--features ipc` (default: next to this one).
+    #[arg(long)]
+    sim_bin: Option<PathBuf>,
 }
 
 fn emit(mut section: Section, out: &Path) -> anyhow::Result<Section> {
@@ -430,8 +436,8 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     let e2e_args = E2eArgs {
         rates: vec![50.0, 200.0],
         duration_s: args.e2e_duration_s,
-        servo_bin: None,
-        sim_bin: None,
+        servo_bin: args.servo_bin.clone(),
+        sim_bin: args.sim_bin.clone(),
         vehicle_process: false,
     };
     sections.push(("e2e", run_e2e(&e2e_args, out)));
