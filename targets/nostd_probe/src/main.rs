@@ -39,6 +39,51 @@ pub unsafe extern "C" fn memset(dest: *mut u8, c: i32, n: usize) -> *mut u8 {
     dest
 }
 
+/// # Safety
+/// `dest` and `src` must be valid for `n` bytes; they may overlap.
+#[no_mangle]
+pub unsafe extern "C" fn memmove(dest: *mut u8, src: *const u8, n: usize) -> *mut u8 {
+    if (dest as usize) <= (src as usize) {
+        for i in 0..n {
+            // SAFETY: the caller guarantees both ranges are valid for n bytes.
+            unsafe { core::ptr::write_volatile(dest.add(i), *src.add(i)) };
+        }
+    } else {
+        for i in (0..n).rev() {
+            // SAFETY: as above; copying backwards keeps overlapping bytes intact.
+            unsafe { core::ptr::write_volatile(dest.add(i), *src.add(i)) };
+        }
+    }
+    dest
+}
+
+/// # Safety
+/// `a` and `b` must be valid for `n` bytes.
+#[no_mangle]
+pub unsafe extern "C" fn memcmp(a: *const u8, b: *const u8, n: usize) -> i32 {
+    for i in 0..n {
+        // SAFETY: the caller guarantees both ranges are valid for n bytes.
+        let (x, y) = unsafe {
+            (
+                core::ptr::read_volatile(a.add(i)),
+                core::ptr::read_volatile(b.add(i)),
+            )
+        };
+        if x != y {
+            return i32::from(x) - i32::from(y);
+        }
+    }
+    0
+}
+
+/// # Safety
+/// As [`memcmp`].
+#[no_mangle]
+pub unsafe extern "C" fn bcmp(a: *const u8, b: *const u8, n: usize) -> i32 {
+    // SAFETY: same contract as memcmp.
+    unsafe { memcmp(a, b, n) }
+}
+
 /// Referenced by the precompiled `core`'s unwind tables; never called with panic = "abort".
 #[no_mangle]
 pub extern "C" fn rust_eh_personality() {}
@@ -69,14 +114,21 @@ pub extern "C" fn probe_main() -> ! {
         *p = Some(Point3::new(1.0 - 2.0 * x, 0.8 - 1.6 * y, 0.0));
     }
     let desired = DesiredView {
-        source_from_camera: Pose::from_parts(Translation3::new(0.0, -6.0, 1.0), UnitQuaternion::identity()),
+        source_from_camera: Pose::from_parts(
+            Translation3::new(0.0, -6.0, 1.0),
+            UnitQuaternion::identity(),
+        ),
     };
     let Ok(mut servo) = Servo::new(ServoConfig::default(), &CAR, &model, &desired) else {
         exit(2)
     };
     let frame = KeypointFrame::default();
     let vehicle = VehicleState::default();
-    let out = servo.tick(&TickInput { now_ns: 1, frame: Some(&frame), vehicle: &vehicle });
+    let out = servo.tick(&TickInput {
+        now_ns: 1,
+        frame: Some(&frame),
+        vehicle: &vehicle,
+    });
     // A default frame is invalid (empty image): the servo must hold.
     exit(if out.command.hold == 1 { 0 } else { 3 })
 }
