@@ -63,11 +63,20 @@ fn replays_are_bit_identical_and_alterations_are_found_at_their_tick() {
         "{r:?}"
     );
 
-    // An altered input: the keypoints of a frame at the tick that first uses it.
+    // An altered input: the keypoints of a frame at the tick that first uses it. The tick
+    // must already be servoing before it (the tick that completes the stereo
+    // initialisation holds whatever the keypoints, so its outputs cannot show the change).
     let m = log
         .records
-        .iter()
-        .position(|r| r.outputs.processed_frame != u64::MAX && r.outputs.state == 2 && r.tick > 150)
+        .windows(2)
+        .position(|w| {
+            w[0].outputs.state == 2
+                && w[1].outputs.processed_frame != u64::MAX
+                && w[1].outputs.state == 2
+                && w[1].outputs.command.hold == 0
+                && w[1].tick > 150
+        })
+        .map(|i| i + 1)
         .expect("a tick processing a new frame while servoing");
     let mut altered = log.clone();
     let width = f64::from(altered.records[m].frame.image_width_px);
