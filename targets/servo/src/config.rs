@@ -9,7 +9,9 @@
 use std::path::{Path, PathBuf};
 
 use crossvs_sim::cars::{resolve_car, CarError};
-use crossvs_sim::scenario::{AdaptiveGainToml, IntrinsicsToml, ViewToml};
+use crossvs_sim::scenario::{
+    check_positive, check_within, seconds_to_ns, AdaptiveGainToml, IntrinsicsToml, ViewToml,
+};
 use crossvs_sim::vehicle::forward_camera_mount;
 use firmware_core::category::KeypointSet;
 use firmware_core::geometry::Pose;
@@ -461,29 +463,11 @@ pub struct Resolved {
 }
 
 fn finite_in(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ConfigError> {
-    if v.is_finite() && v >= lo && v <= hi {
-        Ok(v)
-    } else {
-        Err(ConfigError::field(
-            field,
-            format!("must be within [{lo}, {hi}] {unit} (got {v})"),
-        ))
-    }
+    check_within(v, lo, hi, unit).map_err(|m| ConfigError::field(field, m))
 }
 
 fn positive(field: &str, v: f64, unit: &str) -> Result<f64, ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(ConfigError::field(
-            field,
-            format!("must be finite and positive, {unit} (got {v})"),
-        ))
-    }
-}
-
-fn seconds_to_ns(s: f64) -> u64 {
-    (s * 1e9).round() as u64
+    check_positive(v, unit).map_err(|m| ConfigError::field(field, m))
 }
 
 fn unit_quaternion(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, ConfigError> {

@@ -516,30 +516,36 @@ pub struct Scenario {
     pub camera_tilt_deg: Option<f64>,
 }
 
-fn finite_in(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ScenarioError> {
+/// `v` when it is finite and within `[lo, hi]`, else the message saying so (shared by every
+/// TOML front end that fills the servo's configuration).
+pub fn check_within(v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, String> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(v)
     } else {
-        Err(ScenarioError::field(
-            field,
-            format!("must be within [{lo}, {hi}] {unit} (got {v})"),
-        ))
+        Err(format!("must be within [{lo}, {hi}] {unit} (got {v})"))
     }
 }
 
-fn positive(field: &str, v: f64, unit: &str) -> Result<f64, ScenarioError> {
+/// `v` when it is finite and positive, else the message saying so.
+pub fn check_positive(v: f64, unit: &str) -> Result<f64, String> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(ScenarioError::field(
-            field,
-            format!("must be finite and positive, {unit} (got {v})"),
-        ))
+        Err(format!("must be finite and positive, {unit} (got {v})"))
     }
 }
 
-fn seconds_to_ns(s: f64) -> u64 {
+/// Seconds (already validated) to whole nanoseconds.
+pub fn seconds_to_ns(s: f64) -> u64 {
     (s * 1e9).round() as u64
+}
+
+fn finite_in(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ScenarioError> {
+    check_within(v, lo, hi, unit).map_err(|m| ScenarioError::field(field, m))
+}
+
+fn positive(field: &str, v: f64, unit: &str) -> Result<f64, ScenarioError> {
+    check_positive(v, unit).map_err(|m| ScenarioError::field(field, m))
 }
 
 impl ScenarioFile {
