@@ -8,8 +8,10 @@
 //! happens (with the settings that were granted).
 //!
 //! Modes: `default` (nothing asked), `slack 1 ns` (the thread's timer slack lowered from
-//! Linux's 50 us default, which needs no privilege) and `realtime` (SCHED_FIFO, mlockall,
-//! one CPU: real-time threads get no timer slack).
+//! Linux's 50 us default, which needs no privilege), `slack 1 ns + spin` (the same, and the
+//! loop sleeps only until `spin_margin_us` before each deadline and spins on the clock for
+//! the rest: no privilege either, `margin / period` of one CPU) and `realtime` (SCHED_FIFO,
+//! mlockall, one CPU: real-time threads get no timer slack).
 
 use serde::Serialize;
 
@@ -29,6 +31,8 @@ pub enum Mode {
     Default,
     /// The default scheduler with the thread's timer slack at 1 ns (no privilege needed).
     LowSlack,
+    /// [`Mode::LowSlack`] plus the loop's spin margin before each deadline.
+    Spin,
     /// SCHED_FIFO, memory locked, pinned to one CPU (whatever of it is permitted).
     Realtime,
 }
@@ -39,6 +43,7 @@ impl Mode {
         match self {
             Mode::Default => "default",
             Mode::LowSlack => "slack 1 ns",
+            Mode::Spin => "slack 1 ns + spin",
             Mode::Realtime => "realtime",
         }
     }
@@ -59,6 +64,8 @@ pub struct JitterConfig {
     pub fifo_priority: u8,
     /// CPU the real-time mode pins to.
     pub cpu: u16,
+    /// Spin margin of the spinning mode, us.
+    pub spin_margin_us: u32,
 }
 
 impl Default for JitterConfig {
@@ -68,9 +75,10 @@ impl Default for JitterConfig {
             rates_hz: vec![50.0, 200.0, 1000.0],
             duration_s: 3.0,
             rounds: 3,
-            modes: vec![Mode::Default, Mode::LowSlack, Mode::Realtime],
+            modes: vec![Mode::Default, Mode::LowSlack, Mode::Spin, Mode::Realtime],
             fifo_priority: 80,
             cpu: (cpus.saturating_sub(1)) as u16,
+            spin_margin_us: 200,
         }
     }
 }
@@ -104,7 +112,7 @@ fn chunk(
     let handle = std::thread::spawn(move || {
         let granted = match mode {
             Mode::Default => RealtimeReport::default(),
-            Mode::LowSlack => {
+            Mode::LowSlack | Mode::Spin => {
                 let mut r = RealtimeReport::default();
                 if let Err(e) = set_timer_slack_ns(1) {
                     r.warnings
@@ -116,7 +124,13 @@ fn chunk(
         };
         let mut latency = LatencyHistogram::new();
         let ticks = (duration_ns / period).max(1);
-        let mut rate = RateLoop::new(period, crate::clock::monotonic_ns() + period);
+        let spin_ns = if mode == Mode::Spin {
+            options.spin_margin_ns()
+        } else {
+            0
+        };
+        let mut rate = RateLoop::new(period, crate::clock::monotonic_ns() + period)
+            .with_spin_margin_ns(spin_ns);
         let mut late = 0;
         for _ in 0..ticks {
             let wake = rate.wait();
@@ -173,6 +187,8 @@ pub fn measure(config: &JitterConfig) -> Result<Vec<JitterRun>, crate::rate::Rat
                 fifo_priority: Some(config.fifo_priority),
                 cpu: Some(config.cpu),
                 lock_memory: true,
+                timer_slack_ns: 1,
+                spin_margin_us: config.spin_margin_us,
             };
             let (latency, ticks, late, skipped, granted) =
                 chunk(period, chunk_ns, run.mode, options);
@@ -232,6 +248,7 @@ pub fn section(config: &JitterConfig, runs: &[JitterRun]) -> Section {
         let granted = match r.mode {
             Mode::Default => format!("slack {}", format_ns(default_slack)),
             Mode::LowSlack => "-".to_string(),
+            Mode::Spin => format!("spin {} us", config.spin_margin_us),
             Mode::Realtime => format!(
                 "FIFO {}, CPU {}, mlock {}",
                 r.granted
@@ -279,7 +296,11 @@ pub fn section(config: &JitterConfig, runs: &[JitterRun]) -> Section {
         });
     }
     s.tables.push(table);
-    for mode in [Mode::Default, Mode::LowSlack] {
+    let unprivileged = [Mode::Default, Mode::LowSlack, Mode::Spin];
+    for mode in unprivileged
+        .into_iter()
+        .filter(|m| config.modes.contains(m))
+    {
         let name = format!(
             "loop wake-up p99 at 200 Hz, no real-time privileges ({})",
             mode.name()

@@ -98,6 +98,9 @@ struct JitterArgs {
     /// CPU of the real-time mode (default: the last one).
     #[arg(long)]
     cpu: Option<u16>,
+    /// Spin margin of the `slack 1 ns + spin` mode, us.
+    #[arg(long, default_value_t = 200)]
+    spin_margin_us: u32,
 }
 
 #[derive(Args, Clone)]
@@ -237,13 +240,18 @@ fn run_jitter(args: &JitterArgs, out: &Path) -> anyhow::Result<Section> {
         duration_s: args.duration_s,
         rounds: args.rounds,
         fifo_priority: args.fifo_priority,
+        spin_margin_us: args.spin_margin_us,
         ..jitter::JitterConfig::default()
     };
     if let Some(cpu) = args.cpu {
         config.cpu = cpu;
     }
     if args.no_realtime {
-        config.modes = vec![jitter::Mode::Default, jitter::Mode::LowSlack];
+        config.modes = vec![
+            jitter::Mode::Default,
+            jitter::Mode::LowSlack,
+            jitter::Mode::Spin,
+        ];
     }
     let runs = jitter::measure(&config)?;
     let mut section = jitter::section(&config, &runs);
@@ -413,6 +421,7 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         no_realtime: false,
         fifo_priority: 80,
         cpu: None,
+        spin_margin_us: 200,
     };
     sections.push(("jitter", run_jitter(&jitter_args, out)));
     let core_args = CoreArgs {

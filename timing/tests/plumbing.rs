@@ -114,11 +114,11 @@ fn jitter_json_has_the_documented_shape() {
         rates_hz: vec![200.0],
         duration_s: 0.05,
         rounds: 1,
-        modes: vec![Mode::Default, Mode::LowSlack],
+        modes: vec![Mode::Default, Mode::LowSlack, Mode::Spin],
         ..JitterConfig::default()
     };
     let runs = jitter::measure(&config).unwrap();
-    assert_eq!(runs.len(), 2);
+    assert_eq!(runs.len(), 3);
     // 0.05 s at 200 Hz: 10 wake-ups, each one sample.
     assert_eq!(runs[0].ticks, 10);
     assert_eq!(runs[0].latency.count(), 10);
@@ -131,9 +131,11 @@ fn jitter_json_has_the_documented_shape() {
     let rows = v["results"]["runs"].as_array().unwrap();
     assert_eq!(rows[0]["mode"], "default");
     assert_eq!(rows[1]["mode"], "low_slack");
+    assert_eq!(rows[2]["mode"], "spin");
     assert_eq!(rows[0]["rate_hz"], 200.0);
     assert!(rows[0]["wake_latency"]["p99_ns"].is_u64());
-    assert_eq!(v["goals"].as_array().unwrap().len(), 2);
+    // One goal per unprivileged mode that ran.
+    assert_eq!(v["goals"].as_array().unwrap().len(), 3);
     std::fs::remove_dir_all(dir).unwrap();
 }
 

@@ -75,7 +75,7 @@ pub fn jitter(
     realtime: &RealtimeOptions,
 ) -> Result<JitterReport, crate::rate::RateError> {
     let rt: RealtimeReport = apply_realtime(realtime);
-    let mut rate = RateLoop::at_rate(rate_hz)?;
+    let mut rate = RateLoop::at_rate(rate_hz)?.with_spin_margin_ns(realtime.spin_margin_ns());
     let mut h = histogram();
     for _ in 0..ticks {
         let w = rate.wait();

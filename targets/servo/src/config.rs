@@ -632,6 +632,16 @@ impl ConfigFile {
                 ));
             }
         }
+        if self.realtime.spin_margin_ns().saturating_mul(2) > period_ns {
+            return Err(ConfigError::field(
+                "realtime.spin_margin_us",
+                format!(
+                    "must be at most half the loop period, {} us (got {})",
+                    period_ns / 2_000,
+                    self.realtime.spin_margin_us
+                ),
+            ));
+        }
         if self.ipc.prefix.is_empty()
             || self.ipc.prefix.len() > 128
             || !self
@@ -1122,6 +1132,10 @@ mod tests {
         assert_eq!(
             field_of("realtime.fifo_priority = 0"),
             "realtime.fifo_priority"
+        );
+        assert_eq!(
+            field_of("realtime.spin_margin_us = 20000"),
+            "realtime.spin_margin_us"
         );
         assert_eq!(field_of("ipc.prefix = \"a b\""), "ipc.prefix");
         assert_eq!(

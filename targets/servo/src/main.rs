@@ -90,6 +90,12 @@ enum Command {
         /// Pin to this CPU.
         #[arg(long)]
         cpu: Option<u16>,
+        /// Timer slack of the loop thread, ns (0: the OS default, 50 us).
+        #[arg(long, default_value_t = 1)]
+        timer_slack_ns: u64,
+        /// Spin on the clock for this long before each deadline, us.
+        #[arg(long, default_value_t = 0)]
+        spin_margin_us: u32,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
@@ -272,8 +278,7 @@ impl Command {
                     vehicle_process,
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
-                        cpu: None,
-                        lock_memory: false,
+                        ..Default::default()
                     },
                 };
                 let o = crossvs_servo::demo::run_demo(&options)?;
@@ -318,12 +323,16 @@ impl Command {
                 seconds,
                 fifo_priority,
                 cpu,
+                timer_slack_ns,
+                spin_margin_us,
                 json,
             } => {
                 let rt = crossvs_servo::rate::RealtimeOptions {
                     fifo_priority,
                     cpu,
                     lock_memory: fifo_priority.is_some(),
+                    timer_slack_ns,
+                    spin_margin_us,
                 };
                 for r in rate_hz {
                     let ticks = (r * seconds).round().max(1.0) as u64;

@@ -6,8 +6,15 @@
 //! still runs is an overrun, and whole periods that pass are skipped and counted as misses
 //! (the loop never tries to "catch up" with a burst of ticks).
 //!
-//! [`apply_realtime`] asks for SCHED_FIFO, a CPU and locked memory; each refusal is a
-//! warning in the returned report, never an error: the loop still runs, with worse jitter.
+//! [`apply_realtime`] asks for SCHED_FIFO, a CPU and locked memory, and lowers the thread's
+//! timer slack (no privilege needed); each refusal is a warning in the returned report,
+//! never an error: the loop still runs, with worse jitter.
+//!
+//! Without real-time privileges the wake-up itself is late by tens of microseconds (timer
+//! slack, the hypervisor's timer path, the scheduler). A loop with a spin margin
+//! ([`RateLoop::with_spin_margin_ns`]) sleeps until that margin before the deadline and
+//! spins on the clock for the rest, trading `margin / period` of one CPU for a wake-up that
+//! is late only when the thread is preempted during the margin.
 //!
 //! Nothing here allocates after construction.
 
@@ -58,6 +65,37 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Spins on CLOCK_MONOTONIC until it reaches `deadline_ns`; returns the time read last.
+pub fn spin_until_ns(deadline_ns: u64) -> u64 {
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return now;
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// Sets the calling thread's timer slack (`PR_SET_TIMERSLACK`), ns; 0 restores the
+/// thread's default. Linux lets timers of normal threads expire up to the slack late (50 us
+/// by default) to batch wake-ups; SCHED_FIFO threads get none. Needs no privilege.
+pub fn set_timer_slack_ns(slack_ns: u64) -> std::io::Result<()> {
+    // SAFETY: prctl with PR_SET_TIMERSLACK takes a plain integer argument.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, slack_ns as libc::c_ulong, 0, 0, 0) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// The calling thread's timer slack, ns.
+pub fn timer_slack_ns() -> u64 {
+    // SAFETY: PR_GET_TIMERSLACK takes no pointer and returns the slack.
+    let rc = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+    rc.max(0) as u64
+}
+
 /// Why a rate could not be used.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum RateError {
@@ -98,6 +136,7 @@ impl Wake {
 #[derive(Clone, Debug)]
 pub struct RateLoop {
     period_ns: u64,
+    spin_margin_ns: u64,
     next_ns: u64,
     ticks: u64,
     overruns: u64,
@@ -109,6 +148,7 @@ impl RateLoop {
     pub fn new(period_ns: u64, first_deadline_ns: u64) -> Self {
         Self {
             period_ns: period_ns.max(1),
+            spin_margin_ns: 0,
             next_ns: first_deadline_ns,
             ticks: 0,
             overruns: 0,
@@ -120,6 +160,18 @@ impl RateLoop {
     pub fn at_rate(rate_hz: f64) -> Result<Self, RateError> {
         let period = period_ns(rate_hz)?;
         Ok(Self::new(period, monotonic_ns().saturating_add(period)))
+    }
+
+    /// The same loop, sleeping only until `margin_ns` before each deadline and spinning on
+    /// the clock for the rest (capped at half a period).
+    pub fn with_spin_margin_ns(mut self, margin_ns: u64) -> Self {
+        self.spin_margin_ns = margin_ns.min(self.period_ns / 2);
+        self
+    }
+
+    /// The spin margin in force, ns.
+    pub fn spin_margin_ns(&self) -> u64 {
+        self.spin_margin_ns
     }
 
     /// The period, ns.
@@ -163,8 +215,13 @@ impl RateLoop {
                 self.next_ns += skipped * self.period_ns;
             }
         }
-        sleep_until_ns(self.next_ns);
-        let woke_ns = monotonic_ns();
+        let woke_ns = if self.spin_margin_ns == 0 {
+            sleep_until_ns(self.next_ns);
+            monotonic_ns()
+        } else {
+            sleep_until_ns(self.next_ns.saturating_sub(self.spin_margin_ns));
+            spin_until_ns(self.next_ns)
+        };
         let deadline_ns = self.next_ns;
         self.next_ns += self.period_ns;
         self.ticks += 1;
@@ -177,8 +234,8 @@ impl RateLoop {
     }
 }
 
-/// Real-time settings asked of the OS.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+/// Real-time settings asked of the OS, and the loop's spin margin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealtimeOptions {
     /// SCHED_FIFO priority (1..=99); `None` keeps the default scheduler.
@@ -190,6 +247,38 @@ pub struct RealtimeOptions {
     /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page faults in the loop.
     #[serde(default)]
     pub lock_memory: bool,
+    /// Timer slack of the loop thread, ns (`PR_SET_TIMERSLACK`, no privilege needed;
+    /// default 1: wake-ups as exact as the timer allows; 0 keeps the OS default of 50 us).
+    #[serde(default = "default_timer_slack_ns")]
+    pub timer_slack_ns: u64,
+    /// Spin on the clock for this long before each deadline instead of sleeping, us
+    /// (default 0: sleep to the deadline). Costs `margin / period` of one CPU.
+    #[serde(default)]
+    pub spin_margin_us: u32,
+}
+
+fn default_timer_slack_ns() -> u64 {
+    1
+}
+
+impl Default for RealtimeOptions {
+    /// No priority, no pinning, no locking; timer slack 1 ns; no spinning.
+    fn default() -> Self {
+        Self {
+            fifo_priority: None,
+            cpu: None,
+            lock_memory: false,
+            timer_slack_ns: default_timer_slack_ns(),
+            spin_margin_us: 0,
+        }
+    }
+}
+
+impl RealtimeOptions {
+    /// The spin margin, ns.
+    pub fn spin_margin_ns(&self) -> u64 {
+        u64::from(self.spin_margin_us).saturating_mul(1_000)
+    }
 }
 
 /// What [`apply_realtime`] obtained.
@@ -201,6 +290,8 @@ pub struct RealtimeReport {
     pub cpu: Option<u16>,
     /// Memory is locked.
     pub memory_locked: bool,
+    /// The thread's timer slack was set to this (ns); `None`: left as it was.
+    pub timer_slack_ns: Option<u64>,
     /// One line per setting that was asked for and refused.
     pub warnings: Vec<String>,
 }
@@ -209,7 +300,7 @@ impl fmt::Display for RealtimeReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "SCHED_FIFO {}, CPU {}, memory {}",
+            "SCHED_FIFO {}, CPU {}, memory {}, timer slack {}",
             self.fifo_priority
                 .map_or("off".to_string(), |p| format!("priority {p}")),
             self.cpu.map_or("free".to_string(), |c| format!("{c}")),
@@ -217,7 +308,9 @@ impl fmt::Display for RealtimeReport {
                 "locked"
             } else {
                 "not locked"
-            }
+            },
+            self.timer_slack_ns
+                .map_or("default".to_string(), |s| format!("{s} ns"))
         )
     }
 }
@@ -261,6 +354,15 @@ pub fn apply_realtime(options: &RealtimeOptions) -> RealtimeReport {
                 "pinning to CPU {cpu} refused ({}): the thread may migrate",
                 errno_text()
             ));
+        }
+    }
+    if options.timer_slack_ns > 0 && report.fifo_priority.is_none() {
+        match set_timer_slack_ns(options.timer_slack_ns) {
+            Ok(()) => report.timer_slack_ns = Some(options.timer_slack_ns),
+            Err(e) => report.warnings.push(format!(
+                "timer slack {} ns refused ({e}): wake-ups may be up to 50 us late",
+                options.timer_slack_ns
+            )),
         }
     }
     if options.lock_memory {
@@ -307,6 +409,41 @@ mod tests {
             assert_eq!(step % period, 0, "deadlines off phase");
         }
         assert_eq!((deadlines[19] - start) % period, 0);
+    }
+
+    #[test]
+    fn a_spinning_loop_wakes_at_or_after_each_deadline_on_phase() {
+        let period = 2_000_000;
+        let start = monotonic_ns() + period;
+        let mut rate = RateLoop::new(period, start).with_spin_margin_ns(300_000);
+        assert_eq!(rate.spin_margin_ns(), 300_000);
+        for _ in 0..10 {
+            let w = rate.wait();
+            assert!(w.woke_ns >= w.deadline_ns, "woke before the deadline");
+            assert_eq!((w.deadline_ns - start) % period, 0, "deadline off phase");
+        }
+        // The margin never exceeds half a period.
+        assert_eq!(
+            RateLoop::new(period, start)
+                .with_spin_margin_ns(period)
+                .spin_margin_ns(),
+            period / 2
+        );
+    }
+
+    #[test]
+    fn the_timer_slack_is_applied_without_privileges() {
+        std::thread::spawn(|| {
+            let report = apply_realtime(&RealtimeOptions {
+                timer_slack_ns: 1,
+                ..RealtimeOptions::default()
+            });
+            assert_eq!(report.timer_slack_ns, Some(1));
+            assert_eq!(timer_slack_ns(), 1);
+            assert!(report.warnings.is_empty(), "{:?}", report.warnings);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]

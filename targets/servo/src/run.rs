@@ -173,7 +173,8 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
 
     let start = monotonic_ns();
     let end = config.duration_ns.map(|d| start.saturating_add(d));
-    let mut rate = RateLoop::new(config.period_ns, start + config.period_ns);
+    let mut rate = RateLoop::new(config.period_ns, start + config.period_ns)
+        .with_spin_margin_ns(config.file.realtime.spin_margin_ns());
     let mut previous_work_ns = 0;
     let mut final_state = 0;
     let mut now = start;
