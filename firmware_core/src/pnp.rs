@@ -24,12 +24,17 @@
 //! outliers lose all influence), then the configured objective (weights times the robust
 //! loss at `robust_scale`, no trimming) on the points within `outlier_threshold`,
 //! re-classified and re-fitted until the inlier set is stable (at most 3 rounds). The
-//! adaptive pass is skipped when the start already fits at noise level. Without noise the
-//! result is exact to rounding (quadratic convergence).
+//! adaptive pass is skipped when the start already fits (median residual at most a third of
+//! `outlier_threshold`). The normal equations carry the loss's curvature along each
+//! residual (zero on the linear part of Huber), not only the IRLS weight, so that LM
+//! converges like Gauss-Newton also when the noise reaches the robust scale. Without noise
+//! the result is exact to rounding (quadratic convergence).
 //!
-//! Departures from the paper, for a bounded per-call cost: SQP takes Newton steps on the
-//! Lagrangian (quadratic convergence also where the minimum's cost is not zero; the
-//! paper's Omega-only step where the reduced Hessian is indefinite), at most 15 per start;
+//! Departures from the paper, for a bounded per-call cost: in place of SQP's steps off the
+//! rotation group and back, Newton's method on the group itself (`exp([w]x) R`, a 3x3
+//! system per step, the Gauss-Newton matrix where the Hessian is indefinite, step halving
+//! where the cost would grow; quadratic convergence also where the minimum's cost is not
+//! zero), at most 15 steps per start;
 //! beyond the null space at most one more eigenvector is tried (the paper keeps going while
 //! the best cost exceeds 3 lambda of the next one; that only happens with gross outliers,
 //! which RANSAC handles). Tests check that the global solve lands on the minimum next to
@@ -124,8 +129,11 @@ const SAMPLE_SIZE: usize = 3;
 /// SQP iteration cap per starting point (the paper needs fewer than 10 in practice).
 const SQP_MAX_ITERATIONS: u32 = 15;
 
-/// SQP stops when the squared norm of a step falls below this.
+/// SQP stops when the squared norm of a step (radians) falls below this.
 const SQP_STEP_TOLERANCE_SQ: f64 = 1e-20;
+
+/// Times an SQP step is halved before the iteration stops (the cost no longer decreases).
+const SQP_HALVINGS: u32 = 8;
 
 /// World points whose scatter has second eigenvalue below about this fraction of the first
 /// (see [`Problem::new`]) count as collinear.
@@ -338,7 +346,6 @@ impl core::error::Error for PnpError {}
 type Matrix9 = SMatrix<f64, 9, 9>;
 type Vector9 = SVector<f64, 9>;
 type Matrix39 = SMatrix<f64, 3, 9>;
-type Matrix96 = SMatrix<f64, 9, 6>;
 type Matrix93 = SMatrix<f64, 9, 3>;
 
 /// The validated correspondences, world points centred on the centroid of the used ones.
@@ -581,94 +588,67 @@ impl Quadratic {
         r.dot(&(self.omega * r))
     }
 
-    /// Sequential quadratic programming from the rotation `r0`: each step minimises
-    /// `r' Omega r` subject to the orthonormality constraints linearised at the current `r`.
-    /// Returns the nearest rotation to the final iterate.
+    /// Newton's method on the rotation group from the rotation `r0`: minimises
+    /// `r' Omega r` over rotations `exp([w]x) R`, every iterate a rotation. Each step solves
+    /// the 3x3 Newton system of the cost in `w` (gradient `2 T' Omega r`, Hessian
+    /// `2 T' Omega T` plus the curvature of the exponential map, `T` the tangent directions
+    /// `[e_k]x R`); where that Hessian is not positive definite (far from a minimum), the
+    /// Gauss-Newton matrix `2 T' Omega T` replaces it. A step is halved until the cost does
+    /// not grow. Returns the final rotation.
     fn sqp(&self, r0: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-        let mut r = vec_of(r0);
+        let mut rot = *r0;
+        let r = vec_of(&rot);
+        let mut y = self.omega * r;
+        let mut cost = r.dot(&y);
         for _ in 0..SQP_MAX_ITERATIONS {
-            let r1: Vector3<f64> = r.fixed_rows::<3>(0).into_owned();
-            let r2: Vector3<f64> = r.fixed_rows::<3>(3).into_owned();
-            let r3: Vector3<f64> = r.fixed_rows::<3>(6).into_owned();
-            // Constraints: unit rows and orthogonal rows.
-            let h = Vector6::new(
-                r1.norm_squared() - 1.0,
-                r2.norm_squared() - 1.0,
-                r3.norm_squared() - 1.0,
-                r1.dot(&r2),
-                r1.dot(&r3),
-                r2.dot(&r3),
-            );
+            let r1: Vector3<f64> = rot.row(0).transpose();
+            let r2: Vector3<f64> = rot.row(1).transpose();
+            let r3: Vector3<f64> = rot.row(2).transpose();
             let z = Vector3::zeros();
             let stack = |a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>| {
                 Vector9::from_column_slice(&[a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z])
             };
-            // Constraint gradients (the columns of H).
-            let hm = Matrix96::from_columns(&[
-                stack(&(r1 * 2.0), &z, &z),
-                stack(&z, &(r2 * 2.0), &z),
-                stack(&z, &z, &(r3 * 2.0)),
-                stack(&r2, &r1, &z),
-                stack(&r3, &z, &r1),
-                stack(&z, &r3, &r2),
-            ]);
-            // H' H from the six row dot products (H is sparse).
-            let (n1, n2, n3) = (r1.norm_squared(), r2.norm_squared(), r3.norm_squared());
-            let (d12, d13, d23) = (r1.dot(&r2), r1.dot(&r3), r2.dot(&r3));
-            #[rustfmt::skip]
-            let hth = Matrix6::new(
-                4.0 * n1, 0.0, 0.0, 2.0 * d12, 2.0 * d13, 0.0,
-                0.0, 4.0 * n2, 0.0, 2.0 * d12, 0.0, 2.0 * d23,
-                0.0, 0.0, 4.0 * n3, 0.0, 2.0 * d13, 2.0 * d23,
-                2.0 * d12, 2.0 * d12, 0.0, n1 + n2, d23, d13,
-                2.0 * d13, 0.0, 2.0 * d13, d23, n1 + n3, d12,
-                0.0, 2.0 * d23, 2.0 * d23, d13, d12, n2 + n3,
-            );
-            let hth = Cholesky::new(hth)?;
-            // Minimum-norm step onto the linearised constraints.
-            let step_range = hm * hth.solve(&(-h));
-            // Tangent directions [e_k]x R, projected onto the null space of H'.
+            // d r / d w_k = vec([e_k]x R).
             let tangent = Matrix93::from_columns(&[
                 stack(&z, &(-r3), &r2),
                 stack(&r3, &z, &(-r1)),
                 stack(&(-r2), &r1, &z),
             ]);
-            let n = tangent - hm * hth.solve(&(hm.transpose() * tangent));
-            // Newton step on the Lagrangian: multipliers from H lambda = 2 Omega r (least
-            // squares) and the Hessian 2 Omega - sum lambda_k hess(h_k) = 2 Omega - L (x) I3.
-            // It converges quadratically also where the minimum's cost is not zero; where
-            // its reduced Hessian is not positive definite (far from a minimum), the step
-            // with the Hessian 2 Omega of the paper is taken instead.
-            let grad = self.omega * r * 2.0;
-            let [l11, l22, l33, l12, l13, l23]: [f64; 6] =
-                hth.solve(&(hm.transpose() * grad)).into();
-            #[rustfmt::skip]
-            let lagrange = Matrix3::new(
-                2.0 * l11, l12, l13,
-                l12, 2.0 * l22, l23,
-                l13, l23, 2.0 * l33,
-            );
-            let hessian = self.omega * 2.0 - lagrange.kronecker(&Matrix3::identity());
-            let hn = hessian * n;
-            let newton = Cholesky::new(n.transpose() * hn)
-                .map(|c| c.solve(&(-(n.transpose() * (grad + hessian * step_range)))));
-            let step_null = match newton {
-                Some(step) => step,
-                None => {
-                    let on = self.omega * n;
-                    (n.transpose() * on).try_inverse()? * -(on.transpose() * (r + step_range))
+            let gauss_newton = tangent.transpose() * (self.omega * tangent) * 2.0;
+            let grad = tangent.transpose() * y * 2.0;
+            // Second derivatives of exp: d2 R / d w_k d w_l = (E_k E_l + E_l E_k) R / 2 with
+            // E_k E_l + E_l E_k = e_l e_k' + e_k e_l' - 2 delta_kl I; against Y = mat(Omega r)
+            // that is (M_kl + M_lk) / 2 - delta_kl tr M with M = Y R'.
+            let m = mat_of(&y) * rot.transpose();
+            let hessian =
+                gauss_newton + m + m.transpose() - Matrix3::identity() * (2.0 * m.trace());
+            let newton = Cholesky::new(hessian)
+                .or_else(|| Cholesky::new(gauss_newton))?
+                .solve(&(-grad));
+            let mut w = newton;
+            let mut accepted = false;
+            for _ in 0..SQP_HALVINGS {
+                let candidate = exp_so3(&w).to_rotation_matrix().into_inner() * rot;
+                let rc = vec_of(&candidate);
+                let yc = self.omega * rc;
+                let cc = rc.dot(&yc);
+                if !cc.is_finite() {
+                    return None;
                 }
-            };
-            let step = step_range + n * step_null;
-            r += step;
-            if !r.iter().all(|v| v.is_finite()) {
-                return None;
+                if cc <= cost {
+                    rot = candidate;
+                    y = yc;
+                    cost = cc;
+                    accepted = true;
+                    break;
+                }
+                w *= 0.5;
             }
-            if step.norm_squared() < SQP_STEP_TOLERANCE_SQ {
+            if !accepted || w.norm_squared() < SQP_STEP_TOLERANCE_SQ {
                 break;
             }
         }
-        nearest_rotation(&mat_of(&r))
+        rot.iter().all(|v| v.is_finite()).then_some(rot)
     }
 }
 
@@ -791,6 +771,24 @@ fn irls_weight(loss: RobustLoss, r: f64, k: f64) -> f64 {
             }
         }
         RobustLoss::Cauchy => 1.0 / (1.0 + (r / k) * (r / k)),
+    }
+}
+
+/// Curvature of the loss along the residual, rho''(r), clamped at 0 (the redescending part
+/// of Cauchy would make the normal equations indefinite).
+fn radial_curvature(loss: RobustLoss, r: f64, k: f64) -> f64 {
+    match loss {
+        RobustLoss::Huber => {
+            if r <= k {
+                1.0
+            } else {
+                0.0
+            }
+        }
+        RobustLoss::Cauchy => {
+            let s = (r / k) * (r / k);
+            ((1.0 - s) / ((1.0 + s) * (1.0 + s))).max(0.0)
+        }
     }
 }
 
@@ -1013,6 +1011,8 @@ fn normal_equations(
     scale: f64,
 ) -> (Matrix6<f64>, Vector6<f64>) {
     let mut upper = [0.0f64; 20];
+    // The full upper triangle (21 entries) of the rank-one corrections.
+    let mut corrections = [0.0f64; 21];
     let mut gradient = [0.0f64; 6];
     let items = res
         .proj
@@ -1024,6 +1024,11 @@ fn normal_equations(
             continue;
         }
         let wi = w * irls_weight(loss, err.z, scale);
+        // The loss's Hessian in the residual e is rho'/r (I - n n') + rho'' n n' with
+        // n = e / r: the IRLS weight across the residual, the curvature along it. With
+        // the IRLS weight alone, points on the linear part of Huber would make LM converge
+        // linearly; with the curvature it converges like Gauss-Newton.
+        let radial = w * radial_curvature(loss, err.z, scale) - wi;
         let (u, v, iz) = (proj.x, proj.y, proj.z);
         // d(u, v) / d(omega, v) for the left perturbation p_c' = exp(omega) p_c + v:
         // ju = (-uv, 1 + u^2, -v, 1/z, 0, -u/z), jv = (-(1 + v^2), uv, u, 0, 1/z, -v/z).
@@ -1059,6 +1064,27 @@ fn normal_equations(
         for (acc, t) in upper.iter_mut().zip(terms) {
             *acc += t;
         }
+        if radial != 0.0 && err.z > 0.0 {
+            // Rank-one correction radial g g', g = J' n.
+            let (nu, nv) = (err.x / err.z, err.y / err.z);
+            let g = [
+                a1 * nu + b1 * nv,
+                a2 * nu + b2 * nv,
+                a3 * nu + b3 * nv,
+                a4 * nu,
+                b5 * nv,
+                a6 * nu + b6 * nv,
+            ];
+            let mut slot = 0;
+            for (row, gr) in g.iter().enumerate() {
+                for gc in g.iter().skip(row) {
+                    if let Some(acc) = corrections.get_mut(slot) {
+                        *acc += radial * gr * gc;
+                    }
+                    slot += 1;
+                }
+            }
+        }
         let grad = [
             a1 * eu + b1 * ev,
             a2 * eu + b2 * ev,
@@ -1074,7 +1100,7 @@ fn normal_equations(
     let [u00, u01, u02, u03, u04, u05, u11, u12, u13, u14, u15, u22, u23, u24, u25, u33, u35, u44, u45, u55] =
         upper;
     #[rustfmt::skip]
-    let jtj = Matrix6::new(
+    let mut jtj = Matrix6::new(
         u00, u01, u02, u03, u04, u05,
         u01, u11, u12, u13, u14, u15,
         u02, u12, u22, u23, u24, u25,
@@ -1082,6 +1108,21 @@ fn normal_equations(
         u04, u14, u24, 0.0, u44, u45,
         u05, u15, u25, u35, u45, u55,
     );
+    let mut slot = 0;
+    for row in 0..6 {
+        for col in row..6 {
+            let c = corrections.get(slot).copied().unwrap_or(0.0);
+            if let Some(e) = jtj.get_mut((row, col)) {
+                *e += c;
+            }
+            if col != row {
+                if let Some(e) = jtj.get_mut((col, row)) {
+                    *e += c;
+                }
+            }
+            slot += 1;
+        }
+    }
     (jtj, Vector6::from(gradient))
 }
 
@@ -1227,9 +1268,8 @@ impl Candidate {
 }
 
 /// Refinement from `start`: an adaptive robust LM pass over all used points (skipped when
-/// the start already fits at noise level, where it would equal the fixed objective on the
-/// points within the threshold), then rounds of fixed-objective LM on the inliers and
-/// re-classification.
+/// the start already fits: its trimming gate is the outlier threshold), then rounds of
+/// fixed-objective LM on the inliers and re-classification.
 fn polish(problem: &Problem, start: &CentredPose, config: &PnpConfig) -> Candidate {
     polish_surveyed(
         problem,
@@ -1257,11 +1297,11 @@ fn polish_surveyed(
             iterations,
         };
     };
-    let fits = Weighting::new(Mode::Adaptive, config, median)
-        == Weighting {
-            scale: config.robust_scale,
-            gate: config.outlier_threshold,
-        };
+    // The start fits when its trimming gate is already the outlier threshold: the inliers
+    // then have residuals of a third of it or less, the classification is meaningful and
+    // the fixed objective on them (re-classified below) converges from here. The robust
+    // scale playing no part, noise above the configured scale does not trigger the pass.
+    let fits = Weighting::new(Mode::Adaptive, config, median).gate == config.outlier_threshold;
     if !fits || classification.mask.count_ones() < MIN_PNP_POINTS {
         let r = levenberg_marquardt(problem, problem.active, start, config, Mode::Adaptive);
         pose = r.pose;
