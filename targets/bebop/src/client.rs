@@ -159,6 +159,15 @@ impl Setting {
     }
 }
 
+/// The first PCMD that carried a new set-point ([`BebopLink::last_delivery`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PcmdDelivery {
+    /// `VelocityCommand::time_ns` of the set-point carried.
+    pub command_time_ns: u64,
+    /// When the datagram had been handed to the OS (after `send_to`), on the link's clock.
+    pub sent_ns: u64,
+}
+
 /// What the link knows about the drone and itself.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LinkStatus {
@@ -242,6 +251,9 @@ struct Inner {
     link_up: bool,
     tracked: Tracked,
     setpoint: Option<([f64; 4], u64)>,
+    /// `VelocityCommand::time_ns` of the set-point.
+    setpoint_command_ns: u64,
+    last_delivery: Option<PcmdDelivery>,
     tracker: VelocityTracker,
     last_tick_ns: Option<u64>,
     last_pcmd: Pcmd,
@@ -410,6 +422,8 @@ impl BebopLink {
                 link_up: true,
                 tracked: Tracked::new(),
                 setpoint: None,
+                setpoint_command_ns: 0,
+                last_delivery: None,
                 tracker: VelocityTracker::new(config.tracking),
                 last_tick_ns: None,
                 last_pcmd: Pcmd::HOVER,
@@ -581,7 +595,14 @@ impl BebopLink {
         } else {
             Some((sp, now))
         };
+        g.setpoint_command_ns = cmd.time_ns;
         Ok(())
+    }
+
+    /// The latest PCMD that carried a set-point new to the drone (the first PCMD computed
+    /// from it), with when it was handed to the OS; `None` before the first.
+    pub fn last_delivery(&self) -> Option<PcmdDelivery> {
+        self.shared.lock().last_delivery
     }
 
     /// Hover now: drops the set-point (the next PCMD, within 25 ms, is all zeros).
@@ -821,7 +842,13 @@ fn tick(shared: &Shared, g: &mut Inner, now: u64) {
         .filter(|(_, at)| now.saturating_sub(*at) <= timeout_ns)
         .map(|(sp, _)| sp);
     let t = &g.tracked;
-    let pcmd = if g.link_up && airborne && !g.battery_landing {
+    let flies = g.link_up && airborne && !g.battery_landing;
+    // A set-point this PCMD is the first to carry (reported after the datagram left).
+    let new_setpoint = (flies
+        && fresh.is_some()
+        && g.last_delivery.map(|d| d.command_time_ns) != Some(g.setpoint_command_ns))
+    .then_some(g.setpoint_command_ns);
+    let pcmd = if flies {
         let yaw_odom = t
             .odom
             .map(|o| {
@@ -870,6 +897,12 @@ fn tick(shared: &Shared, g: &mut Inner, now: u64) {
         handle_event(shared, g, now, ev);
     }
     shared.flush(g);
+    if let Some(command_time_ns) = new_setpoint {
+        g.last_delivery = Some(PcmdDelivery {
+            command_time_ns,
+            sent_ns: shared.clock.now_ns(),
+        });
+    }
 }
 
 fn link_thread(shared: &Shared) {

@@ -16,7 +16,7 @@ use crossvs_sim::vehicle::VehicleError;
 use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
 
 use crate::config::{BebopLinkConfig, ExitAction};
-use crate::link::{LinkError, VehicleLink};
+use crate::link::{Delivery, LinkError, VehicleLink};
 use crate::rate::monotonic_ns;
 use crate::signals;
 
@@ -88,6 +88,14 @@ impl VehicleLink for BebopLink {
     fn hold(&mut self, _now_ns: u64) -> Result<(), LinkError> {
         BebopLink::hold(self);
         Ok(())
+    }
+
+    /// The first PCMD that carried the latest new set-point.
+    fn last_delivery(&self) -> Option<Delivery> {
+        BebopLink::last_delivery(self).map(|d| Delivery {
+            command_time_ns: d.command_time_ns,
+            sent_ns: d.sent_ns,
+        })
     }
 }
 
@@ -257,6 +265,10 @@ impl VehicleLink for BebopVehicle {
 
     fn hold(&mut self, now_ns: u64) -> Result<(), LinkError> {
         VehicleLink::hold(&mut self.link, now_ns)
+    }
+
+    fn last_delivery(&self) -> Option<Delivery> {
+        VehicleLink::last_delivery(&self.link)
     }
 }
 

@@ -36,10 +36,11 @@ use shm_schemas::{
     MAX_KEYPOINTS, SCHEMA_VERSION,
 };
 
+use crate::link::Delivery;
 use crate::ring::{ring, Consumer, Producer};
 
 /// Version of the log layout; bumped on any change of [`TickRecord`] or the header.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Metadata record name of the header.
 pub const HEADER_NAME: &str = "crossvs.header";
 /// Topic of the raw tick records.
@@ -168,6 +169,9 @@ pub struct TickRecord {
     pub vehicle: VehicleState,
     /// The core's outputs.
     pub outputs: CoreOutputs,
+    /// The link's latest delivery to the vehicle as of this tick (all zeros: none yet, or
+    /// a link that does not report them).
+    pub delivery: Delivery,
 }
 
 /// The byte layout of a tick message: `(field, type)` in order, little-endian, no padding.
@@ -225,6 +229,8 @@ pub const TICK_LAYOUT: &[(&str, &str)] = &[
     ("out.frames_rejected", "u64"),
     ("out.stale_ticks", "u64"),
     ("out.tracking_failures", "u64"),
+    ("delivery.command_time_ns", "u64"),
+    ("delivery.sent_ns", "u64"),
 ];
 
 /// Bytes of one encoded [`TickRecord`].
@@ -232,7 +238,8 @@ pub const RECORD_SIZE: usize = 12 * 8 - 2 * 4 // host fields (6 u64, 2 u32, 4 u6
     + 72 + 24 * MAX_KEYPOINTS // frame
     + 16 + 8 * 13 // vehicle
     + 64 // command
-    + 4 * 2 + 8 + 4 * 4 + 8 * 14 + 8 * 4 + 8 * 3; // rest of the outputs
+    + 4 * 2 + 8 + 4 * 4 + 8 * 14 + 8 * 4 + 8 * 3 // rest of the outputs
+    + 16; // delivery
 
 struct Enc<'a> {
     buf: &'a mut [u8],
@@ -370,6 +377,8 @@ impl TickRecord {
         e.u64(o.frames_rejected);
         e.u64(o.stale_ticks);
         e.u64(o.tracking_failures);
+        e.u64(self.delivery.command_time_ns);
+        e.u64(self.delivery.sent_ns);
         debug_assert_eq!(e.at, RECORD_SIZE);
     }
 
@@ -460,6 +469,10 @@ impl TickRecord {
             frames_rejected: d.u64(),
             stale_ticks: d.u64(),
             tracking_failures: d.u64(),
+        };
+        r.delivery = Delivery {
+            command_time_ns: d.u64(),
+            sent_ns: d.u64(),
         };
         (d.at == RECORD_SIZE).then_some(r)
     }
@@ -1119,6 +1132,10 @@ mod tests {
         r.outputs.command.frame = CommandFrame::Camera;
         r.outputs.command.linear_m_s = [0.1, 0.2, 0.3];
         r.outputs.world_from_camera = [1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0];
+        r.delivery = Delivery {
+            command_time_ns: 990 + tick,
+            sent_ns: 1_100 + tick,
+        };
         r
     }
 

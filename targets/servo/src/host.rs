@@ -198,6 +198,7 @@ impl ServoHost {
             frame: self.latest.unwrap_or_default(),
             vehicle,
             outputs: core_outputs(&out),
+            delivery: link.last_delivery().unwrap_or_default(),
         };
         self.tick += 1;
         record

@@ -27,6 +27,18 @@ pub enum LinkError {
     Down,
 }
 
+/// A transmission to the vehicle that carried a set-point new to it: the first datagram
+/// with a command after that command replaced the previous one. Links that send on their
+/// own schedule (the Bebop's 25 ms PCMD) report them, so that the flight log holds the
+/// time a frame's command actually left for the vehicle. All zeros: none.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Delivery {
+    /// `VelocityCommand::time_ns` of the command carried (its tick), monotonic ns.
+    pub command_time_ns: u64,
+    /// When the datagram had been handed to the OS (after `send_to`), monotonic ns.
+    pub sent_ns: u64,
+}
+
 /// A vehicle the servo drives. Calls never block for long: the loop calls `state` and
 /// `send` once per tick.
 pub trait VehicleLink {
@@ -38,6 +50,10 @@ pub trait VehicleLink {
     fn hold(&mut self, now_ns: u64) -> Result<(), LinkError>;
     /// The vehicle's true pose, for simulators only.
     fn ground_truth(&self) -> Option<GroundTruthPose> {
+        None
+    }
+    /// The latest [`Delivery`]; `None` for links whose `send` is the delivery.
+    fn last_delivery(&self) -> Option<Delivery> {
         None
     }
 }

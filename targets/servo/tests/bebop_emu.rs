@@ -147,13 +147,30 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     cmd.frame = CommandFrame::Body;
     cmd.linear_m_s = [vx, vy, 0.0];
     let move_start = Instant::now();
+    let (mut sent, mut delivered) = (0u32, 0u32);
     while move_start.elapsed() < Duration::from_millis(2500) {
         let now = monotonic_ns();
         vehicle.state(now).unwrap();
+        // The previous command (40 ms ago, PCMD every 25 ms) has left in a PCMD since.
+        if let Some(d) = vehicle.last_delivery() {
+            assert!(
+                d.command_time_ns <= d.sent_ns && d.sent_ns <= now,
+                "{d:?} at {now}"
+            );
+            if d.command_time_ns == cmd.time_ns {
+                delivered += 1;
+            }
+        }
         cmd.time_ns = now;
         vehicle.send(&cmd).unwrap();
+        sent += 1;
         std::thread::sleep(Duration::from_millis(40));
     }
+    // Every command outlives a PCMD period; allow for a loaded machine's late wake-ups.
+    assert!(
+        delivered * 2 >= sent,
+        "{delivered} of {sent} commands reached a PCMD"
+    );
     vehicle.hold(monotonic_ns()).unwrap();
     std::thread::sleep(Duration::from_millis(1000));
     let moved = vehicle.state(monotonic_ns()).unwrap();
