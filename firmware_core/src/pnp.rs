@@ -146,8 +146,12 @@ const SQPNP_EXTRA_STARTS: usize = 1;
 const SQRT_3: f64 = 1.732_050_807_568_877_2;
 
 /// An eigenvector of Omega scaled by sqrt(3) whose `|M M' - I|_F` is below this is treated
-/// as nearly a rotation: SQP starts only from it, not also from its opposite.
-const NEARLY_ROTATION: f64 = 0.1;
+/// as nearly a rotation: SQP starts only from it (its sign chosen for a positive
+/// determinant), not also from its opposite. The opposite is then near an improper
+/// orthogonal matrix, and its nearest rotation is a half turn away from the first start.
+/// Image noise moves the eigenvector off the rotations (`|M M' - I|_F` up to about 0.3 at
+/// 2 px for the car at 4-8 m); without noise it is zero except for planar point sets.
+const NEARLY_ROTATION: f64 = 0.5;
 
 /// Eigenvalues of Omega below this fraction of the largest count as its null space.
 const NULL_SPACE_RELATIVE_TOLERANCE: f64 = 1e-7;
