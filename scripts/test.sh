@@ -9,9 +9,9 @@ cd "$(dirname "$0")/.."
 source .cache/env.sh
 
 # Tests that cross processes start the project's binaries from target/debug: build them
-# here, with the features they need (crossvs-sim's iceoryx2 perception), and tell the tests
-# not to run cargo themselves.
-cargo build --workspace --bins --features crossvs-sim/ipc
+# here, with the features they need (crossvs-sim's iceoryx2 perception, the emulator's
+# iceoryx2 ground truth), and tell the tests not to run cargo themselves.
+cargo build --workspace --bins --features crossvs-sim/ipc,crossvs-bebop/iceoryx2
 export CROSSVS_TESTS_NO_BUILD=1
 if cargo nextest --version >/dev/null 2>&1; then
     cargo nextest run --workspace --no-fail-fast

@@ -1,8 +1,9 @@
 //! Shared helpers for the workspace-level tests in `tests/tests/`.
 //!
 //! Cross-crate binaries: `env!("CARGO_BIN_EXE_...")` only names binaries of this package,
-//! so [`binaries`] runs `cargo build` once per test process for `crossvs-servo` and
-//! `crossvs-sim` (with its `ipc` feature, the synthetic perception) in the same profile
+//! so [`binaries`] runs `cargo build` once per test process for `crossvs-servo`,
+//! `crossvs-sim` (with its `ipc` feature, the synthetic perception) and `crossvs-bebop-emu`
+//! (with its `iceoryx2` feature, publishing its true pose) in the same profile
 //! and target directory as the tests, and returns their paths (`target/<profile>/...`,
 //! found from this crate's `CARGO_MANIFEST_DIR`; `CARGO_TARGET_DIR` is honoured). Set
 //! `CROSSVS_TESTS_NO_BUILD=1` to use binaries built beforehand.
@@ -49,9 +50,12 @@ pub struct Binaries {
     pub servo: PathBuf,
     /// `crossvs-sim` with the `ipc` feature.
     pub sim: PathBuf,
+    /// `crossvs-bebop-emu` with the `iceoryx2` feature.
+    pub emulator: PathBuf,
 }
 
-/// Builds (once per process) and locates `crossvs-servo` and `crossvs-sim`.
+/// Builds (once per process) and locates `crossvs-servo`, `crossvs-sim` and
+/// `crossvs-bebop-emu`.
 pub fn binaries() -> &'static Binaries {
     static BINS: OnceLock<Binaries> = OnceLock::new();
     BINS.get_or_init(|| {
@@ -64,8 +68,10 @@ pub fn binaries() -> &'static Binaries {
                 "crossvs-servo",
                 "-p",
                 "crossvs-sim",
+                "-p",
+                "crossvs-bebop",
                 "--features",
-                "crossvs-sim/ipc",
+                "crossvs-sim/ipc,crossvs-bebop/iceoryx2",
                 "--bins",
             ]);
             if !cfg!(debug_assertions) {
@@ -76,16 +82,18 @@ pub fn binaries() -> &'static Binaries {
                 .expect("running cargo build for the test binaries");
             assert!(
                 status.success(),
-                "cargo build of crossvs-servo and crossvs-sim failed"
+                "cargo build of crossvs-servo, crossvs-sim and crossvs-bebop failed"
             );
         }
         let dir = profile_dir();
         let b = Binaries {
             servo: dir.join("crossvs-servo"),
             sim: dir.join("crossvs-sim"),
+            emulator: dir.join("crossvs-bebop-emu"),
         };
-        assert!(b.servo.exists(), "{} missing", b.servo.display());
-        assert!(b.sim.exists(), "{} missing", b.sim.display());
+        for bin in [&b.servo, &b.sim, &b.emulator] {
+            assert!(bin.exists(), "{} missing", bin.display());
+        }
         b
     })
 }
@@ -177,6 +185,7 @@ pub fn demo_options(
         perception_args: Vec::new(),
         realtime: crossvs_servo::rate::RealtimeOptions::default(),
         vehicle_process: false,
+        bebop_emulator: None,
     }
 }
 

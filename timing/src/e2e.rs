@@ -1,7 +1,8 @@
-//! `e2e`: latency from a frame's capture timestamp to the servo command that first used it
-//! leaving the servo, in crossvs-servo's multi-process demo (`crossvs_servo::demo`:
-//! `crossvs-servo run` + `crossvs-sim keypoints` as separate processes over iceoryx2),
-//! read back from the servo's own flight log.
+//! `e2e`: latency from a frame's capture timestamp to the PCMD datagram that first carried
+//! a command computed from it leaving for the drone, in crossvs-servo's multi-process demo
+//! (`crossvs_servo::demo`: `crossvs-servo run` + `crossvs-sim keypoints` as separate
+//! processes over iceoryx2; by default flying `crossvs-bebop-emu` over ARSDK3/UDP through
+//! the Bebop link), read back from the servo's own flight log.
 //!
 //! Per frame, at the first tick whose record carries it (a new `frame.sequence`), from the
 //! record's timestamps (all CLOCK_MONOTONIC, one clock for every process):
@@ -12,7 +13,16 @@
 //! - tick -> command: `core_ns`, the core's tick (the command is handed to the vehicle link
 //!   right after; the link's state read before the core is not in the log, so this is a
 //!   lower bound by that read);
-//! - capture -> command: `now_ns + core_ns - capture_time_ns`.
+//! - capture -> command: `now_ns + core_ns - capture_time_ns`;
+//! - command -> PCMD (Bebop link only): the link sends one PCMD every 25 ms from its own
+//!   thread; every tick's record holds the link's latest delivery (the first PCMD computed
+//!   from a new set-point, with when `send_to` returned). The frame's PCMD is the first
+//!   delivery, at this tick or later, of this tick's command or a newer one; `sent_ns -
+//!   (now_ns + core_ns)`;
+//! - capture -> PCMD: `sent_ns - capture_time_ns`.
+//!
+//! Frames whose first command is a hold (taking off, stereo initialisation, converged) send
+//! no set-point and have no PCMD figure.
 //!
 //! The servo rates run one after the other (each a full demo), in one invocation.
 
@@ -23,7 +33,7 @@ use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
 use crossvs_servo::rate::RealtimeOptions;
 use serde::Serialize;
 
-use crate::report::{Goal, Section, Table};
+use crate::report::{Section, Table};
 use crate::stats::{format_ns, LatencyHistogram, Summary};
 
 /// The scenario of the run (written next to the results).
@@ -40,8 +50,21 @@ pub struct E2eConfig {
     pub servo_bin: PathBuf,
     /// The `crossvs-sim` binary (with its `ipc` feature).
     pub sim_bin: PathBuf,
-    /// Run the simulated vehicle as its own process (commands over iceoryx2).
-    pub vehicle_process: bool,
+    /// The vehicle flown.
+    pub vehicle: E2eVehicle,
+}
+
+/// The vehicle of the `e2e` demo.
+#[derive(Clone, Debug, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum E2eVehicle {
+    /// The simulated vehicle inside the servo (no datagram: the figure ends at the command).
+    Sim,
+    /// The simulated vehicle as its own process (commands over iceoryx2).
+    SimProcess,
+    /// This `crossvs-bebop-emu` binary (built with its `iceoryx2` feature), flown over
+    /// ARSDK3/UDP through the servo's Bebop link: the figure reaches the PCMD datagram.
+    BebopEmulator(PathBuf),
 }
 
 /// Why the benchmark could not run.
@@ -50,8 +73,9 @@ pub enum E2eError {
     /// A binary is missing.
     #[error(
         "{0:?} not found: build the demo's processes first (`cargo build --release -p \
-         crossvs-servo && cargo build --release -p crossvs-sim --features ipc`) or pass \
-         --servo-bin / --sim-bin"
+         crossvs-servo -p crossvs-sim -p crossvs-bebop --features \
+         crossvs-sim/ipc,crossvs-bebop/iceoryx2 --bins`) or pass --servo-bin / --sim-bin / \
+         --emulator-bin"
     )]
     MissingBinary(PathBuf),
     /// The sim binary lacks the synthetic perception.
@@ -98,6 +122,12 @@ pub struct E2eRun {
     pub tick_to_command: LatencyHistogram,
     /// capture -> command.
     pub capture_to_command: LatencyHistogram,
+    /// Frames whose command reached a PCMD.
+    pub frames_delivered: u64,
+    /// command -> PCMD datagram sent.
+    pub command_to_pcmd: LatencyHistogram,
+    /// capture -> PCMD datagram sent.
+    pub capture_to_pcmd: LatencyHistogram,
     /// Whether the servo converged.
     pub converged: bool,
 }
@@ -110,20 +140,31 @@ pub fn components(rate_hz: f64, records: &[TickRecord]) -> E2eRun {
         ..E2eRun::default()
     };
     let mut last_sequence: Option<u64> = None;
-    for r in records {
+    for (i, r) in records.iter().enumerate() {
         if r.has_frame != 1 || last_sequence == Some(r.frame.sequence) {
             continue;
         }
         last_sequence = Some(r.frame.sequence);
         let f = &r.frame;
         run.frames += 1;
+        let command_ns = r.now_ns + r.core_ns;
         run.capture_to_publish
             .record(f.publish_time_ns.saturating_sub(f.capture_time_ns));
         run.publish_to_tick
             .record(r.now_ns.saturating_sub(f.publish_time_ns));
         run.tick_to_command.record(r.core_ns);
         run.capture_to_command
-            .record((r.now_ns + r.core_ns).saturating_sub(f.capture_time_ns));
+            .record(command_ns.saturating_sub(f.capture_time_ns));
+        if r.outputs.command.hold != 0 {
+            continue;
+        }
+        if let Some(sent_ns) = first_delivery(records.get(i..).unwrap_or_default(), r) {
+            run.frames_delivered += 1;
+            run.command_to_pcmd
+                .record(sent_ns.saturating_sub(command_ns));
+            run.capture_to_pcmd
+                .record(sent_ns.saturating_sub(f.capture_time_ns));
+        }
     }
     run.converged = records
         .iter()
@@ -131,9 +172,27 @@ pub fn components(rate_hz: f64, records: &[TickRecord]) -> E2eRun {
     run
 }
 
+/// Longest wait for a command's PCMD (the link sends every 25 ms and holds a set-point for
+/// its command timeout): anything later is not this command's delivery.
+const MAX_DELIVERY_WAIT_NS: u64 = 500_000_000;
+
+/// When the first PCMD carrying `at`'s command (or a newer one) left: the first record
+/// from `at` on whose delivery is of a command at least as new.
+fn first_delivery(from: &[TickRecord], at: &TickRecord) -> Option<u64> {
+    let command_time = at.outputs.command.time_ns;
+    from.iter()
+        .take_while(|r| r.now_ns <= at.now_ns + MAX_DELIVERY_WAIT_NS)
+        .find(|r| r.delivery.sent_ns != 0 && r.delivery.command_time_ns >= command_time)
+        .map(|r| r.delivery.sent_ns)
+}
+
 /// Runs one demo per rate under `out/e2e-<rate>hz/`.
 pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> {
-    for bin in [&config.servo_bin, &config.sim_bin] {
+    let emulator = match &config.vehicle {
+        E2eVehicle::BebopEmulator(p) => Some(p),
+        _ => None,
+    };
+    for bin in [&config.servo_bin, &config.sim_bin].into_iter().chain(emulator) {
         if !bin.is_file() {
             return Err(E2eError::MissingBinary(bin.clone()));
         }
@@ -161,6 +220,14 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     let sim_bin = bin_dir.join("crossvs-sim");
     std::fs::copy(&config.servo_bin, &servo_bin).map_err(io(&servo_bin))?;
     std::fs::copy(&config.sim_bin, &sim_bin).map_err(io(&sim_bin))?;
+    let emulator_bin = match emulator {
+        Some(p) => {
+            let copy = bin_dir.join("crossvs-bebop-emu");
+            std::fs::copy(p, &copy).map_err(io(&copy))?;
+            Some(copy)
+        }
+        None => None,
+    };
     let scenario = out.join("e2e_scenario.toml");
     std::fs::write(&scenario, SCENARIO).map_err(io(&scenario))?;
     let mut runs = Vec::new();
@@ -183,7 +250,8 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
             restart_after_s: 2.0,
             perception_args: Vec::new(),
             realtime: RealtimeOptions::default(),
-            vehicle_process: config.vehicle_process,
+            vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
+            bebop_emulator: emulator_bin.clone(),
         };
         let outcome = run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
         let log = read_log(&outcome.flight_log)?;
@@ -203,6 +271,13 @@ struct RunJson {
     publish_to_tick: Summary,
     tick_to_command: Summary,
     capture_to_command: Summary,
+    frames_delivered: u64,
+    command_to_pcmd: Summary,
+    capture_to_pcmd: Summary,
+}
+
+fn emulated(config: &E2eConfig) -> bool {
+    matches!(config.vehicle, E2eVehicle::BebopEmulator(_))
 }
 
 /// Turns runs into the `e2e` section.
@@ -211,26 +286,41 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         "e2e",
         serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
     );
+    let vehicle = match &config.vehicle {
+        E2eVehicle::Sim => "the simulated vehicle inside the servo",
+        E2eVehicle::SimProcess => "the simulated vehicle process (iceoryx2)",
+        E2eVehicle::BebopEmulator(_) => "crossvs-bebop-emu over ARSDK3/UDP (Bebop link, PCMD every 25 ms)",
+    };
     let mut t = Table::new(
         format!(
-            "frame capture -> servo command, multi-process demo (crossvs-servo run + crossvs-sim \
-             keypoints over iceoryx2, 25 Hz keypoints), {:.0} s per servo rate, from the flight log",
+            "frame capture -> servo command -> PCMD datagram, multi-process demo (crossvs-servo \
+             run + crossvs-sim keypoints over iceoryx2, 25 Hz keypoints; vehicle: {vehicle}), \
+             {:.0} s per servo rate, from the flight log",
             config.duration_s
         ),
         &["servo rate", "frames", "component", "p50", "p99", "p99.9", "max"],
     );
     let mut json = Vec::new();
     for r in runs {
-        for (name, h) in [
-            ("capture -> publish (perception)", &r.capture_to_publish),
-            ("publish -> tick (IPC + wait for tick)", &r.publish_to_tick),
-            ("tick -> command (core)", &r.tick_to_command),
-            ("capture -> command", &r.capture_to_command),
-        ] {
+        let mut rows = vec![
+            ("capture -> publish (perception)", r.frames, &r.capture_to_publish),
+            ("publish -> tick (IPC + wait for tick)", r.frames, &r.publish_to_tick),
+            ("tick -> command (core)", r.frames, &r.tick_to_command),
+            ("capture -> command", r.frames, &r.capture_to_command),
+        ];
+        if emulated(config) {
+            rows.push((
+                "command -> PCMD sent (wait for the link's 25 ms tick)",
+                r.frames_delivered,
+                &r.command_to_pcmd,
+            ));
+            rows.push(("capture -> PCMD sent", r.frames_delivered, &r.capture_to_pcmd));
+        }
+        for (name, frames, h) in rows {
             let sum = h.summary();
             t.push(vec![
                 format!("{} Hz", r.rate_hz),
-                r.frames.to_string(),
+                frames.to_string(),
                 name.to_string(),
                 format_ns(sum.p50_ns),
                 format_ns(sum.p99_ns),
@@ -247,18 +337,29 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
             publish_to_tick: r.publish_to_tick.summary(),
             tick_to_command: r.tick_to_command.summary(),
             capture_to_command: r.capture_to_command.summary(),
+            frames_delivered: r.frames_delivered,
+            command_to_pcmd: r.command_to_pcmd.summary(),
+            capture_to_pcmd: r.capture_to_pcmd.summary(),
         });
+        if emulated(config) && r.frames_delivered == 0 {
+            s.notes.push(format!(
+                "{} Hz: no frame's command reached a PCMD (the servo held throughout?)",
+                r.rate_hz
+            ));
+        }
     }
     s.tables.push(t);
-    s.goals.push(Goal::new(
-        "capture -> PCMD datagram leaving for the drone",
-        "measured",
-        "no Bebop vehicle link in crossvs-servo yet".into(),
-        None,
-    ));
+    if !emulated(config) {
+        s.notes.push(
+            "without the Bebop emulator the figure ends where the command is handed to the \
+             vehicle link (`--vehicle bebop-emulator` reaches the PCMD datagram)"
+                .into(),
+        );
+    }
     s.notes.push(
-        "the servo's log has no timestamp after VehicleLink::send: tick -> command is the \
-         core's time (the link's state read before it is not logged), a lower bound"
+        "tick -> command is the core's time (the link's state read before it is not logged), \
+         a lower bound; frames whose first command is a hold (take-off, stereo \
+         initialisation, converged) have no PCMD figure"
             .into(),
     );
     s.results = serde_json::json!({ "runs": json });
@@ -307,5 +408,48 @@ mod tests {
         assert_eq!(r.publish_to_tick.summary().max_ns, 400);
         assert_eq!(r.capture_to_command.summary().min_ns, 520);
         assert_eq!(r.capture_to_command.summary().max_ns, 540);
+    }
+
+    #[test]
+    fn a_frame_reaches_the_first_pcmd_of_its_command_or_a_newer_one() {
+        let mut records = [
+            record(2_000, 20, Some((0, 1_500, 1_600))),
+            record(3_000, 30, Some((0, 1_500, 1_600))),
+            record(4_000, 40, Some((1, 3_500, 3_700))),
+            record(5_000, 10, Some((1, 3_500, 3_700))),
+            record(6_000, 10, Some((2, 5_500, 5_600))),
+        ];
+        for r in records.iter_mut() {
+            r.outputs.command.time_ns = r.now_ns;
+        }
+        // The link's deliveries as the ticks saw them: none yet; tick 2000's command left
+        // at 2500; tick 3000's command was replaced before a PCMD, tick 4000's left at 4600.
+        records[1].delivery.command_time_ns = 2_000;
+        records[1].delivery.sent_ns = 2_500;
+        records[2].delivery = records[1].delivery;
+        records[3].delivery.command_time_ns = 4_000;
+        records[3].delivery.sent_ns = 4_600;
+        records[4].delivery = records[3].delivery;
+        // Frame 2's command is a hold: no set-point, no PCMD figure.
+        records[4].outputs.command.hold = 1;
+        let r = components(50.0, &records);
+        assert_eq!(r.frames, 3);
+        assert_eq!(r.frames_delivered, 2);
+        // Frame 0: command at 2020, PCMD at 2500. Frame 1: command at 4040, PCMD at 4600.
+        assert_eq!(r.command_to_pcmd.summary().min_ns, 480);
+        assert_eq!(r.command_to_pcmd.summary().max_ns, 560);
+        assert_eq!(r.capture_to_pcmd.summary().min_ns, 1_000);
+        assert_eq!(r.capture_to_pcmd.summary().max_ns, 1_100);
+    }
+
+    #[test]
+    fn a_command_never_delivered_has_no_pcmd_figure() {
+        let mut records = [record(2_000, 20, Some((0, 1_500, 1_600))), record(3_000, 20, None)];
+        records[0].outputs.command.time_ns = 2_000;
+        // An older command's delivery is not this one's.
+        records[1].delivery.command_time_ns = 1_000;
+        records[1].delivery.sent_ns = 2_900;
+        let r = components(50.0, &records);
+        assert_eq!((r.frames, r.frames_delivered), (1, 0));
     }
 }

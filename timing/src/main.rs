@@ -165,9 +165,25 @@ struct E2eArgs {
     /// The crossvs-sim binary, built with `--features ipc` (default: next to this one).
     #[arg(long)]
     sim_bin: Option<PathBuf>,
-    /// Run the simulated vehicle as its own process (servo commands over iceoryx2).
+    /// The vehicle: the Bebop emulator over ARSDK3 (the figure reaches the PCMD datagram),
+    /// or the simulated vehicle inside the servo or as its own process.
+    #[arg(long, value_enum, default_value_t = E2eVehicleArg::BebopEmulator)]
+    vehicle: E2eVehicleArg,
+    /// The crossvs-bebop-emu binary, built with `--features iceoryx2` (default: next to
+    /// this one).
     #[arg(long)]
-    vehicle_process: bool,
+    emulator_bin: Option<PathBuf>,
+}
+
+/// `e2e --vehicle`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum E2eVehicleArg {
+    /// crossvs-bebop-emu through the Bebop link.
+    BebopEmulator,
+    /// The simulated vehicle inside the servo.
+    Sim,
+    /// The simulated vehicle as its own process.
+    SimProcess,
 }
 
 #[derive(Args, Clone)]
@@ -193,6 +209,10 @@ struct AllArgs {
     /// The crossvs-sim binary for `e2e`, built with `--features ipc` (default: next to this one).
     #[arg(long)]
     sim_bin: Option<PathBuf>,
+    /// The crossvs-bebop-emu binary for `e2e`, built with `--features iceoryx2` (default:
+    /// next to this one).
+    #[arg(long)]
+    emulator_bin: Option<PathBuf>,
 }
 
 fn emit(mut section: Section, out: &Path) -> anyhow::Result<Section> {
@@ -383,21 +403,33 @@ fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
             .sim_bin
             .clone()
             .unwrap_or_else(|| dir.join("crossvs-sim")),
-        vehicle_process: args.vehicle_process,
+        vehicle: match args.vehicle {
+            E2eVehicleArg::Sim => e2e::E2eVehicle::Sim,
+            E2eVehicleArg::SimProcess => e2e::E2eVehicle::SimProcess,
+            E2eVehicleArg::BebopEmulator => e2e::E2eVehicle::BebopEmulator(
+                args.emulator_bin
+                    .clone()
+                    .unwrap_or_else(|| dir.join("crossvs-bebop-emu")),
+            ),
+        },
     };
     let runs = e2e::measure(&config, out)?;
     let mut section = e2e::section(&config, &runs);
     add_plot(&mut section, out, "e2e.png", |path| {
-        let series: Vec<(String, &LatencyHistogram)> = runs
-            .iter()
-            .map(|r| {
-                (
-                    format!("{} Hz servo: capture -> command", r.rate_hz),
-                    &r.capture_to_command,
-                )
-            })
-            .collect();
-        plot::plot_distributions(path, "frame capture -> servo command", &series)
+        let mut series: Vec<(String, &LatencyHistogram)> = Vec::new();
+        for r in &runs {
+            series.push((
+                format!("{} Hz servo: capture -> command", r.rate_hz),
+                &r.capture_to_command,
+            ));
+            if r.frames_delivered > 0 {
+                series.push((
+                    format!("{} Hz servo: capture -> PCMD", r.rate_hz),
+                    &r.capture_to_pcmd,
+                ));
+            }
+        }
+        plot::plot_distributions(path, "frame capture -> servo command -> PCMD", &series)
     });
     emit(section, out)
 }
@@ -447,7 +479,8 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         duration_s: args.e2e_duration_s,
         servo_bin: args.servo_bin.clone(),
         sim_bin: args.sim_bin.clone(),
-        vehicle_process: false,
+        vehicle: E2eVehicleArg::BebopEmulator,
+        emulator_bin: args.emulator_bin.clone(),
     };
     sections.push(("e2e", run_e2e(&e2e_args, out)));
     let machine = crossvs_timing::report::MachineInfo::probe();

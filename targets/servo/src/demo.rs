@@ -4,6 +4,10 @@
 //!   vehicle's true pose), and
 //! - `crossvs-sim keypoints` (synthetic perception following that pose),
 //!
+//! or, with [`DemoOptions::bebop_emulator`], `crossvs-bebop-emu` (the emulated Bebop 2,
+//! started first, publishing its true pose) and the servo with the Bebop link flying it
+//! over ARSDK3/UDP, the perception following the emulator;
+//!
 //! watches their Telemetry and the ground truth over iceoryx2 until the servo converges
 //! (when the scenario asks to stop there), the scenario's duration ends, a process fails or
 //! Ctrl-C, stops every process it started (SIGTERM, then SIGKILL after a grace period), and
@@ -90,6 +94,9 @@ pub enum DemoError {
     /// The servo produced no tick.
     #[error("the flight log has no tick")]
     EmptyLog,
+    /// The emulator did not say which TCP port it listens on.
+    #[error("crossvs-bebop-emu printed no `tcp=<port>` within {0:?} (see emulator.log)")]
+    EmulatorNotReady(Duration),
 }
 
 /// Options of a demo run.
@@ -123,6 +130,11 @@ pub struct DemoOptions {
     /// Run the simulated vehicle as its own process (`crossvs-servo sim-vehicle`) and the
     /// servo with `link.kind = "sim_process"`.
     pub vehicle_process: bool,
+    /// Fly this `crossvs-bebop-emu` binary (built with its `iceoryx2` feature) through the
+    /// Bebop link instead of the simulated vehicle (overrides `vehicle_process`). The link's
+    /// settings are those of `config/demo_bebop_emu.toml`, pointed at the emulator, hovering
+    /// at the end so that the final pose is the one the servo reached.
+    pub bebop_emulator: Option<PathBuf>,
 }
 
 /// What the demo produced.
@@ -396,10 +408,15 @@ fn view_report(car: &PlacedCar, camera: &Pose) -> ViewReport {
 /// core is rerun on the logged inputs (it is deterministic) to recover what the log does
 /// not carry: the reconstruction's map (its error against the true keypoints) and its
 /// keyframe count.
+///
+/// The true camera of each tick is the logged odometry (exact for the simulated vehicles)
+/// or, given `truth_track` (the emulator's published poses, sorted by time), the sample
+/// nearest to the tick: a real drone's odometry is in its own take-off frame and drifts.
 pub fn judge(
     scenario: &Scenario,
     log: &LogContents,
     final_ground_truth: Option<&GroundTruthPose>,
+    truth_track: Option<&[GroundTruthPose]>,
 ) -> Result<(RunOutput, GroundTruth), DemoError> {
     let records: &[TickRecord] = &log.records;
     let truth = ground_truth(
@@ -423,7 +440,11 @@ pub fn judge(
         .map(|r| {
             replay_tick(&mut servo, r);
             let o = &r.outputs;
-            let camera = body_pose(&r.vehicle.position_m, &r.vehicle.orientation_wxyz) * mount;
+            let body = match truth_track.and_then(|t| nearest_truth(t, r.now_ns)) {
+                Some(g) => body_pose(&g.position_m, &g.orientation_wxyz),
+                None => body_pose(&r.vehicle.position_m, &r.vehicle.orientation_wxyz),
+            };
+            let camera = body * mount;
             SimTick {
                 tick: r.tick,
                 time_s: (r.now_ns - t0) as f64 * 1e-9,
@@ -542,6 +563,86 @@ pub fn judge(
     ))
 }
 
+/// The Bebop link settings of the emulator demo, built into the binary.
+const EMULATOR_CONFIG: &str = include_str!("../config/demo_bebop_emu.toml");
+
+/// How long the emulator may take to print its ready line.
+const EMULATOR_READY_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// `[link]` of [`EMULATOR_CONFIG`] pointed at an emulator on `127.0.0.1:tcp_port`,
+/// hovering on exit.
+fn emulator_link(tcp_port: u16) -> Result<LinkToml, DemoError> {
+    let mut link = ConfigFile::from_toml_str(EMULATOR_CONFIG, "the built-in emulator config")?.link;
+    if let Some(b) = link.bebop.as_mut() {
+        b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
+        b.arsdk.d2c_port = 0;
+        b.on_exit = crate::config::ExitAction::Hover;
+    }
+    Ok(link)
+}
+
+/// Starts the emulator where the scenario's vehicle starts (on the ground below it, same
+/// heading), publishing its true pose on the run's ground-truth service; returns it with
+/// its TCP handshake port (read from its ready line, `tcp=<port>`, in its log).
+fn start_emulator(
+    binary: &Path,
+    scenario: &Scenario,
+    ground_truth_service: &str,
+    out: &Path,
+) -> Result<(ManagedChild, u16), DemoError> {
+    let start = scenario.vehicle.state(0);
+    let body = body_pose(&start.position_m, &start.orientation_wxyz);
+    let yaw_deg = firmware_core::geometry::yaw_of_x_axis(&body.rotation).to_degrees();
+    let mut c = Command::new(binary);
+    c.args(["--bind", "127.0.0.1", "--tcp-port", "0", "--c2d-port", "0", "--start"])
+        .arg(start.position_m[0].to_string())
+        .arg(start.position_m[1].to_string())
+        .arg("0")
+        .arg("--start-yaw-deg")
+        .arg(yaw_deg.to_string())
+        .arg("--iceoryx2")
+        .arg("--ground-truth-service")
+        .arg(ground_truth_service)
+        .arg("--pose-log")
+        .arg(out.join("emulator_pose.csv"));
+    let log = out.join("emulator.log");
+    let mut child = ManagedChild::spawn("crossvs-bebop-emu", c, &log)?;
+    let t0 = Instant::now();
+    while t0.elapsed() < EMULATOR_READY_TIMEOUT {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let port = text
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("tcp="))
+            .and_then(|p| p.parse().ok());
+        if let Some(port) = port {
+            return Ok((child, port));
+        }
+        if let Some(status) = child.exited() {
+            return Err(DemoError::ChildFailed {
+                what: "crossvs-bebop-emu".into(),
+                status,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Err(DemoError::EmulatorNotReady(EMULATOR_READY_TIMEOUT))
+}
+
+/// The ground-truth sample of `track` (sorted by time) nearest to `time_ns`.
+fn nearest_truth(track: &[GroundTruthPose], time_ns: u64) -> Option<&GroundTruthPose> {
+    let i = track.partition_point(|g| g.time_ns < time_ns);
+    let after = track.get(i);
+    let before = i.checked_sub(1).and_then(|j| track.get(j));
+    match (before, after) {
+        (Some(b), Some(a)) => Some(if time_ns - b.time_ns <= a.time_ns - time_ns {
+            b
+        } else {
+            a
+        }),
+        (b, a) => b.or(a),
+    }
+}
+
 fn perception_command(o: &DemoOptions, scenario_path: &Path) -> Command {
     let mut c = Command::new(&o.sim_bin);
     c.arg("keypoints")
@@ -567,7 +668,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let scenario = file.resolve(scenario_dir)?;
     let mut config = config_from_scenario(&file, &scenario, scenario_dir, &o.prefix, o.rate_hz);
     config.realtime = o.realtime;
-    if o.vehicle_process {
+    let names = crate::config::ServiceNames::with_prefix(&o.prefix);
+    // The emulator first: its port goes into the servo's config.
+    let mut emulator = match &o.bebop_emulator {
+        Some(binary) => {
+            let (child, port) = start_emulator(binary, &scenario, &names.ground_truth, &o.out)?;
+            config.link = emulator_link(port)?;
+            Some(child)
+        }
+        None => None,
+    };
+    if o.vehicle_process && emulator.is_none() {
         config.link.kind = crate::config::LinkKind::SimProcess;
     }
     // The config must be valid before any process starts.
@@ -580,7 +691,6 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let duration = o.duration_s.unwrap_or(file.duration_s);
 
     let node = create_node(&format!("crossvs-demo-{}", std::process::id()))?;
-    let names = crate::config::ServiceNames::with_prefix(&o.prefix);
     let telemetry = subscriber::<Telemetry>(&node, &names.telemetry)?;
     let gt = subscriber::<GroundTruthPose>(&node, &names.ground_truth)?;
 
@@ -594,7 +704,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         .arg("--node-name")
         .arg(format!("crossvs-servo-{}", std::process::id()));
     // The vehicle first (the servo holds on a missing vehicle state until it is up).
-    let mut vehicle = if o.vehicle_process {
+    let mut vehicle = if o.vehicle_process && emulator.is_none() {
         let mut c = Command::new(&o.servo_bin);
         c.arg("sim-vehicle")
             .arg("--config")
@@ -621,6 +731,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let mut killed_at: Option<Instant> = None;
     let mut restarted = false;
     let mut last_gt: Option<GroundTruthPose> = None;
+    let mut track: Vec<GroundTruthPose> = Vec::new();
     let mut converged = false;
     let mut failure: Option<DemoError> = None;
     let mut perception_logs = 1;
@@ -636,6 +747,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         }
         while let Ok(Some(s)) = gt.receive() {
             last_gt = Some(*s.payload());
+            if emulator.is_some() {
+                track.push(*s.payload());
+            }
         }
         if converged && file.stop_on_converged {
             break;
@@ -653,6 +767,13 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         if let Some(status) = servo.exited() {
             failure = Some(DemoError::ChildFailed {
                 what: "crossvs-servo".into(),
+                status,
+            });
+            break;
+        }
+        if let Some(status) = emulator.as_mut().and_then(ManagedChild::exited) {
+            failure = Some(DemoError::ChildFailed {
+                what: "crossvs-bebop-emu".into(),
                 status,
             });
             break;
@@ -698,6 +819,14 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     std::thread::sleep(Duration::from_millis(20));
     while let Ok(Some(s)) = gt.receive() {
         last_gt = Some(*s.payload());
+        if emulator.is_some() {
+            track.push(*s.payload());
+        }
+    }
+    // The emulator hovers where the servo left it; its status is not judged (it is killed
+    // if it does not stop).
+    if let Some(e) = emulator.as_mut() {
+        e.stop(Duration::from_secs(3));
     }
     if let Some(f) = failure {
         return Err(f);
@@ -715,7 +844,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         });
     }
     let log = read_log(&flight_log)?;
-    let (output, _) = judge(&scenario, &log, last_gt.as_ref())?;
+    track.sort_by_key(|g| g.time_ns);
+    let truth_track = (!track.is_empty()).then_some(track.as_slice());
+    let (output, _) = judge(&scenario, &log, last_gt.as_ref(), truth_track)?;
     let written = write_run(&o.out, &output, o.plots)?;
     Ok(DemoOutcome {
         result: output.result,

@@ -75,6 +75,13 @@ enum Command {
         /// instead of inside the servo.
         #[arg(long)]
         vehicle_process: bool,
+        /// Fly the emulated Bebop 2 (`crossvs-bebop-emu`, built with its `iceoryx2`
+        /// feature) over ARSDK3/UDP through the Bebop link instead of the simulated vehicle.
+        #[arg(long, conflicts_with = "vehicle_process")]
+        bebop_emulator: bool,
+        /// The crossvs-bebop-emu binary (default: next to this one).
+        #[arg(long)]
+        emulator_bin: Option<PathBuf>,
     },
     /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
     BenchJitter {
@@ -258,6 +265,8 @@ impl Command {
                 sim_bin,
                 fifo_priority,
                 vehicle_process,
+                bebop_emulator,
+                emulator_bin,
             } => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
@@ -276,6 +285,8 @@ impl Command {
                     restart_after_s,
                     perception_args: Vec::new(),
                     vehicle_process,
+                    bebop_emulator: bebop_emulator
+                        .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
                         ..Default::default()

@@ -62,6 +62,9 @@ struct Args {
     /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
     #[arg(long)]
     iceoryx2: bool,
+    /// iceoryx2 service of the true pose (a run's `<prefix>/sim/ground_truth`).
+    #[arg(long, default_value = shm_schemas::GROUND_TRUTH_SERVICE)]
+    ground_truth_service: String,
 }
 
 struct Controller {
@@ -156,9 +159,9 @@ mod truth {
     }
 
     impl Publisher {
-        pub fn new() -> super::Result<Self> {
+        pub fn new(service: &str) -> super::Result<Self> {
             let node = NodeBuilder::new().create::<ipc::Service>()?;
-            let name: ServiceName = shm_schemas::GROUND_TRUTH_SERVICE.try_into()?;
+            let name: ServiceName = service.try_into()?;
             let service = node
                 .service_builder(&name)
                 .publish_subscribe::<GroundTruthPose>()
@@ -219,15 +222,18 @@ fn main() -> Result<()> {
     };
     #[cfg(feature = "iceoryx2")]
     let truth = if args.iceoryx2 {
-        Some(truth::Publisher::new()?)
+        Some(truth::Publisher::new(&args.ground_truth_service)?)
     } else {
         None
     };
     #[cfg(not(feature = "iceoryx2"))]
     if args.iceoryx2 {
-        return Err(
-            "built without the `iceoryx2` feature: rebuild with --features iceoryx2".into(),
-        );
+        return Err(format!(
+            "built without the `iceoryx2` feature, cannot publish on {}: rebuild with \
+             --features iceoryx2",
+            args.ground_truth_service
+        )
+        .into());
     }
 
     let tcp = TcpListener::bind((args.bind, args.tcp_port))?;
