@@ -1,31 +1,50 @@
 //! The multi-process closed loop (servo process + synthetic perception process over
 //! iceoryx2, launched by `crossvs_servo::demo`) converges to the desired pose induced from
-//! the TRUE target model, judged from the ground-truth pose the simulated vehicle
-//! published.
+//! the TRUE target model, judged from the ground-truth pose the simulated vehicle (or the
+//! Bebop emulator, flown over ARSDK3) published.
 
 use crossvs_sim::experiment::ground_truth;
 use crossvs_sim::scenario::load_scenario;
-use crossvs_tests::{demo_options, temp_dir, write_scenario};
+use crossvs_tests::{binaries, demo_options, temp_dir, write_scenario};
 use firmware_core::geometry::{rotation_angle, Pose};
 use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
+/// Which vehicle the servo flies.
+#[derive(Clone, Copy, PartialEq)]
+enum Vehicle {
+    InServo,
+    Process,
+    BebopEmulator,
+}
+
 #[test]
 fn multi_process_closed_loop_converges_to_the_ground_truth() {
-    closed_loop("closed-loop", false);
+    closed_loop("closed-loop", Vehicle::InServo);
 }
 
 /// Three processes: the simulated vehicle on its own (`crossvs-servo sim-vehicle`), the
 /// servo talking to it over iceoryx2 (`link.kind = "sim_process"`), the perception.
 #[test]
 fn closed_loop_with_a_separate_vehicle_process_converges_to_the_ground_truth() {
-    closed_loop("closed-loop-vehicle", true);
+    closed_loop("closed-loop-vehicle", Vehicle::Process);
 }
 
-fn closed_loop(name: &str, vehicle_process: bool) {
+/// The emulated Bebop 2 flown through the Bebop link over ARSDK3/UDP (take-off, PCMDs from
+/// the link's velocity tracker, 5 Hz navdata odometry), judged from the emulator's own
+/// true pose.
+#[test]
+fn closed_loop_through_the_bebop_emulator_converges_to_the_ground_truth() {
+    closed_loop("closed-loop-bebop", Vehicle::BebopEmulator);
+}
+
+fn closed_loop(name: &str, vehicle: Vehicle) {
     let dir = temp_dir(name);
     let scenario_path = write_scenario(&dir, "");
     let mut options = demo_options(name, scenario_path.clone(), dir.join("out"));
-    options.vehicle_process = vehicle_process;
+    options.vehicle_process = vehicle == Vehicle::Process;
+    if vehicle == Vehicle::BebopEmulator {
+        options.bebop_emulator = Some(binaries().emulator.clone());
+    }
     let outcome = crossvs_servo::demo::run_demo(&options).expect("the demo runs");
     let r = &outcome.result;
     assert!(r.converged, "not converged: {r:#?}");
@@ -83,5 +102,27 @@ fn closed_loop(name: &str, vehicle_process: bool) {
     assert!((parsed.final_position_error_m - r.final_position_error_m).abs() < 1e-12);
     let replayed = crossvs_tests::replay_with_binary(&outcome.flight_log);
     assert_eq!(replayed.code, 0, "{replayed:?}");
+
+    // Through the Bebop link the log holds when each new set-point left in a PCMD: after
+    // the command's tick, and for most servoing ticks' commands.
+    let log = crossvs_servo::flightlog::read_log(&outcome.flight_log).unwrap();
+    let deliveries: Vec<_> = log.records.iter().map(|r| r.delivery).collect();
+    if vehicle == Vehicle::BebopEmulator {
+        let mut seen = deliveries
+            .iter()
+            .filter(|d| d.sent_ns != 0)
+            .collect::<Vec<_>>();
+        seen.dedup();
+        assert!(seen.len() > 50, "{} deliveries", seen.len());
+        assert!(
+            seen.iter().all(|d| d.sent_ns >= d.command_time_ns),
+            "{seen:?}"
+        );
+    } else {
+        assert!(
+            deliveries.iter().all(|d| d.sent_ns == 0),
+            "a sim link reports no datagram"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

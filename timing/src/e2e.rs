@@ -192,7 +192,10 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         E2eVehicle::BebopEmulator(p) => Some(p),
         _ => None,
     };
-    for bin in [&config.servo_bin, &config.sim_bin].into_iter().chain(emulator) {
+    for bin in [&config.servo_bin, &config.sim_bin]
+        .into_iter()
+        .chain(emulator)
+    {
         if !bin.is_file() {
             return Err(E2eError::MissingBinary(bin.clone()));
         }
@@ -289,7 +292,9 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
     let vehicle = match &config.vehicle {
         E2eVehicle::Sim => "the simulated vehicle inside the servo",
         E2eVehicle::SimProcess => "the simulated vehicle process (iceoryx2)",
-        E2eVehicle::BebopEmulator(_) => "crossvs-bebop-emu over ARSDK3/UDP (Bebop link, PCMD every 25 ms)",
+        E2eVehicle::BebopEmulator(_) => {
+            "crossvs-bebop-emu over ARSDK3/UDP (Bebop link, PCMD every 25 ms)"
+        }
     };
     let mut t = Table::new(
         format!(
@@ -298,13 +303,29 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
              {:.0} s per servo rate, from the flight log",
             config.duration_s
         ),
-        &["servo rate", "frames", "component", "p50", "p99", "p99.9", "max"],
+        &[
+            "servo rate",
+            "frames",
+            "component",
+            "p50",
+            "p99",
+            "p99.9",
+            "max",
+        ],
     );
     let mut json = Vec::new();
     for r in runs {
         let mut rows = vec![
-            ("capture -> publish (perception)", r.frames, &r.capture_to_publish),
-            ("publish -> tick (IPC + wait for tick)", r.frames, &r.publish_to_tick),
+            (
+                "capture -> publish (perception)",
+                r.frames,
+                &r.capture_to_publish,
+            ),
+            (
+                "publish -> tick (IPC + wait for tick)",
+                r.frames,
+                &r.publish_to_tick,
+            ),
             ("tick -> command (core)", r.frames, &r.tick_to_command),
             ("capture -> command", r.frames, &r.capture_to_command),
         ];
@@ -314,7 +335,11 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
                 r.frames_delivered,
                 &r.command_to_pcmd,
             ));
-            rows.push(("capture -> PCMD sent", r.frames_delivered, &r.capture_to_pcmd));
+            rows.push((
+                "capture -> PCMD sent",
+                r.frames_delivered,
+                &r.capture_to_pcmd,
+            ));
         }
         for (name, frames, h) in rows {
             let sum = h.summary();
@@ -444,7 +469,10 @@ mod tests {
 
     #[test]
     fn a_command_never_delivered_has_no_pcmd_figure() {
-        let mut records = [record(2_000, 20, Some((0, 1_500, 1_600))), record(3_000, 20, None)];
+        let mut records = [
+            record(2_000, 20, Some((0, 1_500, 1_600))),
+            record(3_000, 20, None),
+        ];
         records[0].outputs.command.time_ns = 2_000;
         // An older command's delivery is not this one's.
         records[1].delivery.command_time_ns = 1_000;

@@ -594,17 +594,25 @@ fn start_emulator(
     let body = body_pose(&start.position_m, &start.orientation_wxyz);
     let yaw_deg = firmware_core::geometry::yaw_of_x_axis(&body.rotation).to_degrees();
     let mut c = Command::new(binary);
-    c.args(["--bind", "127.0.0.1", "--tcp-port", "0", "--c2d-port", "0", "--start"])
-        .arg(start.position_m[0].to_string())
-        .arg(start.position_m[1].to_string())
-        .arg("0")
-        .arg("--start-yaw-deg")
-        .arg(yaw_deg.to_string())
-        .arg("--iceoryx2")
-        .arg("--ground-truth-service")
-        .arg(ground_truth_service)
-        .arg("--pose-log")
-        .arg(out.join("emulator_pose.csv"));
+    c.args([
+        "--bind",
+        "127.0.0.1",
+        "--tcp-port",
+        "0",
+        "--c2d-port",
+        "0",
+        "--start",
+    ])
+    .arg(start.position_m[0].to_string())
+    .arg(start.position_m[1].to_string())
+    .arg("0")
+    .arg("--start-yaw-deg")
+    .arg(yaw_deg.to_string())
+    .arg("--iceoryx2")
+    .arg("--ground-truth-service")
+    .arg(ground_truth_service)
+    .arg("--pose-log")
+    .arg(out.join("emulator_pose.csv"));
     let log = out.join("emulator.log");
     let mut child = ManagedChild::spawn("crossvs-bebop-emu", c, &log)?;
     let t0 = Instant::now();
