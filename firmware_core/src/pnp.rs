@@ -10,7 +10,10 @@
 //!      its numerical null space, which holds 3 extra directions for planar point sets),
 //!      SQP from the nearest rotation of each (both signs, unless the eigenvector already
 //!      is nearly a rotation), the feasible minimum with most points in front of the
-//!      camera kept.
+//!      camera kept. In the common case (no null space, and the first minimum below
+//!      3 lambda of the second eigenvalue, which ends the search) the smallest eigenvector
+//!      comes from inverse iteration and both conditions are proved by Cholesky factors,
+//!      without the full eigen-decomposition.
 //!   2. Robust, confidence-weighted Levenberg-Marquardt on the reprojection error (below).
 //!   3. When some points are outliers of that pose: a deterministic RANSAC (3-point P3P
 //!      hypotheses, MSAC scoring, adaptive stopping at `ransac_confidence`, at most
@@ -164,6 +167,14 @@ const LM_STEP_TOLERANCE: f64 = 1e-10;
 /// The same for the adaptive (classification) pass: 1e-4 rad moves a residual by about
 /// 0.05 px at 500 px focal length, irrelevant to the inlier test.
 const LM_COARSE_STEP_TOLERANCE: f64 = 1e-4;
+
+/// A converged LM step keeps at least this fraction of the cost (see `stalled` in
+/// [`levenberg_marquardt`]).
+const LM_STALLED_COST_RATIO: f64 = 0.999;
+
+/// Robust cost per point (normalised units squared) below which the residuals count as
+/// rounding: an RMS residual of about 1.4e-13.
+const LM_ROUNDING_COST: f64 = 1e-26;
 
 /// Largest LM damping before the refinement gives up improving.
 const LM_MAX_DAMPING: f64 = 1e12;
@@ -666,40 +677,69 @@ fn count_in_front(problem: &Problem, mask: u32, pose: &CentredPose) -> u32 {
         .count() as u32
 }
 
-/// Globally optimal SQPnP over the correspondences in `mask`: the pose minimising the
-/// weighted object-space error with a majority of the points in front of the camera.
-fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
-    let quad = Quadratic::new(problem, mask).ok_or(PnpError::Degenerate)?;
-    let eig = SymmetricEigen::try_new(quad.omega, 1e-15, 500).ok_or(PnpError::Degenerate)?;
-    let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
-    order.sort_unstable_by(|&a, &b| {
-        let ea = eig.eigenvalues.get(a).copied().unwrap_or(f64::INFINITY);
-        let eb = eig.eigenvalues.get(b).copied().unwrap_or(f64::INFINITY);
-        ea.total_cmp(&eb)
-    });
-    let largest = eig.eigenvalues.max();
-    let null_tol = NULL_SPACE_RELATIVE_TOLERANCE * largest.max(f64::MIN_POSITIVE);
-    let null_dim = eig.eigenvalues.iter().filter(|&&l| l <= null_tol).count();
-    let min_starts = null_dim.max(1);
-    let points_in_mask = (mask & problem.active).count_ones();
-    let mut best: Option<(f64, CentredPose)> = None;
-    let mut behind = false;
-    for (rank, &k) in order.iter().enumerate() {
-        let lambda = eig.eigenvalues.get(k).copied().unwrap_or(f64::INFINITY);
-        if rank >= min_starts {
-            // Starting at sqrt(3) e_k costs 3 lambda_k: once the best minimum is below that,
-            // the remaining eigenvectors cannot start closer to a better one. A spectrum so
-            // flat that this never happens means gross outliers (a meaningless optimum, left
-            // to RANSAC) or no structure at all: the extra starts are capped.
-            if rank >= min_starts + SQPNP_EXTRA_STARTS {
-                break;
-            }
-            match best {
-                Some((cost, _)) if cost <= 3.0 * lambda => break,
-                _ => {}
-            }
+/// Inverse iterations allowed when looking for the smallest eigenvector of Omega.
+const INVERSE_ITERATIONS: u32 = 12;
+
+/// Inverse iteration stops once the unit iterate moves by less than the square root of this.
+const INVERSE_ITERATION_TOLERANCE_SQ: f64 = 1e-14;
+
+/// The smallest eigenvector of Omega, found by inverse iteration, when the smallest
+/// eigenvalue is provably above the null-space tolerance (Omega minus that much of the
+/// identity has a Cholesky factor; the tolerance relative to the trace, which bounds the
+/// largest eigenvalue from above): the common, non-planar case, where the full
+/// decomposition is not needed. `None` otherwise or if the iteration converges slowly.
+fn isolated_smallest_eigenvector(omega: &Matrix9) -> Option<Vector9> {
+    let trace = omega.trace();
+    if !(trace.is_finite() && trace > 0.0) {
+        return None;
+    }
+    let shift = NULL_SPACE_RELATIVE_TOLERANCE * trace;
+    let chol = Cholesky::new(omega - Matrix9::identity() * shift)?;
+    // A fixed start with no special relation to rotations.
+    let mut x = Vector9::from_column_slice(&[1.0, 0.7, 0.3, -0.4, 1.1, 0.2, 0.5, -0.9, 1.3]);
+    x /= x.norm();
+    for _ in 0..INVERSE_ITERATIONS {
+        let mut y = chol.solve(&x);
+        let n = y.norm();
+        if !(n.is_finite() && n > 0.0) {
+            return None;
         }
-        let mut e = eig.eigenvectors.column(k).into_owned() * SQRT_3;
+        y /= n;
+        if y.dot(&x) < 0.0 {
+            y = -y;
+        }
+        let change = (y - x).norm_squared();
+        x = y;
+        if change < INVERSE_ITERATION_TOLERANCE_SQ {
+            return Some(x);
+        }
+    }
+    None
+}
+
+/// Whether the second smallest eigenvalue of Omega exceeds `bound`. For any unit `u` and
+/// `rho >= 0` the smallest eigenvalue of `Omega + rho u u'` is at most the second smallest
+/// of Omega (interlacing), so a Cholesky factor of `Omega + rho u u' - bound I` proves it;
+/// with `u` the smallest eigenvector and `rho` the trace the test is also sharp.
+fn second_eigenvalue_exceeds(omega: &Matrix9, u: &Vector9, bound: f64) -> bool {
+    let deflated = omega + u * u.transpose() * omega.trace() - Matrix9::identity() * bound;
+    Cholesky::new(deflated).is_some()
+}
+
+/// The best feasible SQP minimum found so far.
+struct Search {
+    best: Option<(f64, CentredPose)>,
+    /// A minimum had most points behind the camera.
+    behind: bool,
+}
+
+impl Search {
+    /// SQP from the eigenvector `e` (unit) of Omega: from the nearest rotation of
+    /// `sqrt(3) e`, sign chosen for a positive determinant, and unless that is nearly a
+    /// rotation, also from the opposite sign.
+    fn start_from(&mut self, quad: &Quadratic, problem: &Problem, mask: u32, e: &Vector9) {
+        let points_in_mask = (mask & problem.active).count_ones();
+        let mut e = e * SQRT_3;
         if mat_of(&e).determinant() < 0.0 {
             e = -e;
         }
@@ -731,17 +771,70 @@ fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
                 continue;
             }
             if 2 * count_in_front(problem, mask, &pose) <= points_in_mask {
-                behind = true;
+                self.behind = true;
                 continue;
             }
-            if best.is_none_or(|(c, _)| cost < c) {
-                best = Some((cost, pose));
+            if self.best.is_none_or(|(c, _)| cost < c) {
+                self.best = Some((cost, pose));
             }
         }
     }
-    match best {
+}
+
+/// Globally optimal SQPnP over the correspondences in `mask`: the pose minimising the
+/// weighted object-space error with a majority of the points in front of the camera.
+fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
+    let quad = Quadratic::new(problem, mask).ok_or(PnpError::Degenerate)?;
+    // The common case first: no null space, SQP from the smallest eigenvector, and a
+    // minimum below 3 lambda_2, which ends the search below (without eigen-decomposition).
+    if let Some(e) = isolated_smallest_eigenvector(&quad.omega) {
+        let mut search = Search {
+            best: None,
+            behind: false,
+        };
+        search.start_from(&quad, problem, mask, &e);
+        if let Some((cost, pose)) = search.best {
+            if second_eigenvalue_exceeds(&quad.omega, &e, cost / 3.0) {
+                return Ok(pose);
+            }
+        }
+    }
+    let eig = SymmetricEigen::try_new(quad.omega, 1e-15, 500).ok_or(PnpError::Degenerate)?;
+    let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
+    order.sort_unstable_by(|&a, &b| {
+        let ea = eig.eigenvalues.get(a).copied().unwrap_or(f64::INFINITY);
+        let eb = eig.eigenvalues.get(b).copied().unwrap_or(f64::INFINITY);
+        ea.total_cmp(&eb)
+    });
+    let largest = eig.eigenvalues.max();
+    let null_tol = NULL_SPACE_RELATIVE_TOLERANCE * largest.max(f64::MIN_POSITIVE);
+    let null_dim = eig.eigenvalues.iter().filter(|&&l| l <= null_tol).count();
+    let min_starts = null_dim.max(1);
+    let mut search = Search {
+        best: None,
+        behind: false,
+    };
+    for (rank, &k) in order.iter().enumerate() {
+        let lambda = eig.eigenvalues.get(k).copied().unwrap_or(f64::INFINITY);
+        if rank >= min_starts {
+            // Starting at sqrt(3) e_k costs 3 lambda_k: once the best minimum is below that,
+            // the remaining eigenvectors cannot start closer to a better one. A spectrum so
+            // flat that this never happens means gross outliers (a meaningless optimum, left
+            // to RANSAC) or no structure at all: the extra starts are capped.
+            if rank >= min_starts + SQPNP_EXTRA_STARTS {
+                break;
+            }
+            match search.best {
+                Some((cost, _)) if cost <= 3.0 * lambda => break,
+                _ => {}
+            }
+        }
+        let e = eig.eigenvectors.column(k).into_owned();
+        search.start_from(&quad, problem, mask, &e);
+    }
+    match search.best {
         Some((_, pose)) => Ok(pose),
-        None if behind => Err(PnpError::BehindCamera),
+        None if search.behind => Err(PnpError::BehindCamera),
         None => Err(PnpError::Degenerate),
     }
 }
@@ -1192,15 +1285,15 @@ fn levenberg_marquardt(
             if trial.is_finite() {
                 let at_trial = evaluate(problem, &trial, mask, threshold, adaptive);
                 let trial_cost = robust_cost(problem, &at_trial, set, loss, weighting.scale);
-                if trial_cost.is_some_and(|c| c <= cost) {
+                if let Some(c) = trial_cost.filter(|&c| c <= cost) {
                     damping = (damping * 0.1).max(1e-12);
-                    accepted = Some((trial, delta, at_trial));
+                    accepted = Some((trial, delta, at_trial, c));
                     break;
                 }
             }
             damping *= 10.0;
         }
-        let Some((trial, delta, at_trial)) = accepted else {
+        let Some((trial, delta, at_trial, trial_cost)) = accepted else {
             break;
         };
         pose = trial;
@@ -1225,7 +1318,14 @@ fn levenberg_marquardt(
             step
         };
         previous_step = step;
-        if step < tolerance || to_go < 0.01 * tolerance {
+        // A tiny step that still removed much of the cost was held back by the damping
+        // (along a weakly determined direction), not a sign of convergence: without noise
+        // the cost falls to rounding level, with noise it hardly changes near the minimum.
+        let stalled = trial_cost >= LM_STALLED_COST_RATIO * cost
+            || trial_cost <= LM_ROUNDING_COST * f64::from(set.count_ones());
+        if (step < tolerance || to_go < 0.01 * tolerance)
+            && (stalled || tolerance != LM_STEP_TOLERANCE)
+        {
             if tolerance == LM_STEP_TOLERANCE {
                 fitted = Some(set);
             }
@@ -1957,7 +2057,12 @@ mod tests {
                 &format!("{what} trial {trial}"),
             );
             assert_eq!(sol.inlier_count as usize, points.len());
-            assert!(sol.rms_residual < 1e-12);
+            assert!(
+                sol.rms_residual < 1e-12,
+                "{what} trial {trial}: rms {:e} iters {}",
+                sol.rms_residual,
+                sol.iterations
+            );
             // The global solver alone (before refinement) already lands on the pose.
             let problem = Problem::new(points, &image, &ones(points.len())).unwrap();
             let sq = sqpnp(&problem, problem.active).unwrap().to_pose(&problem);
