@@ -218,17 +218,22 @@ pub struct LogStats {
     pub publish_to_command: Percentiles,
     /// From a frame's capture time to the end of the core tick that first used it.
     pub capture_to_command: Percentiles,
+    /// From a set-point's tick to the first datagram that carried it (links that report
+    /// deliveries: the Bebop's PCMD; no samples otherwise).
+    pub command_to_datagram: Percentiles,
 }
 
 /// Timing statistics of a flight log's records.
 pub fn log_stats(records: &[crate::flightlog::TickRecord]) -> LogStats {
-    let (mut wake, mut core, mut work, mut p2c, mut c2c) = (
+    let (mut wake, mut core, mut work, mut p2c, mut c2c, mut c2d) = (
+        histogram(),
         histogram(),
         histogram(),
         histogram(),
         histogram(),
         histogram(),
     );
+    let mut last_delivery = crate::link::Delivery::default();
     for r in records {
         wake.saturating_record(r.wake_latency_ns.max(1));
         core.saturating_record(r.core_ns.max(1));
@@ -239,6 +244,11 @@ pub fn log_stats(records: &[crate::flightlog::TickRecord]) -> LogStats {
             let done = r.now_ns + r.core_ns;
             p2c.saturating_record(done.saturating_sub(r.frame.publish_time_ns).max(1));
             c2c.saturating_record(done.saturating_sub(r.frame.capture_time_ns).max(1));
+        }
+        let d = r.delivery;
+        if d.sent_ns != 0 && d != last_delivery {
+            c2d.saturating_record(d.sent_ns.saturating_sub(d.command_time_ns).max(1));
+            last_delivery = d;
         }
     }
     let last = records.last();
@@ -251,5 +261,6 @@ pub fn log_stats(records: &[crate::flightlog::TickRecord]) -> LogStats {
         loop_work: percentiles(&work),
         publish_to_command: percentiles(&p2c),
         capture_to_command: percentiles(&c2c),
+        command_to_datagram: percentiles(&c2d),
     }
 }

@@ -437,6 +437,9 @@ impl Command {
                     p("loop body", &st.loop_work);
                     p("publish -> command", &st.publish_to_command);
                     p("capture -> command", &st.capture_to_command);
+                    if st.command_to_datagram.samples > 0 {
+                        p("command -> PCMD sent", &st.command_to_datagram);
+                    }
                 }
                 Ok(ExitCode::SUCCESS)
             }
