@@ -1267,7 +1267,21 @@ fn levenberg_marquardt(
         };
         let (jtj, jte) = normal_equations(problem, &res, set, loss, weighting.scale);
         iterations += 1;
+        let tolerance = if adaptive && weighting != floor {
+            LM_COARSE_STEP_TOLERANCE
+        } else {
+            LM_STEP_TOLERANCE
+        };
+        // Step size in radians (translation relative to the object's distance).
+        let depth = pose.translation.norm().max(problem.size);
+        let step_size = |delta: &Vector6<f64>| {
+            delta
+                .fixed_rows::<3>(0)
+                .norm()
+                .max(delta.fixed_rows::<3>(3).norm() / depth)
+        };
         let mut accepted = None;
+        let mut converged = false;
         while damping <= LM_MAX_DAMPING {
             let a = jtj + Matrix6::from_diagonal(&jtj.diagonal().map(|d| damping * d.max(1e-12)));
             let Some(chol) = Cholesky::new(a) else {
@@ -1291,26 +1305,28 @@ fn levenberg_marquardt(
                     break;
                 }
             }
+            if step_size(&delta) < tolerance {
+                // Not even a step this small lowers the cost: the pose is the minimum to
+                // within the tolerance (more damping would only shorten the step).
+                converged = true;
+                break;
+            }
             damping *= 10.0;
+        }
+        if converged {
+            if tolerance == LM_STEP_TOLERANCE {
+                fitted = Some(set);
+            }
+            break;
         }
         let Some((trial, delta, at_trial, trial_cost)) = accepted else {
             break;
         };
         pose = trial;
         res = at_trial;
-        let tolerance = if adaptive && weighting != floor {
-            LM_COARSE_STEP_TOLERANCE
-        } else {
-            LM_STEP_TOLERANCE
-        };
-        // Step size in radians (translation relative to the object's distance); with the
-        // contraction rate seen from the previous step, the distance still to go is about
-        // step * rate / (1 - rate).
-        let depth = pose.translation.norm().max(problem.size);
-        let step = delta
-            .fixed_rows::<3>(0)
-            .norm()
-            .max(delta.fixed_rows::<3>(3).norm() / depth);
+        // With the contraction rate seen from the previous step, the distance still to go
+        // is about step * rate / (1 - rate).
+        let step = step_size(&delta);
         let rate = step / previous_step;
         let to_go = if previous_step.is_finite() && rate < 0.5 {
             step * rate / (1.0 - rate)
