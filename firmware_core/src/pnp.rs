@@ -168,6 +168,10 @@ const LM_STEP_TOLERANCE: f64 = 1e-10;
 /// 0.05 px at 500 px focal length, irrelevant to the inlier test.
 const LM_COARSE_STEP_TOLERANCE: f64 = 1e-4;
 
+/// LM also stops when the distance still to go, predicted from the contraction of the last
+/// two steps, is below this fraction of the step tolerance.
+const LM_TO_GO_FRACTION: f64 = 1.0;
+
 /// A converged LM step keeps at least this fraction of the cost (see `stalled` in
 /// [`levenberg_marquardt`]).
 const LM_STALLED_COST_RATIO: f64 = 0.999;
@@ -1339,7 +1343,7 @@ fn levenberg_marquardt(
         // the cost falls to rounding level, with noise it hardly changes near the minimum.
         let stalled = trial_cost >= LM_STALLED_COST_RATIO * cost
             || trial_cost <= LM_ROUNDING_COST * f64::from(set.count_ones());
-        if (step < tolerance || to_go < 0.01 * tolerance)
+        if (step < tolerance || to_go < LM_TO_GO_FRACTION * tolerance)
             && (stalled || tolerance != LM_STEP_TOLERANCE)
         {
             if tolerance == LM_STEP_TOLERANCE {
