@@ -22,6 +22,9 @@ pub struct CoreConfig {
     pub ba_repeats: u32,
     /// Seed of the PnP and bundle problems.
     pub seed: u64,
+    /// Recorded flight logs (crossvs-servo MCAP) whose inputs are replayed through the
+    /// core, `runs` times each.
+    pub logs: Vec<std::path::PathBuf>,
 }
 
 impl Default for CoreConfig {
@@ -32,6 +35,7 @@ impl Default for CoreConfig {
             noise_px: vec![0.5, 1.0, 2.0],
             ba_repeats: 100,
             seed: 1,
+            logs: Vec::new(),
         }
     }
 }
@@ -73,6 +77,19 @@ pub fn measure(config: &CoreConfig) -> Result<CoreResults, CoreBenchError> {
         let h = coretick::measure_ticks(&scenario, config.runs)?;
         all_ticks.merge(&h.all);
         ticks.push((scenario.name.clone(), h));
+    }
+    for path in &config.logs {
+        let h = coretick::measure_log(path, config.runs)?;
+        all_ticks.merge(&h.all);
+        // The file and its folder: logs are usually `<run>/flight.mcap`.
+        let tail: Vec<String> = path
+            .components()
+            .rev()
+            .take(2)
+            .map(|c| c.as_os_str().to_string_lossy().into_owned())
+            .collect();
+        let name = tail.into_iter().rev().collect::<Vec<_>>().join("/");
+        ticks.push((format!("log {name}"), h));
     }
     let car = crossvs_sim::cars::builtin_car(BENCH_CAR)
         .map_err(|e| CoreBenchError::Car(e.to_string()))?
@@ -139,12 +156,29 @@ pub fn section(config: &CoreConfig, r: &CoreResults) -> Section {
     let mut t = Table::new(
         format!(
             "core tick (Servo::tick) wall time in closed loop with crossvs-sim (50 Hz ticks, \
-             25 Hz keypoints), {} seeds per scenario",
-            config.runs
+             25 Hz keypoints), {} seeds per scenario{}",
+            config.runs,
+            if config.logs.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; and on the inputs of {} recorded flight log(s), replayed {} times each",
+                    config.logs.len(),
+                    config.runs
+                )
+            }
         ),
         &["ticks", "count", "p50", "p99", "p99.9", "max"],
     );
-    tick_row(&mut t, "all scenarios", &r.all_ticks);
+    tick_row(
+        &mut t,
+        if config.logs.is_empty() {
+            "all scenarios"
+        } else {
+            "all scenarios and logs"
+        },
+        &r.all_ticks,
+    );
     let mut ticks_json = Vec::new();
     for (name, h) in &r.ticks {
         tick_row(&mut t, &format!("{name}: all"), &h.all);
@@ -168,6 +202,13 @@ pub fn section(config: &CoreConfig, r: &CoreResults) -> Section {
                 .map(|(n, hs)| ((*n).to_string(), hs.summary()))
                 .collect(),
         });
+        if let Some(tick) = h.replay_diverged_at {
+            s.notes.push(format!(
+                "{name}: the replayed core's outputs differ from the logged ones from tick \
+                 {tick} on (a log from another build): the timings are of this build's core \
+                 on the logged inputs"
+            ));
+        }
         if h.converged_runs < h.runs {
             s.notes.push(format!(
                 "{name}: {} of {} runs converged (the tick mix of the others lacks the \

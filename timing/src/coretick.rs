@@ -52,6 +52,14 @@ pub enum LoopError {
     /// The vehicle refused a command.
     #[error("vehicle: {0}")]
     Vehicle(#[from] VehicleError),
+    /// A recorded flight log could not be read or its core not built.
+    #[error("flight log {path}: {message}")]
+    Log {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// Parses and resolves the built-in scenarios (built-in cars only).
@@ -168,6 +176,9 @@ pub struct TickHistograms {
     pub converged_runs: u32,
     /// Runs.
     pub runs: u32,
+    /// Recorded logs only: the first tick whose replayed outputs differ from the logged
+    /// ones (a log from another build); `None` when the replay was exact.
+    pub replay_diverged_at: Option<u64>,
 }
 
 /// Index of a state in [`TickHistograms::by_state`].
@@ -203,6 +214,57 @@ pub fn measure_ticks(scenario: &Scenario, runs: u32) -> Result<TickHistograms, L
                 converged |= e.output.status.state == ServoState::Converged;
             },
         )?;
+        h.runs += 1;
+        h.converged_runs += u32::from(converged);
+    }
+    Ok(h)
+}
+
+/// Replays a recorded flight log `runs` times through a fresh core (configured from the
+/// log's header) and collects the tick latencies: the core on real inputs, timed the same
+/// way as the closed loop. "With a new frame": the tick processed a frame it had not seen.
+pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> {
+    let bad = |message: String| LoopError::Log {
+        path: path.to_path_buf(),
+        message,
+    };
+    let log = crossvs_servo::flightlog::read_log(path).map_err(|e| bad(e.to_string()))?;
+    if log.records.is_empty() {
+        return Err(bad("no tick records".into()));
+    }
+    let mut h = TickHistograms::default();
+    for _ in 0..runs {
+        let mut servo =
+            crossvs_servo::replay::servo_for_log(&log).map_err(|e| bad(e.to_string()))?;
+        let mut converged = false;
+        let mut last_processed = u64::MAX;
+        for r in &log.records {
+            let t0 = monotonic_ns();
+            let out = crossvs_servo::host::replay_tick(&mut servo, r);
+            let tick_ns = monotonic_ns().saturating_sub(t0);
+            h.all.record(tick_ns);
+            let new_frame =
+                out.processed_frame != u64::MAX && out.processed_frame != last_processed;
+            last_processed = out.processed_frame;
+            if new_frame {
+                h.with_frame.record(tick_ns);
+            } else {
+                h.without_frame.record(tick_ns);
+            }
+            let state = match out.state {
+                1 => ServoState::StereoInit,
+                2 => ServoState::Servoing,
+                3 => ServoState::Converged,
+                _ => ServoState::WaitingForTarget,
+            };
+            h.by_state[state_index(state)].record(tick_ns);
+            converged |= state == ServoState::Converged;
+            if h.replay_diverged_at.is_none()
+                && crossvs_servo::replay::first_difference(r.tick, &r.outputs, &out).is_some()
+            {
+                h.replay_diverged_at = Some(r.tick);
+            }
+        }
         h.runs += 1;
         h.converged_runs += u32::from(converged);
     }

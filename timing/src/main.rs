@@ -117,6 +117,10 @@ struct CoreArgs {
     /// Problems per bundle-adjustment size.
     #[arg(long, default_value_t = 100)]
     ba_repeats: u32,
+    /// A recorded flight log (crossvs-servo MCAP) to replay through the core, timed tick
+    /// by tick (repeatable).
+    #[arg(long = "log")]
+    logs: Vec<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -213,6 +217,9 @@ struct AllArgs {
     /// next to this one).
     #[arg(long)]
     emulator_bin: Option<PathBuf>,
+    /// More recorded flight logs for `core` to replay (besides the ones `e2e` records).
+    #[arg(long = "log")]
+    logs: Vec<PathBuf>,
 }
 
 fn emit(mut section: Section, out: &Path) -> anyhow::Result<Section> {
@@ -291,6 +298,7 @@ fn run_core(args: &CoreArgs, out: &Path) -> anyhow::Result<Section> {
         pnp_problems: args.pnp_problems,
         noise_px: args.noise_px.clone(),
         ba_repeats: args.ba_repeats,
+        logs: args.logs.clone(),
         ..corebench::CoreConfig::default()
     };
     let results = corebench::measure(&config)?;
@@ -456,11 +464,29 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         spin_margin_us: 200,
     };
     sections.push(("jitter", run_jitter(&jitter_args, out)));
+    // The core also replays the flight logs the e2e demos just recorded (real inputs).
+    let e2e_rates = [50.0, 200.0];
+    let e2e_args = E2eArgs {
+        rates: e2e_rates.to_vec(),
+        duration_s: args.e2e_duration_s,
+        servo_bin: args.servo_bin.clone(),
+        sim_bin: args.sim_bin.clone(),
+        vehicle: E2eVehicleArg::BebopEmulator,
+        emulator_bin: args.emulator_bin.clone(),
+    };
+    let e2e = run_e2e(&e2e_args, out);
+    let mut logs: Vec<PathBuf> = e2e_rates
+        .iter()
+        .map(|r| out.join(format!("e2e-{r}hz")).join("flight.mcap"))
+        .filter(|p| p.is_file())
+        .collect();
+    logs.extend(args.logs.iter().cloned());
     let core_args = CoreArgs {
         runs: 2,
         pnp_problems: args.pnp_problems,
         noise_px: vec![0.5, 1.0, 2.0],
         ba_repeats: 50,
+        logs,
     };
     sections.push(("core", run_core(&core_args, out)));
     sections.push(("alloc", run_alloc(&AllocArgs { runs: 1 }, out)));
@@ -474,15 +500,7 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         ort_lib: None,
     };
     sections.push(("perception", run_perception(&perception_args, out)));
-    let e2e_args = E2eArgs {
-        rates: vec![50.0, 200.0],
-        duration_s: args.e2e_duration_s,
-        servo_bin: args.servo_bin.clone(),
-        sim_bin: args.sim_bin.clone(),
-        vehicle: E2eVehicleArg::BebopEmulator,
-        emulator_bin: args.emulator_bin.clone(),
-    };
-    sections.push(("e2e", run_e2e(&e2e_args, out)));
+    sections.push(("e2e", e2e));
     let machine = crossvs_timing::report::MachineInfo::probe();
     let mut md = format!(
         "# crossvs timing report\n\nMachine: {} CPUs, {}, Linux {}. Started at Unix time {started}. \

@@ -147,3 +147,67 @@ fn a_rate_out_of_range_is_an_error() {
     };
     assert!(jitter::measure(&config).is_err());
 }
+
+/// A flight log of `ticks` ticks of the servo process's loop body on the simulated
+/// vehicle (no frames: the core waits), from the servo's example config.
+fn recorded_log(path: &Path, ticks: u64) {
+    use crossvs_servo::config::ConfigFile;
+    use crossvs_servo::flightlog::{write_log, LogHeader};
+    use crossvs_servo::host::{build_servo, ServoHost, TickTiming};
+    use crossvs_servo::link::SimLink;
+    let config_path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/servo/config/sim_4dof.toml");
+    let (file, text) = ConfigFile::load(&config_path).unwrap();
+    let resolved = file.resolve(config_path.parent().unwrap()).unwrap();
+    let mut host = ServoHost::new(build_servo(&resolved).unwrap());
+    let mut link = SimLink::new(
+        resolved.sim_link.as_ref().unwrap(),
+        resolved.servo.mode,
+        resolved.servo.body_from_camera,
+    );
+    let records: Vec<_> = (0..ticks)
+        .map(|t| {
+            host.tick(
+                1_000_000_000 + t * resolved.period_ns,
+                &mut link,
+                &TickTiming::default(),
+            )
+        })
+        .collect();
+    let header = LogHeader::new(
+        text,
+        config_path.display().to_string(),
+        resolved.source_model,
+        resolved.desired.source_from_camera,
+    );
+    write_log(path, &header, &records).unwrap();
+}
+
+#[test]
+fn a_recorded_log_is_replayed_and_timed_tick_by_tick() {
+    use crossvs_servo::flightlog::{read_log, write_log};
+    let dir = scratch("core-log");
+    let path = dir.join("flight.mcap");
+    recorded_log(&path, 120);
+    let h = crossvs_timing::coretick::measure_log(&path, 2).unwrap();
+    assert_eq!((h.runs, h.all.count()), (2, 240));
+    assert_eq!(h.with_frame.count(), 0, "no frame was logged");
+    assert_eq!(h.replay_diverged_at, None, "the same build replays exactly");
+
+    // A log whose outputs were not this core's: the first differing tick is reported.
+    let mut log = read_log(&path).unwrap();
+    log.records[40].outputs.map_points += 1;
+    let altered = dir.join("altered.mcap");
+    write_log(&altered, &log.header, &log.records).unwrap();
+    let h = crossvs_timing::coretick::measure_log(&altered, 1).unwrap();
+    assert_eq!(h.replay_diverged_at, Some(40));
+
+    // Not a flight log: a clear error naming the file.
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file").unwrap();
+    let e = crossvs_timing::coretick::measure_log(&junk, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("junk.mcap"), "{e}");
+    std::fs::remove_dir_all(dir).unwrap();
+}

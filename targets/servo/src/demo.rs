@@ -38,7 +38,7 @@ use crate::config::{
     MountToml, ServoToml, SimLinkToml, SourceToml,
 };
 use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
-use crate::host::{build_servo, replay_tick};
+use crate::host::replay_tick;
 use crate::ipc::{create_node, subscriber};
 use crate::rate::RealtimeOptions;
 use crate::signals;
@@ -424,14 +424,8 @@ pub fn judge(
         &scenario.source_from_desired_camera,
         &scenario.target,
     )?;
-    let file = ConfigFile::from_toml_str(&log.header.config_toml, "the flight log's config")?;
-    let resolved = file.resolve_with(
-        log.header.source_model,
-        firmware_core::servo::DesiredView {
-            source_from_camera: log.header.desired_source_from_camera,
-        },
-    )?;
-    let mut servo = build_servo(&resolved).map_err(|e| DemoError::Servo(e.to_string()))?;
+    let mut servo =
+        crate::replay::servo_for_log(log).map_err(|e| DemoError::Servo(e.to_string()))?;
     let mount = scenario.vehicle.body_from_camera();
     let first = records.first().ok_or(DemoError::EmptyLog)?;
     let t0 = first.now_ns;

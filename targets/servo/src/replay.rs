@@ -132,9 +132,9 @@ pub fn first_difference(
         })
 }
 
-/// Replays log contents already read.
-pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, ReplayError> {
-    log.header.check_compatible(path)?;
+/// A fresh core configured as the log's servo was: its config text, source model and
+/// desired view from the header (no other file is read).
+pub fn servo_for_log(log: &LogContents) -> Result<Box<firmware_core::servo::Servo>, ReplayError> {
     let file = ConfigFile::from_toml_str(&log.header.config_toml, "the log's config_toml")?;
     let resolved = file.resolve_with(
         log.header.source_model,
@@ -142,7 +142,13 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
             source_from_camera: log.header.desired_source_from_camera,
         },
     )?;
-    let mut servo = build_servo(&resolved).map_err(ReplayError::Servo)?;
+    build_servo(&resolved).map_err(ReplayError::Servo)
+}
+
+/// Replays log contents already read.
+pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, ReplayError> {
+    log.header.check_compatible(path)?;
+    let mut servo = servo_for_log(log)?;
     let mut previous: Option<(u64, u64)> = None;
     for (index, r) in log.records.iter().enumerate() {
         if let Some((tick, now)) = previous {
@@ -191,14 +197,7 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
 /// The core's outputs for every logged tick, recomputed (no comparison, no sequence
 /// checks): for comparing two replays with each other.
 pub fn replay_outputs(log: &LogContents) -> Result<Vec<CoreOutputs>, ReplayError> {
-    let file = ConfigFile::from_toml_str(&log.header.config_toml, "the log's config_toml")?;
-    let resolved = file.resolve_with(
-        log.header.source_model,
-        firmware_core::servo::DesiredView {
-            source_from_camera: log.header.desired_source_from_camera,
-        },
-    )?;
-    let mut servo = build_servo(&resolved).map_err(ReplayError::Servo)?;
+    let mut servo = servo_for_log(log)?;
     Ok(log
         .records
         .iter()
