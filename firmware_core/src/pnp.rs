@@ -544,10 +544,35 @@ fn vec_of(m: &Matrix3<f64>) -> Vector9 {
     Vector9::from_column_slice(m.transpose().as_slice())
 }
 
+/// Newton iterations of the polar decomposition in [`nearest_rotation`].
+const POLAR_ITERATIONS: u32 = 10;
+
 /// The rotation closest to `m` in the Frobenius norm, as a matrix.
+///
+/// With a positive determinant that is the orthogonal factor of the polar decomposition,
+/// found by Newton's iteration `X <- (X + X^-T) / 2` (quadratic convergence; a few steps
+/// from near a rotation); otherwise, or if that does not settle, from the SVD.
 fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     if !m.iter().all(|v| v.is_finite()) {
         return None;
+    }
+    if m.determinant() > 0.0 {
+        let mut x = *m;
+        for _ in 0..POLAR_ITERATIONS {
+            let Some(inverse) = x.try_inverse() else {
+                break;
+            };
+            let next = (x + inverse.transpose()) * 0.5;
+            let change = (next - x).norm_squared();
+            x = next;
+            if change < 1e-24 {
+                let orthogonality = (x * x.transpose() - Matrix3::identity()).norm_squared();
+                if orthogonality < 1e-24 && x.iter().all(|v| v.is_finite()) {
+                    return Some(x);
+                }
+                break;
+            }
+        }
     }
     let svd = SVD::try_new_unordered(*m, true, true, f64::EPSILON, 200)?;
     let mut u = svd.u?;
@@ -580,20 +605,39 @@ impl Quadratic {
     /// `1 / problem.size` for conditioning.
     fn new(problem: &Problem, mask: u32) -> Option<Self> {
         let inv_size = 1.0 / problem.size;
+        // Per point, Q = w (I - u u') with u the unit ray of (x, y, 1) projects onto the plane
+        // orthogonal to the ray, so |Q (R M + t)| is the distance of the point from its line
+        // of sight; A r = R M with A = I3 (x) M'. Then Q A = w (I3 (x) M' - u g') and
+        // A' Q A = w (I3 (x) M M' - g g') with g = A' u = u (x) M: sums of a Kronecker
+        // product with the identity and of rank-one terms.
         let mut q_sum = Matrix3::zeros();
-        let mut qa_sum = Matrix39::zeros();
+        let mut scatter = Matrix3::zeros();
+        let mut first = Vector3::zeros();
+        let mut qa_rank = Matrix39::zeros();
         let mut omega = Matrix9::zeros();
         for (_, p, x, w) in problem.points(mask) {
             let m = p * inv_size;
-            // Q = I - v v' / (v' v), v = (x, y, 1): projects onto the plane orthogonal to the
-            // ray, so |Q (R M + t)| is the distance of the point from its line of sight.
-            let v = Vector3::new(x.x, x.y, 1.0);
-            let q = (Matrix3::identity() - v * v.transpose() / v.norm_squared()) * w;
-            q_sum += q;
-            // A r = R M with A = I3 (x) M': sum Q A and sum A' Q A are Kronecker products.
-            qa_sum += q.kronecker(&m.transpose());
-            omega += q.kronecker(&(m * m.transpose()));
+            let u = Vector3::new(x.x, x.y, 1.0).normalize();
+            q_sum += (Matrix3::identity() - u * u.transpose()) * w;
+            scatter += m * m.transpose() * w;
+            first += m * w;
+            let g = Vector9::from_column_slice(&[
+                u.x * m.x,
+                u.x * m.y,
+                u.x * m.z,
+                u.y * m.x,
+                u.y * m.y,
+                u.y * m.z,
+                u.z * m.x,
+                u.z * m.y,
+                u.z * m.z,
+            ]);
+            omega.ger(-w, &g, &g, 1.0);
+            qa_rank.ger(w, &u, &g, 1.0);
         }
+        let identity = Matrix3::identity();
+        omega += identity.kronecker(&scatter);
+        let qa_sum = identity.kronecker(&first.transpose()) - qa_rank;
         // t = -(sum Q)^-1 (sum Q A) r minimises the error for a given r.
         let p = -(q_sum.try_inverse()? * qa_sum);
         omega += qa_sum.transpose() * p;
