@@ -132,8 +132,10 @@ const SAMPLE_SIZE: usize = 3;
 /// SQP iteration cap per starting point (the paper needs fewer than 10 in practice).
 const SQP_MAX_ITERATIONS: u32 = 15;
 
-/// SQP stops when the squared norm of a step (radians) falls below this.
-const SQP_STEP_TOLERANCE_SQ: f64 = 1e-20;
+/// SQP stops when the squared norm of a step (radians) falls below this: with quadratic
+/// convergence the rotation is then within about 1e-16 of the minimum (LM refines it in any
+/// case).
+const SQP_STEP_TOLERANCE_SQ: f64 = 1e-16;
 
 /// Times an SQP step is halved before the iteration stops (the cost no longer decreases).
 const SQP_HALVINGS: u32 = 8;
@@ -728,8 +730,10 @@ fn count_in_front(problem: &Problem, mask: u32, pose: &CentredPose) -> u32 {
 /// Inverse iterations allowed when looking for the smallest eigenvector of Omega.
 const INVERSE_ITERATIONS: u32 = 12;
 
-/// Inverse iteration stops once the unit iterate moves by less than the square root of this.
-const INVERSE_ITERATION_TOLERANCE_SQ: f64 = 1e-14;
+/// Inverse iteration stops once the unit iterate moves by less than the square root of this
+/// (1e-4): the eigenvector only seeds SQP, from its nearest rotation, which image noise
+/// already puts further than that from the minimum.
+const INVERSE_ITERATION_TOLERANCE_SQ: f64 = 1e-8;
 
 /// The smallest eigenvector of Omega, found by inverse iteration, when the smallest
 /// eigenvalue is provably above the null-space tolerance (Omega minus that much of the
