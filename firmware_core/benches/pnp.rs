@@ -1,6 +1,7 @@
 //! PnP timings: `cargo bench -p firmware_core --bench pnp`.
 //!
-//! The 14-keypoint mean car (metres), Bebop 2 intrinsics, camera 4-8 m away, 1 px noise.
+//! The 14-keypoint mean car (metres), Bebop 2 intrinsics, camera 4-8 m away, 1 px noise
+//! (`solve_14pts_2px`: 2 px).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use firmware_core::camera::CameraIntrinsics;
@@ -158,6 +159,14 @@ fn bench(c: &mut Criterion) {
     group.bench_function("solve_14pts", |b| {
         b.iter_batched(
             || &clean[next(&clean)],
+            |s| black_box(solve_pnp(&s.world, &s.image, &weights, &config)),
+            BatchSize::SmallInput,
+        )
+    });
+    let noisier = scenes(64, &car, 2.0, 0);
+    group.bench_function("solve_14pts_2px", |b| {
+        b.iter_batched(
+            || &noisier[next(&noisier)],
             |s| black_box(solve_pnp(&s.world, &s.image, &weights, &config)),
             BatchSize::SmallInput,
         )
