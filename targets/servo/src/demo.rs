@@ -19,18 +19,17 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crossvs_sim::experiment::{
-    ground_truth, map_error, pose_errors, write_run, GroundTruth, RunOutput, RunResult,
-    TickRecord as SimTick, ViewReport, WrittenRun,
+    ground_truth, map_error, pose_errors, summarize, write_run, GroundTruth, RunCounts, RunOutput,
+    RunResult, TickRecord as SimTick, WrittenRun,
 };
 use crossvs_sim::scenario::{
     AdaptiveGainToml, IntrinsicsToml, Mode, Scenario, ScenarioFile, ViewToml,
 };
-use crossvs_sim::vehicle::{camera_pitch_down_deg, Vehicle};
-use crossvs_sim::world::{detected_count, spherical_of, PlacedCar};
-use firmware_core::geometry::{rotation_angle, Pose};
-use firmware_core::nalgebra::Point3;
+use crossvs_sim::vehicle::Vehicle;
+use crossvs_sim::world::detected_count;
+use firmware_core::geometry::Pose;
 use firmware_core::pbvs::GainSchedule;
-use firmware_core::servo::{HoldReason, ServoState};
+use firmware_core::servo::{HoldReason, ServoState, TickInput};
 use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crate::config::{
@@ -38,7 +37,6 @@ use crate::config::{
     MountToml, ServoToml, SimLinkToml, SourceToml,
 };
 use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
-use crate::host::replay_tick;
 use crate::ipc::{create_node, subscriber};
 use crate::rate::RealtimeOptions;
 use crate::signals;
@@ -390,20 +388,6 @@ fn body_pose(position: &[f64; 3], q: &[f64; 4]) -> Pose {
     ])
 }
 
-fn view_report(car: &PlacedCar, camera: &Pose) -> ViewReport {
-    let v = spherical_of(
-        &car.world_from_car.inverse(),
-        &car.model.centroid(),
-        &Point3::from(camera.translation.vector),
-    );
-    ViewReport {
-        azimuth_deg: v.azimuth_deg,
-        elevation_deg: v.elevation_deg,
-        distance_m: v.distance_m,
-        camera_pitch_deg: camera_pitch_down_deg(camera),
-    }
-}
-
 /// Judges a flight log against the ground truth: the sim's time series and result. The
 /// core is rerun on the logged inputs (it is deterministic) to recover what the log does
 /// not carry: the reconstruction's map (its error against the true keypoints) and its
@@ -429,10 +413,19 @@ pub fn judge(
     let mount = scenario.vehicle.body_from_camera();
     let first = records.first().ok_or(DemoError::EmptyLog)?;
     let t0 = first.now_ns;
+    let mut last_status = None;
     let sim: Vec<SimTick> = records
         .iter()
         .map(|r| {
-            replay_tick(&mut servo, r);
+            last_status = Some(
+                servo
+                    .tick(&TickInput {
+                        now_ns: r.now_ns,
+                        frame: (r.has_frame == 1).then_some(&r.frame),
+                        vehicle: &r.vehicle,
+                    })
+                    .status,
+            );
             let o = &r.outputs;
             let body = match truth_track.and_then(|t| nearest_truth(t, r.now_ns)) {
                 Some(g) => body_pose(&g.position_m, &g.orientation_wxyz),
@@ -469,83 +462,23 @@ pub fn judge(
         })
         .collect();
     let last_record = records.last().ok_or(DemoError::EmptyLog)?;
-    let last = *sim.last().ok_or(DemoError::EmptyLog)?;
+    let last = sim.last().ok_or(DemoError::EmptyLog)?;
     // The final pose from the ground truth the simulated vehicle published (after the
     // final hold), else the last logged odometry (the same in simulation).
     let final_camera = final_ground_truth
         .map(|g| body_pose(&g.position_m, &g.orientation_wxyz) * mount)
         .unwrap_or(last.world_from_camera);
-    let final_errors = pose_errors(&final_camera, &truth, &mount, &scenario.camera);
-    let first_converged = sim.iter().position(|r| r.state == ServoState::Converged);
-    let servo_start = sim.iter().position(|r| {
-        matches!(r.state, ServoState::Servoing | ServoState::Converged)
-            && r.hold_reason == HoldReason::None
-    });
-    let time_at = |i: usize| sim.get(i).map(|r| r.time_s);
-    let o = &last_record.outputs;
-    let deg = 180.0 / std::f64::consts::PI;
-    let finite = |v: f64, s: f64| v.is_finite().then_some(v * s);
-    let source_placed = PlacedCar {
-        model: scenario.source.clone(),
-        world_from_car: Pose::identity(),
-    };
-    let initial_camera = scenario.vehicle.world_from_camera();
-    let (gp, gq) = pose_parts(&truth.world_from_desired_camera);
-    let result = RunResult {
-        scenario: scenario.name.clone(),
-        seed: scenario.seed,
-        mode: scenario.mode,
-        source_car: scenario.source.name.clone(),
-        target_car: scenario.target.model.name.clone(),
-        converged: last.state == ServoState::Converged,
-        iterations: first_converged.map_or(sim.len() as u64, |t| t as u64 + 1),
-        ticks: sim.len() as u64,
-        servo_ticks: sim
-            .iter()
-            .filter(|r| matches!(r.state, ServoState::Servoing | ServoState::Converged))
-            .count() as u64,
-        duration_s: last.time_s,
-        time_to_converge_s: first_converged.and_then(time_at),
-        servo_start_s: servo_start.and_then(time_at),
-        final_position_error_m: final_errors.position_m,
-        final_relative_position_error: final_errors.position_m / truth.camera_target_distance_m,
-        final_rotation_error_deg: final_errors.rotation_deg,
-        final_yaw_error_deg: final_errors.yaw_deg,
-        final_keypoint_error_px: final_errors.keypoint_px,
-        initial_errors: sim.first().map_or(final_errors, |r| r.errors),
-        camera_target_distance_m: truth.camera_target_distance_m,
-        ground_truth_desired_position_m: gp,
-        ground_truth_desired_orientation_wxyz: gq,
-        estimated_final_position_error_m: finite(o.position_error_m, 1.0),
-        estimated_final_rotation_error_deg: finite(o.rotation_error_rad, deg),
-        estimated_final_yaw_error_deg: finite(o.yaw_error_rad, deg),
-        final_state: format!("{:?}", last.state),
-        final_hold_reason: format!("{:?}", last.hold_reason),
-        final_alignment: match o.alignment {
-            1 => Some("Protocol".into()),
-            2 => Some("Template".into()),
-            _ => None,
+    let result = summarize(
+        scenario,
+        &truth,
+        &sim,
+        &final_camera,
+        last_status.as_ref(),
+        &RunCounts {
+            frames_published: last_record.frames_received,
+            frames_rejected_outside: last_record.frames_rejected_host,
         },
-        final_map_points: o.map_points,
-        frames_published: last_record.frames_received,
-        frames_rejected: o.frames_rejected + last_record.frames_rejected_host,
-        tracking_failures: o.tracking_failures,
-        stale_ticks: o.stale_ticks,
-        hold_ticks: sim.iter().filter(|r| r.command.hold != 0).count() as u64,
-        camera_tilt_deg: scenario.camera_tilt_deg,
-        desired_view_source: view_report(&source_placed, &scenario.source_from_desired_camera),
-        desired_view_target: view_report(&scenario.target, &truth.world_from_desired_camera),
-        initial_view: view_report(&scenario.target, &initial_camera),
-        achieved_view: view_report(&scenario.target, &final_camera),
-        initial_orientation_adjusted_deg: rotation_angle(
-            &(scenario
-                .requested_initial_world_from_camera
-                .rotation
-                .inverse()
-                * initial_camera.rotation),
-        )
-        .to_degrees(),
-    };
+    );
     Ok((
         RunOutput {
             result,

@@ -12,7 +12,7 @@ use firmware_core::induction::{induce, to_canonical};
 use firmware_core::nalgebra::{Point3, Vector3};
 use firmware_core::pbvs::LevelPose;
 use firmware_core::servo::{
-    DesiredView, HoldReason, Servo, ServoConfigError, ServoState, TickInput,
+    DesiredView, HoldReason, Servo, ServoConfigError, ServoState, ServoStatus, TickInput,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -336,6 +336,105 @@ fn finite_or_none(v: f64, scale: f64) -> Option<f64> {
     v.is_finite().then_some(v * scale)
 }
 
+/// What a run counted outside the time series, for [`summarize`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RunCounts {
+    /// Keypoint frames published.
+    pub frames_published: u64,
+    /// Frames rejected before they reached the core (by a host process), added to the
+    /// core's own count.
+    pub frames_rejected_outside: u64,
+}
+
+/// The summary of a run from its time series (one record per tick from the start, the
+/// errors already judged against `truth`), the camera's final pose and the servo's last
+/// status: what `result.json` holds. The same for a simulated run and a recorded one.
+pub fn summarize(
+    scenario: &Scenario,
+    truth: &GroundTruth,
+    records: &[TickRecord],
+    final_camera: &Pose,
+    last_status: Option<&ServoStatus>,
+    counts: &RunCounts,
+) -> RunResult {
+    let mount = scenario.vehicle.body_from_camera();
+    let final_errors = pose_errors(final_camera, truth, &mount, &scenario.camera);
+    let initial_camera = scenario.vehicle.world_from_camera();
+    let first_converged = records
+        .iter()
+        .position(|r| r.state == ServoState::Converged);
+    let servo_start = records.iter().position(|r| {
+        matches!(r.state, ServoState::Servoing | ServoState::Converged)
+            && r.hold_reason == HoldReason::None
+    });
+    let time_at = |i: usize| records.get(i).map(|r| r.time_s);
+    let last = records.last();
+    let ticks = records.len() as u64;
+    let status = last_status;
+    let deg = 180.0 / std::f64::consts::PI;
+    let source_placed = PlacedCar {
+        model: scenario.source.clone(),
+        world_from_car: Pose::identity(),
+    };
+    let q = truth.world_from_desired_camera.rotation.into_inner();
+    RunResult {
+        scenario: scenario.name.clone(),
+        seed: scenario.seed,
+        mode: scenario.mode,
+        source_car: scenario.source.name.clone(),
+        target_car: scenario.target.model.name.clone(),
+        converged: first_converged.is_some()
+            && last.is_some_and(|r| r.state == ServoState::Converged),
+        iterations: first_converged.map_or(ticks, |t| t as u64 + 1),
+        ticks,
+        servo_ticks: records
+            .iter()
+            .filter(|r| matches!(r.state, ServoState::Servoing | ServoState::Converged))
+            .count() as u64,
+        duration_s: last.map_or(0.0, |r| r.time_s),
+        time_to_converge_s: first_converged.and_then(time_at),
+        servo_start_s: servo_start.and_then(time_at),
+        final_position_error_m: final_errors.position_m,
+        final_relative_position_error: final_errors.position_m / truth.camera_target_distance_m,
+        final_rotation_error_deg: final_errors.rotation_deg,
+        final_yaw_error_deg: final_errors.yaw_deg,
+        final_keypoint_error_px: final_errors.keypoint_px,
+        initial_errors: records.first().map_or(final_errors, |r| r.errors),
+        camera_target_distance_m: truth.camera_target_distance_m,
+        ground_truth_desired_position_m: truth.world_from_desired_camera.translation.vector.into(),
+        ground_truth_desired_orientation_wxyz: [q.w, q.i, q.j, q.k],
+        estimated_final_position_error_m: status
+            .and_then(|s| finite_or_none(s.position_error_m, 1.0)),
+        estimated_final_rotation_error_deg: status
+            .and_then(|s| finite_or_none(s.rotation_error_rad, deg)),
+        estimated_final_yaw_error_deg: status.and_then(|s| finite_or_none(s.yaw_error_rad, deg)),
+        final_state: status.map_or("WaitingForTarget".into(), |s| format!("{:?}", s.state)),
+        final_hold_reason: status.map_or("NoFrame".into(), |s| format!("{:?}", s.hold_reason)),
+        final_alignment: status
+            .and_then(|s| s.alignment)
+            .map(|a: AlignmentMethod| format!("{a:?}")),
+        final_map_points: status.map_or(0, |s| s.map_points),
+        frames_published: counts.frames_published,
+        frames_rejected: status.map_or(0, |s| s.frames_rejected) + counts.frames_rejected_outside,
+        tracking_failures: status.map_or(0, |s| s.tracking_failures),
+        stale_ticks: status.map_or(0, |s| s.stale_ticks),
+        hold_ticks: records.iter().filter(|r| r.command.hold != 0).count() as u64,
+        camera_tilt_deg: scenario.camera_tilt_deg,
+        desired_view_source: view_report(&source_placed, &scenario.source_from_desired_camera),
+        desired_view_target: view_report(&scenario.target, &truth.world_from_desired_camera),
+        initial_view: view_report(&scenario.target, &initial_camera),
+        achieved_view: view_report(&scenario.target, final_camera),
+        initial_orientation_adjusted_deg: rotation_angle(
+            &(scenario
+                .requested_initial_world_from_camera
+                .rotation
+                .inverse()
+                * initial_camera.rotation),
+        )
+        .to_degrees(),
+    }
+}
+
 /// Runs a scenario to its end: `duration_s`, or the first Converged when
 /// `stop_on_converged`.
 pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
@@ -363,7 +462,6 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
     let mut sequence = 0u64;
     let mut records = Vec::with_capacity(scenario.max_ticks as usize + 1);
     let mut first_converged: Option<u64> = None;
-    let mut servo_start: Option<u64> = None;
     let mut last_status = None;
     let initial_camera = vehicle.world_from_camera();
 
@@ -416,12 +514,6 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
             keyframes: servo.reconstruction().keyframe_count(),
         });
         last_status = Some(s);
-        if servo_start.is_none()
-            && matches!(s.state, ServoState::Servoing | ServoState::Converged)
-            && s.hold_reason == HoldReason::None
-        {
-            servo_start = Some(tick);
-        }
         if s.state == ServoState::Converged {
             first_converged.get_or_insert(tick);
         }
@@ -433,81 +525,20 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
         vehicle.apply(&out.command, dt_s)?;
     }
 
-    let last = records.last().copied();
-    let ticks = records.len() as u64;
-    let (final_errors, final_pose) = match &last {
-        Some(r) => (r.errors, r.world_from_camera),
-        None => (
-            pose_errors(&initial_camera, &truth, &mount, &scenario.camera),
-            initial_camera,
-        ),
-    };
-    let status = last_status;
-    let period_s = scenario.tick_period_ns as f64 * 1e-9;
-    let source_placed = PlacedCar {
-        model: scenario.source.clone(),
-        world_from_car: Pose::identity(),
-    };
-    let result = RunResult {
-        scenario: scenario.name.clone(),
-        seed: scenario.seed,
-        mode: scenario.mode,
-        source_car: scenario.source.name.clone(),
-        target_car: scenario.target.model.name.clone(),
-        converged: first_converged.is_some()
-            && last.is_some_and(|r| r.state == ServoState::Converged),
-        iterations: first_converged.map_or(ticks, |t| t + 1),
-        ticks,
-        servo_ticks: records
-            .iter()
-            .filter(|r| matches!(r.state, ServoState::Servoing | ServoState::Converged))
-            .count() as u64,
-        duration_s: last.map_or(0.0, |r| r.time_s),
-        time_to_converge_s: first_converged.map(|t| t as f64 * period_s),
-        servo_start_s: servo_start.map(|t| t as f64 * period_s),
-        final_position_error_m: final_errors.position_m,
-        final_relative_position_error: final_errors.position_m / truth.camera_target_distance_m,
-        final_rotation_error_deg: final_errors.rotation_deg,
-        final_yaw_error_deg: final_errors.yaw_deg,
-        final_keypoint_error_px: final_errors.keypoint_px,
-        initial_errors: records.first().map_or(final_errors, |r| r.errors),
-        camera_target_distance_m: truth.camera_target_distance_m,
-        ground_truth_desired_position_m: truth.world_from_desired_camera.translation.vector.into(),
-        ground_truth_desired_orientation_wxyz: {
-            let q = truth.world_from_desired_camera.rotation.into_inner();
-            [q.w, q.i, q.j, q.k]
+    let final_camera = records
+        .last()
+        .map_or(initial_camera, |r| r.world_from_camera);
+    let result = summarize(
+        scenario,
+        &truth,
+        &records,
+        &final_camera,
+        last_status.as_ref(),
+        &RunCounts {
+            frames_published: sequence,
+            frames_rejected_outside: 0,
         },
-        estimated_final_position_error_m: status
-            .and_then(|s| finite_or_none(s.position_error_m, 1.0)),
-        estimated_final_rotation_error_deg: status
-            .and_then(|s| finite_or_none(s.rotation_error_rad, 180.0 / std::f64::consts::PI)),
-        estimated_final_yaw_error_deg: status
-            .and_then(|s| finite_or_none(s.yaw_error_rad, 180.0 / std::f64::consts::PI)),
-        final_state: status.map_or("WaitingForTarget".into(), |s| format!("{:?}", s.state)),
-        final_hold_reason: status.map_or("NoFrame".into(), |s| format!("{:?}", s.hold_reason)),
-        final_alignment: status
-            .and_then(|s| s.alignment)
-            .map(|a: AlignmentMethod| format!("{a:?}")),
-        final_map_points: status.map_or(0, |s| s.map_points),
-        frames_published: sequence,
-        frames_rejected: status.map_or(0, |s| s.frames_rejected),
-        tracking_failures: status.map_or(0, |s| s.tracking_failures),
-        stale_ticks: status.map_or(0, |s| s.stale_ticks),
-        hold_ticks: records.iter().filter(|r| r.command.hold != 0).count() as u64,
-        camera_tilt_deg: scenario.camera_tilt_deg,
-        desired_view_source: view_report(&source_placed, &scenario.source_from_desired_camera),
-        desired_view_target: view_report(&scenario.target, &truth.world_from_desired_camera),
-        initial_view: view_report(&scenario.target, &initial_camera),
-        achieved_view: view_report(&scenario.target, &final_pose),
-        initial_orientation_adjusted_deg: rotation_angle(
-            &(scenario
-                .requested_initial_world_from_camera
-                .rotation
-                .inverse()
-                * initial_camera.rotation),
-        )
-        .to_degrees(),
-    };
+    );
     Ok(RunOutput {
         result,
         records,
