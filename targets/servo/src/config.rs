@@ -10,13 +10,12 @@ use std::path::{Path, PathBuf};
 
 use crossvs_sim::cars::{resolve_car, CarError};
 use crossvs_sim::scenario::{
-    check_positive, check_within, seconds_to_ns, AdaptiveGainToml, IntrinsicsToml, ViewToml,
+    check_within, seconds_to_ns, AdaptiveGainToml, IntrinsicsToml, ViewToml,
 };
 use crossvs_sim::vehicle::forward_camera_mount;
 use firmware_core::category::KeypointSet;
 use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
-use firmware_core::pbvs::{GainSchedule, VelocityLimits};
 use firmware_core::pnp::PnpConfig;
 use firmware_core::servo::{ControlMode, DesiredView, ServoConfig, ServoConfigError};
 use serde::{Deserialize, Serialize};
@@ -466,10 +465,6 @@ fn finite_in(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, C
     check_within(v, lo, hi, unit).map_err(|m| ConfigError::field(field, m))
 }
 
-fn positive(field: &str, v: f64, unit: &str) -> Result<f64, ConfigError> {
-    check_positive(v, unit).map_err(|m| ConfigError::field(field, m))
-}
-
 fn unit_quaternion(field: &str, q: [f64; 4]) -> Result<UnitQuaternion<f64>, ConfigError> {
     let quat = Quaternion::new(q[0], q[1], q[2], q[3]);
     let n = quat.norm();
@@ -715,116 +710,36 @@ impl ConfigFile {
             ModeToml::SixDof => ControlMode::FreeCamera6Dof,
             ModeToml::FourDof => ControlMode::Quadcopter4Dof,
         };
-        servo.gain = match (c.gain, c.adaptive_gain) {
-            (Some(_), Some(_)) => {
-                return Err(ConfigError::field(
-                    "control.adaptive_gain",
-                    "give either control.gain or control.adaptive_gain, not both",
-                ))
-            }
-            (Some(l), None) => GainSchedule::Constant {
-                lambda: positive("control.gain", l, "1/s")?,
-            },
-            (None, Some(a)) => GainSchedule::Adaptive {
-                at_zero: positive("control.adaptive_gain.at_zero", a.at_zero, "1/s")?,
-                at_infinity: finite_in(
-                    "control.adaptive_gain.at_infinity",
-                    a.at_infinity,
-                    1e-9,
-                    a.at_zero,
-                    "1/s (and at most at_zero)",
-                )?,
-                slope_at_zero: positive(
-                    "control.adaptive_gain.slope_at_zero",
-                    a.slope_at_zero,
-                    "",
-                )?,
-            },
-            (None, None) => servo.gain,
-        };
-        let d = VelocityLimits::default();
-        servo.limits = VelocityLimits {
-            max_linear_m_s: positive(
-                "control.max_linear_m_s",
-                c.max_linear_m_s.unwrap_or(d.max_linear_m_s),
-                "m/s",
-            )?,
-            max_angular_rad_s: positive(
-                "control.max_angular_rad_s",
-                c.max_angular_rad_s.unwrap_or(d.max_angular_rad_s),
-                "rad/s",
-            )?,
-            max_linear_accel_m_s2: positive(
-                "control.max_linear_accel_m_s2",
-                c.max_linear_accel_m_s2.unwrap_or(d.max_linear_accel_m_s2),
-                "m/s^2",
-            )?,
-            max_angular_accel_rad_s2: positive(
-                "control.max_angular_accel_rad_s2",
-                c.max_angular_accel_rad_s2
-                    .unwrap_or(d.max_angular_accel_rad_s2),
-                "rad/s^2",
-            )?,
-        };
-
-        // servo
+        // Gains and limits from [control], the rest from [servo]: the checks are the sim
+        // scenario's (one set of ranges for both front ends).
         let s = &self.servo;
-        if let Some(v) = s.stale_timeout_s {
-            servo.stale_timeout_ns =
-                seconds_to_ns(finite_in("servo.stale_timeout_s", v, 0.001, 3600.0, "s")?);
-        }
-        if let Some(v) = s.min_keypoints {
-            if !(4..=MAX_KEYPOINTS as u32).contains(&v) {
-                return Err(ConfigError::field(
-                    "servo.min_keypoints",
-                    format!("must be within [4, {MAX_KEYPOINTS}] (got {v})"),
-                ));
-            }
-            servo.min_keypoints = v;
-        }
-        if let Some(v) = s.min_confidence {
-            servo.min_confidence =
-                finite_in("servo.min_confidence", f64::from(v), 0.0, 1.0, "")? as f32;
-        }
-        if let Some(v) = s.stereo_baseline_m {
-            servo.stereo_baseline_m = finite_in("servo.stereo_baseline_m", v, 0.01, 10.0, "m")?;
-        }
-        if let Some(v) = s.stereo_speed_m_s {
-            servo.stereo_speed_m_s = finite_in("servo.stereo_speed_m_s", v, -10.0, 10.0, "m/s")?;
-            if v == 0.0 {
-                return Err(ConfigError::field(
-                    "servo.stereo_speed_m_s",
-                    "must not be zero",
-                ));
-            }
-        }
-        if let Some(v) = s.still_speed_m_s {
-            servo.still_speed_m_s = positive("servo.still_speed_m_s", v, "m/s")?;
-        }
-        if let Some(v) = s.stereo_timeout_s {
-            servo.stereo_timeout_ns =
-                seconds_to_ns(finite_in("servo.stereo_timeout_s", v, 0.1, 3600.0, "s")?);
-        }
-        if let Some(v) = s.converged_position_m {
-            servo.converged_position_m = positive("servo.converged_position_m", v, "m")?;
-        }
-        if let Some(v) = s.converged_rotation_deg {
-            servo.converged_rotation_rad =
-                positive("servo.converged_rotation_deg", v, "degrees")?.to_radians();
-        }
-        if let Some(v) = s.converged_dwell_s {
-            servo.converged_dwell_ns =
-                seconds_to_ns(finite_in("servo.converged_dwell_s", v, 0.0, 3600.0, "s")?);
-        }
-        if let Some(v) = s.max_tracking_failures {
-            if v == 0 {
-                return Err(ConfigError::field(
-                    "servo.max_tracking_failures",
-                    "must be at least 1",
-                ));
-            }
-            servo.max_tracking_failures = v;
-        }
+        let tuning = crossvs_sim::scenario::ServoToml {
+            gain: c.gain,
+            adaptive_gain: c.adaptive_gain,
+            max_linear_m_s: c.max_linear_m_s,
+            max_angular_rad_s: c.max_angular_rad_s,
+            max_linear_accel_m_s2: c.max_linear_accel_m_s2,
+            max_angular_accel_rad_s2: c.max_angular_accel_rad_s2,
+            converged_position_m: s.converged_position_m,
+            converged_rotation_deg: s.converged_rotation_deg,
+            converged_dwell_s: s.converged_dwell_s,
+            stereo_baseline_m: s.stereo_baseline_m,
+            stereo_speed_m_s: s.stereo_speed_m_s,
+            still_speed_m_s: s.still_speed_m_s,
+            min_keypoints: s.min_keypoints,
+            min_confidence: s.min_confidence,
+            stale_timeout_s: s.stale_timeout_s,
+            stereo_timeout_s: s.stereo_timeout_s,
+            max_tracking_failures: s.max_tracking_failures,
+        };
+        tuning
+            .apply(&mut servo, "control", "servo")
+            .map_err(|e| match e {
+                crossvs_sim::scenario::ScenarioError::Field { field, message } => {
+                    ConfigError::field(field, message)
+                }
+                other => ConfigError::field("servo", other.to_string()),
+            })?;
         servo.validate().map_err(|e| match e {
             ServoConfigError::OutOfRange(name) => {
                 ConfigError::field(format!("servo.{name}"), "out of range")

@@ -10,6 +10,7 @@ use firmware_core::nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion, 
 use firmware_core::pbvs::{GainSchedule, VelocityLimits};
 use firmware_core::servo::{ControlMode, ServoConfig, ServoConfigError};
 use serde::{Deserialize, Serialize};
+use shm_schemas::MAX_KEYPOINTS;
 
 use crate::cars::{resolve_car, CarError, CarModel};
 use crate::vehicle::{
@@ -388,6 +389,140 @@ pub struct ServoToml {
     pub min_confidence: Option<f32>,
     /// Frames older than this are stale, seconds.
     pub stale_timeout_s: Option<f64>,
+    /// Longest stereo initialisation before it starts over, seconds.
+    pub stereo_timeout_s: Option<f64>,
+    /// Consecutive tracking failures before the reconstruction is dropped.
+    pub max_tracking_failures: Option<u32>,
+}
+
+impl ServoToml {
+    /// Applies the fields that are set to `servo`, each checked for range. An error names
+    /// the field `<section>.<key>`: gains and limits under `gains_section`, the rest under
+    /// `servo_section` (a scenario keeps both in `[servo]`; crossvs-servo's config has its
+    /// gains and limits in `[control]`).
+    pub fn apply(
+        &self,
+        servo: &mut ServoConfig,
+        gains_section: &str,
+        servo_section: &str,
+    ) -> Result<(), ScenarioError> {
+        let g = |key: &str| format!("{gains_section}.{key}");
+        let f = |key: &str| format!("{servo_section}.{key}");
+        servo.gain = match (self.gain, self.adaptive_gain) {
+            (Some(_), Some(_)) => {
+                return Err(ScenarioError::field(
+                    g("adaptive_gain"),
+                    format!(
+                        "give either {} or {}, not both",
+                        g("gain"),
+                        g("adaptive_gain")
+                    ),
+                ))
+            }
+            (Some(l), None) => GainSchedule::Constant {
+                lambda: positive(&g("gain"), l, "1/s")?,
+            },
+            (None, Some(a)) => GainSchedule::Adaptive {
+                at_zero: positive(&g("adaptive_gain.at_zero"), a.at_zero, "1/s")?,
+                at_infinity: finite_in(
+                    &g("adaptive_gain.at_infinity"),
+                    a.at_infinity,
+                    1e-9,
+                    a.at_zero,
+                    "1/s (and at most at_zero)",
+                )?,
+                slope_at_zero: positive(&g("adaptive_gain.slope_at_zero"), a.slope_at_zero, "")?,
+            },
+            (None, None) => servo.gain,
+        };
+        let d = VelocityLimits::default();
+        let limit = |key: &str, v: Option<f64>, default: f64, unit: &str| {
+            positive(&g(key), v.unwrap_or(default), unit)
+        };
+        servo.limits = VelocityLimits {
+            max_linear_m_s: limit(
+                "max_linear_m_s",
+                self.max_linear_m_s,
+                d.max_linear_m_s,
+                "m/s",
+            )?,
+            max_angular_rad_s: limit(
+                "max_angular_rad_s",
+                self.max_angular_rad_s,
+                d.max_angular_rad_s,
+                "rad/s",
+            )?,
+            max_linear_accel_m_s2: limit(
+                "max_linear_accel_m_s2",
+                self.max_linear_accel_m_s2,
+                d.max_linear_accel_m_s2,
+                "m/s^2",
+            )?,
+            max_angular_accel_rad_s2: limit(
+                "max_angular_accel_rad_s2",
+                self.max_angular_accel_rad_s2,
+                d.max_angular_accel_rad_s2,
+                "rad/s^2",
+            )?,
+        };
+        if let Some(v) = self.stale_timeout_s {
+            servo.stale_timeout_ns =
+                seconds_to_ns(finite_in(&f("stale_timeout_s"), v, 0.001, 3600.0, "s")?);
+        }
+        if let Some(v) = self.min_keypoints {
+            if !(4..=MAX_KEYPOINTS as u32).contains(&v) {
+                return Err(ScenarioError::field(
+                    f("min_keypoints"),
+                    format!("must be within [4, {MAX_KEYPOINTS}] (got {v})"),
+                ));
+            }
+            servo.min_keypoints = v;
+        }
+        if let Some(v) = self.min_confidence {
+            servo.min_confidence =
+                finite_in(&f("min_confidence"), f64::from(v), 0.0, 1.0, "")? as f32;
+        }
+        if let Some(v) = self.stereo_baseline_m {
+            servo.stereo_baseline_m = finite_in(&f("stereo_baseline_m"), v, 0.01, 10.0, "m")?;
+        }
+        if let Some(v) = self.stereo_speed_m_s {
+            servo.stereo_speed_m_s = finite_in(&f("stereo_speed_m_s"), v, -10.0, 10.0, "m/s")?;
+            if v == 0.0 {
+                return Err(ScenarioError::field(
+                    f("stereo_speed_m_s"),
+                    "must not be zero",
+                ));
+            }
+        }
+        if let Some(v) = self.still_speed_m_s {
+            servo.still_speed_m_s = positive(&f("still_speed_m_s"), v, "m/s")?;
+        }
+        if let Some(v) = self.stereo_timeout_s {
+            servo.stereo_timeout_ns =
+                seconds_to_ns(finite_in(&f("stereo_timeout_s"), v, 0.1, 3600.0, "s")?);
+        }
+        if let Some(v) = self.converged_position_m {
+            servo.converged_position_m = positive(&f("converged_position_m"), v, "m")?;
+        }
+        if let Some(v) = self.converged_rotation_deg {
+            servo.converged_rotation_rad =
+                positive(&f("converged_rotation_deg"), v, "degrees")?.to_radians();
+        }
+        if let Some(v) = self.converged_dwell_s {
+            servo.converged_dwell_ns =
+                seconds_to_ns(finite_in(&f("converged_dwell_s"), v, 0.0, 3600.0, "s")?);
+        }
+        if let Some(v) = self.max_tracking_failures {
+            if v == 0 {
+                return Err(ScenarioError::field(
+                    f("max_tracking_failures"),
+                    "must be at least 1",
+                ));
+            }
+            servo.max_tracking_failures = v;
+        }
+        Ok(())
+    }
 }
 
 fn default_time_constant() -> f64 {
@@ -683,96 +818,7 @@ impl ScenarioFile {
             intrinsics,
             ..ServoConfig::default()
         };
-        servo.gain = match (s.gain, s.adaptive_gain) {
-            (Some(_), Some(_)) => {
-                return Err(ScenarioError::field(
-                    "servo.adaptive_gain",
-                    "give either servo.gain or servo.adaptive_gain, not both",
-                ))
-            }
-            (Some(l), None) => GainSchedule::Constant {
-                lambda: positive("servo.gain", l, "1/s")?,
-            },
-            (None, Some(a)) => GainSchedule::Adaptive {
-                at_zero: positive("servo.adaptive_gain.at_zero", a.at_zero, "1/s")?,
-                at_infinity: finite_in(
-                    "servo.adaptive_gain.at_infinity",
-                    a.at_infinity,
-                    1e-9,
-                    a.at_zero,
-                    "1/s (and at most at_zero)",
-                )?,
-                slope_at_zero: positive("servo.adaptive_gain.slope_at_zero", a.slope_at_zero, "")?,
-            },
-            (None, None) => servo.gain,
-        };
-        let d = VelocityLimits::default();
-        servo.limits = VelocityLimits {
-            max_linear_m_s: positive(
-                "servo.max_linear_m_s",
-                s.max_linear_m_s.unwrap_or(d.max_linear_m_s),
-                "m/s",
-            )?,
-            max_angular_rad_s: positive(
-                "servo.max_angular_rad_s",
-                s.max_angular_rad_s.unwrap_or(d.max_angular_rad_s),
-                "rad/s",
-            )?,
-            max_linear_accel_m_s2: positive(
-                "servo.max_linear_accel_m_s2",
-                s.max_linear_accel_m_s2.unwrap_or(d.max_linear_accel_m_s2),
-                "m/s^2",
-            )?,
-            max_angular_accel_rad_s2: positive(
-                "servo.max_angular_accel_rad_s2",
-                s.max_angular_accel_rad_s2
-                    .unwrap_or(d.max_angular_accel_rad_s2),
-                "rad/s^2",
-            )?,
-        };
-        if let Some(v) = s.converged_position_m {
-            servo.converged_position_m = positive("servo.converged_position_m", v, "m")?;
-        }
-        if let Some(v) = s.converged_rotation_deg {
-            servo.converged_rotation_rad =
-                positive("servo.converged_rotation_deg", v, "degrees")?.to_radians();
-        }
-        if let Some(v) = s.converged_dwell_s {
-            servo.converged_dwell_ns =
-                seconds_to_ns(finite_in("servo.converged_dwell_s", v, 0.0, 3600.0, "s")?);
-        }
-        if let Some(v) = s.stereo_baseline_m {
-            servo.stereo_baseline_m = finite_in("servo.stereo_baseline_m", v, 0.01, 10.0, "m")?;
-        }
-        if let Some(v) = s.stereo_speed_m_s {
-            servo.stereo_speed_m_s = finite_in("servo.stereo_speed_m_s", v, -10.0, 10.0, "m/s")?;
-            if v == 0.0 {
-                return Err(ScenarioError::field(
-                    "servo.stereo_speed_m_s",
-                    "must not be zero",
-                ));
-            }
-        }
-        if let Some(v) = s.still_speed_m_s {
-            servo.still_speed_m_s = positive("servo.still_speed_m_s", v, "m/s")?;
-        }
-        if let Some(v) = s.min_keypoints {
-            if !(4..=14).contains(&v) {
-                return Err(ScenarioError::field(
-                    "servo.min_keypoints",
-                    format!("must be within [4, 14] (got {v})"),
-                ));
-            }
-            servo.min_keypoints = v;
-        }
-        if let Some(v) = s.min_confidence {
-            servo.min_confidence =
-                finite_in("servo.min_confidence", v as f64, 0.0, 1.0, "")? as f32;
-        }
-        if let Some(v) = s.stale_timeout_s {
-            servo.stale_timeout_ns =
-                seconds_to_ns(finite_in("servo.stale_timeout_s", v, 0.001, 3600.0, "s")?);
-        }
+        s.apply(&mut servo, "servo", "servo")?;
 
         // vehicle
         let (vehicle, camera_tilt_deg) = match self.mode {
