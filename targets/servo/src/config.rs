@@ -74,17 +74,9 @@ impl ConfigError {
     }
 }
 
-/// Control mode.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
-pub enum ModeToml {
-    /// Free camera, 6-DOF camera-frame twist.
-    #[serde(rename = "6dof")]
-    SixDof,
-    /// Quadcopter, (vx, vy, vz, yaw rate) in the level body frame.
-    #[serde(rename = "4dof")]
-    #[default]
-    FourDof,
-}
+/// `control.mode`: `"6dof"` (free camera, camera-frame twist) or `"4dof"` (quadcopter,
+/// vx, vy, vz and yaw rate in the level body frame; the default), as in a sim scenario.
+pub type ModeToml = crossvs_sim::scenario::Mode;
 
 /// `[mount]`: the camera-to-body transform (`body_from_camera`). Give either
 /// `forward_tilt_deg` (a forward-looking camera tilted down, centre at `offset_m`) or
@@ -128,7 +120,7 @@ pub struct ControlToml {
 pub struct ServoToml {
     /// Frames older than this are stale: hold, seconds (default 0.3).
     pub stale_timeout_s: Option<f64>,
-    /// Fewest usable keypoints to act on a frame, 4..=14 (default 6).
+    /// Fewest usable keypoints to act on a frame, 4..=16 (default 6).
     pub min_keypoints: Option<u32>,
     /// Keypoints below this confidence are ignored, [0, 1] (default 0.3).
     pub min_confidence: Option<f32>,
