@@ -854,6 +854,15 @@ fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
             }
         }
     }
+    sqpnp_decomposed(problem, mask, &quad)
+}
+
+/// [`sqpnp`] from the full eigen-decomposition of Omega.
+fn sqpnp_decomposed(
+    problem: &Problem,
+    mask: u32,
+    quad: &Quadratic,
+) -> Result<CentredPose, PnpError> {
     let eig = SymmetricEigen::try_new(quad.omega, 1e-15, 500).ok_or(PnpError::Degenerate)?;
     let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
     order.sort_unstable_by(|&a, &b| {
@@ -885,7 +894,7 @@ fn sqpnp(problem: &Problem, mask: u32) -> Result<CentredPose, PnpError> {
             }
         }
         let e = eig.eigenvectors.column(k).into_owned();
-        search.start_from(&quad, problem, mask, &e);
+        search.start_from(quad, problem, mask, &e);
     }
     match search.best {
         Some((_, pose)) => Ok(pose),
@@ -2459,6 +2468,56 @@ mod tests {
         // Four coplanar wheel centres have two near-equal minima now and then.
         std::println!("{agree} of {total} agree");
         assert!(agree * 100 >= total * 97, "{agree} of {total} agree");
+    }
+
+    /// The common-case shortcut of SQPnP (inverse iteration, Cholesky certificates) lands
+    /// on the same minimum as the search over the full eigen-decomposition.
+    #[test]
+    fn sqpnp_shortcut_matches_the_full_decomposition() {
+        let mut rng = ChaCha8Rng::seed_from_u64(95);
+        let car = car_metres();
+        let side: Vec<_> = car.iter().step_by(2).copied().collect();
+        let mut shortcuts = 0;
+        for (points, sigma) in [(&car, 0.5), (&car, 2.0), (&car, 5.0), (&side, 1.0)] {
+            for trial in 0..100 {
+                let case = noisy_case(&mut rng, points, 4.0..8.0, sigma, 0);
+                let problem = Problem::new(points, &case.image, &ones(points.len())).unwrap();
+                let quad = Quadratic::new(&problem, problem.active).unwrap();
+                if isolated_smallest_eigenvector(&quad.omega).is_some() {
+                    shortcuts += 1;
+                }
+                let fast = sqpnp(&problem, problem.active).unwrap();
+                let full = sqpnp_decomposed(&problem, problem.active, &quad).unwrap();
+                let rot = fast.rotation.angle_to(&full.rotation);
+                let trans = (fast.translation - full.translation).norm();
+                // Both stop SQP at steps below 1e-8 rad; distinct minima lie degrees apart.
+                assert!(
+                    rot < 1e-6 && trans < 1e-6,
+                    "sigma {sigma} trial {trial}: {rot:e} rad, {trans:e}"
+                );
+            }
+        }
+        // The shortcut is the common case for noisy views.
+        assert!(shortcuts >= 300, "{shortcuts} of 400");
+    }
+
+    /// With noise at the robust scale (2 px against the default 3 px Huber scale) the
+    /// refinement converges in a few steps: the normal equations carry the loss's
+    /// curvature, and a start that fits the outlier gate skips the adaptive pass.
+    #[test]
+    fn noise_near_the_robust_scale_converges_quickly() {
+        let mut rng = ChaCha8Rng::seed_from_u64(96);
+        let car = car_metres();
+        let config = PnpConfig::default();
+        let mut iterations = 0;
+        let trials = 200;
+        for _ in 0..trials {
+            let case = noisy_case(&mut rng, &car, 4.0..8.0, 2.0, 0);
+            let sol = solve_pnp(&car, &case.image, &ones(car.len()), &config).unwrap();
+            iterations += sol.iterations;
+        }
+        let mean = f64::from(iterations) / f64::from(trials);
+        assert!(mean < 6.0, "{mean} LM iterations per solve");
     }
 
     #[test]
