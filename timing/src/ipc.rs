@@ -14,6 +14,11 @@
 //! (`capture_time_ns`) and its send time (`publish_time_ns`). CLOCK_MONOTONIC is one clock
 //! for all processes, so both directions give a true one-way latency, not RTT / 2.
 //!
+//! With two CPUs or more the two ends are pinned to different CPUs (the parent's thread to
+//! CPU 0, the peer to CPU 1; `pin: false` leaves them to the scheduler): a busy-polling
+//! pair that migrates, or shares a CPU for a moment, measures the scheduler, not the
+//! transport.
+//!
 //! Handshake: the peer sets up its endpoint, prints `READY <endpoint>` on stdout, then
 //! echoes every frame until one with camera id [`STOP_CAMERA_ID`] arrives (or nothing
 //! arrives for its idle timeout). The parent repeats its first ping until the first echo
@@ -455,6 +460,16 @@ impl Peer {
     /// Spawns `exe ipc-peer` for `transport` and waits for its `READY` line. `unique`
     /// makes this peer's iceoryx2 service names and socket paths unique on the machine.
     pub fn spawn(exe: &Path, transport: Transport, unique: &str) -> Result<Self, IpcError> {
+        Self::spawn_on(exe, transport, unique, None)
+    }
+
+    /// [`Peer::spawn`], the peer pinned to `cpu` (when given and permitted).
+    pub fn spawn_on(
+        exe: &Path,
+        transport: Transport,
+        unique: &str,
+        cpu: Option<usize>,
+    ) -> Result<Self, IpcError> {
         let mut scratch = None;
         let (link, endpoint) = match transport {
             Transport::Udp | Transport::UdpBlocking => {
@@ -476,7 +491,18 @@ impl Peer {
                 (AnyLink::Iceoryx2(Box::new(link)), prefix)
             }
         };
-        let child = Command::new(exe)
+        let mut command = Command::new(exe);
+        if let Some(cpu) = cpu {
+            // SAFETY: sched_setaffinity is async-signal-safe and touches only the mask
+            // built on this stack; a refusal leaves the peer unpinned.
+            unsafe {
+                std::os::unix::process::CommandExt::pre_exec(&mut command, move || {
+                    let _ = pin_current_thread(cpu);
+                    Ok(())
+                });
+            }
+        }
+        let child = command
             .args(["ipc-peer", "--transport", transport.name(), "--endpoint"])
             .arg(&endpoint)
             .stdin(Stdio::null())
@@ -647,6 +673,8 @@ pub struct IpcConfig {
     pub rounds: u32,
     /// Transports to compare.
     pub transports: Vec<Transport>,
+    /// Pin the parent to CPU 0 and the peer to CPU 1 (with at least two CPUs).
+    pub pin: bool,
 }
 
 impl Default for IpcConfig {
@@ -656,7 +684,37 @@ impl Default for IpcConfig {
             warmup: 1_000,
             rounds: 4,
             transports: Transport::ALL.to_vec(),
+            pin: true,
         }
+    }
+}
+
+/// Pins the calling thread to `cpu`; false when refused.
+fn pin_current_thread(cpu: usize) -> bool {
+    // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it; pid 0 is the
+    // calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_ZERO(&mut set);
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// The calling thread's CPU mask, to restore after pinning.
+fn current_affinity() -> Option<libc::cpu_set_t> {
+    // SAFETY: `set` is a valid, writable cpu_set_t of the size passed.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        (libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0)
+            .then_some(set)
+    }
+}
+
+fn restore_affinity(set: &libc::cpu_set_t) {
+    // SAFETY: `set` is a valid cpu_set_t; pid 0 is the calling thread.
+    unsafe {
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set);
     }
 }
 
@@ -677,21 +735,42 @@ pub fn measure(exe: &Path, config: &IpcConfig) -> Result<IpcResults, IpcError> {
         .collect();
     let run_id = format!("{}-{}", std::process::id(), monotonic_ns());
     let n = results.len();
+    let cpus = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let saved = current_affinity();
+    let peer_cpu = (config.pin && cpus >= 2 && pin_current_thread(0)).then_some(1);
+    let outcome = interleave(exe, config, &run_id, rounds, n, peer_cpu, &mut results);
+    if let Some(set) = saved.as_ref().filter(|_| peer_cpu.is_some()) {
+        restore_affinity(set);
+    }
+    outcome?;
+    Ok(IpcResults {
+        transports: results,
+    })
+}
+
+/// The rounds of [`measure`].
+fn interleave(
+    exe: &Path,
+    config: &IpcConfig,
+    run_id: &str,
+    rounds: u32,
+    n: usize,
+    peer_cpu: Option<usize>,
+    results: &mut [(Transport, PingPongHistograms)],
+) -> Result<(), IpcError> {
     for round in 0..rounds {
         let share = config.samples / rounds + u32::from(round < config.samples % rounds);
         for k in 0..n {
             let index = (k + round as usize) % n;
             let transport = results[index].0;
             let unique = format!("{run_id}-{round}-{}", transport.name());
-            let mut peer = Peer::spawn(exe, transport, &unique)?;
+            let mut peer = Peer::spawn_on(exe, transport, &unique, peer_cpu)?;
             handshake(peer.link(), 0)?;
             ping_pong(peer.link(), config.warmup, share, 1, &mut results[index].1)?;
             peer.stop()?;
         }
     }
-    Ok(IpcResults {
-        transports: results,
-    })
+    Ok(())
 }
 
 #[derive(Serialize)]

@@ -76,6 +76,9 @@ struct IpcArgs {
     /// Transports to compare (default: all).
     #[arg(long, value_delimiter = ',')]
     transports: Vec<ipc::Transport>,
+    /// Leave both ends to the scheduler (default: parent on CPU 0, peer on CPU 1).
+    #[arg(long)]
+    no_pin: bool,
 }
 
 #[derive(Args, Clone)]
@@ -161,7 +164,7 @@ struct E2eArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [50.0, 200.0])]
     rates: Vec<f64>,
     /// Seconds per demo.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, default_value_t = 25.0)]
     duration_s: f64,
     /// The crossvs-servo binary (default: next to this one).
     #[arg(long)]
@@ -204,8 +207,9 @@ struct AllArgs {
     /// Timed frames per thread count for `perception`.
     #[arg(long, default_value_t = 10)]
     perception_frames: usize,
-    /// Seconds per servo rate for `e2e`.
-    #[arg(long, default_value_t = 10.0)]
+    /// Seconds per servo rate for `e2e` (take-off and the stereo initialisation take the
+    /// first 10 or so).
+    #[arg(long, default_value_t = 25.0)]
     e2e_duration_s: f64,
     /// The crossvs-servo binary for `e2e` (default: next to this one).
     #[arg(long)]
@@ -247,6 +251,7 @@ fn run_ipc(args: &IpcArgs, out: &Path) -> anyhow::Result<Section> {
         } else {
             args.transports.clone()
         },
+        pin: !args.no_pin,
     };
     let results = ipc::measure(&exe, &config)?;
     let mut section = ipc::section(&config, &results);
@@ -452,6 +457,7 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         warmup: 1_000,
         rounds: 4,
         transports: Vec::new(),
+        no_pin: false,
     };
     sections.push(("ipc", run_ipc(&ipc_args, out)));
     let jitter_args = JitterArgs {

@@ -82,6 +82,7 @@ fn ipc_json_has_the_documented_shape() {
         warmup: 5,
         rounds: 2,
         transports: vec![Transport::Iceoryx2, Transport::Udp],
+        pin: true,
     };
     let results = ipc::measure(exe(), &config).unwrap();
     let mut section = ipc::section(&config, &results);
