@@ -791,3 +791,41 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         final_ground_truth: last_gt,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth_at(time_ns: u64, x: f64) -> GroundTruthPose {
+        GroundTruthPose {
+            time_ns,
+            position_m: [x, 0.0, 0.0],
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            ..GroundTruthPose::default()
+        }
+    }
+
+    #[test]
+    fn each_tick_is_judged_by_the_nearest_true_pose() {
+        let track = [truth_at(100, 1.0), truth_at(200, 2.0), truth_at(300, 3.0)];
+        let x = |t| nearest_truth(&track, t).map(|g| g.position_m[0]);
+        assert_eq!(x(0), Some(1.0));
+        assert_eq!(x(149), Some(1.0));
+        assert_eq!(x(151), Some(2.0));
+        assert_eq!(x(300), Some(3.0));
+        assert_eq!(x(10_000), Some(3.0));
+        assert_eq!(nearest_truth(&[], 5), None);
+    }
+
+    #[test]
+    fn the_emulator_link_is_the_built_in_bebop_config_pointed_at_the_emulator() {
+        let link = emulator_link(47_555).unwrap();
+        assert_eq!(link.kind, LinkKind::Bebop);
+        let b = link.bebop.unwrap();
+        assert_eq!(b.arsdk.drone, ([127, 0, 0, 1], 47_555).into());
+        assert_eq!(b.arsdk.d2c_port, 0);
+        // The final pose must be where the servo left the drone, not on the ground.
+        assert_eq!(b.on_exit, crate::config::ExitAction::Hover);
+        assert!(b.take_off);
+    }
+}
