@@ -298,9 +298,14 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
     };
     let mut t = Table::new(
         format!(
-            "frame capture -> servo command -> PCMD datagram, multi-process demo (crossvs-servo \
-             run + crossvs-sim keypoints over iceoryx2, 25 Hz keypoints; vehicle: {vehicle}), \
-             {:.0} s per servo rate, from the flight log",
+            "frame capture -> servo command{}, multi-process demo (crossvs-servo run + \
+             crossvs-sim keypoints over iceoryx2, 25 Hz keypoints; vehicle: {vehicle}), {:.0} s \
+             per servo rate, from the flight log",
+            if emulated(config) {
+                " -> PCMD datagram"
+            } else {
+                ""
+            },
             config.duration_s
         ),
         &[
