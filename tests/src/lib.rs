@@ -186,6 +186,7 @@ pub fn demo_options(
         realtime: crossvs_servo::rate::RealtimeOptions::default(),
         vehicle_process: false,
         bebop_emulator: None,
+        pcmd_on_new_setpoint: false,
     }
 }
 

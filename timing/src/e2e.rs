@@ -24,6 +24,10 @@
 //! Frames whose first command is a hold (taking off, stereo initialisation, converged) send
 //! no set-point and have no PCMD figure.
 //!
+//! With the emulator, each rate flies twice, one after the other: PCMDs every 25 ms only
+//! (the baseline, as Parrot's clients send them) and with `pcmd_on_new_setpoint` (a PCMD
+//! also as soon as a new set-point arrives); the table gives the capture -> PCMD ratio.
+//!
 //! The servo rates run one after the other (each a full demo), in one invocation.
 
 use std::path::{Path, PathBuf};
@@ -110,6 +114,8 @@ pub enum E2eError {
 pub struct E2eRun {
     /// Servo rate, Hz.
     pub rate_hz: f64,
+    /// The Bebop link also sent a PCMD on each new set-point.
+    pub pcmd_on_new_setpoint: bool,
     /// Ticks in the log.
     pub ticks: u64,
     /// Frames that reached the core.
@@ -186,7 +192,17 @@ fn first_delivery(from: &[TickRecord], at: &TickRecord) -> Option<u64> {
         .map(|r| r.delivery.sent_ns)
 }
 
-/// Runs one demo per rate under `out/e2e-<rate>hz/`.
+/// The folder of one demo under `out`: `e2e-<rate>hz`, `-early-pcmd` appended for the
+/// variant with `pcmd_on_new_setpoint`.
+pub fn run_folder(rate_hz: f64, pcmd_on_new_setpoint: bool) -> String {
+    if pcmd_on_new_setpoint {
+        format!("e2e-{rate_hz}hz-early-pcmd")
+    } else {
+        format!("e2e-{rate_hz}hz")
+    }
+}
+
+/// Runs one demo per rate (two with the emulator) under `out/` ([`run_folder`]).
 pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> {
     let emulator = match &config.vehicle {
         E2eVehicle::BebopEmulator(p) => Some(p),
@@ -234,39 +250,61 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     let scenario = out.join("e2e_scenario.toml");
     std::fs::write(&scenario, SCENARIO).map_err(io(&scenario))?;
     let mut runs = Vec::new();
+    // The emulator flies each rate with periodic PCMDs, then with early ones.
+    let variants: &[bool] = if emulator_bin.is_some() {
+        &[false, true]
+    } else {
+        &[false]
+    };
     for &rate_hz in &config.rates_hz {
-        let dir = out.join(format!("e2e-{rate_hz}hz"));
-        let options = DemoOptions {
-            scenario: scenario.clone(),
-            out: dir,
-            prefix: format!(
-                "crossvs-timing/e2e/{}-{}",
-                std::process::id(),
-                crate::clock::monotonic_ns()
-            ),
-            servo_bin: servo_bin.clone(),
-            sim_bin: sim_bin.clone(),
-            rate_hz: Some(rate_hz),
-            duration_s: Some(config.duration_s),
-            plots: false,
-            kill_perception_at_s: None,
-            restart_after_s: 2.0,
-            perception_args: Vec::new(),
-            realtime: RealtimeOptions::default(),
-            vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
-            bebop_emulator: emulator_bin.clone(),
-        };
-        let outcome = run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
-        let log = read_log(&outcome.flight_log)?;
-        runs.push(components(rate_hz, &log.records));
+        for &early in variants {
+            let dir = out.join(run_folder(rate_hz, early));
+            let options = DemoOptions {
+                scenario: scenario.clone(),
+                out: dir,
+                prefix: format!(
+                    "crossvs-timing/e2e/{}-{}",
+                    std::process::id(),
+                    crate::clock::monotonic_ns()
+                ),
+                servo_bin: servo_bin.clone(),
+                sim_bin: sim_bin.clone(),
+                rate_hz: Some(rate_hz),
+                duration_s: Some(config.duration_s),
+                plots: false,
+                kill_perception_at_s: None,
+                restart_after_s: 2.0,
+                perception_args: Vec::new(),
+                realtime: RealtimeOptions::default(),
+                vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
+                bebop_emulator: emulator_bin.clone(),
+                pcmd_on_new_setpoint: early,
+            };
+            let outcome =
+                run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
+            let log = read_log(&outcome.flight_log)?;
+            let mut run = components(rate_hz, &log.records);
+            run.pcmd_on_new_setpoint = early;
+            runs.push(run);
+        }
     }
     let _ = std::fs::remove_dir_all(&bin_dir);
     Ok(runs)
 }
 
+/// "50 Hz", or "50 Hz, early PCMD" for the `pcmd_on_new_setpoint` variant.
+pub fn run_label(r: &E2eRun) -> String {
+    if r.pcmd_on_new_setpoint {
+        format!("{} Hz, early PCMD", r.rate_hz)
+    } else {
+        format!("{} Hz", r.rate_hz)
+    }
+}
+
 #[derive(Serialize)]
 struct RunJson {
     rate_hz: f64,
+    pcmd_on_new_setpoint: bool,
     ticks: u64,
     frames: u64,
     converged: bool,
@@ -336,7 +374,7 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         ];
         if emulated(config) {
             rows.push((
-                "command -> PCMD sent (wait for the link's 25 ms tick)",
+                "command -> PCMD sent",
                 r.frames_delivered,
                 &r.command_to_pcmd,
             ));
@@ -349,7 +387,7 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         for (name, frames, h) in rows {
             let sum = h.summary();
             t.push(vec![
-                format!("{} Hz", r.rate_hz),
+                run_label(r),
                 frames.to_string(),
                 name.to_string(),
                 format_ns(sum.p50_ns),
@@ -360,6 +398,7 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         }
         json.push(RunJson {
             rate_hz: r.rate_hz,
+            pcmd_on_new_setpoint: r.pcmd_on_new_setpoint,
             ticks: r.ticks,
             frames: r.frames,
             converged: r.converged,
@@ -373,12 +412,52 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         });
         if emulated(config) && r.frames_delivered == 0 {
             s.notes.push(format!(
-                "{} Hz: no frame's command reached a PCMD (the servo held throughout?)",
-                r.rate_hz
+                "{}: no frame's command reached a PCMD (the servo held throughout?)",
+                run_label(r)
             ));
         }
     }
     s.tables.push(t);
+    if emulated(config) {
+        let mut ratios = Table::new(
+            "capture -> PCMD sent, periodic PCMDs against early ones (same rate, same run; p50 \
+             and p99 ratio)",
+            &[
+                "servo rate",
+                "p50 periodic",
+                "p50 early",
+                "p50 ratio",
+                "p99 ratio",
+            ],
+        );
+        for base in runs.iter().filter(|r| !r.pcmd_on_new_setpoint) {
+            let Some(early) = runs
+                .iter()
+                .find(|r| r.pcmd_on_new_setpoint && r.rate_hz == base.rate_hz)
+            else {
+                continue;
+            };
+            let (b, e) = (
+                base.capture_to_pcmd.summary(),
+                early.capture_to_pcmd.summary(),
+            );
+            let ratio = |x: u64, y: u64| {
+                if y == 0 {
+                    "-".to_string()
+                } else {
+                    format!("{:.2}x", x as f64 / y as f64)
+                }
+            };
+            ratios.push(vec![
+                format!("{} Hz", base.rate_hz),
+                format_ns(b.p50_ns),
+                format_ns(e.p50_ns),
+                ratio(b.p50_ns, e.p50_ns),
+                ratio(b.p99_ns, e.p99_ns),
+            ]);
+        }
+        s.tables.push(ratios);
+    }
     if !emulated(config) {
         s.notes.push(
             "without the Bebop emulator the figure ends where the command is handed to the \

@@ -431,15 +431,15 @@ fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
     add_plot(&mut section, out, "e2e.png", |path| {
         let mut series: Vec<(String, &LatencyHistogram)> = Vec::new();
         for r in &runs {
-            series.push((
-                format!("{} Hz servo: capture -> command", r.rate_hz),
-                &r.capture_to_command,
-            ));
-            if r.frames_delivered > 0 {
+            let label = e2e::run_label(r);
+            if !r.pcmd_on_new_setpoint {
                 series.push((
-                    format!("{} Hz servo: capture -> PCMD", r.rate_hz),
-                    &r.capture_to_pcmd,
+                    format!("{label} servo: capture -> command"),
+                    &r.capture_to_command,
                 ));
+            }
+            if r.frames_delivered > 0 {
+                series.push((format!("{label}: capture -> PCMD"), &r.capture_to_pcmd));
             }
         }
         plot::plot_distributions(path, "frame capture -> servo command -> PCMD", &series)
@@ -483,7 +483,10 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     let e2e = run_e2e(&e2e_args, out);
     let mut logs: Vec<PathBuf> = e2e_rates
         .iter()
-        .map(|r| out.join(format!("e2e-{r}hz")).join("flight.mcap"))
+        .map(|r| {
+            out.join(crossvs_timing::e2e::run_folder(*r, false))
+                .join("flight.mcap")
+        })
         .filter(|p| p.is_file())
         .collect();
     logs.extend(args.logs.iter().cloned());

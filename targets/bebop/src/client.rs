@@ -253,6 +253,8 @@ struct Inner {
     setpoint: Option<([f64; 4], u64)>,
     /// `VelocityCommand::time_ns` of the set-point.
     setpoint_command_ns: u64,
+    /// A set-point no PCMD has carried yet (`pcmd_on_new_setpoint`).
+    setpoint_pending: bool,
     last_delivery: Option<PcmdDelivery>,
     tracker: VelocityTracker,
     last_tick_ns: Option<u64>,
@@ -272,6 +274,9 @@ struct Shared {
     changed: Condvar,
     stop: AtomicBool,
     socket: UdpSocket,
+    /// Where an empty datagram wakes the link thread from its receive (the socket itself,
+    /// over loopback).
+    wake_addr: SocketAddr,
     config: BebopConfig,
     clock: Arc<dyn Clock>,
 }
@@ -423,6 +428,7 @@ impl BebopLink {
                 tracked: Tracked::new(),
                 setpoint: None,
                 setpoint_command_ns: 0,
+                setpoint_pending: false,
                 last_delivery: None,
                 tracker: VelocityTracker::new(config.tracking),
                 last_tick_ns: None,
@@ -439,6 +445,7 @@ impl BebopLink {
             changed: Condvar::new(),
             stop: AtomicBool::new(false),
             socket,
+            wake_addr: SocketAddr::from(([127, 0, 0, 1], d2c_port)),
             config,
             clock,
         });
@@ -595,7 +602,17 @@ impl BebopLink {
         } else {
             Some((sp, now))
         };
+        let wake = self.shared.config.pcmd_on_new_setpoint
+            && g.setpoint.is_some()
+            && cmd.time_ns != g.setpoint_command_ns;
         g.setpoint_command_ns = cmd.time_ns;
+        g.setpoint_pending |= wake;
+        drop(g);
+        if wake {
+            // Wake the link thread from its receive; a failure only delays the PCMD to the
+            // next period.
+            let _ = self.shared.socket.send_to(&[], self.shared.wake_addr);
+        }
         Ok(())
     }
 
@@ -823,6 +840,7 @@ fn tick(shared: &Shared, g: &mut Inner, now: u64) {
         .last_tick_ns
         .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
     g.last_tick_ns = Some(now);
+    g.setpoint_pending = false;
     let t = &g.tracked;
     let airborne = t.flying_state.is_some_and(FlyingState::is_airborne);
     // Battery floor: land once.
@@ -905,19 +923,35 @@ fn tick(shared: &Shared, g: &mut Inner, now: u64) {
     }
 }
 
+/// Shortest time between two PCMDs when `pcmd_on_new_setpoint` sends one early (at most
+/// 100 PCMDs per second, whatever the servo's rate).
+pub const EARLY_PCMD_MIN_INTERVAL_MS: u64 = 10;
+
 fn link_thread(shared: &Shared) {
     let period = Duration::from_millis(shared.config.pcmd_period_ms);
     let mut next_tick = Instant::now();
     let mut buf = vec![0u8; 65_536];
     let mut events = Vec::new();
     while !shared.stop.load(Ordering::Relaxed) {
-        let wait = next_tick
-            .saturating_duration_since(Instant::now())
-            .max(Duration::from_micros(500));
+        let mut wait = next_tick.saturating_duration_since(Instant::now());
+        if shared.config.pcmd_on_new_setpoint {
+            // A set-point that arrived within the minimum interval goes when it ends.
+            let g = shared.lock();
+            if let (true, Some(t)) = (g.setpoint_pending, g.last_tick_ns) {
+                let due = t.saturating_add(EARLY_PCMD_MIN_INTERVAL_MS * 1_000_000);
+                let left = due.saturating_sub(shared.clock.now_ns());
+                wait = wait.min(Duration::from_nanos(left));
+            }
+        }
+        let wait = wait.max(Duration::from_micros(500));
         let _ = shared.socket.set_read_timeout(Some(wait));
         let received = shared.socket.recv_from(&mut buf);
         let now = shared.clock.now_ns();
-        if let Ok((n, from)) = received {
+        // An empty datagram from the socket itself is `send`'s wake-up, not the drone.
+        let woken = received.as_ref().is_ok_and(|(n, from)| {
+            *n == 0 && from.port() == shared.wake_addr.port() && from.ip().is_loopback()
+        });
+        if let Some((n, from)) = received.as_ref().ok().filter(|_| !woken).copied() {
             let mut g = shared.lock();
             let g = &mut *g;
             if from.ip() == g.drone_c2d.ip() {
@@ -930,9 +964,17 @@ fn link_thread(shared: &Shared) {
                 shared.changed.notify_all();
             }
         }
-        if Instant::now() >= next_tick {
+        let early = shared.config.pcmd_on_new_setpoint && {
+            let g = shared.lock();
+            g.setpoint_pending
+                && g.last_tick_ns.is_none_or(|t| {
+                    shared.clock.now_ns().saturating_sub(t)
+                        >= EARLY_PCMD_MIN_INTERVAL_MS * 1_000_000
+                })
+        };
+        if early || Instant::now() >= next_tick {
             next_tick += period;
-            if next_tick < Instant::now() {
+            if early || next_tick < Instant::now() {
                 next_tick = Instant::now() + period;
             }
             let now = shared.clock.now_ns();

@@ -146,6 +146,12 @@ pub struct BebopConfig {
     pub reconnect_interval_ms: u64,
     /// PCMD period, ms (Parrot: 25). Range 10..=100.
     pub pcmd_period_ms: u64,
+    /// Also send a PCMD as soon as a new set-point arrives (at most one every
+    /// [`crate::client::EARLY_PCMD_MIN_INTERVAL_MS`]), then resume the period from there:
+    /// cuts the wait for the next periodic PCMD (half a period on average) from the
+    /// command's latency. Default false: PCMDs strictly every `pcmd_period_ms`, as
+    /// Parrot's own clients send them.
+    pub pcmd_on_new_setpoint: bool,
     /// How long to wait for each setting's confirmation, ms. Default 2000, range 100..=10000.
     pub settings_timeout_ms: u64,
     /// Settings pushed after each connection.
@@ -166,6 +172,7 @@ impl Default for BebopConfig {
             link_timeout_ms: 1000,
             reconnect_interval_ms: 250,
             pcmd_period_ms: 25,
+            pcmd_on_new_setpoint: false,
             settings_timeout_ms: 2000,
             settings: DroneSettingsConfig::default(),
             safety: SafetyLimits::default(),

@@ -329,6 +329,54 @@ fn client_hovers_through_link_loss_and_reconnects() {
     );
 }
 
+/// Of ten set-points 20 ms apart, how many left in a PCMD of their own within 20 ms (the
+/// link's latest delivery carried exactly that set-point), with PCMDs every 100 ms.
+fn set_points_delivered_at_once(pcmd_on_new_setpoint: bool) -> u32 {
+    let log = temp_path(&format!("client-early-{pcmd_on_new_setpoint}.csv"));
+    let emu = Emu::start(0, 0, &log, &[]);
+    let mut c = config(&emu);
+    c.pcmd_period_ms = 100;
+    c.pcmd_on_new_setpoint = pcmd_on_new_setpoint;
+    let link = BebopLink::connect(c).expect("connect");
+    link.take_off().unwrap();
+    link.wait_for(Duration::from_secs(6), |s| s == FlyingState::Hovering)
+        .expect("hovering after take-off");
+    let mut delivered = 0;
+    for k in 1..=10u64 {
+        let cmd = VelocityCommand {
+            time_ns: k,
+            frame: CommandFrame::Body,
+            hold: 0,
+            linear_m_s: [0.0; 3],
+            angular_rad_s: [0.0; 3],
+        };
+        link.send(&cmd).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        if link.last_delivery().is_some_and(|d| d.command_time_ns == k) {
+            delivered += 1;
+        }
+    }
+    link.hold();
+    link.land().unwrap();
+    delivered
+}
+
+#[test]
+fn new_set_points_leave_at_once_only_when_asked() {
+    // Periodic only: a set-point reaches a PCMD within 20 ms when one happens to be due
+    // (about one in five).
+    let periodic = set_points_delivered_at_once(false);
+    assert!(
+        periodic <= 5,
+        "{periodic} of 10 without pcmd_on_new_setpoint"
+    );
+    // Early PCMDs (at most one per 10 ms): every set-point leaves at once; allow for a
+    // loaded machine's late wake-ups.
+    let early = set_points_delivered_at_once(true);
+    eprintln!("set-points in a PCMD within 20 ms: periodic {periodic}/10, early {early}/10");
+    assert!(early >= 7, "{early} of 10 with pcmd_on_new_setpoint");
+}
+
 #[test]
 fn a_second_controller_is_refused_as_busy() {
     let log = temp_path("client-busy.csv");

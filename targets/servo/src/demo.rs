@@ -133,6 +133,9 @@ pub struct DemoOptions {
     /// settings are those of `config/demo_bebop_emu.toml`, pointed at the emulator, hovering
     /// at the end so that the final pose is the one the servo reached.
     pub bebop_emulator: Option<PathBuf>,
+    /// With `bebop_emulator`: the link sends a PCMD as soon as a new set-point arrives
+    /// (`[link.bebop.arsdk] pcmd_on_new_setpoint`), not only every 25 ms.
+    pub pcmd_on_new_setpoint: bool,
 }
 
 /// What the demo produced.
@@ -497,12 +500,13 @@ const EMULATOR_CONFIG: &str = include_str!("../config/demo_bebop_emu.toml");
 const EMULATOR_READY_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// `[link]` of [`EMULATOR_CONFIG`] pointed at an emulator on `127.0.0.1:tcp_port`,
-/// hovering on exit.
-fn emulator_link(tcp_port: u16) -> Result<LinkToml, DemoError> {
+/// hovering on exit, PCMDs also on new set-points when asked.
+fn emulator_link(tcp_port: u16, pcmd_on_new_setpoint: bool) -> Result<LinkToml, DemoError> {
     let mut link = ConfigFile::from_toml_str(EMULATOR_CONFIG, "the built-in emulator config")?.link;
     if let Some(b) = link.bebop.as_mut() {
         b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
         b.arsdk.d2c_port = 0;
+        b.arsdk.pcmd_on_new_setpoint = pcmd_on_new_setpoint;
         b.on_exit = crate::config::ExitAction::Hover;
     }
     Ok(link)
@@ -608,7 +612,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let mut emulator = match &o.bebop_emulator {
         Some(binary) => {
             let (child, port) = start_emulator(binary, &scenario, &names.ground_truth, &o.out)?;
-            config.link = emulator_link(port)?;
+            config.link = emulator_link(port, o.pcmd_on_new_setpoint)?;
             Some(child)
         }
         None => None,
@@ -819,11 +823,12 @@ mod tests {
 
     #[test]
     fn the_emulator_link_is_the_built_in_bebop_config_pointed_at_the_emulator() {
-        let link = emulator_link(47_555).unwrap();
+        let link = emulator_link(47_555, true).unwrap();
         assert_eq!(link.kind, LinkKind::Bebop);
         let b = link.bebop.unwrap();
         assert_eq!(b.arsdk.drone, ([127, 0, 0, 1], 47_555).into());
         assert_eq!(b.arsdk.d2c_port, 0);
+        assert!(b.arsdk.pcmd_on_new_setpoint);
         // The final pose must be where the servo left the drone, not on the ground.
         assert_eq!(b.on_exit, crate::config::ExitAction::Hover);
         assert!(b.take_off);

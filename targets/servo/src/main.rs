@@ -82,6 +82,10 @@ enum Command {
         /// The crossvs-bebop-emu binary (default: next to this one).
         #[arg(long)]
         emulator_bin: Option<PathBuf>,
+        /// With --bebop-emulator: send a PCMD as soon as a new set-point arrives, not
+        /// only every 25 ms (`[link.bebop.arsdk] pcmd_on_new_setpoint`).
+        #[arg(long, requires = "bebop_emulator")]
+        pcmd_on_new_setpoint: bool,
     },
     /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
     BenchJitter {
@@ -267,6 +271,7 @@ impl Command {
                 vehicle_process,
                 bebop_emulator,
                 emulator_bin,
+                pcmd_on_new_setpoint,
             } => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
@@ -287,6 +292,7 @@ impl Command {
                     vehicle_process,
                     bebop_emulator: bebop_emulator
                         .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
+                    pcmd_on_new_setpoint,
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
                         ..Default::default()
