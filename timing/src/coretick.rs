@@ -240,8 +240,9 @@ pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> 
         let mut last_processed = u64::MAX;
         for r in &log.records {
             let t0 = monotonic_ns();
-            let out = crossvs_servo::host::replay_tick(&mut servo, r);
+            let full = crossvs_servo::host::tick_on_record(&mut servo, r);
             let tick_ns = monotonic_ns().saturating_sub(t0);
+            let out = crossvs_servo::host::core_outputs(&full);
             h.all.record(tick_ns);
             let new_frame =
                 out.processed_frame != u64::MAX && out.processed_frame != last_processed;
@@ -251,12 +252,7 @@ pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> 
             } else {
                 h.without_frame.record(tick_ns);
             }
-            let state = match out.state {
-                1 => ServoState::StereoInit,
-                2 => ServoState::Servoing,
-                3 => ServoState::Converged,
-                _ => ServoState::WaitingForTarget,
-            };
+            let state = full.status.state;
             h.by_state[state_index(state)].record(tick_ns);
             converged |= state == ServoState::Converged;
             if h.replay_diverged_at.is_none()

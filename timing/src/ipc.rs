@@ -691,14 +691,7 @@ impl Default for IpcConfig {
 
 /// Pins the calling thread to `cpu`; false when refused.
 fn pin_current_thread(cpu: usize) -> bool {
-    // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it; pid 0 is the
-    // calling thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_ZERO(&mut set);
-        libc::CPU_SET(cpu, &mut set);
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-    }
+    crate::rate::pin_thread_to_cpu(cpu).is_ok()
 }
 
 /// The calling thread's CPU mask, to restore after pinning.

@@ -3,6 +3,6 @@
 //! `next += period`, late periods skipped), timer slack and spin margin included.
 
 pub use crossvs_servo::rate::{
-    apply_realtime, period_ns, set_timer_slack_ns, timer_slack_ns, RateError, RateLoop,
-    RealtimeOptions, RealtimeReport, Wake,
+    apply_realtime, period_ns, pin_thread_to_cpu, set_timer_slack_ns, timer_slack_ns, RateError,
+    RateLoop, RealtimeOptions, RealtimeReport, Wake,
 };

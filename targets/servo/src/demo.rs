@@ -29,7 +29,7 @@ use crossvs_sim::vehicle::Vehicle;
 use crossvs_sim::world::detected_count;
 use firmware_core::geometry::Pose;
 use firmware_core::pbvs::GainSchedule;
-use firmware_core::servo::{HoldReason, ServoState, TickInput};
+use firmware_core::servo::ServoState;
 use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crate::config::{
@@ -37,6 +37,7 @@ use crate::config::{
     MountToml, ServoToml, SimLinkToml, SourceToml,
 };
 use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
+use crate::host::tick_on_record;
 use crate::ipc::{create_node, subscriber};
 use crate::rate::RealtimeOptions;
 use crate::signals;
@@ -354,31 +355,6 @@ impl Drop for ManagedChild {
     }
 }
 
-fn state_of(v: u32) -> ServoState {
-    match v {
-        1 => ServoState::StereoInit,
-        2 => ServoState::Servoing,
-        3 => ServoState::Converged,
-        _ => ServoState::WaitingForTarget,
-    }
-}
-
-fn hold_of(v: u32) -> HoldReason {
-    match v {
-        1 => HoldReason::NoFrame,
-        2 => HoldReason::StaleKeypoints,
-        3 => HoldReason::TooFewKeypoints,
-        4 => HoldReason::InvalidFrame,
-        5 => HoldReason::InvalidVehicleState,
-        6 => HoldReason::Settling,
-        7 => HoldReason::TrackingLost,
-        8 => HoldReason::NoAlignment,
-        9 => HoldReason::NonFiniteCommand,
-        10 => HoldReason::Converged,
-        _ => HoldReason::None,
-    }
-}
-
 fn body_pose(position: &[f64; 3], q: &[f64; 4]) -> Pose {
     pose_from_array(&[
         position[0],
@@ -420,15 +396,9 @@ pub fn judge(
     let sim: Vec<SimTick> = records
         .iter()
         .map(|r| {
-            last_status = Some(
-                servo
-                    .tick(&TickInput {
-                        now_ns: r.now_ns,
-                        frame: (r.has_frame == 1).then_some(&r.frame),
-                        vehicle: &r.vehicle,
-                    })
-                    .status,
-            );
+            // The core is deterministic: the rerun's status is the logged tick's.
+            let status = tick_on_record(&mut servo, r).status;
+            last_status = Some(status);
             let o = &r.outputs;
             let body = match truth_track.and_then(|t| nearest_truth(t, r.now_ns)) {
                 Some(g) => body_pose(&g.position_m, &g.orientation_wxyz),
@@ -446,8 +416,8 @@ pub fn judge(
                 command: o.command,
                 errors: pose_errors(&camera, &truth, &mount, &scenario.camera),
                 estimated_errors: [o.position_error_m, o.rotation_error_rad, o.yaw_error_rad],
-                state: state_of(o.state),
-                hold_reason: hold_of(o.hold_reason),
+                state: status.state,
+                hold_reason: status.hold_reason,
                 keypoints_detected: if r.has_frame == 1 {
                     detected_count(&r.frame)
                 } else {

@@ -50,14 +50,18 @@ pub fn core_outputs(out: &TickOutput) -> CoreOutputs {
     }
 }
 
-/// Runs the core on a logged tick's inputs (replay).
-pub fn replay_tick(servo: &mut Servo, record: &TickRecord) -> CoreOutputs {
-    let out = servo.tick(&TickInput {
+/// Runs the core on a logged tick's inputs; the whole output (command and status).
+pub fn tick_on_record(servo: &mut Servo, record: &TickRecord) -> TickOutput {
+    servo.tick(&TickInput {
         now_ns: record.now_ns,
         frame: (record.has_frame == 1).then_some(&record.frame),
         vehicle: &record.vehicle,
-    });
-    core_outputs(&out)
+    })
+}
+
+/// Runs the core on a logged tick's inputs (replay): the outputs as logged.
+pub fn replay_tick(servo: &mut Servo, record: &TickRecord) -> CoreOutputs {
+    core_outputs(&tick_on_record(servo, record))
 }
 
 /// Builds the core for a resolved configuration (boxed: the servo is large).

@@ -96,6 +96,24 @@ pub fn timer_slack_ns() -> u64 {
     rc.max(0) as u64
 }
 
+/// Pins the calling thread to one CPU (`sched_setaffinity`). Async-signal-safe (usable
+/// between fork and exec).
+pub fn pin_thread_to_cpu(cpu: usize) -> std::io::Result<()> {
+    // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it; pid 0 is the
+    // calling thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_ZERO(&mut set);
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Why a rate could not be used.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum RateError {
@@ -340,20 +358,11 @@ pub fn apply_realtime(options: &RealtimeOptions) -> RealtimeReport {
         }
     }
     if let Some(cpu) = options.cpu {
-        // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_ZERO(&mut set);
-            libc::CPU_SET(usize::from(cpu), &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc == 0 {
-            report.cpu = Some(cpu);
-        } else {
-            report.warnings.push(format!(
-                "pinning to CPU {cpu} refused ({}): the thread may migrate",
-                errno_text()
-            ));
+        match pin_thread_to_cpu(usize::from(cpu)) {
+            Ok(()) => report.cpu = Some(cpu),
+            Err(e) => report.warnings.push(format!(
+                "pinning to CPU {cpu} refused ({e}): the thread may migrate"
+            )),
         }
     }
     if options.timer_slack_ns > 0 && report.fifo_priority.is_none() {
