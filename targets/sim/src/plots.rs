@@ -302,27 +302,7 @@ fn line_panel(
             .label_style(("sans-serif", 15))
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .draw()?;
-        for (name, pts, colour, dashed) in series {
-            let pts: Vec<(f64, f64)> = pts
-                .iter()
-                .copied()
-                .filter(|p| p.1.is_finite() && p.1 > 0.0)
-                .collect();
-            let colour = *colour;
-            let style = if *dashed {
-                colour.mix(0.6).stroke_width(1)
-            } else {
-                colour.stroke_width(2)
-            };
-            c.draw_series(LineSeries::new(pts, style))?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()?;
+        draw_lines(&mut c, series, |v| v.is_finite() && v > 0.0)?;
     } else {
         let (lo, hi) = range_of(values);
         let mut c = chart.build_cartesian_2d(0.0..t_max, lo..hi)?;
@@ -331,24 +311,42 @@ fn line_panel(
             .y_desc(y_desc)
             .label_style(("sans-serif", 15))
             .draw()?;
-        for (name, pts, colour, dashed) in series {
-            let pts: Vec<(f64, f64)> = pts.iter().copied().filter(|p| p.1.is_finite()).collect();
-            let colour = *colour;
-            let style = if *dashed {
-                colour.mix(0.6).stroke_width(1)
-            } else {
-                colour.stroke_width(2)
-            };
-            c.draw_series(LineSeries::new(pts, style))?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()?;
+        draw_lines(&mut c, series, f64::is_finite)?;
     }
+    Ok(())
+}
+
+/// The series of a panel as lines (dashed ones thin and faded; only the points whose value
+/// `keep`s), with the legend.
+fn draw_lines<'b, Y>(
+    c: &mut ChartContext<
+        'b,
+        BitMapBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, Y>,
+    >,
+    series: &[Series<'_>],
+    keep: impl Fn(f64) -> bool,
+) -> DrawResult
+where
+    Y: Ranged<ValueType = f64>,
+{
+    for (name, pts, colour, dashed) in series {
+        let pts: Vec<(f64, f64)> = pts.iter().copied().filter(|p| keep(p.1)).collect();
+        let colour = *colour;
+        let style = if *dashed {
+            colour.mix(0.6).stroke_width(1)
+        } else {
+            colour.stroke_width(2)
+        };
+        c.draw_series(LineSeries::new(pts, style))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()?;
     Ok(())
 }
 
