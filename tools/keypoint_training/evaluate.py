@@ -1,0 +1,164 @@
+#!/usr/bin/env python3
+"""Held-out metrics of an exported keypoint model, run through ONNX Runtime exactly as
+crossvs-perception feeds it (crop.py warp and normalisation from the model's own metadata,
+decode.py decoding).
+
+    python evaluate.py --model kp.onnx --data DATA [--split test] [--box gt|letterbox]
+                       [--count N] [--json OUT.json] [--negative-control]
+
+Prints (and writes with --json): PCK@2px at heatmap scale of visible keypoints; their
+image-pixel error (median, p90) at the dataset's resolution; the share of visible keypoints
+with confidence at or above the threshold (0.3) and of occluded / outside ones under it; a
+per-keypoint table; ONNX Runtime's inference time per crop (p50, one thread).
+
+--negative-control also evaluates the same architecture (read from the model's
+`crossvs_recipe`) with random weights, exported the same way: it must fail the targets.
+The issue's targets: PCK@2 >= 90 %, median <= 1.0 px, p90 <= 3 px, occluded under and
+visible over the threshold each >= 95 %.
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+import crop as cropmod
+import dataset as ds
+import metrics
+
+TARGETS = {"pck2_heatmap": (">=", 0.90), "img_err_median_px": ("<=", 1.0),
+           "img_err_p90_px": ("<=", 3.0), "visible_over_threshold": (">=", 0.95),
+           "occluded_under_threshold": (">=", 0.95)}
+
+
+def read_contract(model_proto_path):
+    import onnx
+
+    m = onnx.load(model_proto_path, load_external_data=False)
+    meta = {p.key: p.value for p in m.metadata_props}
+    out_names = [o.name for o in m.graph.output]
+    inp = m.graph.input[0]
+    dims = [d.dim_value for d in inp.type.tensor_type.shape.dim]
+    names = meta.get("keypoint_names", "").split(",")
+    return {
+        "meta": meta,
+        "input_name": inp.name,
+        "input_height": dims[2],
+        "input_width": dims[3],
+        "mean": [float(v) for v in meta.get("input_mean", "0,0,0").split(",")],
+        "std": [float(v) for v in meta.get("input_std", "1,1,1").split(",")],
+        "margin": float(meta.get("crop_margin", cropmod.DEFAULT_CROP_MARGIN)),
+        "output": out_names.index(meta["heatmap_output"]) if "heatmap_output" in meta else len(out_names) - 1,
+        "names": names,
+    }
+
+
+def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=True):
+    import onnxruntime as ort
+
+    c = read_contract(model_path)
+    if c["names"] != ds.CAR_KEYPOINT_NAMES:
+        raise SystemExit(f"{model_path}: keypoint_names {c['names']} are not the car category's")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    sess = ort.InferenceSession(model_path, so, providers=["CPUExecutionProvider"])
+    acc = metrics.Accumulator(ds.CAR_KEYPOINT_NAMES, threshold)
+    times = []
+    t0 = time.time()
+    for i, s in enumerate(samples):
+        img = ds.load_image(s.image_path)
+        cr = metrics.sample_crop(s, c["input_width"], c["input_height"], c["margin"], box)
+        x = cropmod.normalise(cropmod.crop_image(img, cr), c["mean"], c["std"])[None]
+        t = time.perf_counter()
+        out = sess.run(None, {c["input_name"]: x})[c["output"]]
+        times.append(time.perf_counter() - t)
+        acc.add(out[0], cr, s)
+        if progress and (i + 1) % 200 == 0:
+            print(f"  {i + 1}/{len(samples)} crops, {time.time() - t0:.0f} s", file=sys.stderr)
+    summary = acc.summary()
+    summary["inference_ms_p50"] = 1e3 * float(np.median(times)) if times else float("nan")
+    summary["box"] = box
+    return summary, acc.per_keypoint()
+
+
+def verdict(summary):
+    out = {}
+    for k, (op, bound) in TARGETS.items():
+        v = summary[k]
+        out[k] = bool(v >= bound) if op == ">=" else bool(v <= bound)
+    return out
+
+
+def negative_control_model(model_path, out_path, seed=12345):
+    """The same architecture with random weights, exported with the same metadata."""
+    import onnx
+    import torch
+
+    import export
+    from model import StackedHourglass
+
+    meta = read_contract(model_path)["meta"]
+    recipe = meta.get("crossvs_recipe", "")
+    cfg = json.loads(recipe[recipe.index("{"):]) if "{" in recipe else {}
+    torch.manual_seed(seed)
+    net = StackedHourglass(keypoints=14, stacks=cfg.get("stacks", 2), features=cfg.get("features", 64),
+                           stem=cfg.get("stem", 32)).eval()
+    proto, outputs = export.to_onnx(net, cfg.get("input_size", 256), 17, False)
+    keep = {k: v for k, v in meta.items() if not k.startswith("crossvs_")}
+    keep["heatmap_output"] = outputs[-1]
+    keep["crossvs_note"] = f"negative control: random weights (seed {seed})"
+    export.set_metadata(proto, keep)
+    onnx.save(proto, out_path)
+    return out_path
+
+
+def report(title, summary, rows):
+    print(f"\n## {title}\n")
+    print(metrics.format_summary(summary))
+    print(f"inference p50 {summary['inference_ms_p50']:.1f} ms per crop (ONNX Runtime, CPU)")
+    v = verdict(summary)
+    print("targets: " + ", ".join(f"{k} {'PASS' if ok else 'FAIL'}" for k, ok in v.items()))
+    print()
+    print(metrics.format_table(rows))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--box", choices=["gt", "letterbox"], default="gt")
+    ap.add_argument("--count", type=int, default=None, help="evenly spaced subset of the split")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threshold", type=float, default=0.3)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--negative-control", action="store_true")
+    a = ap.parse_args()
+
+    samples = ds.read_split(a.data, a.split)
+    if a.count and a.count < len(samples):
+        idx = np.linspace(0, len(samples) - 1, a.count).round().astype(int)
+        samples = [samples[i] for i in sorted(set(idx.tolist()))]
+    result = {"model": os.path.abspath(a.model), "data": ds.dataset_version(a.data), "split": a.split,
+              "samples": len(samples)}
+    summary, rows = evaluate(a.model, samples, a.box, a.threads, a.threshold)
+    result.update(summary=summary, per_keypoint=rows, targets=verdict(summary))
+    report(f"{os.path.basename(a.model)} on {a.split} ({len(samples)} crops, box {a.box})", summary, rows)
+    if a.negative_control:
+        with tempfile.TemporaryDirectory() as d:
+            neg = negative_control_model(a.model, os.path.join(d, "random.onnx"))
+            ns, nrows = evaluate(neg, samples, a.box, a.threads, a.threshold)
+        result["negative_control"] = {"summary": ns, "per_keypoint": nrows, "targets": verdict(ns)}
+        report("negative control: same architecture, random weights", ns, nrows)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
