@@ -1,18 +1,31 @@
 //! Alignment of a keypoint set to the category's canonical frame (paper section III-D).
 //!
-//! Two methods:
+//! Three methods, tried in this order by [`align`]:
 //! - the category's protocol ([`canonical_alignment`]): exact, needs every keypoint the
 //!   protocol names (for cars: the four wheel centres);
-//! - a fallback for partial reconstructions ([`template_alignment`]): the least-squares
-//!   similarity (Umeyama) that maps the keypoints present onto a canonical template, e.g.
-//!   the source model aligned by the protocol. Across instances this is approximate: it is
-//!   used only until the protocol's keypoints are reconstructed.
+//! - the protocol on the set completed by the category's mirror symmetry
+//!   ([`crate::symmetry`]): what one side and the front or back of a car show is enough,
+//!   and it is as exact as the symmetry plane is;
+//! - a fallback for what nothing else aligns ([`template_alignment`], or
+//!   [`upright_template_alignment`] when the target stands upright): the least-squares
+//!   similarity that maps the keypoints present onto a canonical template (the source model
+//!   aligned by the protocol), each keypoint weighted by how little it varies between
+//!   instances. Across instances this is approximate: it is used only until enough of the
+//!   car is reconstructed.
+//!
+//! Each alignment reports its method and an uncertainty, so the servo can tell an exact
+//! frame from a guess.
 
 use core::fmt;
-use nalgebra::{Matrix3, Point3, Similarity3, Translation3, Vector3};
+use nalgebra::{Matrix3, Point3, Similarity3, Translation3, UnitQuaternion, Vector3};
 
-use crate::category::{AxisRule, CanonicalProtocol, KeypointSet, ScaleRule};
+use crate::category::{AxisRule, CanonicalProtocol, CategoryModel, KeypointSet, ScaleRule};
 use crate::geometry::rotation_from_matrix;
+use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane};
+
+/// Iteration cap of the 3x3 SVD: it converges in a handful on any finite input, and must
+/// not spin on extreme ones.
+const SVD_MAX_ITERATIONS: usize = 200;
 
 /// Which method produced an alignment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -22,6 +35,8 @@ pub enum AlignmentMethod {
     Protocol = 1,
     /// Similarity fit to the canonical template on the shared keypoints.
     Template = 2,
+    /// The protocol on the set completed by the category's mirror symmetry.
+    Symmetry = 3,
 }
 
 /// A set's transform into the canonical frame.
@@ -33,6 +48,11 @@ pub struct Alignment {
     pub method: AlignmentMethod,
     /// Keypoints that took part.
     pub keypoints_used: u32,
+    /// How far the alignment can be off, canonical units (1 = the mean wheel distance
+    /// from the centre): 0 for the protocol on a complete set, the symmetry plane's residual
+    /// for a completed one, the fit's weighted RMS residual plus the category's shape spread
+    /// for a template fit.
+    pub uncertainty: f64,
 }
 
 /// Why a set could not be aligned.
@@ -155,6 +175,7 @@ pub fn canonical_alignment(
         ),
         method: AlignmentMethod::Protocol,
         keypoints_used: protocol.origin.len() as u32,
+        uncertainty: 0.0,
     })
 }
 
@@ -206,7 +227,9 @@ pub fn template_alignment(
     if !(variance_src > 1e-18) {
         return Err(AlignmentError::Degenerate);
     }
-    let svd = covariance.svd(true, true);
+    let Some(svd) = covariance.try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS) else {
+        return Err(AlignmentError::Degenerate);
+    };
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
         return Err(AlignmentError::Degenerate);
     };
@@ -228,24 +251,143 @@ pub fn template_alignment(
     }
     let rotation = rotation_from_matrix(&r);
     let translation = mean_dst - (rotation * mean_src) * scale;
+    let canonical_from_object =
+        Similarity3::from_parts(Translation3::from(translation), rotation, scale);
     Ok(Alignment {
-        canonical_from_object: Similarity3::from_parts(
-            Translation3::from(translation),
-            rotation,
-            scale,
-        ),
+        canonical_from_object,
         method: AlignmentMethod::Template,
         keypoints_used: count,
+        uncertainty: fit_residual(&canonical_from_object, set, template, weights),
     })
 }
 
-/// The protocol when it applies, else the template fit.
-pub fn align(
+/// Weighted RMS distance, canonical units, between the set mapped by `canonical_from_object`
+/// and the template.
+fn fit_residual(
+    canonical_from_object: &Similarity3<f64>,
     set: &KeypointSet,
-    protocol: &CanonicalProtocol,
     template: &KeypointSet,
     weights: &[f64],
+) -> f64 {
+    let (mut sq, mut total) = (0.0, 0.0);
+    for ((a, b), w) in set
+        .iter()
+        .zip(template.iter())
+        .zip(weights.iter().chain(core::iter::repeat(&1.0)))
+    {
+        if let (Some(a), Some(b), true) = (a, b, *w > 0.0 && w.is_finite()) {
+            sq += w * (canonical_from_object.transform_point(a) - b).norm_squared();
+            total += w;
+        }
+    }
+    if total > 0.0 {
+        libm::sqrt(sq / total)
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The rotation that takes the object's `up` onto the canonical frame's up, which is -z
+/// (the car protocol's z points down).
+fn upright_rotation(up: &Vector3<f64>) -> Option<UnitQuaternion<f64>> {
+    let n = up.norm();
+    if !(n > 0.0) || !n.is_finite() {
+        return None;
+    }
+    let u = up / n;
+    // Half a turn about x takes +z to -z; compose with the turn that takes `up` to +z.
+    let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f64::consts::PI);
+    let to_z = UnitQuaternion::rotation_between(&u, &Vector3::z()).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f64::consts::PI)
+    });
+    Some(flip * to_z)
+}
+
+/// [`template_alignment`] for an object known to stand upright, `up` its vertical in object
+/// coordinates: the similarity keeps the vertical, so only a heading, a translation and a
+/// scale are fitted (4 unknowns, not 7). Two shared keypoints apart horizontally suffice,
+/// and noise cannot tilt the frame.
+pub fn upright_template_alignment(
+    set: &KeypointSet,
+    template: &KeypointSet,
+    weights: &[f64],
+    up: &Vector3<f64>,
 ) -> Result<Alignment, AlignmentError> {
+    let level = upright_rotation(up).ok_or(AlignmentError::Degenerate)?;
+    let pairs = || {
+        set.iter()
+            .zip(template.iter())
+            .zip(weights.iter().chain(core::iter::repeat(&1.0)))
+            .filter_map(|((a, b), w)| match (a, b) {
+                (Some(a), Some(b)) if *w > 0.0 && w.is_finite() => {
+                    Some((level * a.coords, b.coords, *w))
+                }
+                _ => None,
+            })
+    };
+    let (mut count, mut total) = (0u32, 0.0);
+    let (mut mean_src, mut mean_dst) = (Vector3::zeros(), Vector3::zeros());
+    for (a, b, w) in pairs() {
+        if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
+            return Err(AlignmentError::NonFinite);
+        }
+        count += 1;
+        total += w;
+        mean_src += a * w;
+        mean_dst += b * w;
+    }
+    if count < 2 {
+        return Err(AlignmentError::TooFewCommonKeypoints { found: count });
+    }
+    mean_src /= total;
+    mean_dst /= total;
+    // Heading: 2-D Procrustes in the ground plane.
+    let (mut dot, mut cross, mut horizontal) = (0.0, 0.0, 0.0);
+    for (a, b, w) in pairs() {
+        let (da, db) = (a - mean_src, b - mean_dst);
+        dot += w * (da.x * db.x + da.y * db.y);
+        cross += w * (da.x * db.y - da.y * db.x);
+        horizontal += w * (da.x * da.x + da.y * da.y);
+    }
+    if !(horizontal > 1e-18 * total) {
+        return Err(AlignmentError::Degenerate);
+    }
+    let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), libm::atan2(cross, dot));
+    // Scale: least squares over all three axes with the heading fixed.
+    let (mut num, mut den) = (0.0, 0.0);
+    for (a, b, w) in pairs() {
+        let (da, db) = (heading * (a - mean_src), b - mean_dst);
+        num += w * da.dot(&db);
+        den += w * da.norm_squared();
+    }
+    let scale = num / den;
+    if !(scale > 0.0) || !scale.is_finite() {
+        return Err(AlignmentError::Degenerate);
+    }
+    let rotation = heading * level;
+    let translation = mean_dst - (heading * mean_src) * scale;
+    let canonical_from_object =
+        Similarity3::from_parts(Translation3::from(translation), rotation, scale);
+    Ok(Alignment {
+        canonical_from_object,
+        method: AlignmentMethod::Template,
+        keypoints_used: count,
+        uncertainty: fit_residual(&canonical_from_object, set, template, weights),
+    })
+}
+
+/// The best alignment of a (partial) set: the protocol when it applies, else the protocol
+/// on the set completed by the category's symmetry, else the template fit weighted by the
+/// category's shape spread. `up` is the object's vertical in its own coordinates when it is
+/// known to stand upright (the map of a car in a gravity-aligned odometry frame): it makes
+/// the symmetry plane vertical and the template fit level.
+pub fn align(
+    set: &KeypointSet,
+    category: &CategoryModel,
+    template: &KeypointSet,
+    up: Option<&Vector3<f64>>,
+) -> Result<Alignment, AlignmentError> {
+    let protocol = &category.canonical;
     if protocol.is_satisfied_by(set) {
         match canonical_alignment(set, protocol) {
             Ok(a) => return Ok(a),
@@ -253,7 +395,42 @@ pub fn align(
             Err(e) => return Err(e),
         }
     }
-    template_alignment(set, template, weights)
+    let plane = fit_symmetry_plane(set, category.symmetry_pairs, up);
+    let completed = match &plane {
+        Some(plane) => complete_by_symmetry(set, category.symmetry_pairs, plane).0,
+        None => *set,
+    };
+    if let Some(plane) = plane {
+        if protocol.is_satisfied_by(&completed) {
+            if let Ok(mut a) = canonical_alignment(&completed, protocol) {
+                a.method = AlignmentMethod::Symmetry;
+                a.uncertainty = plane.residual_rms * a.canonical_from_object.scaling();
+                return Ok(a);
+            }
+        }
+    }
+    // Measurement noise of the map in canonical units: about 3 cm of a car.
+    let weights = category.template_weights(0.02);
+    let mut fit = match up {
+        Some(up) => upright_template_alignment(&completed, template, &weights, up)?,
+        None => template_alignment(&completed, template, &weights)?,
+    };
+    // The spread of the keypoints it rests on is how far another instance can differ.
+    let (mut spread, mut total) = (0.0, 0.0);
+    for ((p, s), w) in completed
+        .iter()
+        .zip(category.shape_spread.iter())
+        .zip(weights.iter())
+    {
+        if p.is_some() {
+            spread += w * s * s;
+            total += w;
+        }
+    }
+    if total > 0.0 {
+        fit.uncertainty = libm::sqrt(fit.uncertainty * fit.uncertainty + spread / total);
+    }
+    Ok(fit)
 }
 
 /// Applies a similarity to every present keypoint.

@@ -69,7 +69,7 @@ impl CanonicalProtocol {
 }
 
 /// An object category.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CategoryModel {
     /// Category name.
     pub name: &'static str,
@@ -79,12 +79,45 @@ pub struct CategoryModel {
     pub wireframe: &'static [(u8, u8)],
     /// The canonical alignment protocol.
     pub canonical: CanonicalProtocol,
+    /// Mirror-symmetric keypoint pairs `(left, right)` (0-based): the category is symmetric
+    /// about one plane, which maps each keypoint of a pair onto the other. Lets a partial
+    /// reconstruction (one side of a car) be completed before the protocol runs.
+    pub symmetry_pairs: &'static [(u8, u8)],
+    /// How much keypoint i varies across instances once aligned by the protocol: root of
+    /// the summed per-axis variance, canonical units. Weighs the template fit, so that the
+    /// parts that differ most between instances pull least.
+    pub shape_spread: &'static [f64],
 }
 
 impl CategoryModel {
     /// Number of keypoints of the category.
     pub fn keypoint_count(&self) -> usize {
         self.keypoint_names.len()
+    }
+
+    /// Weight of keypoint i in a fit to another instance's shape:
+    /// `1 / (spread_i^2 + measurement^2)`, normalised so the steadiest keypoint weighs 1;
+    /// `measurement` (canonical units) is the noise the reconstruction itself adds.
+    /// Keypoints without a spread entry weigh 0.
+    pub fn template_weights(&self, measurement: f64) -> [f64; MAX_KEYPOINTS] {
+        let m2 = measurement * measurement;
+        let mut w = [0.0; MAX_KEYPOINTS];
+        let mut best: f64 = 0.0;
+        for (wi, s) in w.iter_mut().zip(self.shape_spread.iter()) {
+            let v = s * s + m2;
+            *wi = if v > 0.0 && v.is_finite() {
+                1.0 / v
+            } else {
+                0.0
+            };
+            best = best.max(*wi);
+        }
+        if best > 0.0 {
+            for wi in w.iter_mut() {
+                *wi /= best;
+            }
+        }
+        w
     }
 
     /// Index of a keypoint by name.
@@ -156,7 +189,21 @@ pub const CAR: CategoryModel = CategoryModel {
         },
         scale: ScaleRule::MeanDistanceFromOrigin(&[0, 1, 2, 3]),
     },
+    symmetry_pairs: &CAR_SYMMETRY_PAIRS,
+    shape_spread: &CAR_SHAPE_SPREAD,
 };
+
+/// The car's left/right keypoint pairs: wheels, lights, mirrors, roof corners.
+pub const CAR_SYMMETRY_PAIRS: [(u8, u8); 7] =
+    [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9), (10, 11), (12, 13)];
+
+/// Spread of each car keypoint over crossvs-sim's ten built-in cars in the protocol's
+/// canonical frame (a test in crossvs-sim recomputes it from the car files): the wheels
+/// define the frame and hardly vary, the rear roof corners vary most (hatchback to sedan).
+pub const CAR_SHAPE_SPREAD: [f64; 14] = [
+    0.0175, 0.0175, 0.0175, 0.0175, 0.0762, 0.0762, 0.0909, 0.0909, 0.0830, 0.0830, 0.1281, 0.1281,
+    0.2261, 0.2261,
+];
 
 #[cfg(test)]
 mod tests {

@@ -18,12 +18,15 @@ pub mod alignment;
 pub mod bundle;
 pub mod camera;
 pub mod category;
+pub mod convergence;
 pub mod geometry;
+pub mod guidance;
 pub mod induction;
 pub mod pbvs;
 pub mod pnp;
 pub mod reconstruction;
 pub mod servo;
+pub mod symmetry;
 pub mod triangulation;
 
 pub use nalgebra;

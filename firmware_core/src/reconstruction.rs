@@ -116,6 +116,13 @@ pub struct ReconstructionConfig {
     /// (normalised image units); otherwise the global solve runs too and the better of the
     /// two is kept. Default 0.01 (about 5 px).
     pub max_refine_rms: f64,
+    /// Keyframes and new points take the camera pose from odometry when the caller gives
+    /// it ([`Reconstruction::track_with_odometry`]), and bundle adjustment holds every view
+    /// fixed: the map lives in the odometry frame and gets its depth from the whole path
+    /// flown, not only from the stereo baseline (at 8 m, 1 px and a 1 m baseline the stereo
+    /// depth alone is good to about 10 cm). Off, keyframe poses are PnP estimates refined
+    /// by bundle adjustment, and only the stereo views carry the metric gauge. Default true.
+    pub keyframes_on_odometry: bool,
 }
 
 impl Default for ReconstructionConfig {
@@ -133,6 +140,7 @@ impl Default for ReconstructionConfig {
             new_point_min_parallax_rad: 0.1,
             max_outlier_frames: 3,
             max_refine_rms: 0.01,
+            keyframes_on_odometry: true,
         }
     }
 }
@@ -364,10 +372,27 @@ impl Reconstruction {
         view: &ViewObservation,
         prior_world_from_camera: Option<&Pose>,
     ) -> Result<TrackReport, ReconstructionError> {
+        self.track_with_odometry(view, prior_world_from_camera, None)
+    }
+
+    /// [`Reconstruction::track`] with the frame's odometry camera pose: with
+    /// `keyframes_on_odometry`, keyframes and new points use it instead of the PnP estimate,
+    /// and a frame that shares too few keypoints with the map for PnP still triangulates its
+    /// new keypoints from it (the error then says so: the map may have grown).
+    pub fn track_with_odometry(
+        &mut self,
+        view: &ViewObservation,
+        prior_world_from_camera: Option<&Pose>,
+        odometry_world_from_camera: Option<&Pose>,
+    ) -> Result<TrackReport, ReconstructionError> {
         if !self.initialized {
             return Err(ReconstructionError::NotInitialized);
         }
         let mut obs = view.sanitized();
+        let anchor = odometry_world_from_camera
+            .filter(|_| self.config.keyframes_on_odometry)
+            .map(|p| p.inverse())
+            .filter(pose_is_finite);
 
         // Correspondences with the map.
         let mut world = [Point3::origin(); MAX_KEYPOINTS];
@@ -393,6 +418,9 @@ impl Reconstruction {
             }
         }
         if (n as u32) < MIN_PNP_POINTS.max(self.config.pnp.min_inliers) {
+            if let Some(anchor) = &anchor {
+                self.triangulate_new(&obs, anchor);
+            }
             return Err(ReconstructionError::TooFewCommonPoints { found: n as u32 });
         }
         let (world, image, weights, ids) = (
@@ -431,7 +459,8 @@ impl Reconstruction {
             }
         }
 
-        let points_added = self.triangulate_new(&obs, &camera_from_world);
+        let keyframe_pose = anchor.unwrap_or(camera_from_world);
+        let points_added = self.triangulate_new(&obs, &keyframe_pose);
 
         // Keyframe decision against the most recent keyframe.
         let last = self
@@ -441,20 +470,22 @@ impl Reconstruction {
             .or(self.stereo.get(1))
             .map(|kf| kf.camera_from_world)
             .unwrap_or(camera_from_world);
-        let keyframe_added = moved_enough(&last, &camera_from_world, &self.config);
+        let keyframe_added = moved_enough(&last, &keyframe_pose, &self.config);
         let mut bundle = None;
         if keyframe_added {
             self.push_keyframe(KeyFrame {
-                camera_from_world,
+                camera_from_world: keyframe_pose,
                 observation: obs,
             });
-            bundle = self.run_bundle();
-            if let Some(kf) = self
-                .window_len
-                .checked_sub(1)
-                .and_then(|k| self.window.get(k))
-            {
-                camera_from_world = kf.camera_from_world;
+            bundle = self.run_bundle(anchor.is_some());
+            if anchor.is_none() {
+                if let Some(kf) = self
+                    .window_len
+                    .checked_sub(1)
+                    .and_then(|k| self.window.get(k))
+                {
+                    camera_from_world = kf.camera_from_world;
+                }
             }
         }
         let world_from_camera = camera_from_world.inverse();
@@ -469,6 +500,25 @@ impl Reconstruction {
             keyframe_added,
             bundle,
         })
+    }
+
+    /// A frame too sparse to track (the caller's choice): with `keyframes_on_odometry`,
+    /// its keypoints not yet in the map are triangulated from the odometry camera pose, so
+    /// that what a new side of the car shows enters the map before it fills a frame.
+    /// Returns the keypoints added.
+    pub fn add_view_from_odometry(
+        &mut self,
+        view: &ViewObservation,
+        odometry_world_from_camera: &Pose,
+    ) -> u32 {
+        if !self.initialized || !self.config.keyframes_on_odometry {
+            return 0;
+        }
+        let camera_from_world = odometry_world_from_camera.inverse();
+        if !pose_is_finite(&camera_from_world) {
+            return 0;
+        }
+        self.triangulate_new(&view.sanitized(), &camera_from_world)
     }
 
     /// Reconstructed keypoint i (world frame), if any.
@@ -580,15 +630,16 @@ impl Reconstruction {
     }
 
     /// Bundle adjustment over the window; writes the refined keyframe poses and points back.
-    /// `None` when there is nothing to adjust.
-    fn run_bundle(&mut self) -> Option<BundleReport> {
+    /// With `views_fixed` (keyframes on odometry) only the points move. `None` when there is
+    /// nothing to adjust.
+    fn run_bundle(&mut self, views_fixed: bool) -> Option<BundleReport> {
         let mut problem = BundleProblem::new();
         let window = self.window.get(..self.window_len)?;
         let frames = self.stereo.iter().chain(window.iter());
         let mut seen_by = [0u32; MAX_KEYPOINTS];
         for (slot, kf) in frames.clone().enumerate() {
             problem
-                .set_view(slot, &kf.camera_from_world, slot < 2)
+                .set_view(slot, &kf.camera_from_world, views_fixed || slot < 2)
                 .ok()?;
         }
         for (i, p) in self.points.iter().enumerate() {
@@ -600,7 +651,7 @@ impl Reconstruction {
             for (i, (p, count)) in self.points.iter().zip(seen_by.iter_mut()).enumerate() {
                 if let (Some(_), Some((x, w))) = (p, kf.observation.seen(i)) {
                     problem.set_observation(slot, i, &x, w).ok()?;
-                    if slot >= 2 {
+                    if slot >= 2 || views_fixed {
                         *count += 1;
                     }
                 }

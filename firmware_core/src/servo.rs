@@ -10,20 +10,41 @@
 //! limits; stale or too few keypoints give a hold (zero velocity) with the reason.
 
 use core::fmt;
-use nalgebra::{Point2, Point3, Vector2, Vector3};
+use nalgebra::{Matrix3, Point2, Point3, Translation3, Vector2, Vector3};
 use shm_schemas::{CommandFrame, KeypointFrame, VehicleState, VelocityCommand, MAX_KEYPOINTS};
 
 use crate::alignment::{align, canonical_alignment, transform_set, Alignment, AlignmentMethod};
 use crate::camera::{CameraIntrinsics, IntrinsicsError};
 use crate::category::{CategoryModel, KeypointSet, EMPTY_KEYPOINT_SET};
-use crate::geometry::{pose_is_finite, rotation_angle, wrap_angle, Pose};
+use crate::convergence::ErrorFilter;
+use crate::geometry::{
+    pose_is_finite, rotation_angle, rotation_from_matrix, wrap_angle, yaw_rotation, Pose,
+};
+use crate::guidance::{
+    detour_side, detour_waypoint, distance_from_centre, heading_towards, keep_out, segment_blocked,
+    standoff_disc, StandoffDisc,
+};
 use crate::induction::{induce, to_canonical, CanonicalCameraPose};
 use crate::pbvs::{
     pbvs_4dof, pbvs_6dof, rate_limit, saturate, ControlConfigError, GainSchedule, LevelPose,
     PoseError, Twist, VelocityLimits,
 };
 use crate::pnp::{solve_pnp, PnpConfig, PnpError};
-use crate::reconstruction::{Reconstruction, ReconstructionConfig, ViewObservation};
+use crate::reconstruction::{
+    Reconstruction, ReconstructionConfig, ReconstructionError, ViewObservation,
+};
+use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane};
+
+/// A search ends when the optical axis is this close to the last sighting's heading.
+const SEARCH_DONE_RAD: f64 = 0.05;
+/// How far round the standoff disc one detour waypoint leads (radians).
+const DETOUR_STEP_RAD: f64 = 0.6;
+/// Beyond this estimated distance from the goal, a template-aligned servo faces the car.
+const TEMPLATE_FACING_DISTANCE_M: f64 = 1.0;
+/// Gain of the turn that faces the car, 1/s.
+const FACING_GAIN: f64 = 1.0;
+/// The standoff check looks this far ahead along the commanded velocity (seconds).
+const KEEP_OUT_LOOKAHEAD_S: f64 = 1.0;
 
 /// What the servo drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -72,6 +93,28 @@ pub struct ServoConfig {
     pub max_tracking_failures: u32,
     /// Reconstruction settings.
     pub reconstruction: ReconstructionConfig,
+    /// The target stands upright in the odometry frame (world +z up, a car on the ground):
+    /// its symmetry plane is vertical and template fits keep it level. Default true.
+    pub upright_target: bool,
+    /// Converged also below this fraction of the desired camera's distance from the car's
+    /// centre (the larger of the two thresholds applies), default 0.01.
+    pub converged_relative_position: f64,
+    /// Time constant of the low-pass filter on the estimated errors that the convergence
+    /// test reads, nanoseconds, default 0.4 s (at most the dwell).
+    pub convergence_filter_ns: u64,
+    /// With a map, the servo flies on odometry through frames without enough keypoints for
+    /// at most this long since the last tracked one, then holds; nanoseconds, default 15 s.
+    pub dead_reckoning_timeout_ns: u64,
+    /// The car counts as lost after this long without a tracked frame: with a map the
+    /// camera turns to face it, without one it turns towards where it was last seen.
+    /// Nanoseconds, default 1 s.
+    pub search_after_ns: u64,
+    /// The search without a map turns at most this far in all, then holds; radians,
+    /// default pi.
+    pub search_max_turn_rad: f64,
+    /// The camera keeps this far outside the farthest keypoint of the reconstructed car
+    /// (horizontally, from the car's centre), flying round it; metres, default 1.0.
+    pub standoff_margin_m: f64,
 }
 
 impl Default for ServoConfig {
@@ -94,6 +137,13 @@ impl Default for ServoConfig {
             converged_dwell_ns: 1_000_000_000,
             max_tracking_failures: 50,
             reconstruction: ReconstructionConfig::default(),
+            upright_target: true,
+            converged_relative_position: 0.01,
+            convergence_filter_ns: 400_000_000,
+            dead_reckoning_timeout_ns: 15_000_000_000,
+            search_after_ns: 1_000_000_000,
+            search_max_turn_rad: core::f64::consts::PI,
+            standoff_margin_m: 1.0,
         }
     }
 }
@@ -292,6 +342,44 @@ pub struct ServoStatus {
     pub stale_ticks: u64,
     /// Tracking failures since start.
     pub tracking_failures: u64,
+    /// The alignment's uncertainty, canonical units (NaN when not aligned).
+    pub alignment_uncertainty: f64,
+    /// The low-pass filtered position error the convergence test reads, metres.
+    pub filtered_position_error_m: f64,
+    /// Spread of the position error estimate about its filtered value, metres.
+    pub position_error_spread_m: f64,
+    /// The convergence test's position threshold this tick, metres.
+    pub converged_threshold_m: f64,
+    /// Horizontal distance of the camera from the car's centre, metres (NaN when unknown).
+    pub standoff_distance_m: f64,
+    /// Radius of the disc round the car the camera keeps out of, metres (NaN when unknown).
+    pub standoff_radius_m: f64,
+    /// What the command is steering by.
+    pub guidance: Guidance,
+}
+
+/// What the servo's command is steering by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[repr(u32)]
+pub enum Guidance {
+    /// Nothing (a hold) or the stereo manoeuvre.
+    #[default]
+    None = 0,
+    /// PBVS straight to the induced pose.
+    Pbvs = 1,
+    /// PBVS with the heading turned to face the car (out of sight or aligned by template).
+    FacingCar = 2,
+    /// Round the standoff disc, facing the car.
+    Detour = 3,
+    /// Turning towards where the car was last seen (no map yet).
+    Search = 4,
+}
+
+/// The search without a map: how far it has turned.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+struct SearchState {
+    turned_rad: f64,
+    last_heading: Option<f64>,
 }
 
 /// One tick's outputs.
@@ -352,6 +440,15 @@ pub struct Servo {
     frames_rejected: u64,
     stale_ticks: u64,
     tracking_failures: u64,
+    /// Capture time of the last frame tracked against the map.
+    last_tracked_ns: Option<u64>,
+    /// Heading of the car's last sighting and its capture time.
+    last_sighting: Option<(f64, u64)>,
+    search: SearchState,
+    error_filter: ErrorFilter,
+    last_filter_ns: Option<u64>,
+    /// The side a detour round the car goes, kept until the line is clear.
+    detour_side: Option<i8>,
 }
 
 fn check(ok: bool, name: &'static str) -> Result<(), ServoConfigError> {
@@ -396,6 +493,29 @@ impl ServoConfig {
             "converged_rotation_rad",
         )?;
         check(self.max_tracking_failures > 0, "max_tracking_failures")?;
+        check(
+            self.converged_relative_position.is_finite()
+                && (0.0..1.0).contains(&self.converged_relative_position),
+            "converged_relative_position",
+        )?;
+        check(
+            self.convergence_filter_ns <= self.converged_dwell_ns,
+            "convergence_filter_ns",
+        )?;
+        check(
+            self.dead_reckoning_timeout_ns > 0,
+            "dead_reckoning_timeout_ns",
+        )?;
+        check(self.search_after_ns > 0, "search_after_ns")?;
+        check(
+            self.search_max_turn_rad.is_finite()
+                && (0.0..=core::f64::consts::TAU).contains(&self.search_max_turn_rad),
+            "search_max_turn_rad",
+        )?;
+        check(
+            self.standoff_margin_m.is_finite() && self.standoff_margin_m >= 0.0,
+            "standoff_margin_m",
+        )?;
         Ok(())
     }
 }
@@ -458,6 +578,53 @@ fn speed(vehicle: &VehicleState) -> f64 {
     }
 }
 
+/// Heading of the optical axis about world +z; `None` when it is vertical.
+fn optical_heading(world_from_camera: &Pose) -> Option<f64> {
+    let axis = world_from_camera.rotation * Vector3::z();
+    (libm::hypot(axis.x, axis.y) > 1e-6).then(|| libm::atan2(axis.y, axis.x))
+}
+
+/// A pure turn about world +z at `rate`, in the configured command frame.
+fn yaw_twist(config: &ServoConfig, world_from_camera: &Pose, rate: f64) -> Option<Twist> {
+    let angular = match config.mode {
+        ControlMode::Quadcopter4Dof => Vector3::new(0.0, 0.0, rate),
+        ControlMode::FreeCamera6Dof => {
+            world_from_camera.rotation.inverse() * Vector3::new(0.0, 0.0, rate)
+        }
+    };
+    let t = Twist {
+        linear: Vector3::zeros(),
+        angular,
+    };
+    t.is_finite().then_some(t)
+}
+
+/// `target`'s position with an orientation that looks from `from` at `centre`: the
+/// 4-DOF heading that points the optical axis there, or (6-DOF) a look-at without roll.
+fn facing(target: &Pose, from: &Vector3<f64>, centre: &Vector3<f64>, config: &ServoConfig) -> Pose {
+    let Some(heading) = heading_towards(from, centre) else {
+        return *target;
+    };
+    let rotation = match config.mode {
+        ControlMode::Quadcopter4Dof => {
+            let axis_body = config.body_from_camera.rotation * Vector3::z();
+            let yaw = heading - libm::atan2(axis_body.y, axis_body.x);
+            yaw_rotation(yaw) * config.body_from_camera.rotation
+        }
+        ControlMode::FreeCamera6Dof => {
+            let z = (centre - from).normalize();
+            let x = z.cross(&Vector3::z());
+            if !(x.norm() > 1e-6) {
+                return *target;
+            }
+            let x = x.normalize();
+            let y = z.cross(&x);
+            rotation_from_matrix(&Matrix3::from_columns(&[x, y, z]))
+        }
+    };
+    Pose::from_parts(target.translation, rotation)
+}
+
 impl Servo {
     /// Builds a servo for a category, the source's annotated 3D model and the desired view of it.
     pub fn new(
@@ -501,6 +668,12 @@ impl Servo {
             frames_rejected: 0,
             stale_ticks: 0,
             tracking_failures: 0,
+            last_tracked_ns: None,
+            last_sighting: None,
+            search: SearchState::default(),
+            error_filter: ErrorFilter::default(),
+            last_filter_ns: None,
+            detour_side: None,
         })
     }
 
@@ -536,6 +709,11 @@ impl Servo {
         self.last_alignment = None;
         self.converged_since_ns = None;
         self.consecutive_failures = 0;
+        self.last_tracked_ns = None;
+        self.search = SearchState::default();
+        self.error_filter.reset();
+        self.last_filter_ns = None;
+        self.detour_side = None;
     }
 
     /// One control step. Never panics; the command is always finite and within the limits.
@@ -563,6 +741,13 @@ impl Servo {
             frames_rejected: 0,
             stale_ticks: 0,
             tracking_failures: 0,
+            alignment_uncertainty: f64::NAN,
+            filtered_position_error_m: f64::NAN,
+            position_error_spread_m: f64::NAN,
+            converged_threshold_m: f64::NAN,
+            standoff_distance_m: f64::NAN,
+            standoff_radius_m: f64::NAN,
+            guidance: Guidance::None,
         };
 
         let wanted = self.step(input, &mut status);
@@ -611,7 +796,7 @@ impl Servo {
         let command = if status.hold_reason == HoldReason::None {
             VelocityCommand {
                 time_ns: now,
-                frame,
+                frame: frame.into(),
                 hold: 0,
                 linear_m_s: [limited.linear.x, limited.linear.y, limited.linear.z],
                 angular_rad_s: [limited.angular.x, limited.angular.y, limited.angular.z],
@@ -663,19 +848,35 @@ impl Servo {
     ) -> Result<Twist, HoldReason> {
         let world_from_body = vehicle_pose(input.vehicle).ok_or(HoldReason::InvalidVehicleState)?;
         let odometry_camera = world_from_body * self.config.body_from_camera;
-        let fresh = self.take_frame(input)?;
-        if let Some(obs) = &fresh {
+        let taken = self.take_frame(input);
+        if let Ok(Some(obs)) = &taken {
             status.processed_frame = input.frame.map(|f| f.sequence);
             status.keypoints_used = usable_count(obs);
+            self.note_sighting(obs, &odometry_camera, input);
         }
+        // With a map and an induced pose in the odometry frame the servo flies on: a bad,
+        // late or sparse frame only means no new measurement this tick.
+        if matches!(self.state, ServoState::Servoing | ServoState::Converged) {
+            let fresh = taken.ok().flatten();
+            if self.frame_is_stale(input.now_ns) {
+                self.stale_ticks += 1;
+            }
+            return self.servo_step(input, fresh.as_ref(), &odometry_camera, status);
+        }
+        let fresh = taken?;
         if self.frame_is_stale(input.now_ns) {
             self.stale_ticks += 1;
             self.converged_since_ns = None;
             return Err(HoldReason::StaleKeypoints);
         }
         if self.last_frame_usable < self.config.min_keypoints {
-            return Err(HoldReason::TooFewKeypoints);
+            let turn = self
+                .search_twist(input.now_ns, &odometry_camera)
+                .ok_or(HoldReason::TooFewKeypoints)?;
+            status.guidance = Guidance::Search;
+            return Ok(turn);
         }
+        self.search = SearchState::default();
         match self.state {
             ServoState::WaitingForTarget => {
                 self.state = ServoState::StereoInit;
@@ -685,134 +886,58 @@ impl Servo {
                 self.first_view = None;
                 self.stereo_step(input, fresh.as_ref(), &odometry_camera)
             }
-            ServoState::StereoInit => self.stereo_step(input, fresh.as_ref(), &odometry_camera),
-            ServoState::Servoing | ServoState::Converged => {
-                self.servo_step(input, fresh.as_ref(), &odometry_camera, status)
-            }
+            _ => self.stereo_step(input, fresh.as_ref(), &odometry_camera),
         }
     }
 
-    /// The sideways move along the camera's x axis, in the command frame.
-    fn stereo_twist(&self) -> Twist {
-        let v = self.config.stereo_speed_m_s;
-        match self.config.mode {
-            ControlMode::FreeCamera6Dof => Twist {
-                linear: Vector3::new(v, 0.0, 0.0),
-                angular: Vector3::zeros(),
-            },
-            ControlMode::Quadcopter4Dof => {
-                let x_cam_in_body = self.config.body_from_camera.rotation * Vector3::x();
-                let horizontal = Vector3::new(x_cam_in_body.x, x_cam_in_body.y, 0.0);
-                let n = horizontal.norm();
-                let dir = if n > 1e-6 {
-                    horizontal / n
-                } else {
-                    Vector3::new(0.0, -1.0, 0.0)
-                };
-                Twist {
-                    linear: dir * v,
-                    angular: Vector3::zeros(),
-                }
-            }
-        }
-    }
-
-    fn stereo_step(
+    /// Remembers where the car was seen: the heading of its keypoints' mean ray.
+    fn note_sighting(
         &mut self,
-        input: &TickInput<'_>,
-        fresh: Option<&ViewObservation>,
+        obs: &ViewObservation,
         odometry_camera: &Pose,
-    ) -> Result<Twist, HoldReason> {
-        let now = input.now_ns;
-        let still = speed(input.vehicle) < self.config.still_speed_m_s;
-        let capture = self.last_frame.map_or(0, |(_, t)| t);
-        match self.stereo {
-            StereoPhase::FirstView { still_since_ns } => {
-                let since = if still {
-                    still_since_ns.or(Some(now))
-                } else {
-                    None
-                };
-                self.stereo = StereoPhase::FirstView {
-                    still_since_ns: since,
-                };
-                match (since, fresh) {
-                    (Some(t0), Some(obs)) if capture >= t0 => {
-                        self.first_view = Some(StereoView {
-                            observation: *obs,
-                            world_from_camera: *odometry_camera,
-                        });
-                        self.stereo = StereoPhase::Moving {
-                            start_position: odometry_camera.translation.vector,
-                            started_ns: now,
-                        };
-                        Ok(self.stereo_twist())
-                    }
-                    _ => Err(HoldReason::Settling),
-                }
-            }
-            StereoPhase::Moving {
-                start_position,
-                started_ns,
-            } => {
-                let moved = (odometry_camera.translation.vector - start_position).norm();
-                if now.saturating_sub(started_ns) > self.config.stereo_timeout_ns {
-                    self.restart();
-                    return Err(HoldReason::Settling);
-                }
-                if moved >= self.config.stereo_baseline_m {
-                    self.stereo = StereoPhase::SecondView {
-                        still_since_ns: None,
-                        started_ns,
-                    };
-                    Err(HoldReason::Settling)
-                } else {
-                    Ok(self.stereo_twist())
-                }
-            }
-            StereoPhase::SecondView {
-                still_since_ns,
-                started_ns,
-            } => {
-                if now.saturating_sub(started_ns) > self.config.stereo_timeout_ns {
-                    self.restart();
-                    return Err(HoldReason::Settling);
-                }
-                let since = if still {
-                    still_since_ns.or(Some(now))
-                } else {
-                    None
-                };
-                self.stereo = StereoPhase::SecondView {
-                    still_since_ns: since,
-                    started_ns,
-                };
-                let (Some(t0), Some(obs), Some(first)) = (since, fresh, self.first_view) else {
-                    return Err(HoldReason::Settling);
-                };
-                if capture < t0 {
-                    return Err(HoldReason::Settling);
-                }
-                match self.reconstruction.initialize(
-                    &first.observation,
-                    &first.world_from_camera,
-                    obs,
-                    odometry_camera,
-                ) {
-                    Ok(_) => {
-                        self.state = ServoState::Servoing;
-                        self.last_estimate = Some((*odometry_camera, *odometry_camera));
-                        self.consecutive_failures = 0;
-                        Err(HoldReason::Settling)
-                    }
-                    Err(_) => {
-                        self.tracking_failures += 1;
-                        self.restart();
-                        Err(HoldReason::Settling)
-                    }
-                }
+        input: &TickInput<'_>,
+    ) {
+        let (mut sum, mut n) = (Vector2::zeros(), 0u32);
+        for (x, w) in obs.image_points.iter().zip(obs.weights.iter()) {
+            if *w > 0.0 {
+                sum += x;
+                n += 1;
             }
         }
+        if n == 0 {
+            return;
+        }
+        let mean = sum / f64::from(n);
+        let ray = odometry_camera.rotation * Vector3::new(mean.x, mean.y, 1.0);
+        if ray.x.is_finite() && ray.y.is_finite() && (ray.x != 0.0 || ray.y != 0.0) {
+            let capture = input.frame.map_or(input.now_ns, |f| f.capture_time_ns);
+            self.last_sighting = Some((libm::atan2(ray.y, ray.x), capture));
+        }
+    }
+
+    /// Without a map: once the car has been out of sight for `search_after_ns`, turn
+    /// towards where it was last seen, at most `search_max_turn_rad` in all, then hold.
+    fn search_twist(&mut self, now_ns: u64, odometry_camera: &Pose) -> Option<Twist> {
+        let (bearing, seen_ns) = self.last_sighting?;
+        if now_ns.saturating_sub(seen_ns) < self.config.search_after_ns {
+            return None;
+        }
+        let heading = optical_heading(odometry_camera)?;
+        if let Some(prev) = self.search.last_heading {
+            self.search.turned_rad += libm::fabs(wrap_angle(heading - prev));
+        }
+        self.search.last_heading = Some(heading);
+        let remaining = wrap_angle(bearing - heading);
+        if self.search.turned_rad >= self.config.search_max_turn_rad
+            || libm::fabs(remaining) < SEARCH_DONE_RAD
+        {
+            return None;
+        }
+        yaw_twist(
+            &self.config,
+            odometry_camera,
+            remaining.signum() * self.config.limits.max_angular_rad_s,
+        )
     }
 
     fn servo_step(
@@ -822,32 +947,37 @@ impl Servo {
         odometry_camera: &Pose,
         status: &mut ServoStatus,
     ) -> Result<Twist, HoldReason> {
-        if let Some(obs) = fresh {
+        let sparse = fresh.filter(|obs| usable_count(obs) < self.config.min_keypoints);
+        if let Some(obs) = sparse {
+            self.reconstruction
+                .add_view_from_odometry(obs, odometry_camera);
+        }
+        let trackable = fresh.filter(|obs| usable_count(obs) >= self.config.min_keypoints);
+        if let Some(obs) = trackable {
             let prior = self.propagated_estimate(odometry_camera);
-            match self.reconstruction.track(obs, prior.as_ref()) {
+            match self.reconstruction.track_with_odometry(
+                obs,
+                prior.as_ref(),
+                Some(odometry_camera),
+            ) {
                 Ok(report) => {
                     self.consecutive_failures = 0;
+                    self.last_tracked_ns = self.last_frame.map(|(_, t)| t);
                     self.last_estimate = Some((report.world_from_camera, *odometry_camera));
                     self.last_rms_px = report.rms_residual * self.config.intrinsics.mean_focal_px();
                     status.reprojection_rms_px = self.last_rms_px;
-                    let points: KeypointSet = self.reconstruction.points();
-                    let weights = [1.0; MAX_KEYPOINTS];
-                    if let Ok(a) = align(
-                        &points,
-                        &self.category.canonical,
-                        &self.canonical_template,
-                        &weights,
-                    ) {
-                        self.last_alignment = Some(a);
-                    }
+                    self.realign();
                 }
+                // A frame that shows mostly what the map lacks is no failure: its new
+                // keypoints went into the map from the odometry pose.
+                Err(ReconstructionError::TooFewCommonPoints { .. }) => {}
                 Err(_) => {
                     self.tracking_failures += 1;
                     self.consecutive_failures += 1;
                     if self.consecutive_failures >= self.config.max_tracking_failures {
                         self.restart();
+                        return Err(HoldReason::TrackingLost);
                     }
-                    return Err(HoldReason::TrackingLost);
                 }
             }
         }
@@ -858,6 +988,7 @@ impl Servo {
         let desired = induce(&alignment.canonical_from_object, &self.desired);
         status.world_from_camera = Some(current);
         status.world_from_desired_camera = Some(desired);
+        status.alignment_uncertainty = alignment.uncertainty;
 
         let error = PoseError::between(&current, &desired);
         let body_from_camera = self.config.body_from_camera;
@@ -867,44 +998,242 @@ impl Servo {
         status.position_error_m = error.translation.norm();
         status.rotation_error_rad = rotation_angle(&error.rotation);
         status.yaw_error_rad = yaw_error;
-
-        let (angle_error, twist) = match self.config.mode {
-            ControlMode::FreeCamera6Dof => {
-                let lambda = self.config.gain.gain(error.inf_norm());
-                (status.rotation_error_rad, pbvs_6dof(&error, lambda))
-            }
-            ControlMode::Quadcopter4Dof => {
-                let e = (level_current.position - level_desired.position)
-                    .amax()
-                    .max(libm::fabs(yaw_error));
-                let lambda = self.config.gain.gain(e);
-                // The error is rotated into the estimate's own level frame, which is the
-                // body's frame whatever the odometry's drift.
-                (
-                    libm::fabs(yaw_error),
-                    pbvs_4dof(&level_current, &level_desired, lambda),
-                )
-            }
+        let angle_error = match self.config.mode {
+            ControlMode::FreeCamera6Dof => status.rotation_error_rad,
+            ControlMode::Quadcopter4Dof => libm::fabs(yaw_error),
         };
+        self.update_convergence(input.now_ns, status, angle_error, &alignment, &desired);
 
-        let inside = status.position_error_m < self.config.converged_position_m
-            && angle_error < self.config.converged_rotation_rad;
-        if inside {
-            let since = *self.converged_since_ns.get_or_insert(input.now_ns);
-            if input.now_ns.saturating_sub(since) >= self.config.converged_dwell_ns {
+        // Flying on odometry alone is bounded: the map drifts with it.
+        let unseen_ns = self
+            .last_tracked_ns
+            .map_or(u64::MAX, |t| input.now_ns.saturating_sub(t));
+        if unseen_ns > self.config.dead_reckoning_timeout_ns {
+            // Too long on odometry alone: stop, turn to face the car's map once, then hold.
+            self.converged_since_ns = None;
+            let reason = if self.frame_is_stale(input.now_ns) {
+                HoldReason::StaleKeypoints
+            } else {
+                HoldReason::TooFewKeypoints
+            };
+            let centre = alignment
+                .canonical_from_object
+                .inverse_transform_point(&Point3::origin())
+                .coords;
+            let remaining = heading_towards(&current.translation.vector, &centre)
+                .zip(optical_heading(&current))
+                .map(|(want, have)| wrap_angle(want - have));
+            return match remaining {
+                Some(r) if libm::fabs(r) > SEARCH_DONE_RAD => {
+                    status.guidance = Guidance::Search;
+                    yaw_twist(
+                        &self.config,
+                        &current,
+                        (r * FACING_GAIN).clamp(
+                            -self.config.limits.max_angular_rad_s,
+                            self.config.limits.max_angular_rad_s,
+                        ),
+                    )
+                    .ok_or(reason)
+                }
+                _ => Err(reason),
+            };
+        }
+        let car_in_view = unseen_ns < self.config.search_after_ns;
+        self.guide(&current, &desired, &alignment, car_in_view, status)
+    }
+
+    /// Aligns the map again (it grows and moves with each frame) and keeps the result when
+    /// it is at least as good a method as the last one or more certain.
+    fn realign(&mut self) {
+        let points: KeypointSet = self.reconstruction.points();
+        let up = Vector3::z();
+        let up = self.config.upright_target.then_some(&up);
+        if let Ok(a) = align(&points, &self.category, &self.canonical_template, up) {
+            self.last_alignment = Some(a);
+        }
+    }
+
+    /// The convergence test on the filtered error estimate (see [`crate::convergence`]).
+    fn update_convergence(
+        &mut self,
+        now_ns: u64,
+        status: &mut ServoStatus,
+        angle_error: f64,
+        alignment: &Alignment,
+        desired: &Pose,
+    ) {
+        let dt_s = self
+            .last_filter_ns
+            .map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
+        self.last_filter_ns = Some(now_ns);
+        let tau_s = self.config.convergence_filter_ns as f64 * 1e-9;
+        self.error_filter
+            .update(status.position_error_m, angle_error, dt_s, tau_s);
+        status.filtered_position_error_m = self.error_filter.position_m();
+        status.position_error_spread_m = self.error_filter.position_spread_m();
+        let car_centre = alignment
+            .canonical_from_object
+            .inverse_transform_point(&Point3::origin());
+        let distance = (desired.translation.vector - car_centre.coords).norm();
+        let threshold = self
+            .config
+            .converged_position_m
+            .max(self.config.converged_relative_position * distance);
+        status.converged_threshold_m = threshold;
+        let (position, angle) = (
+            self.error_filter.position_m(),
+            self.error_filter.angle_rad(),
+        );
+        if position < threshold && angle < self.config.converged_rotation_rad {
+            let since = *self.converged_since_ns.get_or_insert(now_ns);
+            if now_ns.saturating_sub(since) >= self.config.converged_dwell_ns {
                 self.state = ServoState::Converged;
             }
         } else {
             self.converged_since_ns = None;
             if self.state == ServoState::Converged
-                && (status.position_error_m > 2.0 * self.config.converged_position_m
-                    || angle_error > 2.0 * self.config.converged_rotation_rad)
+                && (position > 2.0 * threshold || angle > 2.0 * self.config.converged_rotation_rad)
             {
                 self.state = ServoState::Servoing;
             }
         }
-        // Converged still servos (small corrections keep it there); telemetry says so.
-        Ok(twist)
+    }
+
+    /// PBVS towards the desired pose, or towards a detour waypoint round the car, facing
+    /// the car whenever it is out of sight or the path goes round it; the result never
+    /// heads into the standoff disc. Converged still servos (small corrections keep it there).
+    fn guide(
+        &mut self,
+        current: &Pose,
+        desired: &Pose,
+        alignment: &Alignment,
+        car_in_view: bool,
+        status: &mut ServoStatus,
+    ) -> Result<Twist, HoldReason> {
+        let points = self.completed_map(alignment);
+        let disc = standoff_disc(
+            &points,
+            &alignment.canonical_from_object,
+            &desired.translation.vector,
+            self.config.standoff_margin_m,
+        );
+        let here = current.translation.vector;
+        let goal = desired.translation.vector;
+        let mut target = *desired;
+        // An alignment by template is a guess: far from the goal, look at the car to see
+        // more of it rather than at where the guess says the goal looks.
+        let mut face_car = !car_in_view
+            || (alignment.method == AlignmentMethod::Template
+                && status.position_error_m > TEMPLATE_FACING_DISTANCE_M);
+        if let Some(disc) = &disc {
+            status.standoff_distance_m = distance_from_centre(disc, &here);
+            status.standoff_radius_m = disc.radius_m;
+            if segment_blocked(disc, &here, &goal) {
+                let side = *self
+                    .detour_side
+                    .get_or_insert_with(|| detour_side(disc, &here, &goal));
+                let waypoint = detour_waypoint(disc, &here, &goal, side, DETOUR_STEP_RAD);
+                target = Pose::from_parts(Translation3::from(waypoint), desired.rotation);
+                face_car = true;
+                status.guidance = Guidance::Detour;
+            } else {
+                self.detour_side = None;
+            }
+        }
+        if face_car {
+            if let Some(d) = &disc {
+                target = facing(&target, &here, &d.centre, &self.config);
+            }
+            if status.guidance == Guidance::Pbvs {
+                status.guidance = Guidance::FacingCar;
+            }
+        }
+        if status.guidance == Guidance::None {
+            status.guidance = Guidance::Pbvs;
+        }
+        let twist = self.pbvs(current, &target, face_car.then_some(FACING_GAIN));
+        Ok(match &disc {
+            Some(disc) => self.keep_out_of(disc, current, &twist),
+            None => twist,
+        })
+    }
+
+    /// The map completed by the category's symmetry, as the alignment saw it.
+    fn completed_map(&self, alignment: &Alignment) -> KeypointSet {
+        let points = self.reconstruction.points();
+        if alignment.method != AlignmentMethod::Symmetry {
+            return points;
+        }
+        let up = Vector3::z();
+        let up = self.config.upright_target.then_some(&up);
+        match fit_symmetry_plane(&points, self.category.symmetry_pairs, up) {
+            Some(plane) => complete_by_symmetry(&points, self.category.symmetry_pairs, &plane).0,
+            None => points,
+        }
+    }
+
+    /// The control law of the configured mode towards `target`; `turn_gain` replaces the
+    /// gain of the rotation part when given (facing the car must keep up with the motion
+    /// round it, which the PBVS gain alone lags by tens of degrees).
+    fn pbvs(&self, current: &Pose, target: &Pose, turn_gain: Option<f64>) -> Twist {
+        let error = PoseError::between(current, target);
+        let mut twist = match self.config.mode {
+            ControlMode::FreeCamera6Dof => {
+                let lambda = self.config.gain.gain(error.inf_norm());
+                pbvs_6dof(&error, lambda)
+            }
+            ControlMode::Quadcopter4Dof => {
+                let body_from_camera = self.config.body_from_camera;
+                let level_current = LevelPose::from_camera(current, &body_from_camera);
+                let level_target = LevelPose::from_camera(target, &body_from_camera);
+                let yaw_error = wrap_angle(level_current.yaw - level_target.yaw);
+                let e = (level_current.position - level_target.position)
+                    .amax()
+                    .max(libm::fabs(yaw_error));
+                let lambda = self.config.gain.gain(e);
+                // The error is rotated into the estimate's own level frame, which is the
+                // body's frame whatever the odometry's drift.
+                pbvs_4dof(&level_current, &level_target, lambda)
+            }
+        };
+        if let Some(k) = turn_gain {
+            twist.angular = match self.config.mode {
+                ControlMode::FreeCamera6Dof => -error.theta_u * k,
+                ControlMode::Quadcopter4Dof => {
+                    let body_from_camera = self.config.body_from_camera;
+                    let yaw_error = wrap_angle(
+                        LevelPose::from_camera(current, &body_from_camera).yaw
+                            - LevelPose::from_camera(target, &body_from_camera).yaw,
+                    );
+                    Vector3::new(0.0, 0.0, -yaw_error * k)
+                }
+            };
+        }
+        twist
+    }
+
+    /// `twist` without the velocity that would take the camera into the disc within a
+    /// second.
+    fn keep_out_of(&self, disc: &StandoffDisc, current: &Pose, twist: &Twist) -> Twist {
+        // The linear velocity in the world frame, whatever the command frame.
+        let to_world = match self.config.mode {
+            ControlMode::FreeCamera6Dof => current.rotation,
+            ControlMode::Quadcopter4Dof => {
+                yaw_rotation(LevelPose::from_camera(current, &self.config.body_from_camera).yaw)
+            }
+        };
+        let v_world = to_world * twist.linear;
+        let kept = keep_out(
+            disc,
+            &current.translation.vector,
+            &v_world,
+            KEEP_OUT_LOOKAHEAD_S,
+        );
+        Twist {
+            linear: to_world.inverse() * kept,
+            angular: twist.angular,
+        }
     }
 
     /// The last estimate carried forward by the odometry's motion since it was made.
@@ -923,304 +1252,6 @@ impl Servo {
 /// The empty keypoint set, re-exported for hosts building models.
 pub const NO_KEYPOINTS: KeypointSet = EMPTY_KEYPOINT_SET;
 
+mod stereo;
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::category::CAR;
-    use nalgebra::Translation3;
-    use proptest::prelude::*;
-    use shm_schemas::{vehicle_flags, Keypoint};
-
-    const MEAN_CAR: [[f64; 3]; 14] = [
-        [2.5447, -3.7577, -1.5125],
-        [-3.0188, -3.8300, -1.5128],
-        [2.2950, 3.4357, -1.2746],
-        [-2.8187, 3.3599, -1.2430],
-        [1.8002, -5.7926, -0.2371],
-        [-2.2685, -5.8769, -0.2381],
-        [1.5809, 5.3567, 0.2227],
-        [-2.1554, 5.3089, 0.2352],
-        [2.6917, -1.6341, 0.8413],
-        [-3.1261, -1.7055, 0.8464],
-        [1.6331, -0.9118, 1.9708],
-        [-2.0508, -0.9471, 1.9701],
-        [1.4829, 2.6154, 2.0137],
-        [-1.9433, 2.6160, 2.0160],
-    ];
-
-    fn car() -> KeypointSet {
-        let mut s = EMPTY_KEYPOINT_SET;
-        for (p, q) in s.iter_mut().zip(MEAN_CAR.iter()) {
-            *p = Some(Point3::new(q[0], q[1], q[2]) * 0.4);
-        }
-        s
-    }
-
-    /// A camera 8 m from the car's left side, looking at it (camera z towards the car).
-    fn side_camera() -> Pose {
-        let r = nalgebra::Matrix3::new(0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-        Pose::from_parts(
-            Translation3::new(8.0, 0.0, 0.3),
-            crate::geometry::rotation_from_matrix(&r),
-        )
-    }
-
-    fn frame_from(
-        world_from_camera: &Pose,
-        model: &KeypointSet,
-        seq: u64,
-        t_ns: u64,
-    ) -> KeypointFrame {
-        let cam = CameraIntrinsics::bebop2();
-        let mut f = KeypointFrame {
-            sequence: seq,
-            capture_time_ns: t_ns,
-            publish_time_ns: t_ns,
-            image_width_px: cam.width_px,
-            image_height_px: cam.height_px,
-            keypoint_count: 14,
-            ..KeypointFrame::default()
-        };
-        let camera_from_world = world_from_camera.inverse();
-        for (kp, p) in f.keypoints.iter_mut().zip(model.iter()) {
-            if let Some(px) = p.and_then(|p| cam.project(&(camera_from_world * p).coords)) {
-                if cam.contains(&px) {
-                    *kp = Keypoint::detected(px.x, px.y, 1.0);
-                }
-            }
-        }
-        f
-    }
-
-    fn vehicle_at(pose: &Pose, t_ns: u64) -> VehicleState {
-        let q = pose.rotation.into_inner();
-        VehicleState {
-            time_ns: t_ns,
-            flags: vehicle_flags::POSE_VALID,
-            position_m: [pose.translation.x, pose.translation.y, pose.translation.z],
-            orientation_wxyz: [q.w, q.i, q.j, q.k],
-            ..VehicleState::default()
-        }
-    }
-
-    fn free_camera_servo() -> Servo {
-        let config = ServoConfig {
-            mode: ControlMode::FreeCamera6Dof,
-            ..ServoConfig::default()
-        };
-        let desired = DesiredView {
-            source_from_camera: side_camera(),
-        };
-        Servo::new(config, &CAR, &car(), &desired).unwrap()
-    }
-
-    #[test]
-    fn rejects_bad_configuration_naming_the_field() {
-        let desired = DesiredView {
-            source_from_camera: side_camera(),
-        };
-        let bad = ServoConfig {
-            min_keypoints: 2,
-            ..ServoConfig::default()
-        };
-        assert_eq!(
-            Servo::new(bad, &CAR, &car(), &desired).err(),
-            Some(ServoConfigError::OutOfRange("min_keypoints"))
-        );
-        let bad = ServoConfig {
-            stereo_baseline_m: f64::NAN,
-            ..ServoConfig::default()
-        };
-        assert_eq!(
-            Servo::new(bad, &CAR, &car(), &desired).err(),
-            Some(ServoConfigError::OutOfRange("stereo_baseline_m"))
-        );
-        let mut no_wheels = car();
-        no_wheels[3] = None;
-        assert!(matches!(
-            Servo::new(ServoConfig::default(), &CAR, &no_wheels, &desired),
-            Err(ServoConfigError::SourceModel(_))
-        ));
-    }
-
-    #[test]
-    fn holds_without_frames_and_on_stale_or_invalid_ones() {
-        let mut servo = free_camera_servo();
-        let camera = side_camera();
-        let v = vehicle_at(&camera, 0);
-        let out = servo.tick(&TickInput {
-            now_ns: 0,
-            frame: None,
-            vehicle: &v,
-        });
-        assert_eq!(
-            (out.command.hold, out.status.hold_reason),
-            (1, HoldReason::NoFrame)
-        );
-
-        let good = frame_from(&camera, &car(), 0, 1_000_000);
-        let out = servo.tick(&TickInput {
-            now_ns: 1_000_000,
-            frame: Some(&good),
-            vehicle: &v,
-        });
-        assert_eq!(out.status.state, ServoState::StereoInit);
-        assert_eq!(out.status.processed_frame, Some(0));
-
-        // the same frame, past the staleness timeout: hold within one tick
-        let late = 1_000_000 + servo.config().stale_timeout_ns + 1;
-        let out = servo.tick(&TickInput {
-            now_ns: late,
-            frame: Some(&good),
-            vehicle: &v,
-        });
-        assert_eq!(
-            (out.command.hold, out.status.hold_reason),
-            (1, HoldReason::StaleKeypoints)
-        );
-        assert_eq!(out.status.stale_ticks, 1);
-
-        // a NaN keypoint is rejected and counted, once
-        let mut bad = frame_from(&camera, &car(), 1, late);
-        bad.keypoints[2].u_px = f64::NAN;
-        let out = servo.tick(&TickInput {
-            now_ns: late,
-            frame: Some(&bad),
-            vehicle: &v,
-        });
-        assert_eq!(out.status.hold_reason, HoldReason::InvalidFrame);
-        let out = servo.tick(&TickInput {
-            now_ns: late + 1,
-            frame: Some(&bad),
-            vehicle: &v,
-        });
-        assert_eq!(out.status.frames_rejected, 1);
-        assert_eq!(out.command.hold, 1);
-
-        // too few keypoints
-        let mut few = frame_from(&camera, &car(), 2, late + 2);
-        for kp in few.keypoints.iter_mut().skip(3) {
-            kp.flags = 0;
-        }
-        let out = servo.tick(&TickInput {
-            now_ns: late + 2,
-            frame: Some(&few),
-            vehicle: &v,
-        });
-        assert_eq!(out.status.hold_reason, HoldReason::TooFewKeypoints);
-
-        // an invalid vehicle state
-        let mut lost = v;
-        lost.flags = 0;
-        let fresh = frame_from(&camera, &car(), 3, late + 3);
-        let out = servo.tick(&TickInput {
-            now_ns: late + 3,
-            frame: Some(&fresh),
-            vehicle: &lost,
-        });
-        assert_eq!(out.status.hold_reason, HoldReason::InvalidVehicleState);
-    }
-
-    #[test]
-    fn stereo_initialisation_moves_sideways_within_limits() {
-        let mut servo = free_camera_servo();
-        let camera = side_camera();
-        let v = vehicle_at(&camera, 0);
-        let mut moved = false;
-        for k in 0..10u64 {
-            let t = k * 20_000_000;
-            let f = frame_from(&camera, &car(), k, t);
-            let out = servo.tick(&TickInput {
-                now_ns: t,
-                frame: Some(&f),
-                vehicle: &v,
-            });
-            if out.command.hold == 0 {
-                moved |= out.command.linear_m_s[0] > 0.0;
-                assert_eq!(out.command.frame, CommandFrame::Camera);
-                let [vx, vy, vz] = out.command.linear_m_s;
-                // along the camera's +x only, and ramped within the acceleration limit
-                assert!(vx >= 0.0 && vy == 0.0 && vz == 0.0);
-                assert!(vx <= servo.config().stereo_speed_m_s + 1e-12);
-                assert!(
-                    vx <= servo.config().limits.max_linear_accel_m_s2 * 0.02 * (k as f64) + 1e-12
-                );
-            }
-        }
-        assert!(moved);
-    }
-
-    fn arbitrary_frame() -> impl Strategy<Value = KeypointFrame> {
-        let kp =
-            (any::<f64>(), any::<f64>(), any::<f32>(), any::<u32>()).prop_map(|(u, v, c, fl)| {
-                Keypoint {
-                    u_px: u,
-                    v_px: v,
-                    confidence: c,
-                    flags: fl,
-                }
-            });
-        (
-            any::<u32>(),
-            any::<u64>(),
-            any::<u64>(),
-            any::<u64>(),
-            any::<u32>(),
-            any::<u32>(),
-            any::<u32>(),
-            proptest::array::uniform16(kp),
-        )
-            .prop_map(|(ver, seq, cap, publ, w, h, n, kps)| KeypointFrame {
-                schema_version: if ver % 4 == 0 {
-                    ver
-                } else {
-                    shm_schemas::SCHEMA_VERSION
-                },
-                sequence: seq % 8,
-                capture_time_ns: cap % 4_000_000_000,
-                publish_time_ns: publ % 4_000_000_000,
-                image_width_px: w % 2000,
-                image_height_px: h % 2000,
-                keypoint_count: n % 20,
-                keypoints: kps,
-                ..KeypointFrame::default()
-            })
-    }
-
-    fn arbitrary_vehicle() -> impl Strategy<Value = VehicleState> {
-        (
-            any::<u32>(),
-            proptest::array::uniform3(-1e3f64..1e3),
-            proptest::array::uniform4(any::<f64>()),
-            proptest::array::uniform3(any::<f64>()),
-        )
-            .prop_map(|(flags, p, q, v)| VehicleState {
-                flags,
-                position_m: p,
-                orientation_wxyz: q,
-                velocity_m_s: v,
-                ..VehicleState::default()
-            })
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(64))]
-        #[test]
-        fn garbage_never_panics_and_commands_stay_within_limits(
-            steps in proptest::collection::vec((arbitrary_frame(), arbitrary_vehicle(), 0u64..100_000_000), 1..40)
-        ) {
-            let mut servo = free_camera_servo();
-            let limits = servo.config().limits;
-            let mut now = 0u64;
-            for (frame, vehicle, dt) in &steps {
-                now += dt;
-                let out = servo.tick(&TickInput { now_ns: now, frame: Some(frame), vehicle });
-                let lin = Vector3::from(out.command.linear_m_s);
-                let ang = Vector3::from(out.command.angular_rad_s);
-                prop_assert!(lin.iter().chain(ang.iter()).all(|v| v.is_finite()));
-                prop_assert!(lin.norm() <= limits.max_linear_m_s * (1.0 + 1e-12));
-                prop_assert!(ang.norm() <= limits.max_angular_rad_s * (1.0 + 1e-12));
-            }
-        }
-    }
-}
+mod tests;

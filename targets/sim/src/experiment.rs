@@ -284,6 +284,22 @@ pub struct RunResult {
     /// Largest angle between the requested and the achieved initial camera orientation
     /// (4dof: the mount fixes the pitch), degrees.
     pub initial_orientation_adjusted_deg: f64,
+    /// Closest horizontal approach of the true optical centre to the target's true wheel
+    /// centroid over the run, metres.
+    #[serde(default)]
+    pub closest_approach_m: f64,
+    /// Horizontal distance of the target's farthest true keypoint from its wheel centroid
+    /// (the car's footprint radius), metres.
+    #[serde(default)]
+    pub target_extent_m: f64,
+    /// The servo's last standoff radius around the car, metres (null when it had none).
+    #[serde(default)]
+    pub standoff_radius_m: Option<f64>,
+}
+
+/// Horizontal distance between two points, metres.
+fn horizontal_distance(a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    (a.x - b.x).hypot(a.y - b.y)
 }
 
 /// A run's outputs.
@@ -432,6 +448,21 @@ pub fn summarize(
                 * initial_camera.rotation),
         )
         .to_degrees(),
+        closest_approach_m: records
+            .iter()
+            .map(|r| {
+                horizontal_distance(
+                    &Point3::from(r.world_from_camera.translation.vector),
+                    &truth.target_centre_world,
+                )
+            })
+            .fold(f64::INFINITY, f64::min),
+        target_extent_m: truth
+            .target_keypoints_world
+            .iter()
+            .map(|p| horizontal_distance(p, &truth.target_centre_world))
+            .fold(0.0, f64::max),
+        standoff_radius_m: status.and_then(|s| finite_or_none(s.standoff_radius_m, 1.0)),
     }
 }
 

@@ -29,15 +29,56 @@ pub enum Transformation {
     Small,
     /// 70 to 110 degrees of azimuth (side view to front or back view).
     Large,
+    /// The paper's case: from a side view (azimuth 80-100 degrees either side) to a front
+    /// view (within 15 degrees of the car's axis).
+    SideToFront,
+    /// From a side view to a back view.
+    SideToBack,
+    /// From a front quarter view (35-55 degrees) to the rear quarter on the same side.
+    Quarter,
+    /// From a front view to a back view: the straight line goes through the car.
+    FrontToBack,
 }
 
 impl Transformation {
-    /// Azimuth change range, degrees.
+    /// Azimuth change range, degrees (relative classes only).
     pub fn azimuth_range_deg(self) -> (f64, f64) {
         match self {
             Self::Small => (10.0, 30.0),
             Self::Large => (70.0, 110.0),
+            Self::SideToFront | Self::SideToBack => (65.0, 115.0),
+            Self::Quarter => (60.0, 120.0),
+            Self::FrontToBack => (150.0, 210.0),
         }
+    }
+
+    /// Desired azimuth w.r.t. the source and initial azimuth w.r.t. the target, degrees,
+    /// for the classes fixed to the car's sides; `None` for the relative classes.
+    fn absolute_azimuths(self, rng: &mut ChaCha8Rng) -> Option<(f64, f64)> {
+        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        let near = |rng: &mut ChaCha8Rng, centre: f64, half: f64| {
+            centre + rng.random_range(-half..half)
+        };
+        Some(match self {
+            Self::Small | Self::Large => return None,
+            Self::SideToFront => (near(rng, 0.0, 15.0), side * near(rng, 90.0, 10.0)),
+            Self::SideToBack => (near(rng, 180.0, 15.0), side * near(rng, 90.0, 10.0)),
+            Self::Quarter => (side * near(rng, 135.0, 10.0), side * near(rng, 45.0, 10.0)),
+            Self::FrontToBack => (near(rng, 180.0, 15.0), near(rng, 0.0, 15.0)),
+        })
+    }
+
+    /// Parses a class name as the CLI writes it (`small`, `side-front`, ...).
+    pub fn parse(name: &str) -> Option<Self> {
+        Some(match name {
+            "small" => Self::Small,
+            "large" => Self::Large,
+            "side-front" => Self::SideToFront,
+            "side-back" => Self::SideToBack,
+            "quarter" => Self::Quarter,
+            "front-back" => Self::FrontToBack,
+            _ => return None,
+        })
     }
 }
 
@@ -72,6 +113,15 @@ pub struct SweepConfig {
     pub stereo_baseline_m: Option<f64>,
     /// Worker threads.
     pub threads: usize,
+    /// The keypoint camera hides keypoints facing away (as a real view does).
+    #[serde(default)]
+    pub self_occlusion: bool,
+    /// Probability that a reported keypoint is an outlier.
+    #[serde(default)]
+    pub outlier_probability: f64,
+    /// Probability that a visible keypoint is not reported.
+    #[serde(default)]
+    pub dropout_probability: f64,
 }
 
 impl Default for SweepConfig {
@@ -91,6 +141,9 @@ impl Default for SweepConfig {
             max_angular_rad_s: 0.6,
             stereo_baseline_m: None,
             threads: 2,
+            self_occlusion: false,
+            outlier_probability: 0.0,
+            dropout_probability: 0.0,
         }
     }
 }
@@ -140,7 +193,10 @@ pub fn trial_specs(config: &SweepConfig, car_count: usize) -> Vec<TrialSpec> {
                 let desired_d = rng.random_range(5.0..8.0);
                 let (lo, hi) = transformation.azimuth_range_deg();
                 let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
-                let initial_az = desired_az + sign * rng.random_range(lo..hi);
+                let relative_az = desired_az + sign * rng.random_range(lo..hi);
+                let (desired_az, initial_az) = transformation
+                    .absolute_azimuths(&mut rng)
+                    .unwrap_or((desired_az, relative_az));
                 let initial_el = (desired_el + rng.random_range(-5.0..5.0f64)).max(3.0);
                 let initial_d = rng.random_range(5.0..9.0);
                 let target_yaw = rng.random_range(-180.0..180.0);
@@ -201,6 +257,9 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
         initial: ViewToml::spherical(spec.initial[0], spec.initial[1], spec.initial[2]),
         camera: CameraToml {
             noise_px: spec.sigma_px,
+            self_occlusion: config.self_occlusion,
+            outlier_probability: config.outlier_probability,
+            dropout_probability: config.dropout_probability,
             ..CameraToml::default()
         },
         servo: ServoToml {
@@ -351,6 +410,19 @@ pub struct SweepRow {
     pub yaw_deg: Spread,
     /// Final rotation error, degrees.
     pub rotation_deg: Spread,
+    /// Trials that ended within 2 % of the camera-target distance.
+    #[serde(default)]
+    pub within_2_percent: usize,
+    /// Of those, the trials whose servo reported Converged.
+    #[serde(default)]
+    pub converged_within_2_percent: usize,
+    /// Smallest closest approach of the camera to the car's centre over the trials, metres.
+    #[serde(default)]
+    pub closest_approach_m: f64,
+    /// Smallest closest approach minus the servo's standoff radius over the trials, metres
+    /// (negative: a camera came inside the disc it keeps out of).
+    #[serde(default)]
+    pub standoff_clearance_m: f64,
 }
 
 /// The table: one row per (class, noise level), over every trial with a result (converged
@@ -381,6 +453,22 @@ pub fn summarize(config: &SweepConfig, outcomes: &[TrialOutcome]) -> Vec<SweepRo
                 position_percent: col(&|r| 100.0 * r.final_relative_position_error),
                 yaw_deg: col(&|r| r.final_yaw_error_deg.abs()),
                 rotation_deg: col(&|r| r.final_rotation_error_deg),
+                within_2_percent: ok
+                    .iter()
+                    .filter(|r| r.final_relative_position_error <= 0.02)
+                    .count(),
+                converged_within_2_percent: ok
+                    .iter()
+                    .filter(|r| r.final_relative_position_error <= 0.02 && r.converged)
+                    .count(),
+                closest_approach_m: ok
+                    .iter()
+                    .map(|r| r.closest_approach_m)
+                    .fold(f64::INFINITY, f64::min),
+                standoff_clearance_m: ok
+                    .iter()
+                    .filter_map(|r| r.standoff_radius_m.map(|s| r.closest_approach_m - s))
+                    .fold(f64::INFINITY, f64::min),
             });
         }
     }
@@ -403,14 +491,14 @@ pub fn to_markdown(config: &SweepConfig, rows: &[SweepRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "| transformation | sigma [px] | converged | keypoints [px] | position [m] | position [% of distance] | yaw [deg] | rotation [deg] |"
+        "| transformation | sigma [px] | converged | within 2 % | converged of those | keypoints [px] | position [m] | position [% of distance] | yaw [deg] | rotation [deg] | closest approach [m] |"
     );
-    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in rows {
         let f = |x: &Spread, p: usize| format!("{:.p$} / {:.p$}", x.median, x.p90, p = p);
         let _ = writeln!(
             s,
-            "| {:?} | {} | {}/{}{} | {} | {} | {} | {} | {} |",
+            "| {:?} | {} | {}/{}{} | {}/{} | {}/{} | {} | {} | {} | {} | {} | {:.2} |",
             r.transformation,
             r.sigma_px,
             r.converged,
@@ -420,11 +508,16 @@ pub fn to_markdown(config: &SweepConfig, rows: &[SweepRow]) -> String {
             } else {
                 String::new()
             },
+            r.within_2_percent,
+            r.trials,
+            r.converged_within_2_percent,
+            r.within_2_percent,
             f(&r.keypoint_px, 2),
             f(&r.position_m, 3),
             f(&r.position_percent, 2),
             f(&r.yaw_deg, 2),
-            f(&r.rotation_deg, 2)
+            f(&r.rotation_deg, 2),
+            r.closest_approach_m
         );
     }
     s

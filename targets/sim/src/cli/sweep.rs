@@ -45,6 +45,20 @@ pub struct Args {
     /// Skip the PNG plot.
     #[arg(long)]
     no_plots: bool,
+    /// Transformation classes, comma separated: small, large (Figure 8), side-front,
+    /// side-back, quarter, front-back (the paper's cases fixed to the car's sides).
+    #[arg(long, value_delimiter = ',', default_value = "small,large", value_parser = parse_case)]
+    cases: Vec<Transformation>,
+    /// Real viewing conditions: self-occlusion, 2 % outliers, 2 % dropouts (override the
+    /// rates with --outliers and --dropouts).
+    #[arg(long)]
+    real_views: bool,
+    /// Probability that a reported keypoint is an outlier (default 0.02 with --real-views).
+    #[arg(long)]
+    outliers: Option<f64>,
+    /// Probability that a visible keypoint is not reported (default 0.02 with --real-views).
+    #[arg(long)]
+    dropouts: Option<f64>,
     /// Also write every trial's result.json, timeseries.csv and scenario.toml under
     /// OUT/trials/.
     #[arg(long)]
@@ -59,8 +73,16 @@ fn parse_mode(s: &str) -> Result<Mode, String> {
     }
 }
 
+fn parse_case(s: &str) -> Result<Transformation, String> {
+    Transformation::parse(s).ok_or_else(|| {
+        format!("unknown case `{s}` (small, large, side-front, side-back, quarter, front-back)")
+    })
+}
+
 fn curves(rows: &[SweepRow], f: &dyn Fn(&SweepRow) -> (f64, f64)) -> Vec<SweepCurve> {
-    [Transformation::Small, Transformation::Large]
+    let mut classes: Vec<Transformation> = rows.iter().map(|r| r.transformation).collect();
+    classes.dedup();
+    classes
         .iter()
         .map(|t| SweepCurve {
             name: format!("{t:?}").to_lowercase(),
@@ -94,15 +116,33 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         duration_s: args.duration,
         threads: args.threads,
         stereo_baseline_m: args.stereo_baseline,
+        transformations: args.cases,
+        self_occlusion: args.real_views,
+        outlier_probability: args
+            .outliers
+            .unwrap_or(if args.real_views { 0.02 } else { 0.0 }),
+        dropout_probability: args
+            .dropouts
+            .unwrap_or(if args.real_views { 0.02 } else { 0.0 }),
         ..SweepConfig::default()
     };
+    for (name, p) in [
+        ("--outliers", config.outlier_probability),
+        ("--dropouts", config.dropout_probability),
+    ] {
+        if !(0.0..=1.0).contains(&p) {
+            anyhow::bail!("{name}: give a probability in [0, 1] (got {p})");
+        }
+    }
     let cars = builtin_cars()?;
     let specs = trial_specs(&config, cars.len());
     let started = std::time::Instant::now();
     let keep = args.keep_runs.then(|| args.out.join("trials"));
     let outcomes = run_trials(&config, &specs, &cars, keep.as_deref(), &|done, total| {
         if done % 10 == 0 || done == total {
-            eprint!("\r{done}/{total} trials");
+            let elapsed = started.elapsed().as_secs_f64();
+            let left = elapsed / done as f64 * (total - done) as f64;
+            eprint!("\r{done}/{total} trials, {elapsed:.0} s, about {left:.0} s left ");
             let _ = std::io::stderr().flush();
         }
     });

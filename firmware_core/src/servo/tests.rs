@@ -1,0 +1,290 @@
+use super::*;
+use crate::category::CAR;
+use nalgebra::Translation3;
+use proptest::prelude::*;
+use shm_schemas::{vehicle_flags, Keypoint};
+
+const MEAN_CAR: [[f64; 3]; 14] = [
+    [2.5447, -3.7577, -1.5125],
+    [-3.0188, -3.8300, -1.5128],
+    [2.2950, 3.4357, -1.2746],
+    [-2.8187, 3.3599, -1.2430],
+    [1.8002, -5.7926, -0.2371],
+    [-2.2685, -5.8769, -0.2381],
+    [1.5809, 5.3567, 0.2227],
+    [-2.1554, 5.3089, 0.2352],
+    [2.6917, -1.6341, 0.8413],
+    [-3.1261, -1.7055, 0.8464],
+    [1.6331, -0.9118, 1.9708],
+    [-2.0508, -0.9471, 1.9701],
+    [1.4829, 2.6154, 2.0137],
+    [-1.9433, 2.6160, 2.0160],
+];
+
+fn car() -> KeypointSet {
+    let mut s = EMPTY_KEYPOINT_SET;
+    for (p, q) in s.iter_mut().zip(MEAN_CAR.iter()) {
+        *p = Some(Point3::new(q[0], q[1], q[2]) * 0.4);
+    }
+    s
+}
+
+/// A camera 8 m from the car's left side, looking at it (camera z towards the car).
+fn side_camera() -> Pose {
+    let r = nalgebra::Matrix3::new(0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+    Pose::from_parts(
+        Translation3::new(8.0, 0.0, 0.3),
+        crate::geometry::rotation_from_matrix(&r),
+    )
+}
+
+fn frame_from(world_from_camera: &Pose, model: &KeypointSet, seq: u64, t_ns: u64) -> KeypointFrame {
+    let cam = CameraIntrinsics::bebop2();
+    let mut f = KeypointFrame {
+        sequence: seq,
+        capture_time_ns: t_ns,
+        publish_time_ns: t_ns,
+        image_width_px: cam.width_px,
+        image_height_px: cam.height_px,
+        keypoint_count: 14,
+        ..KeypointFrame::default()
+    };
+    let camera_from_world = world_from_camera.inverse();
+    for (kp, p) in f.keypoints.iter_mut().zip(model.iter()) {
+        if let Some(px) = p.and_then(|p| cam.project(&(camera_from_world * p).coords)) {
+            if cam.contains(&px) {
+                *kp = Keypoint::detected(px.x, px.y, 1.0);
+            }
+        }
+    }
+    f
+}
+
+fn vehicle_at(pose: &Pose, t_ns: u64) -> VehicleState {
+    let q = pose.rotation.into_inner();
+    VehicleState {
+        time_ns: t_ns,
+        flags: vehicle_flags::POSE_VALID,
+        position_m: [pose.translation.x, pose.translation.y, pose.translation.z],
+        orientation_wxyz: [q.w, q.i, q.j, q.k],
+        ..VehicleState::default()
+    }
+}
+
+fn free_camera_servo() -> Servo {
+    let config = ServoConfig {
+        mode: ControlMode::FreeCamera6Dof,
+        ..ServoConfig::default()
+    };
+    let desired = DesiredView {
+        source_from_camera: side_camera(),
+    };
+    Servo::new(config, &CAR, &car(), &desired).unwrap()
+}
+
+#[test]
+fn rejects_bad_configuration_naming_the_field() {
+    let desired = DesiredView {
+        source_from_camera: side_camera(),
+    };
+    let bad = ServoConfig {
+        min_keypoints: 2,
+        ..ServoConfig::default()
+    };
+    assert_eq!(
+        Servo::new(bad, &CAR, &car(), &desired).err(),
+        Some(ServoConfigError::OutOfRange("min_keypoints"))
+    );
+    let bad = ServoConfig {
+        stereo_baseline_m: f64::NAN,
+        ..ServoConfig::default()
+    };
+    assert_eq!(
+        Servo::new(bad, &CAR, &car(), &desired).err(),
+        Some(ServoConfigError::OutOfRange("stereo_baseline_m"))
+    );
+    let mut no_wheels = car();
+    no_wheels[3] = None;
+    assert!(matches!(
+        Servo::new(ServoConfig::default(), &CAR, &no_wheels, &desired),
+        Err(ServoConfigError::SourceModel(_))
+    ));
+}
+
+#[test]
+fn holds_without_frames_and_on_stale_or_invalid_ones() {
+    let mut servo = free_camera_servo();
+    let camera = side_camera();
+    let v = vehicle_at(&camera, 0);
+    let out = servo.tick(&TickInput {
+        now_ns: 0,
+        frame: None,
+        vehicle: &v,
+    });
+    assert_eq!(
+        (out.command.hold, out.status.hold_reason),
+        (1, HoldReason::NoFrame)
+    );
+
+    let good = frame_from(&camera, &car(), 0, 1_000_000);
+    let out = servo.tick(&TickInput {
+        now_ns: 1_000_000,
+        frame: Some(&good),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.state, ServoState::StereoInit);
+    assert_eq!(out.status.processed_frame, Some(0));
+
+    // the same frame, past the staleness timeout: hold within one tick
+    let late = 1_000_000 + servo.config().stale_timeout_ns + 1;
+    let out = servo.tick(&TickInput {
+        now_ns: late,
+        frame: Some(&good),
+        vehicle: &v,
+    });
+    assert_eq!(
+        (out.command.hold, out.status.hold_reason),
+        (1, HoldReason::StaleKeypoints)
+    );
+    assert_eq!(out.status.stale_ticks, 1);
+
+    // a NaN keypoint is rejected and counted, once
+    let mut bad = frame_from(&camera, &car(), 1, late);
+    bad.keypoints[2].u_px = f64::NAN;
+    let out = servo.tick(&TickInput {
+        now_ns: late,
+        frame: Some(&bad),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.hold_reason, HoldReason::InvalidFrame);
+    let out = servo.tick(&TickInput {
+        now_ns: late + 1,
+        frame: Some(&bad),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.frames_rejected, 1);
+    assert_eq!(out.command.hold, 1);
+
+    // too few keypoints
+    let mut few = frame_from(&camera, &car(), 2, late + 2);
+    for kp in few.keypoints.iter_mut().skip(3) {
+        kp.flags = 0;
+    }
+    let out = servo.tick(&TickInput {
+        now_ns: late + 2,
+        frame: Some(&few),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.hold_reason, HoldReason::TooFewKeypoints);
+
+    // an invalid vehicle state
+    let mut lost = v;
+    lost.flags = 0;
+    let fresh = frame_from(&camera, &car(), 3, late + 3);
+    let out = servo.tick(&TickInput {
+        now_ns: late + 3,
+        frame: Some(&fresh),
+        vehicle: &lost,
+    });
+    assert_eq!(out.status.hold_reason, HoldReason::InvalidVehicleState);
+}
+
+#[test]
+fn stereo_initialisation_moves_sideways_within_limits() {
+    let mut servo = free_camera_servo();
+    let camera = side_camera();
+    let v = vehicle_at(&camera, 0);
+    let mut moved = false;
+    for k in 0..10u64 {
+        let t = k * 20_000_000;
+        let f = frame_from(&camera, &car(), k, t);
+        let out = servo.tick(&TickInput {
+            now_ns: t,
+            frame: Some(&f),
+            vehicle: &v,
+        });
+        if out.command.hold == 0 {
+            moved |= out.command.linear_m_s[0] > 0.0;
+            assert_eq!(out.command.frame, CommandFrame::Camera);
+            let [vx, vy, vz] = out.command.linear_m_s;
+            // along the camera's +x only, and ramped within the acceleration limit
+            assert!(vx >= 0.0 && vy == 0.0 && vz == 0.0);
+            assert!(vx <= servo.config().stereo_speed_m_s + 1e-12);
+            assert!(vx <= servo.config().limits.max_linear_accel_m_s2 * 0.02 * (k as f64) + 1e-12);
+        }
+    }
+    assert!(moved);
+}
+
+fn arbitrary_frame() -> impl Strategy<Value = KeypointFrame> {
+    let kp = (any::<f64>(), any::<f64>(), any::<f32>(), any::<u32>()).prop_map(|(u, v, c, fl)| {
+        Keypoint {
+            u_px: u,
+            v_px: v,
+            confidence: c,
+            flags: fl,
+        }
+    });
+    (
+        any::<u32>(),
+        any::<u64>(),
+        any::<u64>(),
+        any::<u64>(),
+        any::<u32>(),
+        any::<u32>(),
+        any::<u32>(),
+        proptest::array::uniform16(kp),
+    )
+        .prop_map(|(ver, seq, cap, publ, w, h, n, kps)| KeypointFrame {
+            schema_version: if ver % 4 == 0 {
+                ver
+            } else {
+                shm_schemas::SCHEMA_VERSION
+            },
+            sequence: seq % 8,
+            capture_time_ns: cap % 4_000_000_000,
+            publish_time_ns: publ % 4_000_000_000,
+            image_width_px: w % 2000,
+            image_height_px: h % 2000,
+            keypoint_count: n % 20,
+            keypoints: kps,
+            ..KeypointFrame::default()
+        })
+}
+
+fn arbitrary_vehicle() -> impl Strategy<Value = VehicleState> {
+    (
+        any::<u32>(),
+        proptest::array::uniform3(-1e3f64..1e3),
+        proptest::array::uniform4(any::<f64>()),
+        proptest::array::uniform3(any::<f64>()),
+    )
+        .prop_map(|(flags, p, q, v)| VehicleState {
+            flags,
+            position_m: p,
+            orientation_wxyz: q,
+            velocity_m_s: v,
+            ..VehicleState::default()
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn garbage_never_panics_and_commands_stay_within_limits(
+        steps in proptest::collection::vec((arbitrary_frame(), arbitrary_vehicle(), 0u64..100_000_000), 1..40)
+    ) {
+        let mut servo = free_camera_servo();
+        let limits = servo.config().limits;
+        let mut now = 0u64;
+        for (frame, vehicle, dt) in &steps {
+            now += dt;
+            let out = servo.tick(&TickInput { now_ns: now, frame: Some(frame), vehicle });
+            let lin = Vector3::from(out.command.linear_m_s);
+            let ang = Vector3::from(out.command.angular_rad_s);
+            prop_assert!(lin.iter().chain(ang.iter()).all(|v| v.is_finite()));
+            prop_assert!(lin.norm() <= limits.max_linear_m_s * (1.0 + 1e-12));
+            prop_assert!(ang.norm() <= limits.max_angular_rad_s * (1.0 + 1e-12));
+        }
+    }
+}

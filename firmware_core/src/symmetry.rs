@@ -1,0 +1,231 @@
+//! Mirror symmetry of a partial reconstruction: the plane that maps each left keypoint onto
+//! its right twin, and the completion of missing twins by reflection.
+//!
+//! A real camera sees one side of a car, or its front, never all four wheels at once. The
+//! car is mirror-symmetric, so every pair seen on both sides measures the plane; a keypoint
+//! seen on one side only then gives its twin by reflection, and the category's protocol
+//! (four wheel centres) applies to the completed set. When the target is known to stand
+//! upright (a car on the ground, the map in a gravity-aligned odometry frame), the plane is
+//! vertical: its normal is taken horizontal, which halves the unknowns of the fit.
+
+use nalgebra::{Point3, Vector3};
+
+use crate::category::KeypointSet;
+
+/// A symmetry plane `{x : normal . x = offset}`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SymmetryPlane {
+    /// Unit normal, pointing from the right keypoints to the left ones.
+    pub normal: Vector3<f64>,
+    /// Signed distance of the plane from the origin along `normal`, metres.
+    pub offset: f64,
+    /// Pairs seen on both sides that measured the plane.
+    pub pairs_used: u32,
+    /// RMS distance between a left keypoint's reflection and its right twin, metres.
+    pub residual_rms: f64,
+}
+
+impl SymmetryPlane {
+    /// The mirror image of a point.
+    pub fn reflect(&self, p: &Point3<f64>) -> Point3<f64> {
+        let d = self.normal.dot(&p.coords) - self.offset;
+        p - self.normal * (2.0 * d)
+    }
+}
+
+fn finite(p: &Point3<f64>) -> bool {
+    p.coords.iter().all(|v| v.is_finite())
+}
+
+fn both<'a>(
+    set: &'a KeypointSet,
+    pairs: &'a [(u8, u8)],
+) -> impl Iterator<Item = (Point3<f64>, Point3<f64>)> + 'a {
+    pairs.iter().filter_map(|&(l, r)| {
+        match (
+            set.get(l as usize).copied().flatten(),
+            set.get(r as usize).copied().flatten(),
+        ) {
+            (Some(a), Some(b)) if finite(&a) && finite(&b) => Some((a, b)),
+            _ => None,
+        }
+    })
+}
+
+/// Fits the symmetry plane to the pairs of `set` seen on both sides. `up`, when given, is
+/// the direction the plane contains (the vertical of an upright object); its normal is then
+/// horizontal. Needs one pair with `up`, two without (the normal from one pair's chord is
+/// fine when the plane is known to be vertical; otherwise a second chord checks it). `None`
+/// when too few pairs or the chords cancel.
+pub fn fit_symmetry_plane(
+    set: &KeypointSet,
+    pairs: &[(u8, u8)],
+    up: Option<&Vector3<f64>>,
+) -> Option<SymmetryPlane> {
+    // The chords left - right are all parallel to the normal: their sum is its direction,
+    // long chords (mirrors, wheels) weigh most, which is where the relative noise is least.
+    let mut chord_sum = Vector3::zeros();
+    let mut count = 0u32;
+    for (l, r) in both(set, pairs) {
+        chord_sum += l - r;
+        count += 1;
+    }
+    let min_pairs = if up.is_some() { 1 } else { 2 };
+    if count < min_pairs {
+        return None;
+    }
+    if let Some(u) = up {
+        let un = u.norm();
+        if !(un > 0.0) || !un.is_finite() {
+            return None;
+        }
+        let u = u / un;
+        chord_sum -= u * u.dot(&chord_sum);
+    }
+    let norm = chord_sum.norm();
+    if !(norm > 1e-9) || !norm.is_finite() {
+        return None;
+    }
+    let normal = chord_sum / norm;
+    let mut offset = 0.0;
+    for (l, r) in both(set, pairs) {
+        offset += normal.dot(&(l.coords + r.coords)) * 0.5;
+    }
+    offset /= f64::from(count);
+    let mut plane = SymmetryPlane {
+        normal,
+        offset,
+        pairs_used: count,
+        residual_rms: 0.0,
+    };
+    let mut sq = 0.0;
+    for (l, r) in both(set, pairs) {
+        sq += (plane.reflect(&l) - r).norm_squared();
+    }
+    plane.residual_rms = libm::sqrt(sq / f64::from(count));
+    plane.residual_rms.is_finite().then_some(plane)
+}
+
+/// `set` with every missing twin of a seen keypoint filled in by reflection; the second
+/// value counts the keypoints filled in.
+pub fn complete_by_symmetry(
+    set: &KeypointSet,
+    pairs: &[(u8, u8)],
+    plane: &SymmetryPlane,
+) -> (KeypointSet, u32) {
+    let mut out = *set;
+    let mut filled = 0u32;
+    for &(l, r) in pairs {
+        let (li, ri) = (l as usize, r as usize);
+        let (a, b) = (
+            set.get(li).copied().flatten(),
+            set.get(ri).copied().flatten(),
+        );
+        let (missing, seen) = match (a, b) {
+            (Some(p), None) => (ri, p),
+            (None, Some(p)) => (li, p),
+            _ => continue,
+        };
+        if let Some(slot) = out.get_mut(missing) {
+            if finite(&seen) {
+                *slot = Some(plane.reflect(&seen));
+                filled += 1;
+            }
+        }
+    }
+    (out, filled)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::category::{CAR_SYMMETRY_PAIRS, EMPTY_KEYPOINT_SET};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+    /// A symmetric car in its own frame (x forward, y left, z up), then moved.
+    fn car(world_from_car: &Isometry3<f64>) -> KeypointSet {
+        let left: [[f64; 3]; 7] = [
+            [1.35, 0.77, 0.32],
+            [-1.35, 0.77, 0.32],
+            [2.2, 0.65, 0.75],
+            [-2.2, 0.66, 0.9],
+            [0.9, 1.0, 1.0],
+            [0.4, 0.6, 1.44],
+            [-1.0, 0.6, 1.42],
+        ];
+        let mut s = EMPTY_KEYPOINT_SET;
+        for (k, p) in left.iter().enumerate() {
+            let l = Point3::new(p[0], p[1], p[2]);
+            let r = Point3::new(p[0], -p[1], p[2]);
+            s[2 * k] = Some(world_from_car * l);
+            s[2 * k + 1] = Some(world_from_car * r);
+        }
+        // the table's order: wheels (0-3) are L_F, R_F, L_B, R_B
+        s
+    }
+
+    fn pose(yaw: f64, t: [f64; 3]) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+    }
+
+    #[test]
+    fn completes_the_hidden_side_exactly() {
+        for (k, yaw) in [0.0, 0.7, -2.0, 3.1].iter().enumerate() {
+            let world_from_car = pose(*yaw, [3.0 * k as f64, -2.0, 0.1]);
+            let full = car(&world_from_car);
+            let mut partial = full;
+            // The left side and the front pairs: right wheels and right rear hidden.
+            for i in [1usize, 3, 7, 13] {
+                partial[i] = None;
+            }
+            let up = Vector3::z();
+            let plane = fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, Some(&up)).unwrap();
+            assert_eq!(plane.pairs_used, 3);
+            assert!(plane.residual_rms < 1e-12);
+            let (done, filled) = complete_by_symmetry(&partial, &CAR_SYMMETRY_PAIRS, &plane);
+            assert_eq!(filled, 4);
+            for (p, q) in done.iter().zip(full.iter()) {
+                match (p, q) {
+                    (Some(p), Some(q)) => assert!((p - q).norm() < 1e-9),
+                    (None, None) => {}
+                    _ => panic!("completion differs in what is present"),
+                }
+            }
+            // Without the vertical, two pairs are needed and enough.
+            let free = fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, None).unwrap();
+            assert!((free.normal - plane.normal).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn one_pair_needs_the_vertical_and_none_gives_nothing() {
+        let full = car(&pose(0.3, [0.0, 0.0, 0.0]));
+        let mut one = EMPTY_KEYPOINT_SET;
+        one[10] = full[10];
+        one[11] = full[11];
+        one[0] = full[0];
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, None).is_none());
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_some());
+        one[11] = None;
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_none());
+        one[11] = Some(Point3::new(f64::NAN, 0.0, 0.0));
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_none());
+    }
+
+    #[test]
+    fn the_vertical_removes_the_noise_out_of_the_ground_plane() {
+        let world_from_car = pose(1.0, [2.0, 1.0, 0.0]);
+        let full = car(&world_from_car);
+        let mut tilted = full;
+        // A noisy right front roof corner, 5 cm too high.
+        tilted[11] = tilted[11].map(|p| p + Vector3::new(0.0, 0.0, 0.05));
+        let with_up =
+            fit_symmetry_plane(&tilted, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).unwrap();
+        assert!(with_up.normal.z.abs() < 1e-15);
+        let true_normal = world_from_car.rotation * Vector3::y();
+        assert!((with_up.normal - true_normal).norm() < 1e-9);
+    }
+}
