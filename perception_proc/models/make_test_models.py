@@ -22,6 +22,9 @@ Models (keypoint models: input `image` 1x3x256x256 float RGB, output 1x14x64x64)
   without size metadata: the sizes must come from a sidecar JSON (the test writes it).
 - kp_wrong_rank.onnx: output 1x14x4096 (rank 3): must be refused with a clear error.
 - kp_gray_input.onnx: input 1x1x256x256: must be refused with a clear error.
+- kp_13_keypoints.onnx: 13 heatmaps named as the first 13 car keypoints; kp_swapped.onnx:
+  14 heatmaps with L_HeadLight and R_HeadLight swapped in `keypoint_names`. Both are not
+  the car category's keypoints and must be refused (count, order).
 
 Detectors (input `images` 1x3x320x320, RGB in [0, 1], letterboxed; constant outputs):
 
@@ -193,6 +196,22 @@ def kp_wrong(out_dir):
     save(model, out_dir, "kp_gray_input", {"input": [1, 1, IN_H, IN_W]}, kp_metadata())
 
 
+def kp_category(out_dir):
+    for name, k, names in [
+        ("kp_13_keypoints", K - 1, NAMES[:K - 1]),
+        ("kp_swapped", K, NAMES[:4] + [NAMES[5], NAMES[4]] + NAMES[6:]),
+    ]:
+        zn, zero = zero_of_input("z", "image")
+        hm = numpy_helper.from_array(np.zeros((1, k, HM_H, HM_W), np.float32), "hm")
+        model = make_model(
+            zn + [helper.make_node("Add", ["hm", "z_z"], ["heatmaps"])], [image_input()],
+            [helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [1, k, HM_H, HM_W])],
+            [zero, hm], name)
+        meta = kp_metadata()
+        meta["keypoint_names"] = ",".join(names)
+        save(model, out_dir, name, {"heatmap": [1, k, HM_H, HM_W], "names": names}, meta)
+
+
 DET_IN = 320
 NUM_CLASSES = 80
 CAR = 2
@@ -251,6 +270,7 @@ def main():
     kp_blobs(out_dir)
     kp_blobs(out_dir, "kp_dynamic", dynamic=True)
     kp_wrong(out_dir)
+    kp_category(out_dir)
     detectors(out_dir)
 
 

@@ -30,6 +30,8 @@ use ort::value::{TensorElementType, TensorRef};
 use serde::Deserialize;
 use shm_schemas::{keypoint_flags, Keypoint, MAX_KEYPOINTS};
 
+use firmware_core::category::CAR_KEYPOINT_NAMES;
+
 use crate::decode::decode_heatmaps;
 use crate::geometry::{heatmap_to_input, CropTransform};
 use crate::model::{self, LoadedModel, ModelError, SessionOptions};
@@ -298,14 +300,21 @@ impl KeypointModel {
                 "crop_margin {crop_margin} must be positive"
             )));
         }
-        let names =
-            names_meta.unwrap_or_else(|| (0..num_keypoints).map(|i| format!("kp{i}")).collect());
+        let names = names_meta.unwrap_or_else(|| {
+            (0..num_keypoints)
+                .map(|i| match CAR_KEYPOINT_NAMES.get(i) {
+                    Some(n) => n.to_string(),
+                    None => format!("kp{i}"),
+                })
+                .collect()
+        });
         if names.len() != num_keypoints {
             return Err(desc_err(format!(
                 "{} keypoint names for {num_keypoints} heatmaps",
                 names.len()
             )));
         }
+        check_car_keypoints(path, &names)?;
 
         let spec = KeypointModelSpec {
             input_name,
@@ -438,6 +447,32 @@ impl KeypointModel {
             image_height,
             confidence_threshold,
         )
+    }
+}
+
+/// Checks that a keypoint model's outputs are the car category's keypoints: as many
+/// heatmaps as `firmware_core::category::CAR_KEYPOINT_NAMES`, named the same, in the same
+/// order (the servo reads keypoint `i` as the category's keypoint `i`).
+pub fn check_car_keypoints(path: &Path, names: &[String]) -> Result<(), ModelError> {
+    if names.len() != CAR_KEYPOINT_NAMES.len() {
+        return Err(ModelError::KeypointCount {
+            path: path.to_path_buf(),
+            found: names.len(),
+            expected: CAR_KEYPOINT_NAMES.len(),
+        });
+    }
+    match names
+        .iter()
+        .zip(CAR_KEYPOINT_NAMES.iter())
+        .position(|(n, e)| n != e)
+    {
+        Some(index) => Err(ModelError::KeypointNames {
+            path: path.to_path_buf(),
+            index,
+            found: names[index].clone(),
+            expected: CAR_KEYPOINT_NAMES[index],
+        }),
+        None => Ok(()),
     }
 }
 

@@ -38,6 +38,36 @@ pub enum ModelError {
         /// What is wrong.
         problem: String,
     },
+    /// A keypoint model whose heatmap count is not the car category's keypoint count.
+    #[error(
+        "keypoint model {path:?} outputs {found} heatmaps, the car category has {expected} \
+         keypoints ({order})",
+        order = car_keypoint_order()
+    )]
+    KeypointCount {
+        /// The path.
+        path: PathBuf,
+        /// Heatmaps the model outputs.
+        found: usize,
+        /// Keypoints of the car category.
+        expected: usize,
+    },
+    /// A keypoint model whose `keypoint_names` are not the car category's, in order.
+    #[error(
+        "keypoint model {path:?} names keypoint {index} {found:?}, the car category's is \
+         {expected:?}: keypoint_names must list the car keypoints in this order: {order}",
+        order = car_keypoint_order()
+    )]
+    KeypointNames {
+        /// The path.
+        path: PathBuf,
+        /// First position (0-based) where the names differ.
+        index: usize,
+        /// The model's name there.
+        found: String,
+        /// The category's name there.
+        expected: &'static str,
+    },
     /// A sidecar JSON or metadata entry is malformed.
     #[error("model description for {path:?} is invalid: {problem}")]
     Description {
@@ -77,6 +107,11 @@ pub enum ModelError {
     /// OpenCV failed while preparing the input.
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
+}
+
+/// The car category's keypoint names, comma-separated, for error messages.
+fn car_keypoint_order() -> String {
+    firmware_core::category::CAR_KEYPOINT_NAMES.join(",")
 }
 
 /// A loaded model: the session plus what was read from the file.

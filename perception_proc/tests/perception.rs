@@ -601,6 +601,71 @@ fn bad_models_give_clear_errors() {
     assert_eq!(m.spec().crop_margin, 1.5);
 }
 
+#[test]
+fn keypoint_models_must_output_the_car_keypoints() {
+    let rt = runtime();
+    let opts = SessionOptions::default();
+    let e = KeypointModel::load(&rt, &model("kp_13_keypoints"), opts).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ModelError::KeypointCount {
+                found: 13,
+                expected: 14,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // The message says what the order must be.
+    assert!(
+        e.to_string()
+            .contains("L_F_WheelCenter,R_F_WheelCenter,L_B_WheelCenter"),
+        "{e}"
+    );
+    let e = KeypointModel::load(&rt, &model("kp_swapped"), opts).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            ModelError::KeypointNames {
+                index: 4,
+                found,
+                expected: "L_HeadLight",
+                ..
+            } if found == "R_HeadLight"
+        ),
+        "{e}"
+    );
+
+    // Names from a sidecar are checked the same way (and win over the metadata).
+    let dir = scratch("category");
+    let names: Vec<&str> = firmware_core::category::CAR_KEYPOINT_NAMES.to_vec();
+    let mut misnamed = names.clone();
+    misnamed[9] = "RightMirror";
+    let copy = dir.join("kp.onnx");
+    std::fs::copy(model("kp_constant"), &copy).unwrap();
+    std::fs::write(
+        dir.join("kp.json"),
+        serde_json::json!({ "keypoint_names": misnamed }).to_string(),
+    )
+    .unwrap();
+    let e = KeypointModel::load(&rt, &copy, opts).unwrap_err();
+    assert!(
+        matches!(&e, ModelError::KeypointNames { index: 9, found, .. } if found == "RightMirror"),
+        "{e}"
+    );
+    // A sidecar with the car's names in order makes the swapped model loadable.
+    let swapped = dir.join("swapped.onnx");
+    std::fs::copy(model("kp_swapped"), &swapped).unwrap();
+    std::fs::write(
+        dir.join("swapped.json"),
+        serde_json::json!({ "keypoint_names": names }).to_string(),
+    )
+    .unwrap();
+    let m = KeypointModel::load(&rt, &swapped, opts).unwrap();
+    assert_eq!(m.spec().names, names);
+}
+
 /// Runs the binary and returns (exit code, stderr).
 fn run_bin(args: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String) {
     let mut c = Command::new(BIN);
