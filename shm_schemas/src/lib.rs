@@ -9,7 +9,14 @@ use core::fmt;
 #[cfg(feature = "iceoryx2")]
 use iceoryx2::prelude::ZeroCopySend;
 
+use bytemuck::{Pod, Zeroable};
+
+/// Re-exported so that users of [`ShmMessage`] need no dependency of their own.
+pub use bytemuck;
+
 /// Version of every message layout in this crate; bumped on any layout change.
+// Still 1 after `VelocityCommand::frame` became a `u32`: the bytes are those of the former
+// `repr(C)` enum (4 bytes, 0 body, 1 camera), so old and new binaries read each other.
 pub const SCHEMA_VERSION: u32 = 1;
 /// Keypoint slots in a [`KeypointFrame`]; the car category uses 14.
 pub const MAX_KEYPOINTS: usize = 16;
@@ -25,7 +32,8 @@ pub const VELOCITY_COMMAND_SERVICE: &str = "crossvs/velocity_command";
 /// iceoryx2 service carrying [`VehicleState`]s from a simulated vehicle.
 pub const VEHICLE_STATE_SERVICE: &str = "crossvs/vehicle_state";
 
-/// Bits of [`Keypoint::flags`].
+/// Bits of [`Keypoint::flags`]. A reader tests only the bits it knows; other bits are
+/// ignored (room for new ones without a schema change).
 pub mod keypoint_flags {
     /// The detector reported this keypoint (its coordinates are meaningful).
     pub const DETECTED: u32 = 1 << 0;
@@ -35,7 +43,7 @@ pub mod keypoint_flags {
 
 /// One semantic keypoint in full-image pixel coordinates (distorted, as captured).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -72,7 +80,7 @@ impl Keypoint {
 
 /// Axis-aligned box around the object, pixels.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -95,7 +103,7 @@ pub struct BoundingBox {
 
 /// The keypoints perception found in one camera frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -159,6 +167,11 @@ pub enum KeypointFrameError {
     },
     /// Image width or height is zero.
     EmptyImage,
+    /// `bbox.valid` is neither 0 nor 1.
+    BadBoxFlag {
+        /// The value found.
+        value: u32,
+    },
     /// A detected keypoint has a NaN or infinite coordinate or confidence.
     NonFinite {
         /// Keypoint index.
@@ -195,6 +208,9 @@ impl fmt::Display for KeypointFrameError {
                 write!(f, "{count} keypoints, at most {MAX_KEYPOINTS}")
             }
             Self::EmptyImage => f.write_str("image width or height is zero"),
+            Self::BadBoxFlag { value } => {
+                write!(f, "bounding box flag {value}, expected 0 or 1")
+            }
             Self::NonFinite { index } => write!(f, "keypoint {index} is not finite"),
             Self::OutsideImage { index } => write!(f, "keypoint {index} lies outside the image"),
             Self::ConfidenceOutOfRange { index } => {
@@ -238,6 +254,11 @@ impl KeypointFrame {
         if self.image_width_px == 0 || self.image_height_px == 0 {
             return Err(KeypointFrameError::EmptyImage);
         }
+        if self.bbox.valid > 1 {
+            return Err(KeypointFrameError::BadBoxFlag {
+                value: self.bbox.valid,
+            });
+        }
         if self.publish_time_ns < self.capture_time_ns {
             return Err(KeypointFrameError::PublishedBeforeCapture);
         }
@@ -272,7 +293,7 @@ impl KeypointFrame {
 
 /// The vehicle's odometry: where it thinks it is, in its odometry (world) frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -309,7 +330,8 @@ impl Default for VehicleState {
     }
 }
 
-/// Bits of [`VehicleState::flags`].
+/// Bits of [`VehicleState::flags`]. A reader tests only the bits it knows; other bits are
+/// ignored.
 pub mod vehicle_flags {
     /// Position and orientation are valid.
     pub const POSE_VALID: u32 = 1 << 0;
@@ -319,16 +341,12 @@ pub mod vehicle_flags {
     pub const LINK_UP: u32 = 1 << 2;
 }
 
-/// Frame a [`VelocityCommand`] is expressed in.
-// `repr(C)` (a C `int`, 4 bytes on every Linux target; checked in `layout_is_fixed`):
-// iceoryx2's `ZeroCopySend` derive accepts only `repr(C)`.
-#[repr(C)]
+/// Frame a [`VelocityCommand`] is expressed in. Not itself a shared-memory type: the
+/// message carries it as a `u32` ([`VelocityCommand::frame`]), since another process (or a
+/// bit flip) can write any value there and an unknown enum discriminant would be undefined
+/// behaviour in the reader. Decode with [`CommandFrame::try_from`].
+#[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[cfg_attr(
-    feature = "iceoryx2",
-    derive(iceoryx2::prelude::ZeroCopySend),
-    type_name("crossvs/CommandFrame/v1")
-)]
 pub enum CommandFrame {
     /// Body frame (FLU); only `linear_m_s` and `angular_rad_s[2]` (yaw rate) are used:
     /// the 4-DOF quadcopter command.
@@ -338,9 +356,110 @@ pub enum CommandFrame {
     Camera = 1,
 }
 
+impl CommandFrame {
+    /// The value [`VelocityCommand::frame`] carries for this frame.
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// Readable name of a raw [`VelocityCommand::frame`] value (`"unknown"` for any other).
+    pub const fn name_of(code: u32) -> &'static str {
+        match code {
+            0 => "body",
+            1 => "camera",
+            _ => "unknown",
+        }
+    }
+}
+
+impl From<CommandFrame> for u32 {
+    fn from(frame: CommandFrame) -> Self {
+        frame.code()
+    }
+}
+
+// `command.frame == CommandFrame::Body` reads as before the field became a `u32`; an
+// unknown value equals no frame.
+impl PartialEq<CommandFrame> for u32 {
+    fn eq(&self, frame: &CommandFrame) -> bool {
+        *self == frame.code()
+    }
+}
+
+impl PartialEq<u32> for CommandFrame {
+    fn eq(&self, code: &u32) -> bool {
+        self.code() == *code
+    }
+}
+
+/// A [`VelocityCommand::frame`] value that names no [`CommandFrame`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnknownCommandFrame {
+    /// The value found.
+    pub value: u32,
+}
+
+impl fmt::Display for UnknownCommandFrame {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "unknown velocity command frame {} (0 body, 1 camera)",
+            self.value
+        )
+    }
+}
+
+impl core::error::Error for UnknownCommandFrame {}
+
+impl TryFrom<u32> for CommandFrame {
+    type Error = UnknownCommandFrame;
+
+    fn try_from(value: u32) -> Result<Self, Self::Error> {
+        match value {
+            0 => Ok(Self::Body),
+            1 => Ok(Self::Camera),
+            _ => Err(UnknownCommandFrame { value }),
+        }
+    }
+}
+
+/// Why a [`VelocityCommand`] was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VelocityCommandError {
+    /// `frame` names no [`CommandFrame`].
+    UnknownFrame(UnknownCommandFrame),
+    /// `hold` is neither 0 nor 1.
+    BadHoldFlag {
+        /// The value found.
+        value: u32,
+    },
+    /// A velocity component is NaN or infinite.
+    NonFinite,
+}
+
+impl fmt::Display for VelocityCommandError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::UnknownFrame(e) => e.fmt(f),
+            Self::BadHoldFlag { value } => {
+                write!(f, "velocity command hold flag {value}, expected 0 or 1")
+            }
+            Self::NonFinite => f.write_str("velocity command is not finite"),
+        }
+    }
+}
+
+impl core::error::Error for VelocityCommandError {}
+
+impl From<UnknownCommandFrame> for VelocityCommandError {
+    fn from(e: UnknownCommandFrame) -> Self {
+        Self::UnknownFrame(e)
+    }
+}
+
 /// A velocity set-point for the vehicle.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -349,8 +468,9 @@ pub enum CommandFrame {
 pub struct VelocityCommand {
     /// The tick that produced it, monotonic nanoseconds.
     pub time_ns: u64,
-    /// Which frame the vectors are in.
-    pub frame: CommandFrame,
+    /// Which frame the vectors are in: a [`CommandFrame`] as `u32` (0 body, 1 camera);
+    /// read it with [`VelocityCommand::frame`].
+    pub frame: u32,
     /// 1 when this is a deliberate hold (all zeros), 0 otherwise.
     pub hold: u32,
     /// Linear velocity, m/s.
@@ -360,21 +480,60 @@ pub struct VelocityCommand {
 }
 
 impl VelocityCommand {
+    /// A set-point (not a hold) in `frame`.
+    pub const fn new(
+        time_ns: u64,
+        frame: CommandFrame,
+        linear_m_s: [f64; 3],
+        angular_rad_s: [f64; 3],
+    ) -> Self {
+        Self {
+            time_ns,
+            frame: frame.code(),
+            hold: 0,
+            linear_m_s,
+            angular_rad_s,
+        }
+    }
+
     /// Zero velocity, flagged as a hold.
     pub const fn hold(time_ns: u64, frame: CommandFrame) -> Self {
         Self {
             time_ns,
-            frame,
+            frame: frame.code(),
             hold: 1,
             linear_m_s: [0.0; 3],
             angular_rad_s: [0.0; 3],
         }
     }
+
+    /// The frame, or the unknown value another process wrote.
+    pub fn frame(&self) -> Result<CommandFrame, UnknownCommandFrame> {
+        CommandFrame::try_from(self.frame)
+    }
+
+    /// Checks what a vehicle must not guess at: a known frame, a hold flag of 0 or 1, finite
+    /// velocities.
+    pub fn validate(&self) -> Result<(), VelocityCommandError> {
+        self.frame()?;
+        if self.hold > 1 {
+            return Err(VelocityCommandError::BadHoldFlag { value: self.hold });
+        }
+        if !self
+            .linear_m_s
+            .iter()
+            .chain(self.angular_rad_s.iter())
+            .all(|v| v.is_finite())
+        {
+            return Err(VelocityCommandError::NonFinite);
+        }
+        Ok(())
+    }
 }
 
 /// The simulated vehicle's true pose (simulation and emulation only).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -404,7 +563,7 @@ impl Default for GroundTruthPose {
 
 /// What the servo did in one tick, for monitoring.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Pod, Zeroable)]
 #[cfg_attr(
     feature = "iceoryx2",
     derive(iceoryx2::prelude::ZeroCopySend),
@@ -445,10 +604,27 @@ pub struct Telemetry {
     pub overruns: u64,
 }
 
+/// Every type that crosses shared memory. The supertrait is the compile-time proof that
+/// any bit pattern another process writes is a valid value: `Pod` holds only for
+/// `#[repr(C)]` structs of integers, floats and arrays of them with no padding, so an enum
+/// or `bool` field (or a padding hole) in a message fails to compile here. Hosts bound
+/// their publish/subscribe helpers by it.
+pub trait ShmMessage: Pod + fmt::Debug {}
+
+impl ShmMessage for Keypoint {}
+impl ShmMessage for BoundingBox {}
+impl ShmMessage for KeypointFrame {}
+impl ShmMessage for VehicleState {}
+impl ShmMessage for VelocityCommand {}
+impl ShmMessage for GroundTruthPose {}
+impl ShmMessage for Telemetry {}
+
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
     use core::mem::{align_of, offset_of, size_of};
+    use std::string::ToString;
 
     fn good_frame() -> KeypointFrame {
         let mut frame = KeypointFrame {
@@ -474,7 +650,11 @@ mod tests {
         assert_eq!(size_of::<KeypointFrame>(), 72 + 24 * MAX_KEYPOINTS);
         assert_eq!(align_of::<KeypointFrame>(), 8);
         assert_eq!(size_of::<CommandFrame>(), 4);
+        assert_eq!(offset_of!(VelocityCommand, frame), 8);
+        assert_eq!(offset_of!(VelocityCommand, hold), 12);
         assert_eq!(size_of::<VelocityCommand>(), 64);
+        assert_eq!(size_of::<Telemetry>(), 168);
+        assert_eq!(offset_of!(Telemetry, command), 72);
         assert_eq!(size_of::<VehicleState>(), 16 + 8 * 13);
         assert_eq!(size_of::<GroundTruthPose>(), 72);
     }
@@ -560,5 +740,164 @@ mod tests {
         };
         assert_eq!(f.validate(None), Ok(()));
         assert!(!f.keypoints[2].is_usable());
+    }
+
+    /// `bytes` read as a `T`, as a subscriber sees another process's sample.
+    fn from_raw<T: ShmMessage>(bytes: &[u8]) -> T {
+        bytemuck::pod_read_unaligned(bytes)
+    }
+
+    fn camera_command() -> VelocityCommand {
+        VelocityCommand::new(5, CommandFrame::Camera, [0.1, -0.2, 0.3], [0.0, 0.0, 0.4])
+    }
+
+    #[test]
+    fn an_unknown_command_frame_in_raw_bytes_is_a_typed_error() {
+        let mut bytes = [0u8; size_of::<VelocityCommand>()];
+        bytes.copy_from_slice(bytemuck::bytes_of(&camera_command()));
+        let at = offset_of!(VelocityCommand, frame);
+        bytes[at..at + 4].copy_from_slice(&7u32.to_le_bytes());
+        let c: VelocityCommand = from_raw(&bytes);
+        assert_eq!(c.frame, 7);
+        assert_eq!(c.frame(), Err(UnknownCommandFrame { value: 7 }));
+        assert_eq!(
+            c.validate(),
+            Err(VelocityCommandError::UnknownFrame(UnknownCommandFrame {
+                value: 7
+            }))
+        );
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "unknown velocity command frame 7 (0 body, 1 camera)"
+        );
+        for bad in [2, u32::MAX, 0x8000_0000] {
+            assert_eq!(
+                CommandFrame::try_from(bad),
+                Err(UnknownCommandFrame { value: bad })
+            );
+            assert_eq!(CommandFrame::name_of(bad), "unknown");
+        }
+
+        // The same inside a Telemetry sample.
+        let t = Telemetry {
+            command: camera_command(),
+            ..Telemetry::default()
+        };
+        let mut bytes = [0u8; size_of::<Telemetry>()];
+        bytes.copy_from_slice(bytemuck::bytes_of(&t));
+        let at = offset_of!(Telemetry, command) + offset_of!(VelocityCommand, frame);
+        bytes[at..at + 4].copy_from_slice(&3u32.to_le_bytes());
+        let t: Telemetry = from_raw(&bytes);
+        assert_eq!(t.command.frame(), Err(UnknownCommandFrame { value: 3 }));
+    }
+
+    #[test]
+    fn the_command_frame_keeps_the_bytes_of_the_former_enum() {
+        // 0 body, 1 camera, little-endian u32 at offset 8: what the `repr(C)` enum wrote.
+        let c = camera_command();
+        assert_eq!(&bytemuck::bytes_of(&c)[8..12], &1u32.to_le_bytes());
+        let h = VelocityCommand::hold(9, CommandFrame::Body);
+        assert_eq!(&bytemuck::bytes_of(&h)[8..12], &0u32.to_le_bytes());
+        assert_eq!((h.hold, h.frame()), (1, Ok(CommandFrame::Body)));
+        for f in [CommandFrame::Body, CommandFrame::Camera] {
+            assert_eq!(CommandFrame::try_from(u32::from(f)), Ok(f));
+        }
+        assert_eq!(CommandFrame::name_of(CommandFrame::Camera.code()), "camera");
+        assert!(c.frame == CommandFrame::Camera && c.frame != CommandFrame::Body);
+        assert!(CommandFrame::Camera == c.frame);
+        assert!(7u32 != CommandFrame::Body && 7u32 != CommandFrame::Camera);
+        assert_eq!(VelocityCommand::default().frame(), Ok(CommandFrame::Body));
+    }
+
+    #[test]
+    fn command_validation_rejects_a_bad_hold_flag_and_non_finite_values() {
+        assert_eq!(camera_command().validate(), Ok(()));
+        assert_eq!(
+            VelocityCommand::hold(0, CommandFrame::Camera).validate(),
+            Ok(())
+        );
+        let mut c = camera_command();
+        c.hold = 2;
+        assert_eq!(
+            c.validate(),
+            Err(VelocityCommandError::BadHoldFlag { value: 2 })
+        );
+        let mut c = camera_command();
+        c.angular_rad_s[1] = f64::INFINITY;
+        assert_eq!(c.validate(), Err(VelocityCommandError::NonFinite));
+    }
+
+    #[test]
+    fn a_box_flag_other_than_0_or_1_is_rejected() {
+        let mut f = good_frame();
+        f.bbox.valid = 1;
+        assert_eq!(f.validate(None), Ok(()));
+        f.bbox.valid = 2;
+        assert_eq!(
+            f.validate(None),
+            Err(KeypointFrameError::BadBoxFlag { value: 2 })
+        );
+    }
+
+    fn round_trip<T: ShmMessage + PartialEq>(v: T) {
+        let back: T = from_raw(bytemuck::bytes_of(&v));
+        assert_eq!(bytemuck::bytes_of(&back), bytemuck::bytes_of(&v));
+    }
+
+    #[test]
+    fn every_message_round_trips_through_its_bytes() {
+        round_trip(good_frame());
+        round_trip(Keypoint::detected(1.5, 2.5, 0.25));
+        round_trip(BoundingBox {
+            valid: 1,
+            score: 0.5,
+            ..BoundingBox::default()
+        });
+        round_trip(VehicleState {
+            time_ns: 3,
+            flags: vehicle_flags::POSE_VALID | vehicle_flags::FLYING,
+            ..VehicleState::default()
+        });
+        round_trip(camera_command());
+        round_trip(GroundTruthPose::default());
+        round_trip(Telemetry {
+            tick: 4,
+            command: camera_command(),
+            position_error_m: f64::NAN,
+            ..Telemetry::default()
+        });
+        let f: KeypointFrame = from_raw(bytemuck::bytes_of(&good_frame()));
+        assert_eq!(f.validate(Some(1_000)), Ok(()));
+    }
+
+    /// Some fixed garbage: every reader must turn it into a value and a verdict, never UB.
+    fn garbage<const N: usize>(seed: u64) -> [u8; N] {
+        let mut x = seed | 1;
+        core::array::from_fn(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+    }
+
+    #[test]
+    fn any_bytes_are_a_message_and_readers_give_a_verdict() {
+        for seed in 0..200u64 {
+            let f: KeypointFrame = from_raw(&garbage::<{ size_of::<KeypointFrame>() }>(seed));
+            let _ = f.validate(None);
+            let _ = f.keypoints().iter().filter(|k| k.is_usable()).count();
+            let c: VelocityCommand = from_raw(&garbage::<{ size_of::<VelocityCommand>() }>(seed));
+            let _ = c.validate();
+            let t: Telemetry = from_raw(&garbage::<{ size_of::<Telemetry>() }>(seed));
+            let _ = t.command.frame();
+            let _: VehicleState = from_raw(&garbage::<{ size_of::<VehicleState>() }>(seed));
+            let _: GroundTruthPose = from_raw(&garbage::<{ size_of::<GroundTruthPose>() }>(seed));
+        }
+        let all_ones: KeypointFrame = from_raw(&[0xff; size_of::<KeypointFrame>()]);
+        assert_eq!(
+            all_ones.validate(None),
+            Err(KeypointFrameError::WrongSchemaVersion { found: u32::MAX })
+        );
     }
 }

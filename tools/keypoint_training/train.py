@@ -28,7 +28,11 @@ import sys
 import time
 
 import numpy as np
-import torch
+
+# OpenMP threads that spin while waiting lose 3-4x on a machine whose cores are shared
+# (measured here: 1.7 vs 5-6 images/s at load 5 on 2 cores); set before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import torch  # noqa: E402
 
 import crop as cropmod
 import dataset as ds

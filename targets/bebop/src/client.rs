@@ -116,11 +116,12 @@ pub enum BebopError {
         /// The timeout.
         timeout_ms: u64,
     },
-    /// The velocity command is not in the body frame.
+    /// The velocity command is not in the body frame (its `frame` value, which may name no
+    /// frame).
     #[error(
-        "velocity command frame {0:?} is not supported (the Bebop takes body-frame 4-DOF commands)"
+        "velocity command frame {0} is not supported (the Bebop takes body-frame 4-DOF commands, frame 0)"
     )]
-    UnsupportedFrame(CommandFrame),
+    UnsupportedFrame(u32),
     /// The link is down (for operations that need it up).
     #[error("link to the drone is down")]
     LinkDown,

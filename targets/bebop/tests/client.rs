@@ -41,7 +41,7 @@ impl Commander {
                 if let Some(v) = *sp.lock().unwrap() {
                     let cmd = VelocityCommand {
                         time_ns: k,
-                        frame: CommandFrame::Body,
+                        frame: CommandFrame::Body.code(),
                         hold: 0,
                         linear_m_s: [v[0], v[1], v[2]],
                         angular_rad_s: [0.0, 0.0, v[3]],
@@ -345,7 +345,7 @@ fn set_points_delivered_at_once(pcmd_on_new_setpoint: bool) -> u32 {
     for k in 1..=10u64 {
         let cmd = VelocityCommand {
             time_ns: k,
-            frame: CommandFrame::Body,
+            frame: CommandFrame::Body.code(),
             hold: 0,
             linear_m_s: [0.0; 3],
             angular_rad_s: [0.0; 3],

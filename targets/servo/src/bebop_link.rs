@@ -304,21 +304,21 @@ mod tests {
     fn only_finite_body_commands_pass() {
         let mut c = VelocityCommand {
             time_ns: 0,
-            frame: CommandFrame::Body,
+            frame: CommandFrame::Body.code(),
             hold: 0,
             linear_m_s: [0.5, 0.0, 0.0],
             angular_rad_s: [0.0, 0.0, 0.1],
         };
         assert_eq!(check_command(&c), Ok(()));
-        c.frame = CommandFrame::Camera;
+        c.frame = CommandFrame::Camera.code();
         assert_eq!(
             check_command(&c),
             Err(LinkError::Refused(VehicleError::WrongFrame {
                 expected: CommandFrame::Body,
-                found: CommandFrame::Camera
+                found: CommandFrame::Camera.code()
             }))
         );
-        c.frame = CommandFrame::Body;
+        c.frame = CommandFrame::Body.code();
         c.linear_m_s[1] = f64::NAN;
         assert_eq!(
             check_command(&c),

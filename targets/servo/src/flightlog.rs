@@ -357,7 +357,7 @@ impl TickRecord {
         let o = &self.outputs;
         let c = &o.command;
         e.u64(c.time_ns);
-        e.u32(c.frame as u32);
+        e.u32(c.frame);
         e.u32(c.hold);
         e.f64s(&c.linear_m_s);
         e.f64s(&c.angular_rad_s);
@@ -382,8 +382,9 @@ impl TickRecord {
         debug_assert_eq!(e.at, RECORD_SIZE);
     }
 
-    /// Decodes a record; `None` when the length is not [`RECORD_SIZE`] or the command frame
-    /// is unknown.
+    /// Decodes a record; `None` when the length is not [`RECORD_SIZE`]. Every bit pattern
+    /// of the right length is a record (the fields are integers and floats, as in shared
+    /// memory).
     pub fn decode(bytes: &[u8]) -> Option<Self> {
         if bytes.len() != RECORD_SIZE {
             return None;
@@ -439,16 +440,10 @@ impl TickRecord {
             velocity_m_s: d.f64s(),
             angular_velocity_rad_s: d.f64s(),
         };
-        let time_ns = d.u64();
-        let frame = match d.u32() {
-            0 => CommandFrame::Body,
-            1 => CommandFrame::Camera,
-            _ => return None,
-        };
         r.outputs = CoreOutputs {
             command: VelocityCommand {
-                time_ns,
-                frame,
+                time_ns: d.u64(),
+                frame: d.u32(),
                 hold: d.u32(),
                 linear_m_s: d.f64s(),
                 angular_rad_s: d.f64s(),
@@ -773,7 +768,7 @@ fn telemetry_json(r: &TickRecord) -> serde_json::Value {
         "yaw_error_deg": finite_or_null(o.yaw_error_rad.to_degrees()),
         "reprojection_rms_px": finite_or_null(o.reprojection_rms_px),
         "command": {
-            "frame": match o.command.frame { CommandFrame::Body => "body", CommandFrame::Camera => "camera" },
+            "frame": CommandFrame::name_of(o.command.frame),
             "hold": o.command.hold == 1,
             "linear_m_s": o.command.linear_m_s,
             "angular_rad_s": o.command.angular_rad_s,
@@ -1129,7 +1124,7 @@ mod tests {
         r.frame.sequence = 7;
         r.frame.keypoints[3] = Keypoint::detected(1.25, -0.0, 0.5);
         r.vehicle.position_m = [1.0, f64::MIN_POSITIVE, -3.5];
-        r.outputs.command.frame = CommandFrame::Camera;
+        r.outputs.command.frame = CommandFrame::Camera.code();
         r.outputs.command.linear_m_s = [0.1, 0.2, 0.3];
         r.outputs.world_from_camera = [1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0];
         r.delivery = Delivery {

@@ -6,7 +6,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shm_schemas::{
-    CommandFrame, GroundTruthPose, KeypointFrame, Telemetry, VehicleState, VelocityCommand,
+    CommandFrame, GroundTruthPose, KeypointFrame, ShmMessage, Telemetry, VehicleState,
+    VelocityCommand,
 };
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -57,8 +58,9 @@ fn service_name(name: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(name).map_err(|e| setup(format!("service name `{name}`"), e))
 }
 
-/// Opens (or creates) a publish-subscribe service of `T` with the default QoS.
-pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+/// Opens (or creates) a publish-subscribe service of `T` with the default QoS. `T` is a
+/// [`ShmMessage`]: any bytes another process writes are a valid `T`.
+pub fn publisher<T: ShmMessage + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> Result<Publisher<ipc::Service, T, ()>, IpcError> {
@@ -74,7 +76,7 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
 }
 
 /// Opens (or creates) a publish-subscribe service of `T` and subscribes.
-pub fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+pub fn subscriber<T: ShmMessage + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {

@@ -207,7 +207,7 @@ mod tests {
         assert_eq!(s0.position_m, [1.0, 2.0, 1.5]);
         let cmd = VelocityCommand {
             time_ns: 1_000_000_000,
-            frame: CommandFrame::Body,
+            frame: CommandFrame::Body.code(),
             hold: 0,
             linear_m_s: [1.0, 0.0, 0.0],
             angular_rad_s: [0.0; 3],
@@ -225,7 +225,7 @@ mod tests {
         assert_eq!(gt.position_m, s3.position_m);
         // Camera-frame commands are refused by the quadcopter.
         let wrong = VelocityCommand {
-            frame: CommandFrame::Camera,
+            frame: CommandFrame::Camera.code(),
             ..cmd
         };
         assert!(link.send(&wrong).is_err());
@@ -237,7 +237,7 @@ mod tests {
         link.state(0).unwrap();
         let cmd = VelocityCommand {
             time_ns: 0,
-            frame: CommandFrame::Camera,
+            frame: CommandFrame::Camera.code(),
             hold: 0,
             linear_m_s: [0.0, 0.0, 0.5],
             angular_rad_s: [0.0; 3],

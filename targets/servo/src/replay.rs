@@ -71,7 +71,10 @@ enum V {
 fn fields(o: &CoreOutputs) -> Vec<(String, V)> {
     let mut v = vec![
         ("command.time_ns".to_string(), V::U(o.command.time_ns)),
-        ("command.frame".to_string(), V::U(o.command.frame as u64)),
+        (
+            "command.frame".to_string(),
+            V::U(u64::from(o.command.frame)),
+        ),
         ("command.hold".to_string(), V::U(u64::from(o.command.hold))),
     ];
     for (i, x) in o.command.linear_m_s.iter().enumerate() {

@@ -135,7 +135,7 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     // A camera-frame twist is refused by the link.
     let mut cmd = VelocityCommand {
         time_ns: now,
-        frame: CommandFrame::Camera,
+        frame: CommandFrame::Camera.code(),
         hold: 0,
         linear_m_s: [0.0, 0.0, 0.5],
         angular_rad_s: [0.0; 3],
@@ -144,7 +144,7 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
 
     // 0.5 m/s forward and 0.2 m/s left in the body frame for 2.5 s, at the servo's 25 Hz.
     let (vx, vy) = (0.5, 0.2);
-    cmd.frame = CommandFrame::Body;
+    cmd.frame = CommandFrame::Body.code();
     cmd.linear_m_s = [vx, vy, 0.0];
     let move_start = Instant::now();
     let (mut sent, mut delivered) = (0u32, 0u32);

@@ -9,12 +9,12 @@ use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum VehicleError {
     /// The command is in a frame this vehicle does not take.
-    #[error("this vehicle takes {expected:?}-frame commands, got {found:?}")]
+    #[error("this vehicle takes {expected:?}-frame commands, got frame {found}")]
     WrongFrame {
         /// The frame this vehicle takes.
         expected: CommandFrame,
-        /// The frame of the command.
-        found: CommandFrame,
+        /// The command's `frame` value, which may name no frame.
+        found: u32,
     },
     /// A component is NaN or infinite.
     #[error("the command is not finite")]
@@ -320,7 +320,7 @@ mod tests {
     fn cmd(frame: CommandFrame, lin: [f64; 3], ang: [f64; 3]) -> VelocityCommand {
         VelocityCommand {
             time_ns: 0,
-            frame,
+            frame: frame.code(),
             hold: 0,
             linear_m_s: lin,
             angular_rad_s: ang,
@@ -363,7 +363,7 @@ mod tests {
             cam.apply(&cmd(CommandFrame::Body, [0.0; 3], [0.0; 3]), 0.1),
             Err(VehicleError::WrongFrame {
                 expected: CommandFrame::Camera,
-                found: CommandFrame::Body
+                found: CommandFrame::Body.code()
             })
         );
         assert_eq!(
