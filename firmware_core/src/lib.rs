@@ -22,6 +22,7 @@ pub mod convergence;
 pub mod geometry;
 pub mod guidance;
 pub mod induction;
+pub mod multiview;
 pub mod pbvs;
 pub mod pnp;
 pub mod reconstruction;

@@ -28,6 +28,7 @@ use crate::bundle::{
     bundle_adjust, BundleConfig, BundleProblem, BundleReport, MAX_BA_POINTS, MAX_BA_VIEWS,
 };
 use crate::geometry::{point_is_finite, pose_is_finite, rotation_angle, Pose};
+use crate::multiview::{ray_angle, RayAccumulator};
 use crate::pnp::{refine_pnp, solve_pnp, PnpConfig, PnpError, PnpSolution, MIN_PNP_POINTS};
 use crate::triangulation::{camera_centre, triangulate, TriangulationConfig, TriangulationError};
 
@@ -123,6 +124,24 @@ pub struct ReconstructionConfig {
     /// depth alone is good to about 10 cm). Off, keyframe poses are PnP estimates refined
     /// by bundle adjustment, and only the stereo views carry the metric gauge. Default true.
     pub keyframes_on_odometry: bool,
+    /// With keyframes on odometry, a sighting joins its map point's rays
+    /// ([`crate::multiview`]) only when its ray passes within this angle of the point
+    /// (radians; three times as much while the point has fewer than ten rays). Default
+    /// 0.012 (about 6 px on a Bebop 2): an outlier never moves a point.
+    pub ray_gate_rad: f64,
+    /// The rays' least-squares point replaces the map point once their normal matrix is
+    /// at least this well conditioned (smallest over largest eigenvalue). Default 0.002.
+    pub ray_min_conditioning: f64,
+    /// A map point whose sightings the gate rejects this many times in a row is wrong: it
+    /// is dropped and triangulated afresh. Default 8.
+    pub max_rejected_sightings: u32,
+    /// Angular noise of a sighting, radians, for the points' uncertainty. Default 0.002
+    /// (about 1 px on a Bebop 2).
+    pub ray_noise_rad: f64,
+    /// With keyframes on odometry, [`Reconstruction::confident_points`] holds the points
+    /// whose uncertainty along their least certain direction is at most this, metres.
+    /// Default 0.03.
+    pub max_point_sigma_m: f64,
 }
 
 impl Default for ReconstructionConfig {
@@ -141,6 +160,11 @@ impl Default for ReconstructionConfig {
             max_outlier_frames: 3,
             max_refine_rms: 0.01,
             keyframes_on_odometry: true,
+            ray_gate_rad: 0.012,
+            ray_min_conditioning: 0.002,
+            max_rejected_sightings: 8,
+            ray_noise_rad: 0.002,
+            max_point_sigma_m: 0.03,
         }
     }
 }
@@ -237,6 +261,11 @@ pub struct Reconstruction {
     pending: [PendingList; MAX_KEYPOINTS],
     /// Consecutive frames in which each map point was a PnP outlier.
     outlier_frames: [u32; MAX_KEYPOINTS],
+    /// Every accepted sighting of each map point from an odometry pose.
+    rays: [RayAccumulator; MAX_KEYPOINTS],
+    /// Each map point's standard deviation along its least certain direction, metres
+    /// (infinite until its rays solve; with keyframes not on odometry, unknown: NaN).
+    point_sigma_m: [f64; MAX_KEYPOINTS],
 }
 
 fn empty_keyframe() -> KeyFrame {
@@ -258,6 +287,8 @@ impl Reconstruction {
             window_len: 0,
             pending: core::array::from_fn(|_| heapless::Vec::new()),
             outlier_frames: [0; MAX_KEYPOINTS],
+            rays: [RayAccumulator::default(); MAX_KEYPOINTS],
+            point_sigma_m: [f64::INFINITY; MAX_KEYPOINTS],
         }
     }
 
@@ -323,6 +354,9 @@ impl Reconstruction {
                         Ok(p) => {
                             *point = Some(p);
                             triangulated += 1;
+                            if let Some(acc) = self.rays.get_mut(i) {
+                                seed_rays(acc, &p, &[(pose_a, xa), (pose_b, xb)]);
+                            }
                         }
                         Err(e) => {
                             last_error = e;
@@ -450,16 +484,25 @@ impl Reconstruction {
             *count += 1;
             if *count >= self.config.max_outlier_frames.max(1) {
                 *count = 0;
-                if let (Some(p), Some(pending)) =
-                    (self.points.get_mut(*id), self.pending.get_mut(*id))
-                {
+                if let (Some(p), Some(pending), Some(acc)) = (
+                    self.points.get_mut(*id),
+                    self.pending.get_mut(*id),
+                    self.rays.get_mut(*id),
+                ) {
                     *p = None;
                     pending.clear();
+                    acc.reset();
+                }
+                if let Some(sigma) = self.point_sigma_m.get_mut(*id) {
+                    *sigma = f64::INFINITY;
                 }
             }
         }
 
         let keyframe_pose = anchor.unwrap_or(camera_from_world);
+        if let Some(anchor) = &anchor {
+            self.accumulate_rays(&obs, anchor);
+        }
         let points_added = self.triangulate_new(&obs, &keyframe_pose);
 
         // Keyframe decision against the most recent keyframe.
@@ -477,8 +520,10 @@ impl Reconstruction {
                 camera_from_world: keyframe_pose,
                 observation: obs,
             });
-            bundle = self.run_bundle(anchor.is_some());
+            // On odometry the rays already are the multi-view solution: no bundle
+            // adjustment, and no tick pays for one.
             if anchor.is_none() {
+                bundle = self.run_bundle();
                 if let Some(kf) = self
                     .window_len
                     .checked_sub(1)
@@ -518,7 +563,53 @@ impl Reconstruction {
         if !pose_is_finite(&camera_from_world) {
             return 0;
         }
-        self.triangulate_new(&view.sanitized(), &camera_from_world)
+        let obs = view.sanitized();
+        self.accumulate_rays(&obs, &camera_from_world);
+        self.triangulate_new(&obs, &camera_from_world)
+    }
+
+    /// Adds this view's sightings of map points to their rays, through the gate, and moves
+    /// each point to its rays' solution; drops a point the gate keeps rejecting.
+    fn accumulate_rays(&mut self, obs: &ViewObservation, camera_from_world: &Pose) {
+        let world_from_camera = camera_from_world.inverse();
+        let centre = world_from_camera.translation.vector;
+        for (i, ((point, acc), pending)) in self
+            .points
+            .iter_mut()
+            .zip(self.rays.iter_mut())
+            .zip(self.pending.iter_mut())
+            .enumerate()
+        {
+            let (Some(p), Some((x, w))) = (*point, obs.seen(i)) else {
+                continue;
+            };
+            let direction = world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0);
+            let gate = if acc.rays() < 10 {
+                3.0 * self.config.ray_gate_rad
+            } else {
+                self.config.ray_gate_rad
+            };
+            if ray_angle(&centre, &direction.normalize(), &p) > gate {
+                acc.reject();
+                if acc.rejected_in_row() >= self.config.max_rejected_sightings.max(1) {
+                    *point = None;
+                    pending.clear();
+                    acc.reset();
+                    if let Some(sigma) = self.point_sigma_m.get_mut(i) {
+                        *sigma = f64::INFINITY;
+                    }
+                }
+                continue;
+            }
+            let range2 = (p.coords - centre).norm_squared();
+            acc.add(&centre, &direction, w / range2.max(1e-6));
+            if let Some((q, spread)) = acc.solve(self.config.ray_min_conditioning) {
+                *point = Some(q);
+                if let Some(sigma) = self.point_sigma_m.get_mut(i) {
+                    *sigma = spread * self.config.ray_noise_rad;
+                }
+            }
+        }
     }
 
     /// Reconstructed keypoint i (world frame), if any.
@@ -529,6 +620,30 @@ impl Reconstruction {
     /// All keypoints (world frame); `None` where not reconstructed.
     pub fn points(&self) -> [Option<Point3<f64>>; MAX_KEYPOINTS] {
         self.points
+    }
+
+    /// The points certain enough to align the car by: with keyframes on odometry, those
+    /// whose rays pin them to `max_point_sigma_m`; otherwise every point.
+    pub fn confident_points(&self) -> [Option<Point3<f64>>; MAX_KEYPOINTS] {
+        if !self.config.keyframes_on_odometry {
+            return self.points;
+        }
+        let mut out = self.points;
+        for (p, sigma) in out.iter_mut().zip(self.point_sigma_m.iter()) {
+            if !(*sigma <= self.config.max_point_sigma_m) {
+                *p = None;
+            }
+        }
+        out
+    }
+
+    /// Standard deviation of map point i along its least certain direction, metres
+    /// (infinite until its rays pin it; NaN when keyframes are not on odometry).
+    pub fn point_sigma_m(&self, i: usize) -> f64 {
+        if !self.config.keyframes_on_odometry {
+            return f64::NAN;
+        }
+        self.point_sigma_m.get(i).copied().unwrap_or(f64::INFINITY)
     }
 
     /// Number of reconstructed keypoints.
@@ -568,10 +683,12 @@ impl Reconstruction {
     /// observations plus this frame; remembers this frame for those that fail.
     fn triangulate_new(&mut self, obs: &ViewObservation, camera_from_world: &Pose) -> u32 {
         let mut added = 0;
-        for (i, (point, pending)) in self
+        for (i, (((point, pending), acc), sigma)) in self
             .points
             .iter_mut()
             .zip(self.pending.iter_mut())
+            .zip(self.rays.iter_mut())
+            .zip(self.point_sigma_m.iter_mut())
             .enumerate()
         {
             if point.is_some() {
@@ -597,9 +714,26 @@ impl Reconstruction {
                         .max(self.config.new_point_min_parallax_rad),
                     ..self.config.triangulation
                 };
-                if let Ok(p) = triangulate(&views, &config) {
+                if let Some((p, outlier)) = triangulate_robust(&views, &config) {
+                    if let Some(k) = outlier {
+                        // The sighting that did not fit is not kept for later attempts.
+                        if k < pending.len() {
+                            pending.remove(k);
+                        }
+                        if let Some(last) = views.len().checked_sub(1) {
+                            views.swap_remove(k.min(last));
+                        }
+                    }
                     if point_is_finite(&p) {
                         *point = Some(p);
+                        acc.reset();
+                        *sigma = f64::INFINITY;
+                        if self.config.keyframes_on_odometry {
+                            seed_rays(acc, &p, &views);
+                            if let Some((_, spread)) = acc.solve(self.config.ray_min_conditioning) {
+                                *sigma = spread * self.config.ray_noise_rad;
+                            }
+                        }
                         pending.clear();
                         added += 1;
                         continue;
@@ -630,16 +764,15 @@ impl Reconstruction {
     }
 
     /// Bundle adjustment over the window; writes the refined keyframe poses and points back.
-    /// With `views_fixed` (keyframes on odometry) only the points move. `None` when there is
-    /// nothing to adjust.
-    fn run_bundle(&mut self, views_fixed: bool) -> Option<BundleReport> {
+    /// `None` when there is nothing to adjust.
+    fn run_bundle(&mut self) -> Option<BundleReport> {
         let mut problem = BundleProblem::new();
         let window = self.window.get(..self.window_len)?;
         let frames = self.stereo.iter().chain(window.iter());
         let mut seen_by = [0u32; MAX_KEYPOINTS];
         for (slot, kf) in frames.clone().enumerate() {
             problem
-                .set_view(slot, &kf.camera_from_world, views_fixed || slot < 2)
+                .set_view(slot, &kf.camera_from_world, slot < 2)
                 .ok()?;
         }
         for (i, p) in self.points.iter().enumerate() {
@@ -651,7 +784,7 @@ impl Reconstruction {
             for (i, (p, count)) in self.points.iter().zip(seen_by.iter_mut()).enumerate() {
                 if let (Some(_), Some((x, w))) = (p, kf.observation.seen(i)) {
                     problem.set_observation(slot, i, &x, w).ok()?;
-                    if slot >= 2 || views_fixed {
+                    if slot >= 2 {
                         *count += 1;
                     }
                 }
@@ -677,6 +810,50 @@ impl Reconstruction {
             }
         }
         Some(report)
+    }
+}
+
+/// Triangulates from every view, or, when that fails (one sighting was an outlier, the
+/// rest agree), from every view but one: the first leave-one-out subset that triangulates,
+/// with the index of the view left out. A point needs at least three consistent views this
+/// way, so one wrong sighting can neither block a keypoint forever nor place it.
+fn triangulate_robust(
+    views: &[(Pose, Vector2<f64>)],
+    config: &TriangulationConfig,
+) -> Option<(Point3<f64>, Option<usize>)> {
+    if views.len() < 3 {
+        return None;
+    }
+    if let Ok(p) = triangulate(views, config) {
+        return Some((p, None));
+    }
+    let mut subset: heapless::Vec<(Pose, Vector2<f64>), { MAX_PENDING_OBSERVATIONS + 1 }> =
+        heapless::Vec::new();
+    for skip in 0..views.len() {
+        subset.clear();
+        for (k, v) in views.iter().enumerate() {
+            if k != skip {
+                let _ = subset.push(*v);
+            }
+        }
+        if subset.len() >= 3 {
+            if let Ok(p) = triangulate(&subset, config) {
+                return Some((p, Some(skip)));
+            }
+        }
+    }
+    None
+}
+
+/// Starts a new point's rays with the views that triangulated it.
+fn seed_rays(acc: &mut RayAccumulator, point: &Point3<f64>, views: &[(Pose, Vector2<f64>)]) {
+    acc.reset();
+    for (camera_from_world, x) in views {
+        let world_from_camera = camera_from_world.inverse();
+        let centre = world_from_camera.translation.vector;
+        let direction = world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0);
+        let range2 = (point.coords - centre).norm_squared();
+        acc.add(&centre, &direction, 1.0 / range2.max(1e-6));
     }
 }
 

@@ -115,6 +115,11 @@ pub struct ServoConfig {
     /// The camera keeps this far outside the farthest keypoint of the reconstructed car
     /// (horizontally, from the car's centre), flying round it; metres, default 1.0.
     pub standoff_margin_m: f64,
+    /// With keyframes on odometry (the map in the odometry frame), the camera pose estimate
+    /// is the odometry's, pulled towards each frame's PnP pose with this time constant:
+    /// PnP corrects the odometry's drift, odometry smooths PnP's noise. Nanoseconds,
+    /// default 1 s; 0 takes each PnP pose as it is.
+    pub pose_filter_ns: u64,
 }
 
 impl Default for ServoConfig {
@@ -144,6 +149,7 @@ impl Default for ServoConfig {
             search_after_ns: 1_000_000_000,
             search_max_turn_rad: core::f64::consts::PI,
             standoff_margin_m: 1.0,
+            pose_filter_ns: 1_000_000_000,
         }
     }
 }
@@ -449,6 +455,8 @@ pub struct Servo {
     last_filter_ns: Option<u64>,
     /// The side a detour round the car goes, kept until the line is clear.
     detour_side: Option<i8>,
+    /// The last alignment rests on the confident points only.
+    aligned_on_confident: bool,
 }
 
 fn check(ok: bool, name: &'static str) -> Result<(), ServoConfigError> {
@@ -674,6 +682,7 @@ impl Servo {
             error_filter: ErrorFilter::default(),
             last_filter_ns: None,
             detour_side: None,
+            aligned_on_confident: false,
         })
     }
 
@@ -962,8 +971,17 @@ impl Servo {
             ) {
                 Ok(report) => {
                     self.consecutive_failures = 0;
-                    self.last_tracked_ns = self.last_frame.map(|(_, t)| t);
-                    self.last_estimate = Some((report.world_from_camera, *odometry_camera));
+                    let capture = self.last_frame.map(|(_, t)| t);
+                    let since_s = match (self.last_tracked_ns, capture) {
+                        (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-9,
+                        _ => f64::INFINITY,
+                    };
+                    self.last_tracked_ns = capture;
+                    let estimate = match prior {
+                        Some(p) => self.fuse_pose(&p, &report.world_from_camera, since_s),
+                        None => report.world_from_camera,
+                    };
+                    self.last_estimate = Some((estimate, *odometry_camera));
                     self.last_rms_px = report.rms_residual * self.config.intrinsics.mean_focal_px();
                     status.reprojection_rms_px = self.last_rms_px;
                     self.realign();
@@ -1043,14 +1061,56 @@ impl Servo {
         self.guide(&current, &desired, &alignment, car_in_view, status)
     }
 
-    /// Aligns the map again (it grows and moves with each frame) and keeps the result when
-    /// it is at least as good a method as the last one or more certain.
+    /// The odometry-propagated `prior` pulled towards the PnP pose `measured` by the
+    /// complementary filter of `pose_filter_ns`, `since_s` after the last measurement.
+    fn fuse_pose(&self, prior: &Pose, measured: &Pose, since_s: f64) -> Pose {
+        let tau_s = self.config.pose_filter_ns as f64 * 1e-9;
+        if !(tau_s > 0.0) || !self.config.reconstruction.keyframes_on_odometry {
+            return *measured;
+        }
+        let alpha = 1.0 - libm::exp(-since_s.max(0.0) / tau_s);
+        let translation = prior
+            .translation
+            .vector
+            .lerp(&measured.translation.vector, alpha);
+        let Some(rotation) = prior.rotation.try_slerp(&measured.rotation, alpha, 1e-9) else {
+            return *measured;
+        };
+        let fused = Pose::from_parts(Translation3::from(translation), rotation);
+        if pose_is_finite(&fused) {
+            fused
+        } else {
+            *measured
+        }
+    }
+
+    /// Aligns the map again: it grows and firms up with each frame. The confident points
+    /// align it unless they can only guess (a template fit) where all the points, some
+    /// still resting on few views (right after the stereo start), give the protocol.
     fn realign(&mut self) {
-        let points: KeypointSet = self.reconstruction.points();
         let up = Vector3::z();
         let up = self.config.upright_target.then_some(&up);
-        if let Ok(a) = align(&points, &self.category, &self.canonical_template, up) {
-            self.last_alignment = Some(a);
+        let confident = self.reconstruction.confident_points();
+        let by_confident = align(&confident, &self.category, &self.canonical_template, up).ok();
+        let guess = by_confident.is_none_or(|a| a.method == AlignmentMethod::Template);
+        let by_all = if guess {
+            let all = self.reconstruction.points();
+            align(&all, &self.category, &self.canonical_template, up)
+                .ok()
+                .filter(|a| a.method != AlignmentMethod::Template || by_confident.is_none())
+        } else {
+            None
+        };
+        match (by_all, by_confident) {
+            (Some(a), _) => {
+                self.last_alignment = Some(a);
+                self.aligned_on_confident = false;
+            }
+            (None, Some(a)) => {
+                self.last_alignment = Some(a);
+                self.aligned_on_confident = true;
+            }
+            (None, None) => {}
         }
     }
 
@@ -1161,7 +1221,11 @@ impl Servo {
 
     /// The map completed by the category's symmetry, as the alignment saw it.
     fn completed_map(&self, alignment: &Alignment) -> KeypointSet {
-        let points = self.reconstruction.points();
+        let points = if self.aligned_on_confident {
+            self.reconstruction.confident_points()
+        } else {
+            self.reconstruction.points()
+        };
         if alignment.method != AlignmentMethod::Symmetry {
             return points;
         }

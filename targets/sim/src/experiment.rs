@@ -12,7 +12,7 @@ use firmware_core::induction::{induce, to_canonical};
 use firmware_core::nalgebra::{Point3, Vector3};
 use firmware_core::pbvs::LevelPose;
 use firmware_core::servo::{
-    DesiredView, HoldReason, Servo, ServoConfigError, ServoState, ServoStatus, TickInput,
+    DesiredView, Guidance, HoldReason, Servo, ServoConfigError, ServoState, ServoStatus, TickInput,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -186,6 +186,43 @@ pub struct TickRecord {
     pub map_error_m: f64,
     /// Keyframes in the reconstruction's window.
     pub keyframes: u32,
+    /// The core's view of its alignment, guidance and convergence test.
+    pub diagnostics: CoreDiagnostics,
+}
+
+/// What the servo core reports beyond its estimates: how the target is aligned and how
+/// sure, what the command steers by, the filtered error the convergence test reads and the
+/// distance from the car it keeps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoreDiagnostics {
+    /// Alignment method, if aligned.
+    pub alignment: Option<AlignmentMethod>,
+    /// Alignment uncertainty, canonical units.
+    pub alignment_uncertainty: f64,
+    /// What the command steers by.
+    pub guidance: Guidance,
+    /// Filtered estimated position error, metres.
+    pub filtered_position_error_m: f64,
+    /// Its spread, metres.
+    pub position_error_spread_m: f64,
+    /// Estimated horizontal distance from the car's centre, metres.
+    pub standoff_distance_m: f64,
+    /// The standoff radius, metres.
+    pub standoff_radius_m: f64,
+}
+
+impl From<&ServoStatus> for CoreDiagnostics {
+    fn from(s: &ServoStatus) -> Self {
+        Self {
+            alignment: s.alignment,
+            alignment_uncertainty: s.alignment_uncertainty,
+            guidance: s.guidance,
+            filtered_position_error_m: s.filtered_position_error_m,
+            position_error_spread_m: s.position_error_spread_m,
+            standoff_distance_m: s.standoff_distance_m,
+            standoff_radius_m: s.standoff_radius_m,
+        }
+    }
 }
 
 /// A spherical view in the result.
@@ -313,6 +350,8 @@ pub struct RunOutput {
     pub truth: GroundTruth,
     /// The target car in the world (for plots).
     pub target: PlacedCar,
+    /// The servo's reconstruction of the target at the end (world frame).
+    pub final_map: firmware_core::category::KeypointSet,
 }
 
 /// RMS distance between reconstructed and true keypoints (those reconstructed), metres.
@@ -543,6 +582,7 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
             reprojection_rms_px: s.reprojection_rms_px,
             map_error_m,
             keyframes: servo.reconstruction().keyframe_count(),
+            diagnostics: (&s).into(),
         });
         last_status = Some(s);
         if s.state == ServoState::Converged {
@@ -575,6 +615,7 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
         records,
         truth,
         target: scenario.target.clone(),
+        final_map: servo.reconstruction().points(),
     })
 }
 
@@ -586,7 +627,9 @@ est_desired_x_m,est_desired_y_m,est_desired_z_m,\
 cmd_frame,cmd_vx,cmd_vy,cmd_vz,cmd_wx,cmd_wy,cmd_wz,\
 position_error_m,rotation_error_deg,yaw_error_deg,keypoint_error_px,\
 est_position_error_m,est_rotation_error_deg,est_yaw_error_deg,\
-keypoints_detected,keypoints_used,map_points,reprojection_rms_px,map_error_m,keyframes";
+keypoints_detected,keypoints_used,map_points,reprojection_rms_px,map_error_m,keyframes,\
+alignment,alignment_uncertainty,guidance,est_filtered_position_error_m,est_position_error_spread_m,\
+est_standoff_distance_m,standoff_radius_m";
 
 fn push_pose(s: &mut String, p: Option<&Pose>) {
     match p {
@@ -657,7 +700,7 @@ pub fn to_csv(records: &[TickRecord]) -> String {
             opt(r.estimated_errors[1] * deg),
             opt(r.estimated_errors[2] * deg)
         );
-        let _ = writeln!(
+        let _ = write!(
             s,
             ",{},{},{},{},{},{}",
             r.keypoints_detected,
@@ -666,6 +709,18 @@ pub fn to_csv(records: &[TickRecord]) -> String {
             opt(r.reprojection_rms_px),
             opt(r.map_error_m),
             r.keyframes
+        );
+        let d = &r.diagnostics;
+        let _ = writeln!(
+            s,
+            ",{},{},{:?},{},{},{},{}",
+            d.alignment.map_or(String::new(), |a| format!("{a:?}")),
+            opt(d.alignment_uncertainty),
+            d.guidance,
+            opt(d.filtered_position_error_m),
+            opt(d.position_error_spread_m),
+            opt(d.standoff_distance_m),
+            opt(d.standoff_radius_m)
         );
     }
     s
