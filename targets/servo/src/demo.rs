@@ -431,6 +431,7 @@ pub fn judge(
                     &truth.target_keypoints_world,
                 ),
                 keyframes: servo.reconstruction().keyframe_count(),
+                diagnostics: (&status).into(),
             }
         })
         .collect();
@@ -458,6 +459,7 @@ pub fn judge(
             records: sim,
             truth: truth.clone(),
             target: scenario.target.clone(),
+            final_map: servo.reconstruction().points(),
         },
         truth,
     ))
