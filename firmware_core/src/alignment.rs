@@ -395,7 +395,7 @@ pub fn align(
             Err(e) => return Err(e),
         }
     }
-    let plane = fit_symmetry_plane(set, category.symmetry_pairs, up);
+    let plane = fit_symmetry_plane(set, category.symmetry_pairs, category.lengthwise_pairs, up);
     let completed = match &plane {
         Some(plane) => complete_by_symmetry(set, category.symmetry_pairs, plane).0,
         None => *set,

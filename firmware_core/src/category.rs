@@ -83,6 +83,10 @@ pub struct CategoryModel {
     /// about one plane, which maps each keypoint of a pair onto the other. Lets a partial
     /// reconstruction (one side of a car) be completed before the protocol runs.
     pub symmetry_pairs: &'static [(u8, u8)],
+    /// Keypoint pairs `(front, back)` on the same side: their rays lie along the object's
+    /// length, in its symmetry plane's direction. With a known vertical they fix the
+    /// plane's normal from one side alone.
+    pub lengthwise_pairs: &'static [(u8, u8)],
     /// How much keypoint i varies across instances once aligned by the protocol: root of
     /// the summed per-axis variance, canonical units. Weighs the template fit, so that the
     /// parts that differ most between instances pull least.
@@ -190,12 +194,17 @@ pub const CAR: CategoryModel = CategoryModel {
         scale: ScaleRule::MeanDistanceFromOrigin(&[0, 1, 2, 3]),
     },
     symmetry_pairs: &CAR_SYMMETRY_PAIRS,
+    lengthwise_pairs: &CAR_LENGTHWISE_PAIRS,
     shape_spread: &CAR_SHAPE_SPREAD,
 };
 
 /// The car's left/right keypoint pairs: wheels, lights, mirrors, roof corners.
 pub const CAR_SYMMETRY_PAIRS: [(u8, u8); 7] =
     [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9), (10, 11), (12, 13)];
+
+/// The car's front-to-back pairs on one side whose rays run exactly along its length: the
+/// wheel centres (lights and roof corners sit wider at one end than at the other).
+pub const CAR_LENGTHWISE_PAIRS: [(u8, u8); 2] = [(0, 2), (1, 3)];
 
 /// Spread of each car keypoint over crossvs-sim's ten built-in cars in the protocol's
 /// canonical frame (a test in crossvs-sim recomputes it from the car files): the wheels

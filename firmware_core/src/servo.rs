@@ -41,6 +41,9 @@ const SEARCH_DONE_RAD: f64 = 0.05;
 const DETOUR_STEP_RAD: f64 = 0.6;
 /// Beyond this estimated distance from the goal, a template-aligned servo faces the car.
 const TEMPLATE_FACING_DISTANCE_M: f64 = 1.0;
+/// A frame with this many keypoints on map points sees the car, even when too few to
+/// track.
+const SEEN_MAP_POINTS: u32 = 3;
 /// Gain of the turn that faces the car, 1/s.
 const FACING_GAIN: f64 = 1.0;
 /// The standoff check looks this far ahead along the commanded velocity (seconds).
@@ -103,9 +106,10 @@ pub struct ServoConfig {
     /// test reads, nanoseconds, default 0.4 s (at most the dwell).
     pub convergence_filter_ns: u64,
     /// With a map, the servo flies on odometry through frames without enough keypoints for
-    /// at most this long since the last tracked one, then holds; nanoseconds, default 15 s.
+    /// at most this long since the last frame that saw the car (three keypoints on map
+    /// points), then turns to face it and holds; nanoseconds, default 15 s.
     pub dead_reckoning_timeout_ns: u64,
-    /// The car counts as lost after this long without a tracked frame: with a map the
+    /// The car counts as lost after this long without a frame that saw it: with a map the
     /// camera turns to face it, without one it turns towards where it was last seen.
     /// Nanoseconds, default 1 s.
     pub search_after_ns: u64,
@@ -448,6 +452,9 @@ pub struct Servo {
     tracking_failures: u64,
     /// Capture time of the last frame tracked against the map.
     last_tracked_ns: Option<u64>,
+    /// Capture time of the last frame that saw the car: at least [`SEEN_MAP_POINTS`] of its
+    /// keypoints on map points, tracked or not.
+    last_seen_ns: Option<u64>,
     /// Heading of the car's last sighting and its capture time.
     last_sighting: Option<(f64, u64)>,
     search: SearchState,
@@ -677,6 +684,7 @@ impl Servo {
             stale_ticks: 0,
             tracking_failures: 0,
             last_tracked_ns: None,
+            last_seen_ns: None,
             last_sighting: None,
             search: SearchState::default(),
             error_filter: ErrorFilter::default(),
@@ -719,6 +727,7 @@ impl Servo {
         self.converged_since_ns = None;
         self.consecutive_failures = 0;
         self.last_tracked_ns = None;
+        self.last_seen_ns = None;
         self.search = SearchState::default();
         self.error_filter.reset();
         self.last_filter_ns = None;
@@ -956,10 +965,23 @@ impl Servo {
         odometry_camera: &Pose,
         status: &mut ServoStatus,
     ) -> Result<Twist, HoldReason> {
+        if let Some(obs) = fresh {
+            let on_map = obs
+                .weights
+                .iter()
+                .enumerate()
+                .filter(|(i, w)| **w > 0.0 && self.reconstruction.point(*i).is_some())
+                .count() as u32;
+            if on_map >= SEEN_MAP_POINTS {
+                self.last_seen_ns = self.last_frame.map(|(_, t)| t);
+            }
+        }
         let sparse = fresh.filter(|obs| usable_count(obs) < self.config.min_keypoints);
         if let Some(obs) = sparse {
+            // Too few keypoints to track, enough to grow and firm up the map.
             self.reconstruction
                 .add_view_from_odometry(obs, odometry_camera);
+            self.realign();
         }
         let trackable = fresh.filter(|obs| usable_count(obs) >= self.config.min_keypoints);
         if let Some(obs) = trackable {
@@ -1024,7 +1046,7 @@ impl Servo {
 
         // Flying on odometry alone is bounded: the map drifts with it.
         let unseen_ns = self
-            .last_tracked_ns
+            .last_seen_ns
             .map_or(u64::MAX, |t| input.now_ns.saturating_sub(t));
         if unseen_ns > self.config.dead_reckoning_timeout_ns {
             // Too long on odometry alone: stop, turn to face the car's map once, then hold.
@@ -1231,7 +1253,12 @@ impl Servo {
         }
         let up = Vector3::z();
         let up = self.config.upright_target.then_some(&up);
-        match fit_symmetry_plane(&points, self.category.symmetry_pairs, up) {
+        match fit_symmetry_plane(
+            &points,
+            self.category.symmetry_pairs,
+            self.category.lengthwise_pairs,
+            up,
+        ) {
             Some(plane) => complete_by_symmetry(&points, self.category.symmetry_pairs, &plane).0,
             None => points,
         }

@@ -54,12 +54,14 @@ fn both<'a>(
 
 /// Fits the symmetry plane to the pairs of `set` seen on both sides. `up`, when given, is
 /// the direction the plane contains (the vertical of an upright object); its normal is then
-/// horizontal. Needs one pair with `up`, two without (the normal from one pair's chord is
-/// fine when the plane is known to be vertical; otherwise a second chord checks it). `None`
-/// when too few pairs or the chords cancel.
+/// horizontal, and, when some `lengthwise` pair (front, back on one side) is seen, across
+/// the object's length: the long rays of the side that is seen fix the normal, and the
+/// pairs seen on both sides only place the plane. Needs one pair with `up`, two without.
+/// `None` when too few pairs or the chords cancel.
 pub fn fit_symmetry_plane(
     set: &KeypointSet,
     pairs: &[(u8, u8)],
+    lengthwise: &[(u8, u8)],
     up: Option<&Vector3<f64>>,
 ) -> Option<SymmetryPlane> {
     // The chords left - right are all parallel to the normal: their sum is its direction,
@@ -81,6 +83,17 @@ pub fn fit_symmetry_plane(
         }
         let u = u / un;
         chord_sum -= u * u.dot(&chord_sum);
+        let mut length = Vector3::zeros();
+        for (front, back) in both(set, lengthwise) {
+            length += front - back;
+        }
+        length -= u * u.dot(&length);
+        let across = u.cross(&length);
+        if across.norm() > 1e-9 && chord_sum.norm() > 1e-9 {
+            // Across the length, pointing the way the chords do (right to left).
+            chord_sum =
+                across * (across.dot(&chord_sum).signum() * chord_sum.norm() / across.norm());
+        }
     }
     let norm = chord_sum.norm();
     if !(norm > 1e-9) || !norm.is_finite() {
@@ -139,7 +152,7 @@ pub fn complete_by_symmetry(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::category::{CAR_SYMMETRY_PAIRS, EMPTY_KEYPOINT_SET};
+    use crate::category::{CAR_LENGTHWISE_PAIRS, CAR_SYMMETRY_PAIRS, EMPTY_KEYPOINT_SET};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
     /// A symmetric car in its own frame (x forward, y left, z up), then moved.
@@ -182,9 +195,15 @@ mod tests {
                 partial[i] = None;
             }
             let up = Vector3::z();
-            let plane = fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, Some(&up)).unwrap();
+            let plane = fit_symmetry_plane(
+                &partial,
+                &CAR_SYMMETRY_PAIRS,
+                &CAR_LENGTHWISE_PAIRS,
+                Some(&up),
+            )
+            .unwrap();
             assert_eq!(plane.pairs_used, 3);
-            assert!(plane.residual_rms < 1e-12);
+            assert!(plane.residual_rms < 1e-12, "{plane:?}");
             let (done, filled) = complete_by_symmetry(&partial, &CAR_SYMMETRY_PAIRS, &plane);
             assert_eq!(filled, 4);
             for (p, q) in done.iter().zip(full.iter()) {
@@ -195,7 +214,9 @@ mod tests {
                 }
             }
             // Without the vertical, two pairs are needed and enough.
-            let free = fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, None).unwrap();
+            let free =
+                fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, &CAR_LENGTHWISE_PAIRS, None)
+                    .unwrap();
             assert!((free.normal - plane.normal).norm() < 1e-12);
         }
     }
@@ -207,12 +228,12 @@ mod tests {
         one[10] = full[10];
         one[11] = full[11];
         one[0] = full[0];
-        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, None).is_none());
-        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_some());
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, &[], None).is_none());
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, &[], Some(&Vector3::z())).is_some());
         one[11] = None;
-        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_none());
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, &[], Some(&Vector3::z())).is_none());
         one[11] = Some(Point3::new(f64::NAN, 0.0, 0.0));
-        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).is_none());
+        assert!(fit_symmetry_plane(&one, &CAR_SYMMETRY_PAIRS, &[], Some(&Vector3::z())).is_none());
     }
 
     #[test]
@@ -223,7 +244,7 @@ mod tests {
         // A noisy right front roof corner, 5 cm too high.
         tilted[11] = tilted[11].map(|p| p + Vector3::new(0.0, 0.0, 0.05));
         let with_up =
-            fit_symmetry_plane(&tilted, &CAR_SYMMETRY_PAIRS, Some(&Vector3::z())).unwrap();
+            fit_symmetry_plane(&tilted, &CAR_SYMMETRY_PAIRS, &[], Some(&Vector3::z())).unwrap();
         assert!(with_up.normal.z.abs() < 1e-15);
         let true_normal = world_from_car.rotation * Vector3::y();
         assert!((with_up.normal - true_normal).norm() < 1e-9);
