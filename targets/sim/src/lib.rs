@@ -9,13 +9,19 @@
 //! - [`scenario`]: scenario files and their validation;
 //! - [`experiment`]: one closed-loop servo run, its ground truth, result and time series;
 //! - [`sweep`]: the Figure 8 experiment (final errors against keypoint noise);
-//! - [`plots`]: PNG plots like the paper's Figures 6-8.
+//! - [`plots`]: PNG plots like the paper's Figures 6-8;
+//! - [`procedural`]: procedurally varied car shapes, distinct from the built-in ten;
+//! - [`render`]: a pure-Rust renderer of car scenes with keypoint labels from its z-buffer;
+//! - [`dataset`]: keypoint data sets (PNG images, COCO keypoint annotations).
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod cars;
+pub mod dataset;
 pub mod experiment;
 pub mod plots;
+pub mod procedural;
+pub mod render;
 pub mod scenario;
 pub mod sweep;
 pub mod vehicle;

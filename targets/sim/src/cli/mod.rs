@@ -1,9 +1,11 @@
 //! Command-line interface: one module per subcommand.
 
 mod cars;
+mod dataset;
 mod demo;
 #[cfg(feature = "ipc")]
 mod keypoints;
+mod render;
 mod run;
 mod sweep;
 
@@ -30,6 +32,10 @@ enum Command {
     Sweep(sweep::Args),
     /// The main demo: side view to front view across car instances.
     Demo(demo::Args),
+    /// Render one view of a car to a PNG file.
+    Render(render::Args),
+    /// Write a keypoint data set: rendered PNG images with COCO keypoint annotations.
+    Dataset(dataset::Args),
 }
 
 impl Cli {
@@ -42,6 +48,8 @@ impl Cli {
             Command::Run(a) => run::main(a),
             Command::Sweep(a) => sweep::main(a),
             Command::Demo(a) => demo::main(a),
+            Command::Render(a) => render::main(a),
+            Command::Dataset(a) => dataset::main(a),
         }
     }
 }
