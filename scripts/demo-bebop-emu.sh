@@ -11,7 +11,9 @@ source .cache/env.sh
 out=${OUT:-out/demo-bebop}
 cargo build --release -p crossvs-servo -p crossvs-sim -p crossvs-bebop \
     --features crossvs-sim/ipc,crossvs-bebop/iceoryx2 --bins
-target/release/crossvs-servo demo --bebop-emulator \
-    --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out"
-target/release/crossvs-servo log-stats "$out/flight.mcap"
-echo "emulator ground truth: $out/emulator_pose.csv; flight log: $out/flight.mcap"
+# The demo prints its flight log's name (flight-N.mcap when an earlier flight's is there).
+log=$(target/release/crossvs-servo demo --bebop-emulator \
+    --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out" |
+    tee /dev/stderr | sed -n 's/^  flight log: //p')
+target/release/crossvs-servo log-stats "$log"
+echo "emulator ground truth: $out/emulator_pose.csv; flight log: $log"

@@ -194,8 +194,9 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
             status.success(),
             "exit status {status} after signal {signal}"
         );
-        // The log was finished (a truncated MCAP fails to read) and replays exactly.
+        // The log was finished (footer and all) and replays exactly.
         let log = read_log(&log_path).unwrap();
+        assert!(log.end.is_complete(), "{}", log.end);
         assert!(log.records.len() > 50);
         let replayed = crossvs_tests::replay_with_binary(&log_path);
         assert_eq!(replayed.code, 0, "{replayed:?}");

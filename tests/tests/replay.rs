@@ -99,7 +99,7 @@ fn replays_are_bit_identical_and_alterations_are_found_at_their_tick() {
     );
 
     // Rejected: time going backwards, a missing record (as a full ring drops), mismatched
-    // headers, a truncated file.
+    // headers.
     let rejected = |name: &str, contents: &LogContents, expect: &str| {
         let p = dir.join(name);
         write_log(&p, &contents.header, &contents.records).unwrap();
@@ -122,7 +122,12 @@ fn replays_are_bit_identical_and_alterations_are_found_at_their_tick() {
     let bytes = std::fs::read(&path).unwrap();
     let cut = dir.join("truncated.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    // A cut file (a crash mid-write) replays up to the cut and says where it ends.
     let r = replay_with_binary(&cut);
-    assert_eq!(r.code, 1, "truncated: {r:?}");
+    assert_eq!(r.code, 0, "truncated: {r:?}");
+    assert!(
+        r.stderr.contains("log ends after record") && r.stdout.contains("outputs bit-identical"),
+        "truncated: {r:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -12,7 +12,8 @@
 //! (when the scenario asks to stop there), the scenario's duration ends, a process fails or
 //! Ctrl-C, stops every process it started (SIGTERM, then SIGKILL after a grace period), and
 //! writes `result.json` (the fields of `crossvs-sim run`, judged against the simulator's
-//! ground truth), `timeseries.csv`, the plots, and the flight log `flight.mcap`.
+//! ground truth), `timeseries.csv`, the plots, and the flight log `flight.mcap` (or
+//! `flight-N.mcap` when an earlier flight's log is in the folder: a log is never overwritten).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -598,7 +599,15 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     std::fs::write(&servo_config, config.to_toml()?).map_err(io(&servo_config))?;
     let scenario_copy = o.out.join("scenario.toml");
     std::fs::copy(&o.scenario, &scenario_copy).map_err(io(&scenario_copy))?;
-    let flight_log = o.out.join("flight.mcap");
+    // An earlier flight's log in the folder is kept: this one takes a free name beside it.
+    let flight_log = crate::flightlog::free_name(&o.out.join("flight.mcap"))?;
+    if flight_log.file_name() != Some("flight.mcap".as_ref()) {
+        eprintln!(
+            "{} exists: this flight's log is {}",
+            o.out.join("flight.mcap").display(),
+            flight_log.display()
+        );
+    }
     let duration = o.duration_s.unwrap_or(file.duration_s);
 
     let node = create_node(&format!("crossvs-demo-{}", std::process::id()))?;
@@ -755,6 +764,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         });
     }
     let log = read_log(&flight_log)?;
+    if !log.end.is_complete() {
+        eprintln!("{}: {}", flight_log.display(), log.end);
+    }
     track.sort_by_key(|g| g.time_ns);
     let truth_track = (!track.is_empty()).then_some(track.as_slice());
     let (output, _) = judge(&scenario, &log, last_gt.as_ref(), truth_track)?;

@@ -18,15 +18,30 @@
 //!   per tick (state, errors, command, counters) for Foxglove's plots.
 //!
 //! Raw bytes keep replay exact (every f64 bit); the JSON channel is for people.
+//!
+//! # A black box
+//! - A log is never overwritten or shared: [`FlightLog::start`] and [`write_log`] create
+//!   the file with `O_EXCL` and refuse a path that exists ([`LogError::Exists`], naming
+//!   it); [`FlightLog::start_at_free_name`] (a default name, e.g. the config's `log.path`)
+//!   takes the first free name of `NAME.mcap`, `NAME-2.mcap`, `NAME-3.mcap`, ... instead.
+//! - Records are not chunked: each tick is its own MCAP record in the data section, so a
+//!   file cut anywhere (a crash, a kill, a full disk) holds every record before the cut.
+//!   [`read_log`] reads it linearly and stops at the first incomplete record;
+//!   [`LogContents::end`] says whether the writer finished the file or where it was cut.
+//! - Flush policy: the writer thread hands what it drained to the OS after every batch
+//!   (at most ~5 ms behind the loop) and `fdatasync`s at most once per [`SYNC_EVERY`] and
+//!   at the end. [`FlightLog::written`] and [`LogSummary::records`] count records handed
+//!   to the OS: readable by any process, and kept if this one dies (a power cut can lose
+//!   those since the last sync).
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::fs::{File, OpenOptions};
+use std::io::{BufReader, BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use firmware_core::category::KeypointSet;
 use firmware_core::geometry::Pose;
@@ -476,6 +491,23 @@ impl TickRecord {
 /// Why the flight log failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
+    /// A file is already at the path: logs are never overwritten or shared.
+    #[error(
+        "flight log {path} already exists: a flight log is never overwritten; \
+         give another path or move that file away"
+    )]
+    Exists {
+        /// The file.
+        path: PathBuf,
+    },
+    /// No free name was found next to the default one.
+    #[error("flight log {path}: no free name from it to {last}")]
+    NoFreeName {
+        /// The default name.
+        path: PathBuf,
+        /// The last name tried.
+        last: PathBuf,
+    },
     /// File I/O.
     #[error("flight log {path}: {source}")]
     Io {
@@ -786,19 +818,89 @@ fn telemetry_json(r: &TickRecord) -> serde_json::Value {
 /// What the writer wrote.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct LogSummary {
-    /// Tick records written.
+    /// Tick records written: handed to the OS and readable (see the module's flush policy).
     pub records: u64,
     /// Records dropped because the ring was full.
     pub dropped: u64,
 }
 
-/// Writes an MCAP flight log: the header, then records as they come.
+/// How often the writer thread `fdatasync`s the file (besides at the end).
+pub const SYNC_EVERY: Duration = Duration::from_secs(1);
+
+/// Creates a new file at `path`; a file already there is never opened ([`LogError::Exists`]).
+pub fn create_new(path: &Path) -> Result<File, LogError> {
+    OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .map_err(|source| match source.kind() {
+            std::io::ErrorKind::AlreadyExists => LogError::Exists {
+                path: path.to_path_buf(),
+            },
+            _ => LogError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        })
+}
+
+/// Highest `-N` suffix [`free_name`] and [`create_at_free_name`] try.
+const MAX_SUFFIX: u32 = 9_999;
+
+/// `path` itself, then `NAME-2.EXT`, `NAME-3.EXT`, ... (`NAME-2` without an extension).
+fn candidates(path: &Path) -> impl Iterator<Item = PathBuf> + '_ {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path.extension().map(|e| e.to_string_lossy().into_owned());
+    std::iter::once(path.to_path_buf()).chain((2..=MAX_SUFFIX).map(move |n| {
+        let name = match &ext {
+            Some(e) => format!("{stem}-{n}.{e}"),
+            None => format!("{stem}-{n}"),
+        };
+        path.with_file_name(name)
+    }))
+}
+
+/// The first of `path`, `NAME-2.EXT`, `NAME-3.EXT`, ... that does not exist now, for a
+/// launcher that hands the name to the process that writes it (which still refuses it if
+/// another run took it meanwhile).
+pub fn free_name(path: &Path) -> Result<PathBuf, LogError> {
+    candidates(path)
+        .find(|p| std::fs::symlink_metadata(p).is_err())
+        .ok_or_else(|| no_free_name(path))
+}
+
+fn no_free_name(path: &Path) -> LogError {
+    LogError::NoFreeName {
+        path: path.to_path_buf(),
+        last: candidates(path).last().unwrap_or_default(),
+    }
+}
+
+/// Creates the first free file of `path`, `NAME-2.EXT`, `NAME-3.EXT`, ... (each with
+/// `O_EXCL`, so two runs never get the same) and returns it with its path.
+pub fn create_at_free_name(path: &Path) -> Result<(File, PathBuf), LogError> {
+    for p in candidates(path) {
+        match create_new(&p) {
+            Ok(f) => return Ok((f, p)),
+            Err(LogError::Exists { .. }) => continue,
+            Err(e) => return Err(e),
+        }
+    }
+    Err(no_free_name(path))
+}
+
+/// Writes an MCAP flight log: the header, then records as they come, unchunked (each
+/// record is readable once [`McapLogWriter::flush`] returns, whatever happens after).
 pub struct McapLogWriter<W: Write + Seek> {
     writer: mcap::Writer<W>,
     tick_channel: u16,
     telemetry_channel: u16,
     path: PathBuf,
     records: u64,
+    flushed: u64,
     buf: Box<[u8; RECORD_SIZE]>,
 }
 
@@ -809,8 +911,11 @@ impl<W: Write + Seek> McapLogWriter<W> {
             path: path.to_path_buf(),
             source,
         };
+        // Unchunked: a chunk reaches the file only when it is closed, so a crash would lose
+        // the whole open chunk (hundreds of ticks) and the reader would see none of it.
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
+            .use_chunks(false)
             .profile("crossvs")
             .create(out)
             .map_err(m)?;
@@ -846,11 +951,12 @@ impl<W: Write + Seek> McapLogWriter<W> {
             telemetry_channel,
             path: path.to_path_buf(),
             records: 0,
+            flushed: 0,
             buf: Box::new([0u8; RECORD_SIZE]),
         })
     }
 
-    /// Appends one record on both channels.
+    /// Appends one record on both channels (buffered until [`Self::flush`]).
     pub fn write(&mut self, r: &TickRecord) -> Result<(), LogError> {
         let m = |source| LogError::Mcap {
             path: self.path.clone(),
@@ -886,6 +992,21 @@ impl<W: Write + Seek> McapLogWriter<W> {
         Ok(())
     }
 
+    /// Hands every record written so far to the OS; returns how many records that is.
+    pub fn flush(&mut self) -> Result<u64, LogError> {
+        self.writer.flush().map_err(|source| LogError::Mcap {
+            path: self.path.clone(),
+            source,
+        })?;
+        self.flushed = self.records;
+        Ok(self.flushed)
+    }
+
+    /// Records handed to the OS so far.
+    pub fn flushed(&self) -> u64 {
+        self.flushed
+    }
+
     /// Writes the summary and footer and returns the stream; every error is returned.
     pub fn finish(mut self) -> Result<(W, u64), LogError> {
         self.writer.finish().map_err(|source| LogError::Mcap {
@@ -902,6 +1023,7 @@ impl<W: Write + Seek> McapLogWriter<W> {
 pub struct FlightLog {
     producer: Producer<TickRecord>,
     stop: Arc<AtomicBool>,
+    written: Arc<AtomicU64>,
     thread: Option<JoinHandle<Result<u64, LogError>>>,
     path: PathBuf,
 }
@@ -919,24 +1041,60 @@ fn drain_into(
 }
 
 impl FlightLog {
-    /// Creates the file, writes the header and starts the writer thread with a ring of
-    /// `capacity` records (allocated here, once).
+    /// Creates the file (refusing one that exists: [`LogError::Exists`]), writes the header
+    /// and starts the writer thread with a ring of `capacity` records (allocated here, once).
     pub fn start(path: &Path, header: &LogHeader, capacity: usize) -> Result<Self, LogError> {
-        let file = File::create(path).map_err(|source| LogError::Io {
+        Self::start_in(create_new(path)?, path, header, capacity)
+    }
+
+    /// As [`Self::start`], at the first free name of `path`, `NAME-2.EXT`, ... (see
+    /// [`Self::path`] for the one taken).
+    pub fn start_at_free_name(
+        path: &Path,
+        header: &LogHeader,
+        capacity: usize,
+    ) -> Result<Self, LogError> {
+        let (file, path) = create_at_free_name(path)?;
+        Self::start_in(file, &path, header, capacity)
+    }
+
+    fn start_in(
+        file: File,
+        path: &Path,
+        header: &LogHeader,
+        capacity: usize,
+    ) -> Result<Self, LogError> {
+        let io = |source| LogError::Io {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let sync_file = file.try_clone().map_err(io)?;
         let mut writer = McapLogWriter::new(BufWriter::new(file), path, header)?;
+        writer.flush()?;
         let (producer, mut consumer) = ring::<TickRecord>(capacity);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_w = Arc::clone(&stop);
+        let written = Arc::new(AtomicU64::new(0));
+        let written_w = Arc::clone(&written);
         let path_w = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("crossvs-log".into())
             .spawn(move || -> Result<u64, LogError> {
+                let io = |source| LogError::Io {
+                    path: path_w.clone(),
+                    source,
+                };
+                let mut last_sync = Instant::now();
                 loop {
                     let stopping = stop_w.load(Ordering::Acquire);
                     let n = drain_into(&mut consumer, &mut writer)?;
+                    if n > 0 {
+                        written_w.store(writer.flush()?, Ordering::Release);
+                        if last_sync.elapsed() >= SYNC_EVERY {
+                            sync_file.sync_data().map_err(io)?;
+                            last_sync = Instant::now();
+                        }
+                    }
                     if stopping {
                         break;
                     }
@@ -945,24 +1103,17 @@ impl FlightLog {
                     }
                 }
                 drain_into(&mut consumer, &mut writer)?;
+                written_w.store(writer.flush()?, Ordering::Release);
                 let (buffered, records) = writer.finish()?;
-                let file = buffered.into_inner().map_err(|e| LogError::Io {
-                    path: path_w.clone(),
-                    source: e.into_error(),
-                })?;
-                file.sync_all().map_err(|source| LogError::Io {
-                    path: path_w.clone(),
-                    source,
-                })?;
+                let file = buffered.into_inner().map_err(|e| io(e.into_error()))?;
+                file.sync_all().map_err(io)?;
                 Ok(records)
             })
-            .map_err(|source| LogError::Io {
-                path: path.to_path_buf(),
-                source,
-            })?;
+            .map_err(io)?;
         Ok(Self {
             producer,
             stop,
+            written,
             thread: Some(thread),
             path: path.to_path_buf(),
         })
@@ -979,13 +1130,20 @@ impl FlightLog {
         self.producer.dropped()
     }
 
+    /// Records in the file so far: handed to the OS, readable by [`read_log`] even if this
+    /// process dies now. Never blocks.
+    pub fn written(&self) -> u64 {
+        self.written.load(Ordering::Acquire)
+    }
+
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
     /// Stops the writer after it drained the ring, finishes the file and returns what was
-    /// written; any write, finish or sync error is returned (the log is then truncated).
+    /// written; any write, finish or sync error is returned (the log is then cut, and
+    /// [`read_log`] reads the records before the cut).
     pub fn finish(mut self) -> Result<LogSummary, LogError> {
         self.join()
     }
@@ -1010,7 +1168,58 @@ impl Drop for FlightLog {
         if self.thread.is_some() {
             // Dropped without finish(): still finish, and never swallow the error.
             if let Err(e) = self.join() {
-                eprintln!("ERROR: {e}; the flight log is truncated");
+                eprintln!(
+                    "ERROR: {e}; the flight log is cut after {} records",
+                    self.written()
+                );
+            }
+        }
+    }
+}
+
+/// How a flight log file ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LogEnd {
+    /// The writer finished it: summary, footer and closing magic are there.
+    Complete,
+    /// The file stops before its end (the writer did not finish: a crash, a kill, a full
+    /// disk); everything before `at_byte` was read.
+    Cut {
+        /// Tick records read, all of them whole.
+        records: u64,
+        /// Where the last whole MCAP record ends (for this build's unchunked logs, exactly).
+        at_byte: u64,
+        /// The file's length: more than `at_byte` when it stops inside a record.
+        file_bytes: u64,
+    },
+}
+
+impl LogEnd {
+    /// True when the writer finished the file.
+    pub fn is_complete(&self) -> bool {
+        matches!(self, Self::Complete)
+    }
+}
+
+impl std::fmt::Display for LogEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Self::Complete => f.write_str("log complete"),
+            Self::Cut {
+                records,
+                at_byte,
+                file_bytes,
+            } => {
+                write!(f, "log ends after record {records} at byte {at_byte}: ")?;
+                if file_bytes > at_byte {
+                    write!(
+                        f,
+                        "cut mid-record (a crash?), the last {} bytes are unreadable",
+                        file_bytes - at_byte
+                    )
+                } else {
+                    f.write_str("cut between records, no footer (a crash?)")
+                }
             }
         }
     }
@@ -1021,77 +1230,176 @@ impl Drop for FlightLog {
 pub struct LogContents {
     /// The header.
     pub header: LogHeader,
-    /// Every tick record, in file order.
+    /// Every whole tick record, in file order.
     pub records: Vec<TickRecord>,
+    /// Whether the file was finished or where it was cut.
+    pub end: LogEnd,
 }
 
-/// Reads a flight log: the header and the tick records (the JSON channel is skipped).
-pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
-    let bytes = std::fs::read(path).map_err(|source| LogError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let fmt = |message: String| LogError::Format {
-        path: path.to_path_buf(),
-        message,
-    };
-    let reader = mcap::read::ChunkFlattener::new(&bytes).map_err(|source| LogError::Mcap {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut header = None;
-    let mut tick_channel = None;
-    let mut records = Vec::new();
-    for rec in reader {
-        let rec = rec.map_err(|source| LogError::Mcap {
-            path: path.to_path_buf(),
-            source,
-        })?;
+/// The records of a log as the linear reader yields them.
+struct LogScan<'p> {
+    path: &'p Path,
+    header: Option<LogHeader>,
+    tick_channel: Option<u16>,
+    records: Vec<TickRecord>,
+}
+
+impl LogScan<'_> {
+    fn fmt(&self, message: String) -> LogError {
+        LogError::Format {
+            path: self.path.to_path_buf(),
+            message,
+        }
+    }
+
+    fn record(&mut self, rec: mcap::records::Record<'_>) -> Result<(), LogError> {
         match rec {
             mcap::records::Record::Metadata(m) if m.name == HEADER_NAME => {
-                if header.is_some() {
-                    return Err(fmt("two headers".into()));
+                if self.header.is_some() {
+                    return Err(self.fmt("two headers".into()));
                 }
-                header = Some(LogHeader::from_metadata(&m.metadata, path)?);
+                self.header = Some(LogHeader::from_metadata(&m.metadata, self.path)?);
             }
             mcap::records::Record::Channel(c) if c.topic == TICK_TOPIC => {
                 if c.message_encoding != TICK_ENCODING {
-                    return Err(fmt(format!(
+                    return Err(self.fmt(format!(
                         "channel {TICK_TOPIC} has encoding {}, expected {TICK_ENCODING}",
                         c.message_encoding
                     )));
                 }
-                tick_channel = Some(c.id);
+                self.tick_channel = Some(c.id);
             }
             mcap::records::Record::Message { header: h, data } => {
-                if Some(h.channel_id) != tick_channel {
-                    continue;
+                if Some(h.channel_id) != self.tick_channel {
+                    return Ok(());
                 }
-                if header.is_none() {
-                    return Err(fmt("a tick record comes before the header".into()));
+                if self.header.is_none() {
+                    return Err(self.fmt("a tick record comes before the header".into()));
                 }
                 let r = TickRecord::decode(&data).ok_or_else(|| {
-                    fmt(format!(
-                        "tick record {} is {} bytes or malformed, expected {RECORD_SIZE}",
-                        records.len(),
+                    self.fmt(format!(
+                        "tick record {} is {} bytes, expected {RECORD_SIZE}",
+                        self.records.len(),
                         data.len()
                     ))
                 })?;
-                records.push(r);
+                self.records.push(r);
             }
             _ => {}
         }
+        Ok(())
     }
-    let header = header.ok_or_else(|| fmt("no crossvs.header metadata record".into()))?;
-    Ok(LogContents { header, records })
 }
 
-/// Writes a log with the given header and records (tools and tests; not real-time).
-pub fn write_log(path: &Path, header: &LogHeader, records: &[TickRecord]) -> Result<(), LogError> {
-    let file = File::create(path).map_err(|source| LogError::Io {
+/// Longest MCAP record a flight log holds (the header with a large config is a few KiB): a
+/// longer one is corruption, reported as such rather than read to the end of the file.
+const MAX_MCAP_RECORD: usize = 64 << 20;
+
+/// Reads a flight log: the header and the tick records (the JSON channel is skipped).
+///
+/// The file is read record by record from its start (the summary and footer are not
+/// needed), so a log cut at any byte reads back up to its last whole record, with
+/// [`LogContents::end`] saying where it ends. A file cut before its header is an error.
+pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
+    let io = |source| LogError::Io {
         path: path.to_path_buf(),
         source,
-    })?;
+    };
+    let file = File::open(path).map_err(io)?;
+    let file_bytes = file.metadata().map_err(io)?.len();
+    read_log_from(BufReader::with_capacity(1 << 16, file), file_bytes, path)
+}
+
+/// [`read_log`] on `file_bytes` bytes from `input` (`path` names them in errors).
+fn read_log_from<R: Read>(
+    mut input: R,
+    file_bytes: u64,
+    path: &Path,
+) -> Result<LogContents, LogError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let io = |source| LogError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mcap_error = |source| LogError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(MAX_MCAP_RECORD),
+    );
+    let mut scan = LogScan {
+        path,
+        header: None,
+        tick_channel: None,
+        records: Vec::new(),
+    };
+    // Bytes handed to the reader. It asks for exactly what its next record needs and is
+    // given no more, so when it yields a record, `fed` is where that record ends.
+    let mut fed = 0u64;
+    let mut last_end = 0u64;
+    let mut footer = false;
+    let end = loop {
+        let Some(event) = reader.next_event() else {
+            // Only after the closing magic.
+            break if footer {
+                LogEnd::Complete
+            } else {
+                LogEnd::Cut {
+                    records: scan.records.len() as u64,
+                    at_byte: last_end,
+                    file_bytes,
+                }
+            };
+        };
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let buf = reader.insert(need.min(1 << 16));
+                let n = loop {
+                    match input.read(buf) {
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        other => break other.map_err(io)?,
+                    }
+                };
+                reader.notify_read(n);
+                fed += n as u64;
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                last_end = fed;
+                let rec = mcap::parse_record(opcode, data).map_err(mcap_error)?;
+                footer |= matches!(rec, mcap::records::Record::Footer(_));
+                scan.record(rec)?;
+            }
+            Err(mcap::McapError::UnexpectedEof) => {
+                break LogEnd::Cut {
+                    records: scan.records.len() as u64,
+                    at_byte: last_end,
+                    file_bytes,
+                }
+            }
+            Err(e) => return Err(mcap_error(e)),
+        }
+    };
+    let Some(header) = scan.header else {
+        return Err(scan.fmt(match end {
+            LogEnd::Complete => "no crossvs.header metadata record".into(),
+            LogEnd::Cut { .. } => format!(
+                "the file ends at byte {file_bytes}, before its crossvs.header record is whole \
+                 (cut: a crash?)"
+            ),
+        }));
+    };
+    Ok(LogContents {
+        header,
+        records: scan.records,
+        end,
+    })
+}
+
+/// Writes a log with the given header and records (tools and tests; not real-time). Like
+/// [`FlightLog::start`], it refuses a path that exists.
+pub fn write_log(path: &Path, header: &LogHeader, records: &[TickRecord]) -> Result<(), LogError> {
+    let file = create_new(path)?;
     let mut w = McapLogWriter::new(BufWriter::new(file), path, header)?;
     for r in records {
         w.write(r)?;
@@ -1172,35 +1480,329 @@ mod tests {
         assert_eq!(total, RECORD_SIZE);
     }
 
-    #[test]
-    fn log_round_trips_header_and_records() {
-        let dir = std::env::temp_dir().join(format!("crossvs-log-test-{}", std::process::id()));
+    /// A folder of its own for one test.
+    fn scratch(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("crossvs-log-test-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.mcap");
+        dir
+    }
+
+    fn header() -> LogHeader {
         let mut model = firmware_core::category::EMPTY_KEYPOINT_SET;
         model[0] = Some(Point3::new(0.1, 0.2, 1.0 / 3.0));
-        let header = LogHeader::new(
+        LogHeader::new(
             "rate_hz = 50\n".into(),
             "x.toml".into(),
             model,
             Pose::identity(),
-        );
-        let mut log = FlightLog::start(&path, &header, 64).unwrap();
-        for t in 0..500 {
+        )
+    }
+
+    fn push_all(log: &mut FlightLog, ticks: std::ops::Range<u64>) {
+        for t in ticks {
             while !log.push(&sample(t)) {
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
+    }
+
+    fn wait_written(log: &FlightLog, n: u64) {
+        let start = Instant::now();
+        while log.written() < n {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "{}",
+                log.written()
+            );
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn log_round_trips_header_and_records() {
+        let dir = scratch("round-trip");
+        let path = dir.join("t.mcap");
+        let header = header();
+        let mut log = FlightLog::start(&path, &header, 64).unwrap();
+        push_all(&mut log, 0..500);
         let summary = log.finish().unwrap();
         assert_eq!(summary.records, 500);
         let back = read_log(&path).unwrap();
         assert_eq!(back.header, header);
+        assert_eq!(back.end, LogEnd::Complete);
         assert_eq!(back.records.len(), 500);
         assert!(back
             .records
             .iter()
             .enumerate()
             .all(|(i, r)| same_bits(r, &sample(i as u64))));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// One top-level MCAP record, found from the framing alone (opcode, u64 length, body),
+    /// independently of the reader under test.
+    struct Framed {
+        opcode: u8,
+        end: usize,
+        channel: Option<u16>,
+        topic: Option<String>,
+    }
+
+    fn framing(bytes: &[u8]) -> Vec<Framed> {
+        let mut at = mcap::MAGIC.len();
+        let mut out = Vec::new();
+        while at + 9 <= bytes.len() {
+            let opcode = bytes[at];
+            let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+            let body = &bytes[at + 9..at + 9 + len];
+            let u16_at = |i: usize| u16::from_le_bytes([body[i], body[i + 1]]);
+            let topic = (opcode == mcap::records::op::CHANNEL).then(|| {
+                let n = u32::from_le_bytes(body[4..8].try_into().unwrap()) as usize;
+                String::from_utf8(body[8..8 + n].to_vec()).unwrap()
+            });
+            let channel = matches!(
+                opcode,
+                mcap::records::op::CHANNEL | mcap::records::op::MESSAGE
+            )
+            .then(|| u16_at(0));
+            at += 9 + len;
+            out.push(Framed {
+                opcode,
+                end: at,
+                channel,
+                topic,
+            });
+            if opcode == mcap::records::op::FOOTER {
+                break;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_log_cut_at_any_byte_reads_back_up_to_its_last_whole_record() {
+        let dir = scratch("cut");
+        let path = dir.join("full.mcap");
+        let full: Vec<TickRecord> = (0..40).map(sample).collect();
+        write_log(&path, &header(), &full).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let frames = framing(&bytes);
+        let tick_channel = frames
+            .iter()
+            .find(|f| f.topic.as_deref() == Some(TICK_TOPIC))
+            .and_then(|f| f.channel)
+            .unwrap();
+        let is_tick =
+            |f: &Framed| f.opcode == mcap::records::op::MESSAGE && f.channel == Some(tick_channel);
+        assert_eq!(frames.iter().filter(|f| is_tick(f)).count(), full.len());
+        let header_end = frames
+            .iter()
+            .find(|f| f.opcode == mcap::records::op::METADATA)
+            .unwrap()
+            .end;
+
+        // Every k-th byte, and each record's end with the bytes either side of it. k = 1:
+        // every byte (66,801 cuts of the 66,800-byte log, about 2.5 s in a debug build).
+        let k = 1;
+        let mut cuts: Vec<usize> = (0..=bytes.len()).step_by(k).collect();
+        for f in &frames {
+            cuts.extend([f.end - 1, f.end, f.end + 1]);
+        }
+        cuts.extend([bytes.len() - 1, bytes.len()]);
+        cuts.retain(|&c| c <= bytes.len());
+        cuts.sort_unstable();
+        cuts.dedup();
+
+        let mut previous = 0;
+        for &cut in &cuts {
+            let got = read_log_from(&bytes[..cut], cut as u64, &path);
+            if cut < header_end {
+                let e = got.unwrap_err().to_string();
+                assert!(e.contains("full.mcap"), "cut {cut}: {e}");
+                continue;
+            }
+            let got = got.unwrap_or_else(|e| panic!("cut {cut}: {e}"));
+            let whole: Vec<&Framed> = frames.iter().filter(|f| f.end <= cut).collect();
+            let n = whole.iter().filter(|f| is_tick(f)).count();
+            assert_eq!(got.records.len(), n, "cut {cut}");
+            assert!(n >= previous, "cut {cut}: {n} records after {previous}");
+            previous = n;
+            assert!(got.records.iter().zip(&full).all(|(a, b)| same_bits(a, b)));
+            if cut == bytes.len() {
+                assert_eq!(got.end, LogEnd::Complete);
+                assert_eq!(n, full.len());
+            } else {
+                let at_byte = whole.last().unwrap().end as u64;
+                assert_eq!(
+                    got.end,
+                    LogEnd::Cut {
+                        records: n as u64,
+                        at_byte,
+                        file_bytes: cut as u64
+                    },
+                    "cut {cut}"
+                );
+                let text = got.end.to_string();
+                let expect = if at_byte < cut as u64 {
+                    "cut mid-record"
+                } else {
+                    "cut between records"
+                };
+                assert!(
+                    text.starts_with(&format!("log ends after record {n} at byte {at_byte}: "))
+                        && text.contains(expect),
+                    "{text}"
+                );
+            }
+        }
+        assert_eq!(previous, full.len());
+        eprintln!(
+            "{} cut positions checked in a {}-byte log of {} records",
+            cuts.len(),
+            bytes.len(),
+            full.len()
+        );
+
+        // The same through files, as `replay` and `log-stats` read them.
+        let tick_ends: Vec<usize> = frames
+            .iter()
+            .filter(|f| is_tick(f))
+            .map(|f| f.end)
+            .collect();
+        let cut = tick_ends[20] + 5;
+        let cut_path = dir.join("cut.mcap");
+        std::fs::write(&cut_path, &bytes[..cut]).unwrap();
+        let got = read_log(&cut_path).unwrap();
+        assert_eq!(got.records.len(), 21);
+        assert!(got.end.to_string().contains("cut mid-record (a crash?)"));
+        let short = dir.join("short.mcap");
+        std::fs::write(&short, &bytes[..header_end - 1]).unwrap();
+        let e = read_log(&short).unwrap_err().to_string();
+        assert!(
+            e.contains("short.mcap") && e.contains("before its crossvs.header"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_second_writer_on_the_same_path_is_refused_and_the_first_log_stays_intact() {
+        let dir = scratch("second-writer");
+        let path = dir.join("flight.mcap");
+        let mut first = FlightLog::start(&path, &header(), 64).unwrap();
+        push_all(&mut first, 0..100);
+
+        let e = FlightLog::start(&path, &header(), 64).err().unwrap();
+        assert!(
+            matches!(&e, LogError::Exists { path: p } if *p == path),
+            "{e}"
+        );
+        let text = e.to_string();
+        assert!(
+            text.contains(&path.display().to_string()) && text.contains("never overwritten"),
+            "{text}"
+        );
+        assert!(matches!(
+            write_log(&path, &header(), &[sample(0)]),
+            Err(LogError::Exists { .. })
+        ));
+
+        // A default name instead: the next free one.
+        let mut second = FlightLog::start_at_free_name(&path, &header(), 64).unwrap();
+        assert_eq!(second.path(), dir.join("flight-2.mcap"));
+        assert_eq!(free_name(&path).unwrap(), dir.join("flight-3.mcap"));
+        push_all(&mut second, 0..10);
+        push_all(&mut first, 100..200);
+        assert_eq!(second.finish().unwrap().records, 10);
+        assert_eq!(first.finish().unwrap().records, 200);
+
+        let back = read_log(&path).unwrap();
+        assert_eq!(back.end, LogEnd::Complete);
+        assert_eq!(back.records.len(), 200);
+        assert!(back
+            .records
+            .iter()
+            .enumerate()
+            .all(|(i, r)| same_bits(r, &sample(i as u64))));
+        assert_eq!(
+            read_log(&dir.join("flight-2.mcap")).unwrap().records.len(),
+            10
+        );
+
+        // A file that is not a log is not touched either.
+        let other = dir.join("notes.txt");
+        std::fs::write(&other, b"keep me").unwrap();
+        assert!(FlightLog::start(&other, &header(), 8).is_err());
+        assert_eq!(std::fs::read(&other).unwrap(), b"keep me");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn records_written_are_readable_while_the_writer_runs() {
+        let dir = scratch("written");
+        let path = dir.join("flight.mcap");
+        let mut log = FlightLog::start(&path, &header(), 64).unwrap();
+        assert_eq!(log.written(), 0);
+        // The header alone is on disk from the start.
+        let back = read_log(&path).unwrap();
+        assert_eq!((back.records.len(), back.end.is_complete()), (0, false));
+        for n in [1u64, 37, 150] {
+            let from = log.written();
+            push_all(&mut log, from..n);
+            wait_written(&log, n);
+            // As a reader sees the file if this process died now.
+            let back = read_log(&path).unwrap();
+            assert_eq!(back.records.len() as u64, n);
+            assert!(
+                back.end.to_string().contains("cut between records"),
+                "{}",
+                back.end
+            );
+        }
+        assert_eq!(log.finish().unwrap().records, 150);
+        assert!(read_log(&path).unwrap().end.is_complete());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_chunked_log_of_an_earlier_build_still_reads() {
+        let dir = scratch("chunked");
+        let path = dir.join("old.mcap");
+        let header = header();
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("crossvs")
+            .create(BufWriter::new(File::create(&path).unwrap()))
+            .unwrap();
+        w.write_metadata(&mcap::records::Metadata {
+            name: HEADER_NAME.to_string(),
+            metadata: header.to_metadata(),
+        })
+        .unwrap();
+        let schema = w
+            .add_schema("crossvs/TickRecord/v1", "crossvs-layout", b"")
+            .unwrap();
+        let channel = w
+            .add_channel(schema, TICK_TOPIC, TICK_ENCODING, &BTreeMap::new())
+            .unwrap();
+        let mut buf = [0u8; RECORD_SIZE];
+        for t in 0..30 {
+            sample(t).encode(&mut buf);
+            let h = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: t as u32,
+                log_time: t,
+                publish_time: t,
+            };
+            w.write_to_known_channel(&h, &buf).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        let back = read_log(&path).unwrap();
+        assert_eq!((back.records.len(), back.end), (30, LogEnd::Complete));
+        assert_eq!(back.header, header);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -25,7 +25,8 @@ enum Command {
         /// The TOML config.
         #[arg(long)]
         config: PathBuf,
-        /// Flight log (MCAP); overrides `log.path`.
+        /// Flight log (MCAP); overrides `log.path`. Refused if the file exists (a log is never
+        /// overwritten); `log.path` is a default name: a free one beside it is taken.
         #[arg(long)]
         log: Option<PathBuf>,
         /// iceoryx2 service prefix; overrides `ipc.prefix`.
@@ -242,6 +243,15 @@ impl Command {
                         node_name,
                     },
                 )?;
+                let log_line = match (&summary.log, &summary.log_path) {
+                    (Some(l), Some(p)) => format!(
+                        "; flight log {}: {} records, {} dropped",
+                        p.display(),
+                        l.records,
+                        l.dropped
+                    ),
+                    _ => String::new(),
+                };
                 eprintln!(
                     "crossvs-servo: stopped after {} ticks ({} overruns, {} skipped deadlines, {} frames received, {} rejected, state {}){}",
                     summary.ticks,
@@ -250,10 +260,7 @@ impl Command {
                     summary.frames_received,
                     summary.frames_rejected_host,
                     crossvs_servo::flightlog::state_name(summary.final_state),
-                    summary
-                        .log
-                        .map(|l| format!("; flight log: {} records, {} dropped", l.records, l.dropped))
-                        .unwrap_or_default()
+                    log_line
                 );
                 Ok(ExitCode::SUCCESS)
             }
@@ -421,6 +428,9 @@ impl Command {
             }
             Command::LogStats { log, json } => {
                 let contents = crossvs_servo::flightlog::read_log(&log)?;
+                if !contents.end.is_complete() {
+                    eprintln!("{}: {}", log.display(), contents.end);
+                }
                 let st = crossvs_servo::bench::log_stats(&contents.records);
                 if json {
                     println!("{}", serde_json::to_string(&st)?);
@@ -468,6 +478,13 @@ impl Command {
             }
             Command::Replay { log } => {
                 let report = replay::replay(&log)?;
+                if !report.log_end.is_complete() {
+                    eprintln!(
+                        "{}: {}; replaying the records before the cut",
+                        log.display(),
+                        report.log_end
+                    );
+                }
                 if let Some(b) = &report.other_build {
                     eprintln!(
                         "note: the log was written by `{b}`, this is `{}`",

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use crate::config::{ConfigError, ConfigFile};
-use crate::flightlog::{read_log, CoreOutputs, LogContents, LogError};
+use crate::flightlog::{read_log, CoreOutputs, LogContents, LogEnd, LogError};
 use crate::host::{build_servo, replay_tick};
 
 /// Why a log could not be replayed.
@@ -61,6 +61,9 @@ pub struct ReplayReport {
     pub divergence: Option<Divergence>,
     /// The log's build id differs from this build's.
     pub other_build: Option<String>,
+    /// Whether the log was finished or where it was cut (the ticks before the cut are
+    /// replayed).
+    pub log_end: LogEnd,
 }
 
 enum V {
@@ -187,6 +190,7 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
                 ticks: index as u64 + 1,
                 divergence: Some(d),
                 other_build: other_build(log),
+                log_end: log.end,
             });
         }
     }
@@ -194,6 +198,7 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
         ticks: log.records.len() as u64,
         divergence: None,
         other_build: other_build(log),
+        log_end: log.end,
     })
 }
 

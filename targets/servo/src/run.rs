@@ -45,7 +45,8 @@ pub enum RunError {
 /// Options of one run besides the config.
 #[derive(Clone, Debug, Default)]
 pub struct RunOptions {
-    /// Flight log file (overrides `log.path`).
+    /// Flight log file (overrides `log.path`); refused if it exists. The config's
+    /// `log.path` is a default name instead: a free name next to it is taken.
     pub log_path: Option<PathBuf>,
     /// The config file's text, for the log header.
     pub config_text: String,
@@ -72,6 +73,8 @@ pub struct RunSummary {
     pub final_state: u32,
     /// The flight log's summary, if one was written.
     pub log: Option<LogSummary>,
+    /// The flight log's file, if one was written.
+    pub log_path: Option<PathBuf>,
     /// iceoryx2 send/receive errors.
     pub ipc_errors: u64,
     /// Telemetry or ground-truth samples iceoryx2 refused.
@@ -143,22 +146,28 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
 ) -> Result<RunSummary, RunError> {
     let servo = build_servo(config).map_err(RunError::Servo)?;
     let mut host = ServoHost::new(servo);
-    let log_path = options
-        .log_path
-        .clone()
-        .or_else(|| config.file.log.path.as_ref().map(PathBuf::from));
-    let mut log = match &log_path {
-        Some(p) => {
-            let header = LogHeader::new(
-                options.config_text.clone(),
-                options.config_path.clone(),
-                config.source_model,
-                config.desired.source_from_camera,
-            );
-            Some(FlightLog::start(p, &header, config.file.log.ring_capacity)?)
-        }
-        None => None,
+    let header = || {
+        LogHeader::new(
+            options.config_text.clone(),
+            options.config_path.clone(),
+            config.source_model,
+            config.desired.source_from_camera,
+        )
     };
+    let capacity = config.file.log.ring_capacity;
+    let mut log = match (&options.log_path, &config.file.log.path) {
+        (Some(p), _) => Some(FlightLog::start(p, &header(), capacity)?),
+        (None, Some(p)) => Some(FlightLog::start_at_free_name(
+            p.as_ref(),
+            &header(),
+            capacity,
+        )?),
+        (None, None) => None,
+    };
+    let log_path = log.as_ref().map(|l| l.path().to_path_buf());
+    if let Some(p) = &log_path {
+        tracing::info!("flight log {}", p.display());
+    }
 
     let rt = apply_realtime(&config.file.realtime);
     for w in &rt.warnings {
@@ -221,6 +230,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         frames_rejected_host: host.frames_rejected(),
         final_state,
         log: log_summary,
+        log_path,
         ipc_errors: ports.errors,
         publish_failures,
         stop_signal: signals::stop_signal(),
