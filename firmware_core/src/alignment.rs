@@ -21,7 +21,7 @@ use nalgebra::{Matrix3, Point3, Similarity3, Translation3, UnitQuaternion, Vecto
 
 use crate::category::{AxisRule, CanonicalProtocol, CategoryModel, KeypointSet, ScaleRule};
 use crate::geometry::rotation_from_matrix;
-use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane};
+use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane, one_side_plane};
 
 /// Iteration cap of the 3x3 SVD: it converges in a handful on any finite input, and must
 /// not spin on extreme ones.
@@ -37,6 +37,9 @@ pub enum AlignmentMethod {
     Template = 2,
     /// The protocol on the set completed by the category's mirror symmetry.
     Symmetry = 3,
+    /// The protocol on the set completed from one side: the symmetry plane placed by the
+    /// template's width-to-length ratio (the only thing taken from another instance).
+    OneSide = 4,
 }
 
 /// A set's transform into the canonical frame.
@@ -409,6 +412,28 @@ pub fn align(
             }
         }
     }
+    // One side only, upright: the plane from its wheels and the template's proportions.
+    if let (None, Some(up)) = (&plane, up) {
+        if let Some(ratio) = width_over_length(template, category) {
+            if let Some(side) = one_side_plane(
+                set,
+                category.lengthwise_pairs,
+                category.lengthwise_left,
+                up,
+                ratio,
+            ) {
+                let (one_side, _) = complete_by_symmetry(set, category.symmetry_pairs, &side);
+                if protocol.is_satisfied_by(&one_side) {
+                    if let Ok(mut a) = canonical_alignment(&one_side, protocol) {
+                        a.method = AlignmentMethod::OneSide;
+                        // What another instance's proportions can differ by.
+                        a.uncertainty = category.shape_spread.first().copied().unwrap_or(0.0);
+                        return Ok(a);
+                    }
+                }
+            }
+        }
+    }
     // Measurement noise of the map in canonical units: about 3 cm of a car.
     let weights = category.template_weights(0.02);
     let mut fit = match up {
@@ -431,6 +456,29 @@ pub fn align(
         fit.uncertainty = libm::sqrt(fit.uncertainty * fit.uncertainty + spread / total);
     }
     Ok(fit)
+}
+
+/// Half the distance between the template's left and right lengthwise pairs over their
+/// length (for a car: half the track over the wheelbase).
+fn width_over_length(template: &KeypointSet, category: &CategoryModel) -> Option<f64> {
+    let get = |i: u8| template.get(i as usize).copied().flatten();
+    let (mut width, mut length, mut n) = (0.0, 0.0, 0u32);
+    for &(l, r) in category.symmetry_pairs {
+        for &(front, back) in category.lengthwise_pairs {
+            if l == front || r == front {
+                let (Some(a), Some(b)) = (get(l), get(r)) else {
+                    continue;
+                };
+                let (Some(f), Some(k)) = (get(front), get(back)) else {
+                    continue;
+                };
+                width += (a - b).norm() * 0.5;
+                length += (f - k).norm();
+                n += 1;
+            }
+        }
+    }
+    (n > 0 && length > 0.0).then(|| width / length)
 }
 
 /// Applies a similarity to every present keypoint.

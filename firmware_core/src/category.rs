@@ -87,6 +87,9 @@ pub struct CategoryModel {
     /// length, in its symmetry plane's direction. With a known vertical they fix the
     /// plane's normal from one side alone.
     pub lengthwise_pairs: &'static [(u8, u8)],
+    /// For each lengthwise pair: true when it is on the left (the side the symmetry
+    /// pairs list first).
+    pub lengthwise_left: &'static [bool],
     /// How much keypoint i varies across instances once aligned by the protocol: root of
     /// the summed per-axis variance, canonical units. Weighs the template fit, so that the
     /// parts that differ most between instances pull least.
@@ -195,6 +198,7 @@ pub const CAR: CategoryModel = CategoryModel {
     },
     symmetry_pairs: &CAR_SYMMETRY_PAIRS,
     lengthwise_pairs: &CAR_LENGTHWISE_PAIRS,
+    lengthwise_left: &[true, false],
     shape_spread: &CAR_SHAPE_SPREAD,
 };
 

@@ -464,6 +464,8 @@ pub struct Servo {
     detour_side: Option<i8>,
     /// The last alignment rests on the confident points only.
     aligned_on_confident: bool,
+    /// Sign of the stereo move relative to `stereo_speed_m_s`; flips at each restart.
+    stereo_side: f64,
 }
 
 fn check(ok: bool, name: &'static str) -> Result<(), ServoConfigError> {
@@ -691,6 +693,7 @@ impl Servo {
             last_filter_ns: None,
             detour_side: None,
             aligned_on_confident: false,
+            stereo_side: 1.0,
         })
     }
 
@@ -714,7 +717,8 @@ impl Servo {
         &self.reconstruction
     }
 
-    /// Starts over from `WaitingForTarget`, keeping the configuration and counters.
+    /// Starts over from `WaitingForTarget`, keeping the configuration and counters; the next
+    /// stereo move goes the other way.
     pub fn restart(&mut self) {
         self.state = ServoState::WaitingForTarget;
         self.stereo = StereoPhase::FirstView {
@@ -728,6 +732,7 @@ impl Servo {
         self.consecutive_failures = 0;
         self.last_tracked_ns = None;
         self.last_seen_ns = None;
+        self.stereo_side = -self.stereo_side;
         self.search = SearchState::default();
         self.error_filter.reset();
         self.last_filter_ns = None;
@@ -872,13 +877,17 @@ impl Servo {
             status.keypoints_used = usable_count(obs);
             self.note_sighting(obs, &odometry_camera, input);
         }
-        // With a map and an induced pose in the odometry frame the servo flies on: a bad,
-        // late or sparse frame only means no new measurement this tick.
+        // With a map and an induced pose in the odometry frame the servo flies on: a bad or
+        // sparse frame only means no new measurement this tick. Stale frames are another
+        // matter: perception has stopped delivering, and the servo holds (keeping the map)
+        // until it delivers again.
         if matches!(self.state, ServoState::Servoing | ServoState::Converged) {
-            let fresh = taken.ok().flatten();
             if self.frame_is_stale(input.now_ns) {
                 self.stale_ticks += 1;
+                self.converged_since_ns = None;
+                return Err(HoldReason::StaleKeypoints);
             }
+            let fresh = taken.ok().flatten();
             return self.servo_step(input, fresh.as_ref(), &odometry_camera, status);
         }
         let fresh = taken?;
@@ -887,7 +896,15 @@ impl Servo {
             self.converged_since_ns = None;
             return Err(HoldReason::StaleKeypoints);
         }
-        if self.last_frame_usable < self.config.min_keypoints {
+        // The sideways move flies on odometry, and its second view needs only what it
+        // shares with the first (at least `min_init_points` triangulated): a sparse frame
+        // there does not stop the initialisation.
+        let moving = self.state == ServoState::StereoInit
+            && matches!(
+                self.stereo,
+                StereoPhase::Moving { .. } | StereoPhase::SecondView { .. }
+            );
+        if self.last_frame_usable < self.config.min_keypoints && !moving {
             let turn = self
                 .search_twist(input.now_ns, &odometry_camera)
                 .ok_or(HoldReason::TooFewKeypoints)?;
@@ -1051,11 +1068,7 @@ impl Servo {
         if unseen_ns > self.config.dead_reckoning_timeout_ns {
             // Too long on odometry alone: stop, turn to face the car's map once, then hold.
             self.converged_since_ns = None;
-            let reason = if self.frame_is_stale(input.now_ns) {
-                HoldReason::StaleKeypoints
-            } else {
-                HoldReason::TooFewKeypoints
-            };
+            let reason = HoldReason::TooFewKeypoints;
             let centre = alignment
                 .canonical_from_object
                 .inverse_transform_point(&Point3::origin())

@@ -119,6 +119,66 @@ pub fn fit_symmetry_plane(
     plane.residual_rms.is_finite().then_some(plane)
 }
 
+/// The symmetry plane of an upright object of which one side only is seen: its normal from
+/// the vertical `up` and the side's `lengthwise` pairs (front, back: the wheel centres of a
+/// car), its place `width_over_length` times the pair's length beside them (for a car: half
+/// the track over the wheelbase, taken from a template of the category). `left_side` says
+/// which side each lengthwise pair is on. Exact but for that one ratio; `None` when no
+/// lengthwise pair is seen.
+pub fn one_side_plane(
+    set: &KeypointSet,
+    lengthwise: &[(u8, u8)],
+    left_side: &[bool],
+    up: &Vector3<f64>,
+    width_over_length: f64,
+) -> Option<SymmetryPlane> {
+    let un = up.norm();
+    if !(un > 0.0) || !un.is_finite() || !width_over_length.is_finite() {
+        return None;
+    }
+    let u = up / un;
+    let (mut length, mut normal_offset, mut count) = (Vector3::zeros(), 0.0, 0u32);
+    let mut sides = 0.0;
+    for (&(front, back), &left) in lengthwise.iter().zip(left_side.iter()) {
+        let Some((f, b)) = both(set, &[(front, back)]).next() else {
+            continue;
+        };
+        length += f - b;
+        sides += if left { 1.0 } else { -1.0 };
+        count += 1;
+    }
+    if count == 0 || sides == 0.0 {
+        // Nothing seen, or both sides seen (then the pairs measure the plane).
+        return None;
+    }
+    length -= u * u.dot(&length);
+    let lengthwise_norm = length.norm() / f64::from(count);
+    // up x forward points to the object's left.
+    let left = u.cross(&length);
+    if !(left.norm() > 1e-9) {
+        return None;
+    }
+    let normal = left / left.norm();
+    let half_width = width_over_length * lengthwise_norm;
+    for (&(front, back), &is_left) in lengthwise.iter().zip(left_side.iter()) {
+        let Some((f, b)) = both(set, &[(front, back)]).next() else {
+            continue;
+        };
+        let side_offset = normal.dot(&(f.coords + b.coords)) * 0.5;
+        normal_offset += if is_left {
+            side_offset - half_width
+        } else {
+            side_offset + half_width
+        };
+    }
+    Some(SymmetryPlane {
+        normal,
+        offset: normal_offset / f64::from(count),
+        pairs_used: 0,
+        residual_rms: 0.0,
+    })
+}
+
 /// `set` with every missing twin of a seen keypoint filled in by reflection; the second
 /// value counts the keypoints filled in.
 pub fn complete_by_symmetry(
@@ -218,6 +278,56 @@ mod tests {
                 fit_symmetry_plane(&partial, &CAR_SYMMETRY_PAIRS, &CAR_LENGTHWISE_PAIRS, None)
                     .unwrap();
             assert!((free.normal - plane.normal).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn one_side_and_the_width_ratio_complete_the_other() {
+        for yaw in [0.2, -1.9] {
+            let world_from_car = pose(yaw, [1.0, 4.0, 0.0]);
+            let full = car(&world_from_car);
+            let mut left_only = EMPTY_KEYPOINT_SET;
+            for i in [0usize, 2, 4, 6, 8, 10, 12] {
+                left_only[i] = full[i];
+            }
+            // Half track 0.77 over wheelbase 2.7.
+            let plane = one_side_plane(
+                &left_only,
+                &CAR_LENGTHWISE_PAIRS,
+                &[true, false],
+                &Vector3::z(),
+                0.77 / 2.7,
+            )
+            .unwrap();
+            let (done, filled) = complete_by_symmetry(&left_only, &CAR_SYMMETRY_PAIRS, &plane);
+            assert_eq!(filled, 7);
+            for (p, q) in done.iter().zip(full.iter()).take(14) {
+                assert!((p.unwrap() - q.unwrap()).norm() < 1e-9);
+            }
+            // The right side works the same way round.
+            let mut right_only = EMPTY_KEYPOINT_SET;
+            for i in [1usize, 3, 5, 7, 9, 11, 13] {
+                right_only[i] = full[i];
+            }
+            let plane = one_side_plane(
+                &right_only,
+                &CAR_LENGTHWISE_PAIRS,
+                &[true, false],
+                &Vector3::z(),
+                0.77 / 2.7,
+            )
+            .unwrap();
+            let (done, _) = complete_by_symmetry(&right_only, &CAR_SYMMETRY_PAIRS, &plane);
+            assert!((done[0].unwrap() - full[0].unwrap()).norm() < 1e-9);
+            // Both sides seen: the pairs say where the plane is, not the ratio.
+            assert!(one_side_plane(
+                &full,
+                &CAR_LENGTHWISE_PAIRS,
+                &[true, false],
+                &Vector3::z(),
+                0.3
+            )
+            .is_none());
         }
     }
 

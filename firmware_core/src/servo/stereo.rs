@@ -6,7 +6,8 @@ use super::*;
 impl Servo {
     /// The sideways move along the camera's x axis, in the command frame.
     pub(super) fn stereo_twist(&self) -> Twist {
-        let v = self.config.stereo_speed_m_s;
+        // Each restart tries the other side: a failed move may have lost the car there.
+        let v = self.config.stereo_speed_m_s * self.stereo_side;
         match self.config.mode {
             ControlMode::FreeCamera6Dof => Twist {
                 linear: Vector3::new(v, 0.0, 0.0),

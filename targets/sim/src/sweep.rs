@@ -169,6 +169,17 @@ pub struct TrialSpec {
     pub initial: [f64; 3],
     /// Seed of the run's noise.
     pub seed: u64,
+    /// The initial distance as drawn, metres (`initial[2]` is larger when the drawn view
+    /// showed the target too little).
+    #[serde(default)]
+    pub drawn_initial_distance_m: Option<f64>,
+}
+
+impl TrialSpec {
+    /// The initial distance as drawn, before any retreat, metres.
+    pub fn drawn_initial_distance_m(&self) -> f64 {
+        self.drawn_initial_distance_m.unwrap_or(self.initial[2])
+    }
 }
 
 /// The trials of a sweep, in a fixed order (class, noise level, index).
@@ -224,6 +235,7 @@ pub fn trial_specs(config: &SweepConfig, car_count: usize) -> Vec<TrialSpec> {
                         .seed
                         .wrapping_mul(1_000_003)
                         .wrapping_add((ci * 1_000_000 + si * 10_000 + index) as u64),
+                    drawn_initial_distance_m: Some(g.4[2]),
                 });
             }
         }
@@ -276,6 +288,40 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
     }
 }
 
+/// Most times a drawn initial view is moved back when it shows the target too little.
+const VIEW_RETREATS: usize = 4;
+/// Distance added per retreat, metres.
+const VIEW_RETREAT_M: f64 = 1.0;
+
+/// The trial's scenario, resolved. A drawn initial view that shows fewer keypoints than the
+/// servo needs (close up, the image cuts the car; self-occlusion hides the far side) is
+/// moved [`VIEW_RETREAT_M`] further from the car, up to [`VIEW_RETREATS`] times; the spec
+/// returned is the one run.
+pub fn resolve_trial(
+    config: &SweepConfig,
+    spec: &TrialSpec,
+    cars: &[CarModel],
+) -> (
+    TrialSpec,
+    ScenarioFile,
+    Result<crate::scenario::Scenario, ScenarioError>,
+) {
+    let mut spec = spec.clone();
+    loop {
+        let file = trial_scenario(config, &spec, cars);
+        let resolved =
+            file.resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone());
+        let retreats =
+            ((spec.initial[2] - spec.drawn_initial_distance_m()) / VIEW_RETREAT_M).round() as usize;
+        match &resolved {
+            Err(e) if e.field_name() == Some("initial") && retreats < VIEW_RETREATS => {
+                spec.initial[2] += VIEW_RETREAT_M;
+            }
+            _ => return (spec, file, resolved),
+        }
+    }
+}
+
 /// Why a trial produced no result.
 #[derive(Debug, thiserror::Error)]
 pub enum TrialError {
@@ -316,9 +362,9 @@ pub fn run_trials(
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(spec) = specs.get(i) else { break };
-                let file = trial_scenario(config, spec, cars);
-                let result = file
-                    .resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone())
+                let (spec, file, resolved) = resolve_trial(config, spec, cars);
+                let spec = &spec;
+                let result = resolved
                     .map_err(TrialError::from)
                     .and_then(|s| run(&s).map_err(TrialError::from))
                     .and_then(|o| {
