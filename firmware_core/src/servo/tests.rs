@@ -165,17 +165,28 @@ fn holds_without_frames_and_on_stale_or_invalid_ones() {
     assert_eq!(out.status.frames_rejected, 1);
     assert_eq!(out.command.hold, 1);
 
-    // too few keypoints
+    // too few keypoints, before the sideways move: nothing to act on (the car was seen
+    // just now, so no search either)
     let mut few = frame_from(&camera, &car(), 2, late + 2);
     for kp in few.keypoints.iter_mut().skip(3) {
         kp.flags = 0;
     }
-    let out = servo.tick(&TickInput {
+    let mut fresh_servo = free_camera_servo();
+    let out = fresh_servo.tick(&TickInput {
         now_ns: late + 2,
         frame: Some(&few),
         vehicle: &v,
     });
     assert_eq!(out.status.hold_reason, HoldReason::TooFewKeypoints);
+    assert_eq!(out.status.state, ServoState::WaitingForTarget);
+    // ... during the sideways move, it flies on (the move is measured by odometry)
+    let out = servo.tick(&TickInput {
+        now_ns: late + 2,
+        frame: Some(&few),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.state, ServoState::StereoInit);
+    assert_eq!(out.status.hold_reason, HoldReason::None);
 
     // an invalid vehicle state
     let mut lost = v;
