@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use crossvs_sim::cars::{builtin_cars, write_builtin_files, CarModel};
+use crossvs_sim::procedural::{random_cars, ShapeRanges};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// Arguments of `crossvs-sim cars`.
 #[derive(clap::Args, Debug)]
@@ -27,6 +30,21 @@ enum Action {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write procedurally varied car files (`crossvs_sim::procedural`) into a folder.
+    Procedural {
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// How many cars.
+        #[arg(long, default_value_t = 10)]
+        count: usize,
+        /// Seed of the shapes.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Name prefix (`<prefix>_000`, ...; `[a-z0-9_]+`).
+        #[arg(long, default_value = "gen")]
+        prefix: String,
+    },
 }
 
 /// Runs `crossvs-sim cars`.
@@ -49,6 +67,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             for f in files {
                 let c = CarModel::load(&f)?;
                 println!("{}: ok ({}, {})", f.display(), c.name, c.class);
+            }
+        }
+        Action::Procedural {
+            out,
+            count,
+            seed,
+            prefix,
+        } => {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let cars = random_cars(&prefix, count, &[], &ShapeRanges::default(), &mut rng)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            for c in cars {
+                let path = out.join(format!("{}.toml", c.name));
+                std::fs::write(&path, c.to_toml())
+                    .with_context(|| format!("writing {}", path.display()))?;
+                let d = c.dimensions;
+                println!(
+                    "wrote {} ({}, {:.2} x {:.2} x {:.2} m)",
+                    path.display(),
+                    c.description,
+                    d.length_m,
+                    d.width_m,
+                    d.height_m
+                );
             }
         }
         Action::Generate { out } => {

@@ -7,11 +7,12 @@ use anyhow::Context;
 use crossvs_sim::cars::resolve_car;
 use crossvs_sim::dataset::random_paint;
 use crossvs_sim::render::camera::ViewParams;
-use crossvs_sim::render::output::{draw_keypoints, Visibility};
+use crossvs_sim::render::output::{draw_keypoints, KeypointLabel, PixelBox, Visibility};
 use crossvs_sim::render::scene::{random_clutter, Look};
 use crossvs_sim::render::{scene_mesh, Renderer, Scene, SUPERSAMPLING};
 use firmware_core::camera::CameraIntrinsics;
 use firmware_core::category::CAR_KEYPOINT_NAMES;
+use firmware_core::nalgebra::Point2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -55,7 +56,7 @@ pub struct Args {
     /// the silhouette's box.
     #[arg(long)]
     draw_keypoints: bool,
-    /// Shrink the written image by this integer factor (after drawing).
+    /// Shrink the written image by this integer factor (markers keep their size).
     #[arg(long, default_value_t = 1)]
     downscale: u32,
     /// Output PNG.
@@ -116,13 +117,30 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         frame = Some(renderer.render(&scene)?);
         times.push(started.elapsed().as_secs_f64() * 1e3);
     }
-    let mut frame = frame.context("no frame rendered")?;
+    let frame = frame.context("no frame rendered")?;
     times.sort_by(f64::total_cmp);
     let took = times[times.len() / 2];
+    let mut image = frame.image.downscale(args.downscale);
     if args.draw_keypoints {
-        draw_keypoints(&mut frame.image, &frame.keypoints, frame.bbox.as_ref());
+        // markers drawn after shrinking, so they keep their size
+        let f = args.downscale.max(1) as f64;
+        let to_small = |v: f64| (v + 0.5) / f - 0.5;
+        let labels: Vec<_> = frame
+            .keypoints
+            .iter()
+            .map(|k| KeypointLabel {
+                pixel: k.pixel.map(|p| Point2::new(to_small(p.x), to_small(p.y))),
+                ..*k
+            })
+            .collect();
+        let bbox = frame.bbox.map(|b| PixelBox {
+            x: to_small(b.x),
+            y: to_small(b.y),
+            w: b.w / f,
+            h: b.h / f,
+        });
+        draw_keypoints(&mut image, &labels, bbox.as_ref());
     }
-    let image = frame.image.downscale(args.downscale);
     image.write_png(&args.out)?;
     let count = |v: Visibility| frame.keypoints.iter().filter(|k| k.visibility == v).count();
     println!(

@@ -205,12 +205,12 @@ pub fn draw_keypoints(img: &mut RgbImage, keypoints: &[KeypointLabel], bbox: Opt
         };
         let ring = if i % 2 == 0 { [255, 255, 255] } else { ring };
         let (cx, cy) = (p.x.round() as i64, p.y.round() as i64);
-        for dy in -4i64..=4 {
-            for dx in -4i64..=4 {
+        for dy in -3i64..=3 {
+            for dx in -3i64..=3 {
                 let r2 = dx * dx + dy * dy;
-                if r2 <= 5 {
+                if r2 <= 2 {
                     img.put(cx + dx, cy + dy, fill);
-                } else if r2 <= 13 {
+                } else if r2 <= 8 {
                     img.put(cx + dx, cy + dy, ring);
                 }
             }
