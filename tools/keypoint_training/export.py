@@ -21,6 +21,7 @@ import io
 import json
 import os
 import sys
+import warnings
 
 import numpy as np
 import torch
@@ -56,7 +57,9 @@ def to_onnx(model, size, opset, last_only):
     names = [f"stack{stacks - 1}"] if last_only else [f"stack{s}" for s in range(stacks)]
     net = LastOnly(model) if last_only else model
     buf = io.BytesIO()
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # torch 1.13's exporter warns about its own shape inference internals.
+        warnings.simplefilter("ignore")
         torch.onnx.export(net, torch.zeros(1, 3, size, size), buf, input_names=["image"],
                           output_names=names, opset_version=opset, do_constant_folding=True)
     return onnx.load_from_string(buf.getvalue()), names

@@ -50,6 +50,9 @@ def parse_args(argv=None):
     ap.add_argument("--ckpt-dir", required=True)
     ap.add_argument("--resume", nargs="?", const="latest", default=None,
                     help="checkpoint file, or the latest in --ckpt-dir when given alone")
+    ap.add_argument("--init", default=None,
+                    help="start from this checkpoint's weights (fine-tuning, e.g. on real photos); "
+                         "the architecture must match")
     ap.add_argument("--iterations", type=int, default=30000)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -243,7 +246,8 @@ def main(argv=None):
             cfg["iterations"] = args.iterations
         log(f"resuming {path} at iteration {state['iteration']}")
     else:
-        cfg = {k: v for k, v in vars(args).items() if k not in ("resume", "ckpt_dir", "threads")}
+        cfg = {k: v for k, v in vars(args).items()
+               if k not in ("resume", "ckpt_dir", "threads", "stop_after", "stop_after_hours")}
         cfg["box_scale"] = list(cfg["box_scale"])
         cfg["mean"] = list(DEFAULT_MEAN)
         cfg["std"] = list(DEFAULT_STD)
@@ -275,6 +279,9 @@ def main(argv=None):
         start = state["iteration"]
         history = state.get("val_history", [])
     else:
+        if cfg.get("init"):
+            model.load_state_dict(torch.load(cfg["init"], map_location="cpu")["model"])
+            log(f"weights from {cfg['init']}")
         log(f"model: {cfg['stacks']} stacks x {cfg['features']} features, "
             f"{count_parameters(model) / 1e6:.3f} M parameters, "
             f"{count_macs(build_model(cfg), cfg['input_size']) / 1e9:.2f} GMAC")
