@@ -70,7 +70,9 @@ def parse_args(argv=None):
     ap.add_argument("--letterbox-frac", type=float, default=0.05,
                     help="share of samples cropped as the whole frame (no box)")
     ap.add_argument("--flip", type=float, default=0.5)
-    ap.add_argument("--box-scale", type=float, nargs=2, default=(0.85, 1.2))
+    ap.add_argument("--box-scale", type=float, nargs=2, default=(0.75, 1.25),
+                    help="box size factor range (log-uniform); below 1 covers the perception's "
+                         "tracking box (the keypoints' box grown 10 %%), smaller than the silhouette")
     ap.add_argument("--box-shift", type=float, default=0.08)
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--keep", type=int, default=3, help="checkpoints kept besides latest")
