@@ -139,6 +139,12 @@ pub enum DatasetError {
     /// `jobs` is zero.
     #[error("at least one rendering thread is needed")]
     NoJobs,
+    /// A split has no car to show.
+    #[error("split {split} has no cars")]
+    NoCars {
+        /// The split.
+        split: &'static str,
+    },
     /// A worker thread panicked.
     #[error("a rendering thread stopped unexpectedly")]
     WorkerLost,
@@ -227,19 +233,63 @@ pub struct DatasetImage {
     pub seed: u64,
 }
 
-/// Renders image `k` of `split` (a pure function of its seed and the split's cars).
+/// The cars a split shows.
+#[derive(Clone, Copy, Debug)]
+pub struct SplitCars<'a> {
+    /// The split.
+    pub split: Split,
+    /// Its cars, the built-in ones first.
+    pub cars: &'a [CarModel],
+    /// How many of them are built-in cars (shown in [`BUILTIN_SHARE`] of the training
+    /// images).
+    pub builtin: usize,
+}
+
+impl<'a> SplitCars<'a> {
+    /// One split's cars out of [`split_cars`].
+    pub fn of(split: Split, cars: &'a [Vec<CarModel>; 3]) -> Self {
+        let i = match split {
+            Split::Train => 0,
+            Split::Val => 1,
+            Split::Test => 2,
+        };
+        let builtin = if split == Split::Train {
+            crate::cars::BUILTIN_CAR_FILES.len().min(cars[i].len())
+        } else {
+            0
+        };
+        Self {
+            split,
+            cars: &cars[i],
+            builtin,
+        }
+    }
+}
+
+/// Renders one image of a split from its seed (a pure function of the seed and the
+/// split's cars).
 pub fn render_image(
     renderer: &mut Renderer,
-    split: Split,
-    cars: &[CarModel],
+    split_cars: &SplitCars<'_>,
     seed: u64,
     ranges: &ViewRanges,
-) -> Result<DatasetImage, RenderError> {
+) -> Result<DatasetImage, DatasetError> {
+    let SplitCars {
+        split,
+        cars,
+        builtin,
+    } = *split_cars;
+    if cars.is_empty() {
+        return Err(DatasetError::NoCars {
+            split: split.name(),
+        });
+    }
+    let render_err = |source| DatasetError::Render {
+        split: split.name(),
+        index: 0,
+        source,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let builtin = cars
-        .iter()
-        .take_while(|c| !c.name.starts_with("gen_"))
-        .count();
     let index = if split == Split::Train && builtin > 0 && builtin < cars.len() {
         if rng.random::<f64>() < BUILTIN_SHARE {
             rng.random_range(0..builtin)
@@ -249,21 +299,25 @@ pub fn render_image(
     } else {
         rng.random_range(0..cars.len().max(1))
     };
-    let car = &cars[index.min(cars.len().saturating_sub(1))];
+    let car = &cars[index.min(cars.len() - 1)];
     let camera = *renderer.camera();
-    let footprint = build_car_mesh(car)?.footprint;
+    let footprint = build_car_mesh(car)
+        .map_err(|e| render_err(RenderError::Mesh(e)))?
+        .footprint;
     let mut instance = random_instance(&mut rng, split, car, &footprint, ranges, &camera);
     let mut draws = 1;
     loop {
         let pose = instance
             .view
             .pose(&car.centroid())
-            .map_err(|_| RenderError::NonFinitePose)?;
-        let frame = renderer.render(&Scene {
-            car,
-            world_from_camera: pose,
-            look: &instance.look,
-        })?;
+            .map_err(|_| render_err(RenderError::NonFinitePose))?;
+        let frame = renderer
+            .render(&Scene {
+                car,
+                world_from_camera: pose,
+                look: &instance.look,
+            })
+            .map_err(render_err)?;
         let inside = frame
             .keypoints
             .iter()
@@ -417,7 +471,7 @@ pub fn write_dataset(
         let dir = config.out.join(split.name());
         let images = dir.join("images");
         std::fs::create_dir_all(&images).map_err(io_err(&images))?;
-        let records = render_split(config, split, &cars[i], n, &images, |done| {
+        let records = render_split(config, &SplitCars::of(split, &cars), n, &images, |done| {
             progress(&Progress {
                 split,
                 done,
@@ -442,12 +496,17 @@ pub fn write_dataset(
 /// records in image order.
 fn render_split(
     config: &DatasetConfig,
-    split: Split,
-    cars: &[CarModel],
+    split_cars: &SplitCars<'_>,
     n: usize,
     images: &Path,
     mut progress: impl FnMut(usize),
 ) -> Result<Vec<(CocoImage, CocoAnnotation)>, DatasetError> {
+    let split = split_cars.split;
+    if split_cars.cars.is_empty() && n > 0 {
+        return Err(DatasetError::NoCars {
+            split: split.name(),
+        });
+    }
     let s_seed = split_seed(config.seed, split);
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
@@ -480,15 +539,18 @@ fn render_split(
                     }
                     let result = render_image(
                         &mut renderer,
-                        split,
-                        cars,
+                        split_cars,
                         image_seed(s_seed, k),
                         &config.views,
                     )
-                    .map_err(|source| DatasetError::Render {
-                        split: split.name(),
-                        index: k,
-                        source,
+                    .map_err(|e| match e {
+                        // name the image
+                        DatasetError::Render { split, source, .. } => DatasetError::Render {
+                            split,
+                            index: k,
+                            source,
+                        },
+                        other => other,
                     })
                     .and_then(|img| {
                         img.frame

@@ -231,7 +231,9 @@ fn the_bytes_depend_on_the_seed_alone_not_on_the_threads() {
     let cars = split_cars(11).unwrap();
     let mut r = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
     let seed = image_seed(split_seed(11, Split::Train), 1);
-    let img = render_image(&mut r, Split::Train, &cars[0], seed, &ViewRanges::default()).unwrap();
+    let train = SplitCars::of(Split::Train, &cars);
+    assert_eq!(train.builtin, 10);
+    let img = render_image(&mut r, &train, seed, &ViewRanges::default()).unwrap();
     let mut bytes = Vec::new();
     img.frame.image.encode_png(&mut bytes).unwrap();
     assert_eq!(
@@ -239,14 +241,17 @@ fn the_bytes_depend_on_the_seed_alone_not_on_the_threads() {
         std::fs::read(a.0.join("train/images/000001.png")).unwrap()
     );
     // and another seed gives another image
-    let other = render_image(
-        &mut r,
-        Split::Train,
-        &cars[0],
-        seed + 1,
-        &ViewRanges::default(),
-    )
-    .unwrap();
+    let other = render_image(&mut r, &train, seed + 1, &ViewRanges::default()).unwrap();
+    // no cars, no image
+    let none = SplitCars {
+        split: Split::Val,
+        cars: &[],
+        builtin: 0,
+    };
+    assert!(matches!(
+        render_image(&mut r, &none, seed, &ViewRanges::default()),
+        Err(DatasetError::NoCars { .. })
+    ));
     assert_ne!(other.frame.image, img.frame.image);
 }
 

@@ -8,7 +8,7 @@
 //! on paint). The ground is shaded per sample from the ray's intersection with `z = 0`: two
 //! noise scales, slab joints or painted lines, a soft shadow under the car, haze.
 
-use firmware_core::nalgebra::{Matrix3, Point3, Vector3};
+use firmware_core::nalgebra::{Matrix3, Point3};
 
 use super::car_mesh::Footprint;
 use super::mesh::{triangle_normal, Material, Mesh};
@@ -344,11 +344,11 @@ impl<'a> Shader<'a> {
         let horiz = (d[0] * d[0] + d[1] * d[1]).sqrt();
         let dn = normalize(d);
         let e = dn[2].max(0.0);
-        if horiz > 0.0 {
+        let n = sky.skyline.len();
+        if horiz > 0.0 && n > 0 {
             let tan_e = d[2] / horiz;
             if tan_e < self.skyline_max {
                 let az = d[1].atan2(d[0]);
-                let n = sky.skyline.len();
                 let bin = (((az / std::f32::consts::TAU + 0.5) * n as f32) as usize).min(n - 1);
                 if tan_e < sky.skyline[bin] {
                     let amb = self.look.lighting.ambient;
@@ -435,11 +435,5 @@ impl<'a> Shader<'a> {
         });
         let haze = 1.0 - (-dist / g.haze_m).exp();
         mix(lit, self.look.sky.horizon, haze)
-    }
-
-    /// The world direction of the camera ray, as `f64` (for tests).
-    pub fn world_ray_f64(&self, ray: [f32; 2]) -> Vector3<f64> {
-        let d = self.world_ray(ray);
-        Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64)
     }
 }
