@@ -47,7 +47,9 @@ const SEEN_MAP_POINTS: u32 = 3;
 /// Gain of the turn that faces the car, 1/s.
 const FACING_GAIN: f64 = 1.0;
 /// The standoff check looks this far ahead along the commanded velocity (seconds).
-const KEEP_OUT_LOOKAHEAD_S: f64 = 1.0;
+const KEEP_OUT_LOOKAHEAD_S: f64 = 1.5;
+/// A straight path to the goal must pass this many standoff radii from the car.
+const PATH_CLEARANCE: f64 = 1.25;
 
 /// What the servo drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -1224,11 +1226,19 @@ impl Servo {
         if let Some(disc) = &disc {
             status.standoff_distance_m = distance_from_centre(disc, &here);
             status.standoff_radius_m = disc.radius_m;
-            if segment_blocked(disc, &here, &goal) {
+            // The path keeps a margin beyond the disc (the vehicle lags its command, the disc
+            // grows as the far side is reconstructed); the command itself never enters it.
+            let path_disc = StandoffDisc {
+                radius_m: (disc.radius_m * PATH_CLEARANCE)
+                    .min(0.95 * distance_from_centre(disc, &goal))
+                    .max(disc.radius_m),
+                ..*disc
+            };
+            if segment_blocked(&path_disc, &here, &goal) {
                 let side = *self
                     .detour_side
-                    .get_or_insert_with(|| detour_side(disc, &here, &goal));
-                let waypoint = detour_waypoint(disc, &here, &goal, side, DETOUR_STEP_RAD);
+                    .get_or_insert_with(|| detour_side(&path_disc, &here, &goal));
+                let waypoint = detour_waypoint(&path_disc, &here, &goal, side, DETOUR_STEP_RAD);
                 target = Pose::from_parts(Translation3::from(waypoint), desired.rotation);
                 face_car = true;
                 status.guidance = Guidance::Detour;

@@ -537,6 +537,9 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
 
     for tick in 0..=scenario.max_ticks {
         let now = START_TIME_NS + tick * scenario.tick_period_ns;
+        for d in scenario.disturbances.iter().filter(|d| d.tick == tick) {
+            vehicle.disturb(d.yaw_rad, &d.move_m);
+        }
         let camera_pose = vehicle.world_from_camera();
         if tick % scenario.frame_every_ticks == 0 {
             let f = scenario.camera.observe(

@@ -393,6 +393,17 @@ pub struct ServoToml {
     pub stereo_timeout_s: Option<f64>,
     /// Consecutive tracking failures before the reconstruction is dropped.
     pub max_tracking_failures: Option<u32>,
+    /// The camera keeps this far outside the reconstructed car's footprint, metres.
+    pub standoff_margin_m: Option<f64>,
+    /// Converged also below this fraction of the camera-car distance.
+    pub converged_relative_position: Option<f64>,
+    /// Longest flight on odometry alone without seeing the car, seconds.
+    pub dead_reckoning_timeout_s: Option<f64>,
+    /// The car counts as lost after this long unseen, seconds.
+    pub search_after_s: Option<f64>,
+    /// Keyframes and new map points take their pose from odometry (the map lives in the
+    /// odometry frame).
+    pub keyframes_on_odometry: Option<bool>,
 }
 
 impl ServoToml {
@@ -521,6 +532,27 @@ impl ServoToml {
             }
             servo.max_tracking_failures = v;
         }
+        if let Some(v) = self.standoff_margin_m {
+            servo.standoff_margin_m = finite_in(&f("standoff_margin_m"), v, 0.0, 100.0, "m")?;
+        }
+        if let Some(v) = self.converged_relative_position {
+            servo.converged_relative_position =
+                finite_in(&f("converged_relative_position"), v, 0.0, 0.5, "")?;
+        }
+        if let Some(v) = self.dead_reckoning_timeout_s {
+            servo.dead_reckoning_timeout_ns = seconds_to_ns(positive(
+                &f("dead_reckoning_timeout_s"),
+                v.min(3600.0),
+                "s",
+            )?);
+        }
+        if let Some(v) = self.search_after_s {
+            servo.search_after_ns =
+                seconds_to_ns(positive(&f("search_after_s"), v.min(3600.0), "s")?);
+        }
+        if let Some(v) = self.keyframes_on_odometry {
+            servo.reconstruction.keyframes_on_odometry = v;
+        }
         Ok(())
     }
 }
@@ -556,6 +588,32 @@ impl Default for VehicleToml {
             camera_offset_m: default_offset(),
         }
     }
+}
+
+/// `[[disturbance]]`: at a time, the vehicle is turned and pushed (a gust, a pilot's
+/// input): odometry sees it, the servo must recover from it.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisturbanceToml {
+    /// When, seconds from the start.
+    pub at_s: f64,
+    /// Turn about world +z, degrees (positive: anticlockwise seen from above).
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Push, metres in the world frame.
+    #[serde(default)]
+    pub move_m: [f64; 3],
+}
+
+/// A validated disturbance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disturbance {
+    /// Tick at which it happens.
+    pub tick: u64,
+    /// Turn about world +z, radians.
+    pub yaw_rad: f64,
+    /// Push in the world frame, metres.
+    pub move_m: Vector3<f64>,
 }
 
 fn default_tick_rate() -> f64 {
@@ -610,6 +668,9 @@ pub struct ScenarioFile {
     /// The quadcopter.
     #[serde(default)]
     pub vehicle: VehicleToml,
+    /// Disturbances during the run (default none).
+    #[serde(default, rename = "disturbance", skip_serializing_if = "Vec::is_empty")]
+    pub disturbances: Vec<DisturbanceToml>,
 }
 
 /// A validated scenario, ready to run.
@@ -649,6 +710,8 @@ pub struct Scenario {
     pub servo: ServoConfig,
     /// Downward camera tilt of the 4-DOF mount, degrees (None in 6dof).
     pub camera_tilt_deg: Option<f64>,
+    /// Disturbances, in time order.
+    pub disturbances: Vec<Disturbance>,
 }
 
 /// `v` when it is finite and within `[lo, hi]`, else the message saying so (shared by every
@@ -886,6 +949,24 @@ impl ScenarioFile {
             other => ScenarioError::field("servo", other.to_string()),
         })?;
 
+        let mut disturbances = Vec::with_capacity(self.disturbances.len());
+        for (k, d) in self.disturbances.iter().enumerate() {
+            let at = check_within(d.at_s, 0.0, self.duration_s, "s")
+                .map_err(|m| ScenarioError::field(format!("disturbance[{k}].at_s"), m))?;
+            let yaw = check_within(d.yaw_deg, -360.0, 360.0, "deg")
+                .map_err(|m| ScenarioError::field(format!("disturbance[{k}].yaw_deg"), m))?;
+            for v in d.move_m {
+                check_within(v, -100.0, 100.0, "m")
+                    .map_err(|m| ScenarioError::field(format!("disturbance[{k}].move_m"), m))?;
+            }
+            disturbances.push(Disturbance {
+                tick: (at * tick_rate).round() as u64,
+                yaw_rad: yaw.to_radians(),
+                move_m: Vector3::from(d.move_m),
+            });
+        }
+        disturbances.sort_by_key(|d| d.tick);
+
         // The run needs the target in view at the start.
         let ideal = KeypointCamera::ideal(intrinsics);
         let start_camera = vehicle.world_from_camera();
@@ -932,6 +1013,7 @@ impl ScenarioFile {
             camera,
             servo,
             camera_tilt_deg,
+            disturbances,
         })
     }
 }

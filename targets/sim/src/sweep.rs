@@ -56,9 +56,8 @@ impl Transformation {
     /// for the classes fixed to the car's sides; `None` for the relative classes.
     fn absolute_azimuths(self, rng: &mut ChaCha8Rng) -> Option<(f64, f64)> {
         let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-        let near = |rng: &mut ChaCha8Rng, centre: f64, half: f64| {
-            centre + rng.random_range(-half..half)
-        };
+        let near =
+            |rng: &mut ChaCha8Rng, centre: f64, half: f64| centre + rng.random_range(-half..half);
         Some(match self {
             Self::Small | Self::Large => return None,
             Self::SideToFront => (near(rng, 0.0, 15.0), side * near(rng, 90.0, 10.0)),
@@ -285,6 +284,7 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
             time_constant_s: config.time_constant_s,
             ..VehicleToml::default()
         },
+        disturbances: Vec::new(),
     }
 }
 
@@ -309,8 +309,7 @@ pub fn resolve_trial(
     let mut spec = spec.clone();
     loop {
         let file = trial_scenario(config, &spec, cars);
-        let resolved =
-            file.resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone());
+        let resolved = file.resolve_with_cars(cars[spec.source].clone(), cars[spec.target].clone());
         let retreats =
             ((spec.initial[2] - spec.drawn_initial_distance_m()) / VIEW_RETREAT_M).round() as usize;
         match &resolved {
@@ -537,14 +536,17 @@ pub fn to_markdown(config: &SweepConfig, rows: &[SweepRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "| transformation | sigma [px] | converged | within 2 % | converged of those | keypoints [px] | position [m] | position [% of distance] | yaw [deg] | rotation [deg] | closest approach [m] |"
+        "| transformation | sigma [px] | converged | within 2 % | converged of those | keypoints [px] | position [m] | position [% of distance] | yaw [deg] | rotation [deg] | closest approach [m] | standoff clearance [m] |"
     );
-    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        s,
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
     for r in rows {
         let f = |x: &Spread, p: usize| format!("{:.p$} / {:.p$}", x.median, x.p90, p = p);
         let _ = writeln!(
             s,
-            "| {:?} | {} | {}/{}{} | {}/{} | {}/{} | {} | {} | {} | {} | {} | {:.2} |",
+            "| {:?} | {} | {}/{}{} | {}/{} | {}/{} | {} | {} | {} | {} | {} | {:.2} | {:.2} |",
             r.transformation,
             r.sigma_px,
             r.converged,
@@ -563,7 +565,8 @@ pub fn to_markdown(config: &SweepConfig, rows: &[SweepRow]) -> String {
             f(&r.position_percent, 2),
             f(&r.yaw_deg, 2),
             f(&r.rotation_deg, 2),
-            r.closest_approach_m
+            r.closest_approach_m,
+            r.standoff_clearance_m
         );
     }
     s

@@ -303,6 +303,26 @@ impl Vehicle {
         }
     }
 
+    /// Turns the vehicle by `yaw_rad` about the world's vertical through its body origin and
+    /// moves it by `move_m` (world frame), at once: a gust or a pilot's input. Its velocity
+    /// is kept (in its own frame).
+    pub fn disturb(&mut self, yaw_rad: f64, move_m: &Vector3<f64>) {
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad);
+        match self {
+            Self::Free(v) => {
+                let centre = v.world_from_camera.translation.vector;
+                v.world_from_camera = Pose::from_parts(
+                    Translation3::from(centre + move_m),
+                    turn * v.world_from_camera.rotation,
+                );
+            }
+            Self::Quad(v) => {
+                v.yaw = firmware_core::geometry::wrap_angle(v.yaw + yaw_rad);
+                v.position += move_m;
+            }
+        }
+    }
+
     /// Heading of the body's x axis (the quadcopter's yaw; for the free camera, of its x axis).
     pub fn body_yaw(&self) -> f64 {
         match self {

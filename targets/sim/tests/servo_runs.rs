@@ -196,6 +196,8 @@ fn noise_free_pbvs_follows_the_analytic_solution() {
         max_angular_rad_s = 1000.0
         max_linear_accel_m_s2 = 1e9
         max_angular_accel_rad_s2 = 1e9
+        # the line passes 4.6 m from the car's centre: no detour with the footprint alone
+        standoff_margin_m = 0.0
         "#
     );
     let out = run_text(&text);
@@ -439,4 +441,122 @@ fn run_outputs_are_well_formed() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn shipped(name: &str) -> RunOutput {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(name);
+    run(&crossvs_sim::scenario::load_scenario(&path).unwrap()).unwrap()
+}
+
+#[test]
+fn real_views_converge_in_every_paper_case() {
+    // Self-occlusion, 1 px, 2 % outliers, 2 % dropouts: the paper's cases fixed to the
+    // car's sides, a few trials each (the README's sweep runs 25 per case).
+    let config = SweepConfig {
+        sigmas_px: vec![1.0],
+        trials: 3,
+        seed: 33,
+        transformations: vec![
+            Transformation::SideToFront,
+            Transformation::SideToBack,
+            Transformation::Quarter,
+            Transformation::FrontToBack,
+        ],
+        self_occlusion: true,
+        outlier_probability: 0.02,
+        dropout_probability: 0.02,
+        ..SweepConfig::default()
+    };
+    let cars = builtin_cars().unwrap();
+    let specs = trial_specs(&config, cars.len());
+    let outcomes = run_trials(&config, &specs, &cars, None, &|_, _| {});
+    let results: Vec<_> = outcomes
+        .iter()
+        .map(|o| o.result.as_ref().unwrap())
+        .collect();
+    assert_eq!(results.len(), 12);
+    let position = spread(
+        &results
+            .iter()
+            .map(|r| r.final_relative_position_error)
+            .collect::<Vec<_>>(),
+    );
+    let within = results
+        .iter()
+        .filter(|r| r.final_relative_position_error <= 0.02)
+        .count();
+    let converged = results
+        .iter()
+        .filter(|r| r.final_relative_position_error <= 0.02 && r.converged)
+        .count();
+    eprintln!(
+        "real views, {} trials: median {:.3} % of the distance, {within} within 2 %, {converged} of those converged",
+        results.len(),
+        100.0 * position.median
+    );
+    assert!(position.median <= 0.01, "{}", position.median);
+    assert!(within >= 11, "{within} of 12 within 2 %");
+    assert!(converged >= within - 1, "{converged} of {within} converged");
+    for r in &results {
+        // the camera never came near the car's body
+        assert!(r.closest_approach_m > r.target_extent_m + 0.5, "{r:?}");
+    }
+}
+
+#[test]
+fn the_occluded_scenario_converges_within_two_percent_and_a_degree() {
+    let r = shipped("occluded_noisy_4dof.toml").result;
+    assert!(r.converged, "{r:?}");
+    assert!(r.final_relative_position_error <= 0.02, "{r:?}");
+    assert!(r.final_yaw_error_deg.abs() <= 1.0, "{r:?}");
+}
+
+#[test]
+fn front_to_back_goes_round_the_car_outside_the_standoff_radius() {
+    let out = shipped("front_to_back_4dof.toml");
+    let r = &out.result;
+    assert!(
+        r.converged && r.final_relative_position_error <= 0.02,
+        "{r:?}"
+    );
+    // The straight line passes the car's centre within a metre: the path did not.
+    let start = out
+        .records
+        .first()
+        .unwrap()
+        .world_from_camera
+        .translation
+        .vector;
+    let goal = out.truth.world_from_desired_camera.translation.vector;
+    let c = out.truth.target_centre_world.coords;
+    let (a, b) = (start - c, goal - c);
+    let ab = b - a;
+    let t = (-a.dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+    let line = (a + ab * t).xy().norm();
+    assert!(line < 1.0, "straight line passes {line} m from the centre");
+    let radius = r.standoff_radius_m.unwrap();
+    eprintln!(
+        "front to back: closest approach {:.2} m, standoff radius {radius:.2} m, footprint {:.2} m",
+        r.closest_approach_m, r.target_extent_m
+    );
+    assert!(r.closest_approach_m >= radius, "{r:?}");
+}
+
+#[test]
+fn a_drone_turned_away_from_the_car_recovers_by_itself() {
+    let out = shipped("lost_and_found_4dof.toml");
+    let r = &out.result;
+    // The gust at 15 s hid the car: frames without keypoints for a while ...
+    let gust = out.records.iter().position(|t| t.time_s >= 15.0).unwrap();
+    let blind = out.records[gust..]
+        .iter()
+        .take_while(|t| t.keypoints_detected < 3)
+        .count();
+    assert!(blind > 5, "the car stayed in view: {blind} ticks");
+    // ... and the run ends converged at the goal.
+    assert!(r.converged, "{r:?}");
+    assert!(r.final_relative_position_error <= 0.02, "{r:?}");
+    assert!(r.final_yaw_error_deg.abs() <= 1.0, "{r:?}");
 }

@@ -112,6 +112,13 @@ pub fn print_summary(r: &RunResult, w: &WrittenRun) {
         r.desired_view_target.elevation_deg,
         r.desired_view_target.distance_m
     );
+    println!(
+        "  closest approach of the camera to the car's centre: {:.2} m (the car's footprint radius {:.2} m, the servo's standoff radius {})",
+        r.closest_approach_m,
+        r.target_extent_m,
+        r.standoff_radius_m
+            .map_or("none".to_string(), |s| format!("{s:.2} m"))
+    );
     println!("  result: {}", w.result_json.display());
     println!("  time series: {}", w.timeseries_csv.display());
     for p in &w.plots {
