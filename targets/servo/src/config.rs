@@ -140,6 +140,17 @@ pub struct ServoToml {
     pub converged_dwell_s: Option<f64>,
     /// Tracking failures in a row before the reconstruction restarts (default 50).
     pub max_tracking_failures: Option<u32>,
+    /// The camera keeps this far outside the reconstructed car's footprint, metres
+    /// (default 1).
+    pub standoff_margin_m: Option<f64>,
+    /// Converged also below this fraction of the camera-car distance (default 0.01).
+    pub converged_relative_position: Option<f64>,
+    /// Longest flight on odometry alone without seeing the car, seconds (default 15).
+    pub dead_reckoning_timeout_s: Option<f64>,
+    /// The car counts as lost after this long unseen, seconds (default 1).
+    pub search_after_s: Option<f64>,
+    /// Keyframes and new map points take their pose from odometry (default true).
+    pub keyframes_on_odometry: Option<bool>,
 }
 
 /// `[source]`: the source car's annotated 3D model.
@@ -723,6 +734,11 @@ impl ConfigFile {
             stale_timeout_s: s.stale_timeout_s,
             stereo_timeout_s: s.stereo_timeout_s,
             max_tracking_failures: s.max_tracking_failures,
+            standoff_margin_m: s.standoff_margin_m,
+            converged_relative_position: s.converged_relative_position,
+            dead_reckoning_timeout_s: s.dead_reckoning_timeout_s,
+            search_after_s: s.search_after_s,
+            keyframes_on_odometry: s.keyframes_on_odometry,
         };
         tuning
             .apply(&mut servo, "control", "servo")

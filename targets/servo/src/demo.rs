@@ -247,6 +247,11 @@ pub fn config_from_scenario(
             converged_rotation_deg: Some(s.converged_rotation_rad.to_degrees()),
             converged_dwell_s: Some(ns(s.converged_dwell_ns)),
             max_tracking_failures: Some(s.max_tracking_failures),
+            standoff_margin_m: Some(s.standoff_margin_m),
+            converged_relative_position: Some(s.converged_relative_position),
+            dead_reckoning_timeout_s: Some(ns(s.dead_reckoning_timeout_ns)),
+            search_after_s: Some(ns(s.search_after_ns)),
+            keyframes_on_odometry: Some(s.reconstruction.keyframes_on_odometry),
         },
         source: SourceToml { car: source_car },
         desired: DesiredToml {
