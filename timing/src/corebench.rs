@@ -77,6 +77,13 @@ pub fn measure(config: &CoreConfig) -> Result<CoreResults, CoreBenchError> {
         let h = coretick::measure_ticks(&scenario, config.runs)?;
         all_ticks.merge(&h.all);
         ticks.push((scenario.name.clone(), h));
+        // The same run with the map refined by bundle adjustment on each keyframe (keyframe
+        // poses from PnP), as the core did before its map moved onto odometry: the baseline
+        // of the bounded tick, side by side. Not merged into `all`.
+        let mut with_ba = scenario.clone();
+        with_ba.servo.reconstruction.keyframes_on_odometry = false;
+        let h = coretick::measure_ticks(&with_ba, config.runs)?;
+        ticks.push((format!("{} (baseline: BA per keyframe)", scenario.name), h));
     }
     for path in &config.logs {
         let h = coretick::measure_log(path, config.runs)?;
@@ -221,9 +228,15 @@ pub fn section(config: &CoreConfig, r: &CoreResults) -> Section {
     let all = r.all_ticks.summary();
     s.goals.push(Goal::new(
         "core tick p99",
-        "<= 100 us",
+        "<= 60 us",
         format_ns(all.p99_ns),
-        Some(all.p99_ns <= 100_000),
+        Some(all.p99_ns <= 60_000),
+    ));
+    s.goals.push(Goal::new(
+        "largest core tick",
+        "<= 150 us",
+        format_ns(all.max_ns),
+        Some(all.max_ns <= 150_000),
     ));
     s.goals.push(Goal::new(
         "core tick median",
