@@ -190,33 +190,8 @@ pub fn template_alignment(
     template: &KeypointSet,
     weights: &[f64],
 ) -> Result<Alignment, AlignmentError> {
-    let pairs = || {
-        set.iter()
-            .zip(template.iter())
-            .zip(weights.iter().chain(core::iter::repeat(&1.0)))
-            .filter_map(|((a, b), w)| match (a, b) {
-                (Some(a), Some(b)) if *w > 0.0 && w.is_finite() => Some((a.coords, b.coords, *w)),
-                _ => None,
-            })
-    };
-    let mut count = 0u32;
-    let mut total_weight = 0.0;
-    let mut mean_src = Vector3::zeros();
-    let mut mean_dst = Vector3::zeros();
-    for (a, b, w) in pairs() {
-        if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
-            return Err(AlignmentError::NonFinite);
-        }
-        count += 1;
-        total_weight += w;
-        mean_src += a * w;
-        mean_dst += b * w;
-    }
-    if count < 3 {
-        return Err(AlignmentError::TooFewCommonKeypoints { found: count });
-    }
-    mean_src /= total_weight;
-    mean_dst /= total_weight;
+    let pairs = || shared_pairs(set, template, weights, UnitQuaternion::identity());
+    let (count, total_weight, mean_src, mean_dst) = weighted_means(pairs(), 3)?;
     let mut variance_src = 0.0;
     let mut covariance = Matrix3::zeros();
     for (a, b, w) in pairs() {
@@ -262,6 +237,48 @@ pub fn template_alignment(
         keypoints_used: count,
         uncertainty: fit_residual(&canonical_from_object, set, template, weights),
     })
+}
+
+/// The keypoints `set` and `template` share, with positive finite weights: the set's point
+/// turned by `turn`, the template's point, the weight (missing weights count as 1).
+fn shared_pairs<'a>(
+    set: &'a KeypointSet,
+    template: &'a KeypointSet,
+    weights: &'a [f64],
+    turn: UnitQuaternion<f64>,
+) -> impl Iterator<Item = (Vector3<f64>, Vector3<f64>, f64)> + 'a {
+    set.iter()
+        .zip(template.iter())
+        .zip(weights.iter().chain(core::iter::repeat(&1.0)))
+        .filter_map(move |((a, b), w)| match (a, b) {
+            (Some(a), Some(b)) if *w > 0.0 && w.is_finite() => {
+                Some((turn * a.coords, b.coords, *w))
+            }
+            _ => None,
+        })
+}
+
+/// Count, total weight and the weighted means of both sides of `pairs`; an error on a
+/// non-finite coordinate or fewer than `min` pairs.
+fn weighted_means(
+    pairs: impl Iterator<Item = (Vector3<f64>, Vector3<f64>, f64)>,
+    min: u32,
+) -> Result<(u32, f64, Vector3<f64>, Vector3<f64>), AlignmentError> {
+    let (mut count, mut total) = (0u32, 0.0);
+    let (mut mean_src, mut mean_dst) = (Vector3::zeros(), Vector3::zeros());
+    for (a, b, w) in pairs {
+        if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
+            return Err(AlignmentError::NonFinite);
+        }
+        count += 1;
+        total += w;
+        mean_src += a * w;
+        mean_dst += b * w;
+    }
+    if count < min {
+        return Err(AlignmentError::TooFewCommonKeypoints { found: count });
+    }
+    Ok((count, total, mean_src / total, mean_dst / total))
 }
 
 /// Weighted RMS distance, canonical units, between the set mapped by `canonical_from_object`
@@ -317,33 +334,8 @@ pub fn upright_template_alignment(
     up: &Vector3<f64>,
 ) -> Result<Alignment, AlignmentError> {
     let level = upright_rotation(up).ok_or(AlignmentError::Degenerate)?;
-    let pairs = || {
-        set.iter()
-            .zip(template.iter())
-            .zip(weights.iter().chain(core::iter::repeat(&1.0)))
-            .filter_map(|((a, b), w)| match (a, b) {
-                (Some(a), Some(b)) if *w > 0.0 && w.is_finite() => {
-                    Some((level * a.coords, b.coords, *w))
-                }
-                _ => None,
-            })
-    };
-    let (mut count, mut total) = (0u32, 0.0);
-    let (mut mean_src, mut mean_dst) = (Vector3::zeros(), Vector3::zeros());
-    for (a, b, w) in pairs() {
-        if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
-            return Err(AlignmentError::NonFinite);
-        }
-        count += 1;
-        total += w;
-        mean_src += a * w;
-        mean_dst += b * w;
-    }
-    if count < 2 {
-        return Err(AlignmentError::TooFewCommonKeypoints { found: count });
-    }
-    mean_src /= total;
-    mean_dst /= total;
+    let pairs = || shared_pairs(set, template, weights, level);
+    let (count, total, mean_src, mean_dst) = weighted_means(pairs(), 2)?;
     // Heading: 2-D Procrustes in the ground plane.
     let (mut dot, mut cross, mut horizontal) = (0.0, 0.0, 0.0);
     for (a, b, w) in pairs() {
@@ -629,6 +621,107 @@ mod tests {
         assert_eq!(
             template_alignment(&two, &car_set(1.0), &[1.0; 16]),
             Err(AlignmentError::TooFewCommonKeypoints { found: 2 })
+        );
+    }
+
+    /// A mirror-symmetric car in its own frame (x forward, y left, z up), placed upright.
+    fn symmetric_car(yaw: f64, at: [f64; 3]) -> KeypointSet {
+        let left: [[f64; 3]; 7] = [
+            [1.35, 0.77, 0.32],
+            [-1.35, 0.77, 0.32],
+            [2.2, 0.65, 0.75],
+            [-2.2, 0.66, 0.9],
+            [0.9, 1.0, 1.0],
+            [0.4, 0.6, 1.44],
+            [-1.0, 0.6, 1.42],
+        ];
+        let pose = nalgebra::Isometry3::from_parts(
+            Translation3::new(at[0], at[1], at[2]),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
+        let mut s = EMPTY_KEYPOINT_SET;
+        for (k, p) in left.iter().enumerate() {
+            s[2 * k] = Some(pose * Point3::new(p[0], p[1], p[2]));
+            s[2 * k + 1] = Some(pose * Point3::new(p[0], -p[1], p[2]));
+        }
+        s
+    }
+
+    fn same_frame(a: &Alignment, b: &Alignment) -> bool {
+        let d = a.canonical_from_object.inverse() * b.canonical_from_object;
+        d.isometry.translation.vector.norm() < 1e-9
+            && d.isometry.rotation.angle() < 1e-9
+            && (d.scaling() - 1.0).abs() < 1e-9
+    }
+
+    #[test]
+    fn partial_views_align_like_the_whole_car() {
+        let up = Vector3::z();
+        for (yaw, at) in [(0.3, [2.0, -1.0, 0.0]), (-2.5, [-4.0, 6.0, 0.2])] {
+            let full = symmetric_car(yaw, at);
+            let whole = align(&full, &CAR, &EMPTY_KEYPOINT_SET, Some(&up)).unwrap();
+            assert_eq!(whole.method, AlignmentMethod::Protocol);
+            assert_eq!(whole.uncertainty, 0.0);
+            // The template: this car's own canonical shape, so a fit to it is exact too.
+            let template = transform_set(&whole.canonical_from_object, &full);
+            let keep = |ids: &[usize]| {
+                let mut s = EMPTY_KEYPOINT_SET;
+                for &i in ids {
+                    s[i] = full[i];
+                }
+                s
+            };
+            // The left side and the front: pairs on both sides place the plane.
+            let a = align(
+                &keep(&[0, 2, 4, 5, 8, 10, 11, 12]),
+                &CAR,
+                &template,
+                Some(&up),
+            )
+            .unwrap();
+            assert_eq!(a.method, AlignmentMethod::Symmetry);
+            assert!(same_frame(&a, &whole), "{a:?}");
+            // The left side alone, low: no pair; the wheels, the vertical and the ratio.
+            let a = align(&keep(&[0, 2, 4, 6, 8]), &CAR, &template, Some(&up)).unwrap();
+            assert_eq!(a.method, AlignmentMethod::OneSide);
+            assert!(same_frame(&a, &whole), "{a:?}");
+            // Without the vertical, the same view can only be fitted to the template.
+            let a = align(&keep(&[0, 2, 4, 6, 8]), &CAR, &template, None).unwrap();
+            assert_eq!(a.method, AlignmentMethod::Template);
+            // No wheel at all: the level template fit.
+            let a = align(&keep(&[4, 8, 10]), &CAR, &template, Some(&up)).unwrap();
+            assert_eq!(a.method, AlignmentMethod::Template);
+            assert!(same_frame(&a, &whole), "{a:?}");
+            assert!(a.uncertainty > 0.0);
+        }
+    }
+
+    #[test]
+    fn a_level_fit_needs_two_points_and_rejects_garbage() {
+        let full = symmetric_car(0.0, [0.0, 0.0, 0.0]);
+        let whole = canonical_alignment(&full, &CAR.canonical).unwrap();
+        let template = transform_set(&whole.canonical_from_object, &full);
+        let mut one = EMPTY_KEYPOINT_SET;
+        one[4] = full[4];
+        assert_eq!(
+            upright_template_alignment(&one, &template, &[1.0; 16], &Vector3::z()),
+            Err(AlignmentError::TooFewCommonKeypoints { found: 1 })
+        );
+        one[6] = Some(Point3::new(f64::NAN, 0.0, 0.0));
+        assert_eq!(
+            upright_template_alignment(&one, &template, &[1.0; 16], &Vector3::z()),
+            Err(AlignmentError::NonFinite)
+        );
+        // Two points straight above each other: no heading.
+        let mut stacked = EMPTY_KEYPOINT_SET;
+        stacked[4] = Some(Point3::new(1.0, 1.0, 0.0));
+        stacked[10] = Some(Point3::new(1.0, 1.0, 1.0));
+        let mut t = EMPTY_KEYPOINT_SET;
+        t[4] = Some(Point3::new(0.0, 0.0, 0.0));
+        t[10] = Some(Point3::new(0.0, 0.0, -1.0));
+        assert_eq!(
+            upright_template_alignment(&stacked, &t, &[1.0; 16], &Vector3::z()),
+            Err(AlignmentError::Degenerate)
         );
     }
 }
