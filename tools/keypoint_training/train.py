@@ -266,6 +266,10 @@ def main(argv=None):
     if state is not None and state.get("train_count") not in (None, len(train_samples)):
         log(f"warning: the train split has {len(train_samples)} samples, the run started with "
             f"{state['train_count']}: the sample order differs from an uninterrupted run")
+    if state is not None and state.get("threads") not in (None, args.threads):
+        log(f"warning: {args.threads} threads, the checkpoint was written with {state['threads']}: "
+            f"float sums run in another order, the run goes on close to but not bit for bit "
+            f"as an uninterrupted one")
     maker = SampleMaker(cfg, train_samples)
     val_maker = SampleMaker(cfg, val_samples)
 
@@ -300,6 +304,7 @@ def main(argv=None):
         return {"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it,
                 "torch_rng": torch.get_rng_state(), "config": cfg, "val_history": history,
                 "images_seen": it * cfg["batch"], "train_count": len(train_samples),
+                "threads": args.threads,
                 "dataset": ds.dataset_version(cfg["data"])}
 
     it = start
