@@ -299,3 +299,7 @@ proptest! {
         }
     }
 }
+
+/// The state machine one transition at a time, and the property test on plausible sequences.
+#[path = "transitions.rs"]
+mod transitions;
