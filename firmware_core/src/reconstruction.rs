@@ -612,6 +612,30 @@ impl Reconstruction {
         }
     }
 
+    /// How many of the view's keypoints lie where their map points are, seen from
+    /// `world_from_camera`: rays within the map's ray gate (three times it for points
+    /// with few rays yet).
+    pub fn consistent_sightings(&self, view: &ViewObservation, world_from_camera: &Pose) -> u32 {
+        let obs = view.sanitized();
+        let centre = world_from_camera.translation.vector;
+        let mut n = 0;
+        for (i, (point, acc)) in self.points.iter().zip(self.rays.iter()).enumerate() {
+            let (Some(p), Some((x, _))) = (point, obs.seen(i)) else {
+                continue;
+            };
+            let direction = world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0);
+            let gate = if acc.rays() < 10 {
+                3.0 * self.config.ray_gate_rad
+            } else {
+                self.config.ray_gate_rad
+            };
+            if ray_angle(&centre, &direction.normalize(), p) <= gate {
+                n += 1;
+            }
+        }
+        n
+    }
+
     /// Reconstructed keypoint i (world frame), if any.
     pub fn point(&self, i: usize) -> Option<Point3<f64>> {
         self.points.get(i).copied().flatten()

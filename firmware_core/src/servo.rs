@@ -41,8 +41,8 @@ const SEARCH_DONE_RAD: f64 = 0.05;
 const DETOUR_STEP_RAD: f64 = 0.6;
 /// Beyond this estimated distance from the goal, a template-aligned servo faces the car.
 const TEMPLATE_FACING_DISTANCE_M: f64 = 1.0;
-/// A frame with this many keypoints on map points sees the car, even when too few to
-/// track.
+/// A frame with this many keypoints where the map's points are sees the car, even when
+/// too few to track.
 const SEEN_MAP_POINTS: u32 = 3;
 /// Gain of the turn that faces the car, 1/s.
 const FACING_GAIN: f64 = 1.0;
@@ -136,7 +136,8 @@ pub enum ServoState {
     StereoInit = 1,
     /// Reconstructing and servoing.
     Servoing = 2,
-    /// Error below the thresholds for the dwell time: holding position.
+    /// Error below the thresholds for the dwell time: servoing on with the small
+    /// corrections that keep it there.
     Converged = 3,
 }
 
@@ -164,7 +165,7 @@ pub enum HoldReason {
     NoAlignment = 8,
     /// The controller produced a non-finite command.
     NonFiniteCommand = 9,
-    /// Converged.
+    /// Reserved: a converged servo servos on (its value stays taken in flight logs).
     Converged = 10,
 }
 
@@ -314,7 +315,7 @@ pub struct Servo {
     /// Capture time of the last frame tracked against the map.
     last_tracked_ns: Option<u64>,
     /// Capture time of the last frame that saw the car: at least [`SEEN_MAP_POINTS`] of its
-    /// keypoints on map points, tracked or not.
+    /// keypoints where the map's points are (within the ray gate), tracked or not.
     last_seen_ns: Option<u64>,
     /// Heading of the car's last sighting and its capture time.
     last_sighting: Option<(f64, u64)>,
@@ -591,7 +592,11 @@ impl Servo {
             return Ok(None);
         }
         // A restarted publisher starts its sequence again; only capture time must not go back.
-        if frame.validate(self.last_frame.map(|(_, t)| t)).is_err() {
+        // A frame from the future (a clock that jumped) would make every later real frame
+        // "go back": it is refused, as stale frames are, by the staleness tolerance.
+        let from_future =
+            frame.capture_time_ns > input.now_ns.saturating_add(self.config.stale_timeout_ns);
+        if from_future || frame.validate(self.last_frame.map(|(_, t)| t)).is_err() {
             self.frames_rejected += 1;
             self.last_rejected = Some(key);
             return Err(HoldReason::InvalidFrame);
@@ -703,12 +708,11 @@ impl Servo {
         status: &mut ServoStatus,
     ) -> Result<Twist, HoldReason> {
         if let Some(obs) = fresh {
-            let on_map = obs
-                .weights
-                .iter()
-                .enumerate()
-                .filter(|(i, w)| **w > 0.0 && self.reconstruction.point(*i).is_some())
-                .count() as u32;
+            // Keypoints where the map says the car is, seen from the odometry pose: a
+            // scrambled frame does not count as seeing it.
+            let on_map = self
+                .reconstruction
+                .consistent_sightings(obs, odometry_camera);
             if on_map >= SEEN_MAP_POINTS {
                 self.last_seen_ns = self.last_frame.map(|(_, t)| t);
             }

@@ -201,6 +201,33 @@ fn holds_without_frames_and_on_stale_or_invalid_ones() {
 }
 
 #[test]
+fn a_frame_from_the_future_is_refused_and_does_not_blind_the_servo() {
+    let mut servo = free_camera_servo();
+    let camera = side_camera();
+    let v = vehicle_at(&camera, 0);
+    let now = 5_000_000_000u64;
+    // Captured an hour ahead of the tick's clock (a clock that jumped).
+    let future = frame_from(&camera, &car(), 0, now + 3_600_000_000_000);
+    let out = servo.tick(&TickInput {
+        now_ns: now,
+        frame: Some(&future),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.hold_reason, HoldReason::InvalidFrame);
+    assert_eq!(out.status.frames_rejected, 1);
+    // The real frames after it are taken: nothing "goes back" behind the future one.
+    let real = frame_from(&camera, &car(), 1, now);
+    let out = servo.tick(&TickInput {
+        now_ns: now + 1,
+        frame: Some(&real),
+        vehicle: &v,
+    });
+    assert_eq!(out.status.processed_frame, Some(1));
+    assert_eq!(out.status.state, ServoState::StereoInit);
+    assert_eq!(out.status.frames_rejected, 1);
+}
+
+#[test]
 fn stereo_initialisation_moves_sideways_within_limits() {
     let mut servo = free_camera_servo();
     let camera = side_camera();
