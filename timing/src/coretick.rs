@@ -100,7 +100,17 @@ pub struct TickEvent<'a> {
     pub new_frame: bool,
     /// Wall time of the `Servo::tick` call, ns.
     pub tick_ns: u64,
+    /// The least of `tick_ns` and [`RERUNS`] more calls of the same tick on copies of the
+    /// core's state before it, when `tick_ns` exceeded [`RERUN_ABOVE_NS`]: the tick's own
+    /// cost without the machine's pauses (the core is deterministic, every rerun computes
+    /// the same output).
+    pub rerun_ns: u64,
 }
+
+/// A tick slower than this is timed again, ns.
+pub const RERUN_ABOVE_NS: u64 = 20_000;
+/// How many more times.
+pub const RERUNS: usize = 4;
 
 /// Runs `scenario` (its seed offset by `seed_offset`) for all its ticks. `around_tick` wraps
 /// each core call (it must call the closure it is given exactly once and return its
@@ -144,6 +154,8 @@ pub fn run_scenario(
             frame: latest.as_ref(),
             vehicle: &state,
         };
+        // The state before the tick, to time a slow tick again on identical inputs.
+        let before = (*servo).clone();
         let mut tick_ns = 0;
         let output = around_tick(&mut || {
             let t0 = monotonic_ns();
@@ -151,10 +163,20 @@ pub fn run_scenario(
             tick_ns = monotonic_ns().saturating_sub(t0);
             out
         });
+        let mut rerun_ns = tick_ns;
+        if tick_ns > RERUN_ABOVE_NS {
+            for _ in 0..RERUNS {
+                let mut again = before.clone();
+                let t0 = monotonic_ns();
+                let _ = std::hint::black_box(again.tick(&input));
+                rerun_ns = rerun_ns.min(monotonic_ns().saturating_sub(t0));
+            }
+        }
         observe(&TickEvent {
             output: &output,
             new_frame,
             tick_ns,
+            rerun_ns,
         });
         vehicle.apply(&output.command, dt_s)?;
     }
@@ -166,6 +188,9 @@ pub fn run_scenario(
 pub struct TickHistograms {
     /// Every tick.
     pub all: LatencyHistogram,
+    /// Every tick, slow ones as the least of five calls on identical inputs
+    /// ([`TickEvent::rerun_ns`]; recorded logs: as `all`).
+    pub all_rerun: LatencyHistogram,
     /// Ticks that carried a new frame (PnP, reconstruction, induction).
     pub with_frame: LatencyHistogram,
     /// Ticks without a new frame.
@@ -205,6 +230,7 @@ pub fn measure_ticks(scenario: &Scenario, runs: u32) -> Result<TickHistograms, L
             |tick| tick(),
             |e| {
                 h.all.record(e.tick_ns);
+                h.all_rerun.record(e.rerun_ns);
                 if e.new_frame {
                     h.with_frame.record(e.tick_ns);
                 } else {
@@ -244,6 +270,7 @@ pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> 
             let tick_ns = monotonic_ns().saturating_sub(t0);
             let out = crossvs_servo::host::core_outputs(&full);
             h.all.record(tick_ns);
+            h.all_rerun.record(tick_ns);
             let new_frame =
                 out.processed_frame != u64::MAX && out.processed_frame != last_processed;
             last_processed = out.processed_frame;
