@@ -84,12 +84,29 @@ def read_split(root, split):
     return samples
 
 
-def load_image(path):
-    """HxWx3 uint8 RGB."""
+def load_image(path, retries=5):
+    """HxWx3 uint8 RGB. Retried: a data set being (re)written may have a file half written."""
+    import time
+
     from PIL import Image
 
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"))
+    for attempt in range(retries + 1):
+        try:
+            with Image.open(path) as im:
+                return np.asarray(im.convert("RGB"))
+        except (OSError, ValueError, SyntaxError):
+            if attempt == retries:
+                raise
+            time.sleep(2.0)
+
+
+def annotations_stamp(root, split):
+    """Changes when the split's annotations.json is rewritten (None while it is missing)."""
+    try:
+        st = os.stat(os.path.join(root, split, "annotations.json"))
+        return st.st_mtime_ns, st.st_size
+    except FileNotFoundError:
+        return None
 
 
 def dataset_version(root):

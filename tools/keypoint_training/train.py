@@ -258,6 +258,7 @@ def main(argv=None):
     for k in ("data", "ckpt_every", "keep", "val_every", "val_count", "log_every"):
         cfg[k] = getattr(args, k)
 
+    train_stamp = ds.annotations_stamp(cfg["data"], cfg["train_split"])
     train_samples = ds.read_split(cfg["data"], cfg["train_split"])
     try:
         val_samples = ds.read_split(cfg["data"], cfg["val_split"])
@@ -343,6 +344,21 @@ def main(argv=None):
         if done % cfg["ckpt_every"] == 0 or done == cfg["iterations"]:
             p = save_checkpoint(args.ckpt_dir, snapshot(done), cfg["keep"])
             log(f"checkpoint {p}")
+            # A data set that grew (a larger `crossvs-sim dataset` run over the same folder)
+            # is taken up here; the run is then reproducible from this checkpoint on.
+            stamp = ds.annotations_stamp(cfg["data"], cfg["train_split"])
+            if stamp is not None and stamp != train_stamp:
+                try:
+                    grown = ds.read_split(cfg["data"], cfg["train_split"])
+                except (ValueError, KeyError) as e:
+                    log(f"train annotations changed but do not read yet ({e}); next checkpoint")
+                else:
+                    log(f"train split re-read: {len(train_samples)} -> {len(grown)} samples")
+                    train_stamp, train_samples = stamp, grown
+                    maker.samples = grown
+                    pending.cancel()
+                    if done < cfg["iterations"]:
+                        pending = pool.submit(make_batch, maker, cfg["seed"], done, cfg["batch"])
             if args.stop_after_hours is not None and time.time() - t_start > 3600 * args.stop_after_hours:
                 log(f"stopping after {args.stop_after_hours} h at iteration {done} (--resume goes on)")
                 break
