@@ -61,12 +61,14 @@ pub enum DemoError {
         source: std::io::Error,
     },
     /// A process exited with an error before the end.
-    #[error("{what} exited early with {status}")]
+    #[error("{what} exited early with {status}{detail}")]
     ChildFailed {
         /// Which process.
         what: String,
         /// Its exit status.
         status: std::process::ExitStatus,
+        /// The last line it wrote and where its log is (empty when unknown).
+        detail: String,
     },
     /// iceoryx2.
     #[error(transparent)]
@@ -281,6 +283,7 @@ pub fn config_from_scenario(
 pub struct ManagedChild {
     name: String,
     child: Option<Child>,
+    log_file: PathBuf,
 }
 
 impl ManagedChild {
@@ -309,12 +312,37 @@ impl ManagedChild {
         Ok(Self {
             name: name.to_string(),
             child: Some(child),
+            log_file: log_file.to_path_buf(),
         })
     }
 
     /// The process id.
     pub fn id(&self) -> Option<u32> {
         self.child.as_ref().map(Child::id)
+    }
+
+    /// The error for this process having exited with `status`: its last line of output
+    /// (what it said went wrong) and its log file.
+    pub fn failure(&self, what: &str, status: std::process::ExitStatus) -> DemoError {
+        let last = std::fs::read_to_string(&self.log_file)
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .rev()
+                    .find(|l| !l.trim().is_empty())
+                    .map(str::to_string)
+            })
+            .unwrap_or_default();
+        let detail = if last.is_empty() {
+            format!(" (log: {})", self.log_file.display())
+        } else {
+            format!(": {} (log: {})", last.trim(), self.log_file.display())
+        };
+        DemoError::ChildFailed {
+            what: what.to_string(),
+            status,
+            detail,
+        }
     }
 
     /// `Some(status)` when the process has exited.
@@ -535,10 +563,7 @@ fn start_emulator(
             return Ok((child, port));
         }
         if let Some(status) = child.exited() {
-            return Err(DemoError::ChildFailed {
-                what: "crossvs-bebop-emu".into(),
-                status,
-            });
+            return Err(child.failure("crossvs-bebop-emu", status));
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -683,24 +708,29 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             break;
         }
         if let Some(status) = vehicle.as_mut().and_then(ManagedChild::exited) {
-            failure = Some(DemoError::ChildFailed {
-                what: "crossvs-servo sim-vehicle".into(),
-                status,
-            });
+            failure = Some(vehicle.as_ref().map_or_else(
+                || DemoError::ChildFailed {
+                    what: "crossvs-servo sim-vehicle".into(),
+                    status,
+                    detail: String::new(),
+                },
+                |c| c.failure("crossvs-servo sim-vehicle", status),
+            ));
             break;
         }
         if let Some(status) = servo.exited() {
-            failure = Some(DemoError::ChildFailed {
-                what: "crossvs-servo".into(),
-                status,
-            });
+            failure = Some(servo.failure("crossvs-servo", status));
             break;
         }
         if let Some(status) = emulator.as_mut().and_then(ManagedChild::exited) {
-            failure = Some(DemoError::ChildFailed {
-                what: "crossvs-bebop-emu".into(),
-                status,
-            });
+            failure = Some(emulator.as_ref().map_or_else(
+                || DemoError::ChildFailed {
+                    what: "crossvs-bebop-emu".into(),
+                    status,
+                    detail: String::new(),
+                },
+                |c| c.failure("crossvs-bebop-emu", status),
+            ));
             break;
         }
         if let Some(t) = o.kill_perception_at_s {
@@ -723,10 +753,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             }
             _ => {
                 if let Some(status) = perception.exited() {
-                    failure = Some(DemoError::ChildFailed {
-                        what: "crossvs-sim keypoints".into(),
-                        status,
-                    });
+                    failure = Some(perception.failure("crossvs-sim keypoints", status));
                     break;
                 }
             }
@@ -757,16 +784,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         return Err(f);
     }
     if let Some(status) = vehicle_status.filter(|s| !s.success()) {
-        return Err(DemoError::ChildFailed {
-            what: "crossvs-servo sim-vehicle (at shutdown)".into(),
-            status,
-        });
+        return Err(vehicle.as_ref().map_or_else(
+            || DemoError::ChildFailed {
+                what: "crossvs-servo sim-vehicle (at shutdown)".into(),
+                status,
+                detail: String::new(),
+            },
+            |c| c.failure("crossvs-servo sim-vehicle (at shutdown)", status),
+        ));
     }
     if let Some(status) = servo_status.filter(|s| !s.success()) {
-        return Err(DemoError::ChildFailed {
-            what: "crossvs-servo (at shutdown)".into(),
-            status,
-        });
+        return Err(servo.failure("crossvs-servo (at shutdown)", status));
     }
     let log = read_log(&flight_log)?;
     if !log.end.is_complete() {
@@ -796,6 +824,30 @@ mod tests {
             orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
             ..GroundTruthPose::default()
         }
+    }
+
+    #[test]
+    fn a_child_that_fails_says_why_and_where_its_log_is() {
+        let dir = std::env::temp_dir().join(format!("crossvs-demo-child-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("child.log");
+        let mut command = Command::new("sh");
+        command.args([
+            "-c",
+            "echo starting; echo 'no such feature: ipc' >&2; exit 2",
+        ]);
+        let mut child = ManagedChild::spawn("probe", command, &log).unwrap();
+        let status = loop {
+            if let Some(s) = child.exited() {
+                break s;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let text = child.failure("probe", status).to_string();
+        assert!(text.starts_with("probe exited early with"), "{text}");
+        assert!(text.contains("no such feature: ipc"), "{text}");
+        assert!(text.contains(&log.display().to_string()), "{text}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -26,6 +26,9 @@ enum Command {
     /// Publish synthetic KeypointFrames over iceoryx2 (feature `ipc`).
     #[cfg(feature = "ipc")]
     Keypoints(keypoints::Args),
+    /// Publish synthetic KeypointFrames over iceoryx2 (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    Keypoints(MissingFeature),
     /// One servo run from a scenario file.
     Run(run::Args),
     /// The Figure 8 experiment: final errors against keypoint noise.
@@ -38,6 +41,15 @@ enum Command {
     Dataset(dataset::Args),
 }
 
+/// The arguments of a subcommand this build does not have: taken as they come, so that the
+/// error says which feature is missing instead of which argument is unknown.
+#[cfg(not(feature = "ipc"))]
+#[derive(clap::Args, Debug)]
+struct MissingFeature {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    args: Vec<String>,
+}
+
 impl Cli {
     /// Runs the chosen subcommand.
     pub fn run(self) -> anyhow::Result<()> {
@@ -45,6 +57,13 @@ impl Cli {
             Command::Cars(a) => cars::run(a),
             #[cfg(feature = "ipc")]
             Command::Keypoints(a) => keypoints::main(a),
+            #[cfg(not(feature = "ipc"))]
+            Command::Keypoints(_) => anyhow::bail!(
+                "this crossvs-sim was built without the `ipc` feature, which `keypoints` needs \
+                 (it publishes over iceoryx2): build it with \
+                 `cargo build --release -p crossvs-sim --features ipc` (needs libclang), \
+                 as ./scripts/demo.sh does"
+            ),
             Command::Run(a) => run::main(a),
             Command::Sweep(a) => sweep::main(a),
             Command::Demo(a) => demo::main(a),
