@@ -200,7 +200,11 @@ pub fn section(config: &CoreConfig, r: &CoreResults) -> Section {
     let mut ticks_json = Vec::new();
     for (name, h) in &r.ticks {
         tick_row(&mut t, &format!("{name}: all"), &h.all);
-        tick_row(&mut t, &format!("{name}: all, slow ticks retimed"), &h.all_rerun);
+        tick_row(
+            &mut t,
+            &format!("{name}: all, slow ticks retimed"),
+            &h.all_rerun,
+        );
         tick_row(&mut t, &format!("{name}: with a new frame"), &h.with_frame);
         tick_row(&mut t, &format!("{name}: without"), &h.without_frame);
         for (state, hs) in STATE_NAMES.iter().zip(&h.by_state) {
@@ -250,7 +254,11 @@ pub fn section(config: &CoreConfig, r: &CoreResults) -> Section {
     s.goals.push(Goal::new(
         "largest core tick (slow ticks retimed)",
         "<= 150 us",
-        format!("{} (as first timed: {})", format_ns(rerun.max_ns), format_ns(all.max_ns)),
+        format!(
+            "{} (as first timed: {})",
+            format_ns(rerun.max_ns),
+            format_ns(all.max_ns)
+        ),
         Some(rerun.max_ns <= 150_000),
     ));
     s.goals.push(Goal::new(
