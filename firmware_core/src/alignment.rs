@@ -229,14 +229,29 @@ pub fn template_alignment(
     }
     let rotation = rotation_from_matrix(&r);
     let translation = mean_dst - (rotation * mean_src) * scale;
-    let canonical_from_object =
-        Similarity3::from_parts(Translation3::from(translation), rotation, scale);
-    Ok(Alignment {
+    Ok(template_fit(
+        Similarity3::from_parts(Translation3::from(translation), rotation, scale),
+        count,
+        set,
+        template,
+        weights,
+    ))
+}
+
+/// A template fit's alignment: the similarity, how many keypoints it rests on, its residual.
+fn template_fit(
+    canonical_from_object: Similarity3<f64>,
+    count: u32,
+    set: &KeypointSet,
+    template: &KeypointSet,
+    weights: &[f64],
+) -> Alignment {
+    Alignment {
         canonical_from_object,
         method: AlignmentMethod::Template,
         keypoints_used: count,
         uncertainty: fit_residual(&canonical_from_object, set, template, weights),
-    })
+    }
 }
 
 /// The keypoints `set` and `template` share, with positive finite weights: the set's point
@@ -361,14 +376,13 @@ pub fn upright_template_alignment(
     }
     let rotation = heading * level;
     let translation = mean_dst - (heading * mean_src) * scale;
-    let canonical_from_object =
-        Similarity3::from_parts(Translation3::from(translation), rotation, scale);
-    Ok(Alignment {
-        canonical_from_object,
-        method: AlignmentMethod::Template,
-        keypoints_used: count,
-        uncertainty: fit_residual(&canonical_from_object, set, template, weights),
-    })
+    Ok(template_fit(
+        Similarity3::from_parts(Translation3::from(translation), rotation, scale),
+        count,
+        set,
+        template,
+        weights,
+    ))
 }
 
 /// The best alignment of a (partial) set: the protocol when it applies, else the protocol
@@ -624,27 +638,12 @@ mod tests {
         );
     }
 
-    /// A mirror-symmetric car in its own frame (x forward, y left, z up), placed upright.
+    /// The symmetry tests' mirror-symmetric car, placed upright.
     fn symmetric_car(yaw: f64, at: [f64; 3]) -> KeypointSet {
-        let left: [[f64; 3]; 7] = [
-            [1.35, 0.77, 0.32],
-            [-1.35, 0.77, 0.32],
-            [2.2, 0.65, 0.75],
-            [-2.2, 0.66, 0.9],
-            [0.9, 1.0, 1.0],
-            [0.4, 0.6, 1.44],
-            [-1.0, 0.6, 1.42],
-        ];
-        let pose = nalgebra::Isometry3::from_parts(
+        crate::symmetry::tests::car(&nalgebra::Isometry3::from_parts(
             Translation3::new(at[0], at[1], at[2]),
             UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
-        );
-        let mut s = EMPTY_KEYPOINT_SET;
-        for (k, p) in left.iter().enumerate() {
-            s[2 * k] = Some(pose * Point3::new(p[0], p[1], p[2]));
-            s[2 * k + 1] = Some(pose * Point3::new(p[0], -p[1], p[2]));
-        }
-        s
+        ))
     }
 
     fn same_frame(a: &Alignment, b: &Alignment) -> bool {

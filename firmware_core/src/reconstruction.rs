@@ -583,13 +583,8 @@ impl Reconstruction {
             let (Some(p), Some((x, w))) = (*point, obs.seen(i)) else {
                 continue;
             };
-            let direction = world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0);
-            let gate = if acc.rays() < 10 {
-                3.0 * self.config.ray_gate_rad
-            } else {
-                self.config.ray_gate_rad
-            };
-            if ray_angle(&centre, &direction.normalize(), &p) > gate {
+            let direction = ray_direction(&world_from_camera, &x);
+            if ray_angle(&centre, &direction, &p) > gate(acc, &self.config) {
                 acc.reject();
                 if acc.rejected_in_row() >= self.config.max_rejected_sightings.max(1) {
                     *point = None;
@@ -623,13 +618,8 @@ impl Reconstruction {
             let (Some(p), Some((x, _))) = (point, obs.seen(i)) else {
                 continue;
             };
-            let direction = world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0);
-            let gate = if acc.rays() < 10 {
-                3.0 * self.config.ray_gate_rad
-            } else {
-                self.config.ray_gate_rad
-            };
-            if ray_angle(&centre, &direction.normalize(), p) <= gate {
+            let direction = ray_direction(world_from_camera, &x);
+            if ray_angle(&centre, &direction, p) <= gate(acc, &self.config) {
                 n += 1;
             }
         }
@@ -867,6 +857,21 @@ fn triangulate_robust(
         }
     }
     None
+}
+
+/// The world direction (unit) of a sighting's ray from a camera at `world_from_camera`.
+fn ray_direction(world_from_camera: &Pose, x: &Vector2<f64>) -> nalgebra::Vector3<f64> {
+    (world_from_camera.rotation * nalgebra::Vector3::new(x.x, x.y, 1.0)).normalize()
+}
+
+/// The ray gate of a map point: three times wider while it has few rays (it may still be
+/// where two views put it).
+fn gate(acc: &RayAccumulator, config: &ReconstructionConfig) -> f64 {
+    if acc.rays() < 10 {
+        3.0 * config.ray_gate_rad
+    } else {
+        config.ray_gate_rad
+    }
 }
 
 /// Starts a new point's rays with the views that triangulated it.

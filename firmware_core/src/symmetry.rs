@@ -210,13 +210,13 @@ pub fn complete_by_symmetry(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::category::{CAR_LENGTHWISE_PAIRS, CAR_SYMMETRY_PAIRS, EMPTY_KEYPOINT_SET};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
     /// A symmetric car in its own frame (x forward, y left, z up), then moved.
-    fn car(world_from_car: &Isometry3<f64>) -> KeypointSet {
+    pub(crate) fn car(world_from_car: &Isometry3<f64>) -> KeypointSet {
         let left: [[f64; 3]; 7] = [
             [1.35, 0.77, 0.32],
             [-1.35, 0.77, 0.32],
