@@ -44,6 +44,8 @@ const TEMPLATE_FACING_DISTANCE_M: f64 = 1.0;
 /// A frame with this many keypoints where the map's points are sees the car, even when
 /// too few to track.
 const SEEN_MAP_POINTS: u32 = 3;
+/// Odometry is carried to a frame's capture time over at most this gap, seconds.
+const MAX_EXTRAPOLATION_S: f64 = 0.5;
 /// Gain of the turn that faces the car, 1/s.
 const FACING_GAIN: f64 = 1.0;
 /// The standoff check looks this far ahead along the commanded velocity (seconds).
@@ -378,6 +380,30 @@ fn vehicle_pose(vehicle: &VehicleState) -> Option<Pose> {
     ))
 }
 
+/// The body pose `world_from_body` (the odometry at `vehicle.time_ns`) carried to `t_ns` by
+/// the odometry's own velocity and body rates; unchanged when the odometry has no time, its
+/// rates are not finite, or the gap exceeds half a second (no guessing that far).
+fn odometry_at(vehicle: &VehicleState, world_from_body: &Pose, t_ns: u64) -> Pose {
+    let dt_s = (i128::from(t_ns) - i128::from(vehicle.time_ns)) as f64 * 1e-9;
+    let v = Vector3::from(vehicle.velocity_m_s);
+    let w = Vector3::from(vehicle.angular_velocity_rad_s);
+    if vehicle.time_ns == 0
+        || !(libm::fabs(dt_s) <= MAX_EXTRAPOLATION_S)
+        || !v.iter().chain(w.iter()).all(|x| x.is_finite())
+    {
+        return *world_from_body;
+    }
+    let moved = Pose::from_parts(
+        Translation3::from(world_from_body.translation.vector + v * dt_s),
+        world_from_body.rotation * crate::geometry::exp_so3(&(w * dt_s)),
+    );
+    if pose_is_finite(&moved) {
+        moved
+    } else {
+        *world_from_body
+    }
+}
+
 fn speed(vehicle: &VehicleState) -> f64 {
     let [x, y, z] = vehicle.velocity_m_s;
     let s = libm::sqrt(x * x + y * y + z * z);
@@ -622,10 +648,19 @@ impl Servo {
         let world_from_body = vehicle_pose(input.vehicle).ok_or(HoldReason::InvalidVehicleState)?;
         let odometry_camera = world_from_body * self.config.body_from_camera;
         let taken = self.take_frame(input);
+        // Where the camera was when the frame was taken: the odometry carried from its own
+        // time to the capture time (perception latency and odometry age differ).
+        let capture_camera = match (&taken, input.frame) {
+            (Ok(Some(_)), Some(f)) => {
+                odometry_at(input.vehicle, &world_from_body, f.capture_time_ns)
+                    * self.config.body_from_camera
+            }
+            _ => odometry_camera,
+        };
         if let Ok(Some(obs)) = &taken {
             status.processed_frame = input.frame.map(|f| f.sequence);
             status.keypoints_used = usable_count(obs);
-            self.note_sighting(obs, &odometry_camera, input);
+            self.note_sighting(obs, &capture_camera, input);
         }
         // With a map and an induced pose in the odometry frame the servo flies on: a bad or
         // sparse frame only means no new measurement this tick. Stale frames are another
@@ -638,7 +673,13 @@ impl Servo {
                 return Err(HoldReason::StaleKeypoints);
             }
             let fresh = taken.ok().flatten();
-            return self.servo_step(input, fresh.as_ref(), &odometry_camera, status);
+            return self.servo_step(
+                input,
+                fresh.as_ref(),
+                &odometry_camera,
+                &capture_camera,
+                status,
+            );
         }
         let fresh = taken?;
         if self.frame_is_stale(input.now_ns) {
@@ -669,9 +710,9 @@ impl Servo {
                     still_since_ns: None,
                 };
                 self.first_view = None;
-                self.stereo_step(input, fresh.as_ref(), &odometry_camera)
+                self.stereo_step(input, fresh.as_ref(), &odometry_camera, &capture_camera)
             }
-            _ => self.stereo_step(input, fresh.as_ref(), &odometry_camera),
+            _ => self.stereo_step(input, fresh.as_ref(), &odometry_camera, &capture_camera),
         }
     }
 
@@ -705,6 +746,7 @@ impl Servo {
         input: &TickInput<'_>,
         fresh: Option<&ViewObservation>,
         odometry_camera: &Pose,
+        capture_camera: &Pose,
         status: &mut ServoStatus,
     ) -> Result<Twist, HoldReason> {
         if let Some(obs) = fresh {
@@ -712,7 +754,7 @@ impl Servo {
             // scrambled frame does not count as seeing it.
             let on_map = self
                 .reconstruction
-                .consistent_sightings(obs, odometry_camera);
+                .consistent_sightings(obs, capture_camera);
             if on_map >= SEEN_MAP_POINTS {
                 self.last_seen_ns = self.last_frame.map(|(_, t)| t);
             }
@@ -721,17 +763,16 @@ impl Servo {
         if let Some(obs) = sparse {
             // Too few keypoints to track, enough to grow and firm up the map.
             self.reconstruction
-                .add_view_from_odometry(obs, odometry_camera);
+                .add_view_from_odometry(obs, capture_camera);
             self.realign();
         }
         let trackable = fresh.filter(|obs| usable_count(obs) >= self.config.min_keypoints);
         if let Some(obs) = trackable {
-            let prior = self.propagated_estimate(odometry_camera);
-            match self.reconstruction.track_with_odometry(
-                obs,
-                prior.as_ref(),
-                Some(odometry_camera),
-            ) {
+            let prior = self.propagated_estimate(capture_camera);
+            match self
+                .reconstruction
+                .track_with_odometry(obs, prior.as_ref(), Some(capture_camera))
+            {
                 Ok(report) => {
                     self.consecutive_failures = 0;
                     let capture = self.last_frame.map(|(_, t)| t);
@@ -744,7 +785,7 @@ impl Servo {
                         Some(p) => self.fuse_pose(&p, &report.world_from_camera, since_s),
                         None => report.world_from_camera,
                     };
-                    self.last_estimate = Some((estimate, *odometry_camera));
+                    self.last_estimate = Some((estimate, *capture_camera));
                     self.last_rms_px = report.rms_residual * self.config.intrinsics.mean_focal_px();
                     status.reprojection_rms_px = self.last_rms_px;
                     self.realign();

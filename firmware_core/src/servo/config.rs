@@ -54,7 +54,7 @@ pub struct ServoConfig {
     /// its symmetry plane is vertical and template fits keep it level. Default true.
     pub upright_target: bool,
     /// Converged also below this fraction of the desired camera's distance from the car's
-    /// centre (the larger of the two thresholds applies), default 0.01.
+    /// centre (the larger of the two thresholds applies), default 0.005.
     pub converged_relative_position: f64,
     /// Time constant of the low-pass filter on the estimated errors that the convergence
     /// test reads, nanoseconds, default 0.4 s (at most the dwell).
@@ -101,7 +101,7 @@ impl Default for ServoConfig {
             max_tracking_failures: 50,
             reconstruction: ReconstructionConfig::default(),
             upright_target: true,
-            converged_relative_position: 0.01,
+            converged_relative_position: 0.005,
             convergence_filter_ns: 400_000_000,
             dead_reckoning_timeout_ns: 15_000_000_000,
             search_after_ns: 1_000_000_000,

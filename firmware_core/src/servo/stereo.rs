@@ -35,6 +35,7 @@ impl Servo {
         input: &TickInput<'_>,
         fresh: Option<&ViewObservation>,
         odometry_camera: &Pose,
+        capture_camera: &Pose,
     ) -> Result<Twist, HoldReason> {
         let now = input.now_ns;
         let still = speed(input.vehicle) < self.config.still_speed_m_s;
@@ -53,7 +54,7 @@ impl Servo {
                     (Some(t0), Some(obs)) if capture >= t0 => {
                         self.first_view = Some(StereoView {
                             observation: *obs,
-                            world_from_camera: *odometry_camera,
+                            world_from_camera: *capture_camera,
                         });
                         self.stereo = StereoPhase::Moving {
                             start_position: odometry_camera.translation.vector,
@@ -110,11 +111,11 @@ impl Servo {
                     &first.observation,
                     &first.world_from_camera,
                     obs,
-                    odometry_camera,
+                    capture_camera,
                 ) {
                     Ok(_) => {
                         self.state = ServoState::Servoing;
-                        self.last_estimate = Some((*odometry_camera, *odometry_camera));
+                        self.last_estimate = Some((*capture_camera, *capture_camera));
                         self.consecutive_failures = 0;
                         Err(HoldReason::Settling)
                     }

@@ -143,7 +143,7 @@ pub struct ServoToml {
     /// The camera keeps this far outside the reconstructed car's footprint, metres
     /// (default 1).
     pub standoff_margin_m: Option<f64>,
-    /// Converged also below this fraction of the camera-car distance (default 0.01).
+    /// Converged also below this fraction of the camera-car distance (default 0.005).
     pub converged_relative_position: Option<f64>,
     /// Longest flight on odometry alone without seeing the car, seconds (default 15).
     pub dead_reckoning_timeout_s: Option<f64>,

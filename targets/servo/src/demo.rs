@@ -616,6 +616,10 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         Some(binary) => {
             let (child, port) = start_emulator(binary, &scenario, &names.ground_truth, &o.out)?;
             config.link = emulator_link(port, o.pcmd_on_new_setpoint)?;
+            // A Bebop's odometry is dead-reckoned from 5 Hz navdata: the map's keyframes
+            // take their poses from PnP and bundle adjustment instead (measured on this
+            // demo: 7-12 cm final error on odometry keyframes, 1-2 cm on PnP keyframes).
+            config.servo.keyframes_on_odometry = Some(false);
             Some(child)
         }
         None => None,
