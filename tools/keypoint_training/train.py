@@ -239,6 +239,10 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)
     state = None
+    if args.resume == "latest" and not os.path.exists(os.path.join(args.ckpt_dir, "latest.pt")):
+        # One command for first start and restarts.
+        log(f"no checkpoint in {args.ckpt_dir}: starting a new run")
+        args.resume = None
     if args.resume:
         path = os.path.join(args.ckpt_dir, "latest.pt") if args.resume == "latest" else args.resume
         state = torch.load(path, map_location="cpu")
