@@ -47,3 +47,28 @@ def heatmap_targets(points_input, visible, heatmap_width, heatmap_height, input_
     hm = gy[:, :, None] * gx[:, None, :]
     hm[~used] = 0.0
     return hm.astype(np.float32), np.stack([cx, cy], 1), used
+
+
+def loss_weights(points_input, in_image, heatmap_width, heatmap_height, input_width,
+                 input_height, fg_weight, sigma=DEFAULT_SIGMA):
+    """Per-cell loss weights 1 + fg_weight * max_k exp(-r_k^2 / 2 (2 sigma)^2) around every
+    keypoint that is in the image (v = 1 or 2), h x w float32.
+
+    More weight near keypoints shortens the phase where a network predicts all zeros (the
+    targets cover a fraction of a percent of the cells). The weight depends on where the
+    keypoints are, not on whether they are seen, so at a keypoint the loss still pulls the
+    prediction to the probability of "visible" (an occluded keypoint's zero target weighs
+    as much as a visible one's peak): the confidence stays calibrated."""
+    pts = np.asarray(points_input, np.float64).reshape(-1, 2)
+    keep = np.asarray(in_image, bool).reshape(-1) & np.isfinite(pts).all(1)
+    w = np.ones((heatmap_height, heatmap_width), np.float32)
+    if fg_weight <= 0.0 or not keep.any():
+        return w
+    cx, cy = input_to_cell(pts[keep, 0], pts[keep, 1], input_width / heatmap_width,
+                           input_height / heatmap_height)
+    xs = np.arange(heatmap_width, dtype=np.float64)
+    ys = np.arange(heatmap_height, dtype=np.float64)
+    k2 = 1.0 / (2.0 * (2.0 * sigma) ** 2)
+    g = np.exp(-((ys[None, :, None] - cy[:, None, None]) ** 2
+                 + (xs[None, None, :] - cx[:, None, None]) ** 2) * k2).max(0)
+    return (1.0 + fg_weight * g).astype(np.float32)

@@ -66,6 +66,8 @@ def parse_args(argv=None):
     ap.add_argument("--stem", type=int, default=32)
     ap.add_argument("--input-size", type=int, default=256)
     ap.add_argument("--sigma", type=float, default=tg.DEFAULT_SIGMA)
+    ap.add_argument("--fg-weight", type=float, default=0.0,
+                    help="extra loss weight near keypoints in the image, seen or not (targets.loss_weights)")
     ap.add_argument("--crop-margin", type=float, default=cropmod.DEFAULT_CROP_MARGIN)
     ap.add_argument("--letterbox-frac", type=float, default=0.05,
                     help="share of samples cropped as the whole frame (no box)")
@@ -123,7 +125,8 @@ class SampleMaker:
         self.hm = self.size // 4
 
     def make(self, sample, rng=None, image=None):
-        """(input 3xSxS float32, targets KxhxW float32, crop, sample keypoints used)."""
+        """(input 3xSxS float32, targets Kxhxw float32, crop, keypoints as used (flipped),
+        loss weights hxw float32)."""
         cfg = self.cfg
         img = ds.load_image(sample.image_path) if image is None else image
         kp = sample.keypoints.copy()
@@ -147,9 +150,12 @@ class SampleMaker:
             pix = colour_jitter(pix, cropmod.valid_mask(w, h, crop), rng)
         x = cropmod.normalise(pix, cfg["mean"], cfg["std"])
         xi, yi = crop.image_to_input(kp[:, 0], kp[:, 1])
-        t, _, _ = tg.heatmap_targets(np.stack([xi, yi], 1), kp[:, 2] == 2, self.hm, self.hm,
+        pts = np.stack([xi, yi], 1)
+        t, _, _ = tg.heatmap_targets(pts, kp[:, 2] == 2, self.hm, self.hm,
                                      self.size, self.size, cfg["sigma"])
-        return x, t, crop, kp
+        w = tg.loss_weights(pts, kp[:, 2] > 0, self.hm, self.hm, self.size, self.size,
+                            cfg.get("fg_weight", 0.0), cfg["sigma"])
+        return x, t, crop, kp, w
 
 
 def sample_index(seed, n, g):
@@ -160,15 +166,17 @@ def sample_index(seed, n, g):
 
 
 def make_batch(maker, seed, iteration, batch):
-    xs, ts = [], []
+    """Inputs, targets and per-cell loss weights (B x 1 x h x w) of one iteration."""
+    xs, ts, ws = [], [], []
     n = len(maker.samples)
     for slot in range(batch):
         g = iteration * batch + slot
         rng = np.random.default_rng([seed, g])
-        x, t, _, _ = maker.make(maker.samples[sample_index(seed, n, g)], rng)
+        x, t, _, _, w = maker.make(maker.samples[sample_index(seed, n, g)], rng)
         xs.append(x)
         ts.append(t)
-    return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ts))
+        ws.append(w[None])
+    return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ts)), torch.from_numpy(np.stack(ws))
 
 
 # ---------------------------------------------------------------- training
@@ -314,14 +322,17 @@ def main(argv=None):
 
     it = start
     for it in range(start, cfg["iterations"]):
-        x, t = pending.result()
+        x, t, w = pending.result()
         if it + 1 < cfg["iterations"]:
             pending = pool.submit(make_batch, maker, cfg["seed"], it + 1, cfg["batch"])
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)
         x = x.contiguous(memory_format=torch.channels_last)
         outs = model(x)
-        loss = sum(torch.nn.functional.mse_loss(o, t) for o in outs)
+        if cfg.get("fg_weight", 0.0) > 0.0:
+            loss = sum(((o - t) ** 2 * w).mean() for o in outs)
+        else:
+            loss = sum(torch.nn.functional.mse_loss(o, t) for o in outs)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
