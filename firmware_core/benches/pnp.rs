@@ -2,6 +2,17 @@
 //!
 //! The 14-keypoint mean car (metres), Bebop 2 intrinsics, camera 4-8 m away, 1 px noise
 //! (`solve_14pts_2px`: 2 px).
+//!
+//! Cost (`cargo bench -p firmware_core --bench pnp`, release, 14 keypoints, 1 px noise,
+//! criterion medians; measured on a shared 2-core machine while other builds ran, so these
+//! are upper bounds): `refine_pnp` from the previous tick's pose 3.7 us (also with 3 of the
+//! 14 keypoints replaced by random pixels), from 10 deg / 0.5 m off 7.3 us; `solve_pnp`
+//! 5.2 us, 7.4 us at 2 px, 45 us with 3 of the 14 keypoints replaced by random pixels,
+//! 7.4 us on the 7 near-coplanar keypoints of a side view. Against OpenCV's SQPNP on the
+//! same problems in the same run (`crossvs-timing core --runs 1 --ba-repeats 5`, 2000
+//! views of a 14-keypoint car 4-8 m away per noise level, p50 per call): 4.5-4.6 / 4.9-5.0
+//! / 5.7-6.0 us against 14.9-15.2 / 14.9-15.2 / 15.4-15.8 us at 0.5 / 1 / 2 px (2.6-3.3x
+//! faster), the median rotation error 0.96 / 0.96 / 0.98 of SQPNP's.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use firmware_core::camera::CameraIntrinsics;

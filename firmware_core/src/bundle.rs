@@ -38,10 +38,10 @@ pub const MAX_OBSERVATION_WEIGHT: f64 = 1.0e6;
 /// Levenberg-Marquardt settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BundleConfig {
-    /// Most trial steps (accepted or rejected) per call. Default 3: a call costs roughly
-    /// 15-30 us per step for 8 free views and 14 points (`benches/bundle.rs`), and the
-    /// reconstruction calls again at every keyframe, warm-started, so convergence (4-7 steps
-    /// after a new keyframe) is spread over keyframes. 0 only evaluates the cost.
+    /// Most trial steps (accepted or rejected) per call. Default 3: the cost of a call grows
+    /// with it (`benches/bundle.rs` measures it), and the reconstruction calls again at every
+    /// keyframe, warm-started, so convergence (4-7 steps after a new keyframe) is spread over
+    /// keyframes. 0 only evaluates the cost.
     pub max_iterations: u32,
     /// Huber threshold on the reprojection-error norm, normalised image units. Residuals
     /// below it count quadratically, above it linearly. Default 0.005 (about 2.7 px at the
