@@ -53,216 +53,11 @@ const KEEP_OUT_LOOKAHEAD_S: f64 = 1.5;
 /// A straight path to the goal must pass this many standoff radii from the car.
 const PATH_CLEARANCE: f64 = 1.25;
 
-/// Why a desired view could not be turned into a desired pose.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum DesiredViewError {
-    /// The desired keypoint frame is invalid.
-    Frame(shm_schemas::KeypointFrameError),
-    /// PnP on the source model failed.
-    Pnp(PnpError),
-    /// The pose is not finite.
-    NonFinite,
-}
-
-impl fmt::Display for DesiredViewError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::Frame(e) => write!(f, "desired keypoints: {e}"),
-            Self::Pnp(e) => write!(f, "PnP on the source model: {e}"),
-            Self::NonFinite => f.write_str("desired pose is not finite"),
-        }
-    }
-}
-
-impl core::error::Error for DesiredViewError {}
-
-/// The desired camera pose with respect to the source model (paper section III-B).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DesiredView {
-    /// Maps desired-camera coordinates into the source model's frame.
-    pub source_from_camera: Pose,
-}
-
-impl DesiredView {
-    /// PnP of the desired image's keypoints on the source's annotated 3D model.
-    pub fn from_keypoints(
-        frame: &KeypointFrame,
-        source_model: &KeypointSet,
-        intrinsics: &CameraIntrinsics,
-        min_confidence: f32,
-        pnp: &PnpConfig,
-    ) -> Result<Self, DesiredViewError> {
-        frame.validate(None).map_err(DesiredViewError::Frame)?;
-        let obs = observe(frame, intrinsics, min_confidence);
-        let mut world = [Point3::origin(); MAX_KEYPOINTS];
-        let mut image = [Vector2::zeros(); MAX_KEYPOINTS];
-        let mut weights = [0.0; MAX_KEYPOINTS];
-        let mut n = 0;
-        for ((model, x), w) in source_model
-            .iter()
-            .zip(obs.image_points.iter())
-            .zip(obs.weights.iter())
-        {
-            if let (Some(p), true) = (model, *w > 0.0) {
-                if let (Some(wp), Some(ip), Some(ww)) =
-                    (world.get_mut(n), image.get_mut(n), weights.get_mut(n))
-                {
-                    *wp = *p;
-                    *ip = *x;
-                    *ww = *w;
-                    n += 1;
-                }
-            }
-        }
-        let (world, image, weights) = (
-            world.get(..n).unwrap_or(&[]),
-            image.get(..n).unwrap_or(&[]),
-            weights.get(..n).unwrap_or(&[]),
-        );
-        let solution = solve_pnp(world, image, weights, pnp).map_err(DesiredViewError::Pnp)?;
-        let source_from_camera = solution.camera_from_world.inverse();
-        if !pose_is_finite(&source_from_camera) {
-            return Err(DesiredViewError::NonFinite);
-        }
-        Ok(Self { source_from_camera })
-    }
-}
-
-/// Servo state.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u32)]
-pub enum ServoState {
-    /// No usable view of the target yet.
-    WaitingForTarget = 0,
-    /// Performing the stereo initialisation manoeuvre.
-    StereoInit = 1,
-    /// Reconstructing and servoing.
-    Servoing = 2,
-    /// Error below the thresholds for the dwell time: servoing on with the small
-    /// corrections that keep it there.
-    Converged = 3,
-}
-
-/// Why the command is a hold.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u32)]
-pub enum HoldReason {
-    /// Not holding.
-    None = 0,
-    /// No keypoint frame yet.
-    NoFrame = 1,
-    /// The latest frame is older than the staleness timeout.
-    StaleKeypoints = 2,
-    /// Too few usable keypoints.
-    TooFewKeypoints = 3,
-    /// The latest frame failed validation.
-    InvalidFrame = 4,
-    /// The vehicle's state is invalid or not finite.
-    InvalidVehicleState = 5,
-    /// Waiting to be still before a stereo view.
-    Settling = 6,
-    /// Camera pose could not be estimated.
-    TrackingLost = 7,
-    /// The target could not be aligned to the canonical frame yet.
-    NoAlignment = 8,
-    /// The controller produced a non-finite command.
-    NonFiniteCommand = 9,
-    /// Reserved: a converged servo servos on (its value stays taken in flight logs).
-    Converged = 10,
-}
-
-/// One tick's inputs.
-#[derive(Clone, Copy, Debug)]
-pub struct TickInput<'a> {
-    /// Tick time, monotonic nanoseconds (same clock as the frames' capture times).
-    pub now_ns: u64,
-    /// The latest keypoint frame received, if any (the same frame may come again: the servo
-    /// acts on a frame once, by its sequence number and capture time).
-    pub frame: Option<&'a KeypointFrame>,
-    /// The vehicle's latest odometry.
-    pub vehicle: &'a VehicleState,
-}
-
-/// Diagnostics of one tick.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ServoStatus {
-    /// State after this tick.
-    pub state: ServoState,
-    /// Why the command is a hold (None when it is not).
-    pub hold_reason: HoldReason,
-    /// Sequence of the frame processed this tick, if a new one was.
-    pub processed_frame: Option<u64>,
-    /// Usable keypoints in the latest frame.
-    pub keypoints_used: u32,
-    /// Keypoints in the target's reconstruction.
-    pub map_points: u32,
-    /// How the target is aligned, if it is.
-    pub alignment: Option<AlignmentMethod>,
-    /// Current camera pose estimate in the world (odometry) frame.
-    pub world_from_camera: Option<Pose>,
-    /// Induced desired camera pose in the world frame.
-    pub world_from_desired_camera: Option<Pose>,
-    /// Estimated translation error, metres (NaN when unknown).
-    pub position_error_m: f64,
-    /// Estimated rotation error, radians (NaN when unknown).
-    pub rotation_error_rad: f64,
-    /// Estimated yaw error, radians (NaN when unknown).
-    pub yaw_error_rad: f64,
-    /// PnP reprojection RMS of the last tracked frame, pixels (NaN when unknown).
-    pub reprojection_rms_px: f64,
-    /// Frames rejected by validation since start.
-    pub frames_rejected: u64,
-    /// Ticks held on stale keypoints since start.
-    pub stale_ticks: u64,
-    /// Tracking failures since start.
-    pub tracking_failures: u64,
-    /// The alignment's uncertainty, canonical units (NaN when not aligned).
-    pub alignment_uncertainty: f64,
-    /// The low-pass filtered position error the convergence test reads, metres.
-    pub filtered_position_error_m: f64,
-    /// Spread of the position error estimate about its filtered value, metres.
-    pub position_error_spread_m: f64,
-    /// The convergence test's position threshold this tick, metres.
-    pub converged_threshold_m: f64,
-    /// Horizontal distance of the camera from the car's centre, metres (NaN when unknown).
-    pub standoff_distance_m: f64,
-    /// Radius of the disc round the car the camera keeps out of, metres (NaN when unknown).
-    pub standoff_radius_m: f64,
-    /// What the command is steering by.
-    pub guidance: Guidance,
-}
-
-/// What the servo's command is steering by.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[repr(u32)]
-pub enum Guidance {
-    /// Nothing (a hold) or the stereo manoeuvre.
-    #[default]
-    None = 0,
-    /// PBVS straight to the induced pose.
-    Pbvs = 1,
-    /// PBVS with the heading turned to face the car (out of sight or aligned by template).
-    FacingCar = 2,
-    /// Round the standoff disc, facing the car.
-    Detour = 3,
-    /// Turning towards where the car was last seen (no map yet).
-    Search = 4,
-}
-
 /// The search without a map: how far it has turned.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 struct SearchState {
     turned_rad: f64,
     last_heading: Option<f64>,
-}
-
-/// One tick's outputs.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TickOutput {
-    /// The velocity command for the vehicle.
-    pub command: VelocityCommand,
-    /// Diagnostics.
-    pub status: ServoStatus,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -330,88 +125,6 @@ pub struct Servo {
     aligned_on_confident: bool,
     /// Sign of the stereo move relative to `stereo_speed_m_s`; flips at each restart.
     stereo_side: f64,
-}
-
-/// Undistorted normalised observations of a frame's usable keypoints.
-fn observe(
-    frame: &KeypointFrame,
-    intrinsics: &CameraIntrinsics,
-    min_confidence: f32,
-) -> ViewObservation {
-    let mut obs = ViewObservation {
-        image_points: [Vector2::zeros(); MAX_KEYPOINTS],
-        weights: [0.0; MAX_KEYPOINTS],
-    };
-    for ((kp, x), w) in frame
-        .keypoints()
-        .iter()
-        .zip(obs.image_points.iter_mut())
-        .zip(obs.weights.iter_mut())
-    {
-        if !kp.is_usable() || !(kp.confidence >= min_confidence) {
-            continue;
-        }
-        if let Ok(n) = intrinsics.undistort(&Point2::new(kp.u_px, kp.v_px)) {
-            *x = n;
-            *w = f64::from(kp.confidence).clamp(0.0, 1.0);
-        }
-    }
-    obs
-}
-
-fn usable_count(obs: &ViewObservation) -> u32 {
-    obs.weights.iter().filter(|w| **w > 0.0).count() as u32
-}
-
-fn vehicle_pose(vehicle: &VehicleState) -> Option<Pose> {
-    let [w, x, y, z] = vehicle.orientation_wxyz;
-    let [px, py, pz] = vehicle.position_m;
-    let q = nalgebra::Quaternion::new(w, x, y, z);
-    let n = q.norm();
-    if vehicle.flags & shm_schemas::vehicle_flags::POSE_VALID == 0
-        || !(n > 0.5 && n < 2.0)
-        || ![px, py, pz].iter().all(|v| v.is_finite())
-    {
-        return None;
-    }
-    Some(Pose::from_parts(
-        nalgebra::Translation3::new(px, py, pz),
-        nalgebra::UnitQuaternion::from_quaternion(q),
-    ))
-}
-
-/// The body pose `world_from_body` (the odometry at `vehicle.time_ns`) carried to `t_ns` by
-/// the odometry's own velocity and body rates; unchanged when the odometry has no time, its
-/// rates are not finite, or the gap exceeds half a second (no guessing that far).
-fn odometry_at(vehicle: &VehicleState, world_from_body: &Pose, t_ns: u64) -> Pose {
-    let dt_s = (i128::from(t_ns) - i128::from(vehicle.time_ns)) as f64 * 1e-9;
-    let v = Vector3::from(vehicle.velocity_m_s);
-    let w = Vector3::from(vehicle.angular_velocity_rad_s);
-    if vehicle.time_ns == 0
-        || !(libm::fabs(dt_s) <= MAX_EXTRAPOLATION_S)
-        || !v.iter().chain(w.iter()).all(|x| x.is_finite())
-    {
-        return *world_from_body;
-    }
-    let moved = Pose::from_parts(
-        Translation3::from(world_from_body.translation.vector + v * dt_s),
-        world_from_body.rotation * crate::geometry::exp_so3(&(w * dt_s)),
-    );
-    if pose_is_finite(&moved) {
-        moved
-    } else {
-        *world_from_body
-    }
-}
-
-fn speed(vehicle: &VehicleState) -> f64 {
-    let [x, y, z] = vehicle.velocity_m_s;
-    let s = libm::sqrt(x * x + y * y + z * z);
-    if s.is_finite() {
-        s
-    } else {
-        f64::INFINITY
-    }
 }
 
 impl Servo {
@@ -977,10 +690,16 @@ impl Servo {
 pub const NO_KEYPOINTS: KeypointSet = EMPTY_KEYPOINT_SET;
 
 mod config;
+mod desired;
+mod observe;
+mod status;
 mod steer;
 mod stereo;
 
 pub use config::{ControlMode, ServoConfig, ServoConfigError};
+pub use desired::{DesiredView, DesiredViewError};
+use observe::{observe, odometry_at, speed, usable_count, vehicle_pose};
+pub use status::{Guidance, HoldReason, ServoState, ServoStatus, TickInput, TickOutput};
 use steer::{optical_heading, yaw_twist};
 #[cfg(test)]
 mod tests;

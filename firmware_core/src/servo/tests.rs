@@ -328,5 +328,5 @@ proptest! {
 }
 
 /// The state machine one transition at a time, and the property test on plausible sequences.
-#[path = "transitions.rs"]
+#[path = "transitions/mod.rs"]
 mod transitions;
