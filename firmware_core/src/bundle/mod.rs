@@ -37,6 +37,9 @@ pub const MAX_BA_POINTS: usize = shm_schemas::MAX_KEYPOINTS;
 const MAX_CAMERA_PARAMS: usize = 6 * MAX_BA_VIEWS;
 /// Largest accepted observation weight (keeps the cost finite for any finite input).
 pub const MAX_OBSERVATION_WEIGHT: f64 = 1.0e6;
+/// Most trial steps one [`bundle_adjust`] call runs, whatever
+/// [`BundleConfig::max_iterations`] asks (bounds the cost of a call).
+pub const MAX_BA_ITERATIONS_LIMIT: u32 = 1000;
 
 /// Levenberg-Marquardt settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,7 +47,8 @@ pub struct BundleConfig {
     /// Most trial steps (accepted or rejected) per call. Default 3: the cost of a call grows
     /// with it (`benches/bundle.rs` measures it), and the reconstruction calls again at every
     /// keyframe, warm-started, so convergence (4-7 steps after a new keyframe) is spread over
-    /// keyframes. 0 only evaluates the cost.
+    /// keyframes. 0 only evaluates the cost; values above [`MAX_BA_ITERATIONS_LIMIT`] act as
+    /// that limit.
     pub max_iterations: u32,
     /// Huber threshold on the reprojection-error norm, normalised image units. Residuals
     /// below it count quadratically, above it linearly. Default 0.005 (about 2.7 px at the
@@ -79,7 +83,7 @@ impl BundleConfig {
     fn sanitized(&self) -> Self {
         let d = Self::default();
         Self {
-            max_iterations: self.max_iterations,
+            max_iterations: self.max_iterations.min(MAX_BA_ITERATIONS_LIMIT),
             robust_scale: if self.robust_scale.is_finite() && self.robust_scale > 0.0 {
                 self.robust_scale
             } else {

@@ -297,3 +297,76 @@ fn edits_are_validated() {
     p.remove_observation(1000, 1000);
     let _ = exp_so3(&Vector3::zeros());
 }
+
+/// Extreme finite problems (points and views at 1e150 or 1e-150 m, observations at
+/// 1e150, 1e-150 or zero, mixed magnitudes) and an iteration request far above the limit:
+/// every call returns within `MAX_BA_ITERATIONS_LIMIT` steps, the cost never increases and
+/// is never NaN, and the problem stays finite.
+#[test]
+fn extreme_finite_problems_return_within_the_limit() {
+    let cfg = BundleConfig {
+        max_iterations: u32::MAX,
+        function_tolerance: 0.0,
+        ..BundleConfig::default()
+    };
+    let scales = [1.0, 1e150, 1e-150];
+    let observation_scales = [1.0, 1e150, 1e-150, 0.0];
+    let mut runs = 0;
+    for &world_scale in &scales {
+        for &obs_scale in &observation_scales {
+            for mixed in [false, true] {
+                let mut s = scene(7, 1.0, (0.05, 0.2), 0.2);
+                for k in 0..14 {
+                    let p = s.problem.point(k).unwrap();
+                    let q = if mixed {
+                        Point3::new(p.x * world_scale, p.y / world_scale.max(1.0), p.z)
+                    } else {
+                        p * world_scale
+                    };
+                    s.problem.set_point(k, &q).unwrap();
+                }
+                for v in 0..MAX_BA_VIEWS {
+                    let mut pose = s.problem.view(v).unwrap();
+                    pose.translation.vector *= world_scale;
+                    let fixed = s.problem.is_view_fixed(v).unwrap();
+                    s.problem.set_view(v, &pose, fixed).unwrap();
+                    for k in 0..14 {
+                        let x = project(&s.truth_views[v], &s.truth_points[k]);
+                        let x = if mixed && k % 2 == 1 {
+                            x
+                        } else {
+                            x * obs_scale
+                        };
+                        s.problem.set_observation(v, k, &x, 1.0).unwrap();
+                    }
+                }
+                let r = bundle_adjust(&mut s.problem, &cfg);
+                runs += 1;
+                assert!(r.iterations <= MAX_BA_ITERATIONS_LIMIT, "{r:?}");
+                assert!(r.accepted_steps <= r.iterations);
+                assert!(!r.final_cost.is_nan() && !r.initial_cost.is_nan(), "{r:?}");
+                assert!(r.final_cost <= r.initial_cost, "{r:?}");
+                for v in 0..MAX_BA_VIEWS {
+                    assert!(pose_is_finite(&s.problem.view(v).unwrap()));
+                }
+                for k in 0..14 {
+                    assert!(point_is_finite(&s.problem.point(k).unwrap()));
+                }
+            }
+        }
+    }
+    // An all-zero problem: every point at a camera centre, nothing in front.
+    let mut zero = BundleProblem::new();
+    for v in 0..3 {
+        zero.set_view(v, &Pose::identity(), v == 0).unwrap();
+    }
+    for k in 0..4 {
+        zero.set_point(k, &Point3::origin()).unwrap();
+        for v in 0..3 {
+            zero.set_observation(v, k, &Vector2::zeros(), 1.0).unwrap();
+        }
+    }
+    let r = bundle_adjust(&mut zero, &cfg);
+    assert!(r.iterations <= MAX_BA_ITERATIONS_LIMIT && !r.final_cost.is_nan());
+    assert_eq!(runs, 24);
+}

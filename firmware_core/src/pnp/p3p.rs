@@ -154,4 +154,57 @@ mod tests {
         }
         assert!(hits > 450, "{hits} near-exact of 500");
     }
+
+    /// Extreme finite triangles and rays: P3P returns at most 4 poses, all finite.
+    #[test]
+    fn extreme_inputs_give_finite_poses_or_none() {
+        let triangle = [
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 1.0, 0.0),
+            Vector3::new(0.0, 0.0, 1.0),
+        ];
+        let scaled = |s: f64| triangle.map(|p| p * s);
+        let worlds = [
+            triangle,
+            scaled(1e150),
+            scaled(1e-150),
+            [Vector3::zeros(); 3],
+            [
+                Vector3::new(1e150, 0.0, 0.0),
+                Vector3::new(0.0, 1e-150, 0.0),
+                Vector3::new(0.0, 0.0, 1.0),
+            ],
+        ];
+        let rays = [
+            [
+                Vector2::new(0.1, 0.0),
+                Vector2::new(0.0, 0.1),
+                Vector2::new(-0.1, -0.1),
+            ],
+            [
+                Vector2::new(1e150, 0.0),
+                Vector2::new(0.0, 1e150),
+                Vector2::new(1.0, 1.0),
+            ],
+            [
+                Vector2::new(1e-150, 0.0),
+                Vector2::new(0.0, 1e-150),
+                Vector2::zeros(),
+            ],
+            [Vector2::zeros(); 3],
+            [
+                Vector2::new(1e150, -1e-150),
+                Vector2::new(-1e-150, 1e150),
+                Vector2::new(0.3, 0.2),
+            ],
+        ];
+        for world in &worlds {
+            for image in &rays {
+                let mut poses = [CentredPose::identity(); 4];
+                let n = p3p(world, image, &mut poses);
+                assert!(n <= 4);
+                assert!(poses[..n].iter().all(|p| p.is_finite()));
+            }
+        }
+    }
 }

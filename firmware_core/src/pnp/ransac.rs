@@ -123,3 +123,58 @@ pub(super) fn ransac(
     }
     best.map(|(_, pose)| pose)
 }
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::pnp::tests::{car_metres, noisy_case, ones};
+    use crate::pnp::MAX_HYPOTHESES_LIMIT;
+    use nalgebra::Point3;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use std::{vec, vec::Vec};
+
+    /// RANSAC on extreme but finite correspondences, with the largest hypothesis budget:
+    /// it stops (at most `max_hypotheses` samples) with a finite pose or none.
+    #[test]
+    fn extreme_inputs_stop_with_a_finite_pose_or_none() {
+        let mut rng = ChaCha8Rng::seed_from_u64(99);
+        let car = car_metres();
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 1.0, 3);
+        let mixed = |p: &Point3<f64>| Point3::new(p.x * 1e-150, p.y * 1e150, p.z);
+        let worlds: [Vec<Point3<f64>>; 4] = [
+            car.clone(),
+            car.iter().map(|p| p * 1e150).collect(),
+            car.iter().map(|p| p * 1e-150).collect(),
+            car.iter().map(mixed).collect(),
+        ];
+        let images: [Vec<Vector2<f64>>; 4] = [
+            case.image.clone(),
+            case.image.iter().map(|x| x * 1e150).collect(),
+            case.image.iter().map(|x| x * 1e-150).collect(),
+            vec![Vector2::zeros(); car.len()],
+        ];
+        let config = PnpConfig {
+            max_hypotheses: MAX_HYPOTHESES_LIMIT,
+            ..PnpConfig::default()
+        };
+        let mut built = 0;
+        for world in &worlds {
+            for image in &images {
+                let Ok(problem) = Problem::new(world, image, &ones(car.len())) else {
+                    continue;
+                };
+                built += 1;
+                for seed in [None, Some(CentredPose::identity())] {
+                    if let Some(pose) = ransac(&problem, &config, seed.as_ref()) {
+                        assert!(pose.is_finite());
+                    }
+                }
+            }
+        }
+        assert!(built >= 8, "{built} problems built");
+        assert_eq!(trials_needed(0.0, 0.999), f64::INFINITY);
+        assert_eq!(trials_needed(1.0, 0.999), 1.0);
+    }
+}

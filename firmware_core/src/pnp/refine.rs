@@ -662,3 +662,79 @@ pub(super) fn accept(
     }
     Ok(solution)
 }
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::pnp::tests::{car_metres, noisy_case, ones};
+    use crate::pnp::MAX_REFINE_ITERATIONS_LIMIT;
+    use nalgebra::Point3;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use std::{vec, vec::Vec};
+
+    /// Robust LM (and the refinement passes on it) from extreme but finite starts, on
+    /// extreme but finite correspondences: it stops within `max_refine_iterations` per pass
+    /// and its pose is finite.
+    #[test]
+    fn lm_stops_within_its_cap_on_extreme_inputs() {
+        let mut rng = ChaCha8Rng::seed_from_u64(98);
+        let car = car_metres();
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 1.0, 0);
+        let mixed = |p: &Point3<f64>| Point3::new(p.x * 1e150, p.y, p.z * 1e-150);
+        let worlds: [Vec<Point3<f64>>; 3] = [
+            car.clone(),
+            car.iter().map(|p| p * 1e150).collect(),
+            car.iter().map(mixed).collect(),
+        ];
+        let images: [Vec<Vector2<f64>>; 4] = [
+            case.image.clone(),
+            case.image.iter().map(|x| x * 1e150).collect(),
+            case.image.iter().map(|x| x * 1e-150).collect(),
+            vec![Vector2::zeros(); car.len()],
+        ];
+        let starts = [
+            CentredPose::identity(),
+            CentredPose {
+                rotation: exp_so3(&Vector3::new(0.5, -1.0, 2.0)),
+                translation: Vector3::new(1e150, -1e150, 1e150),
+            },
+            CentredPose {
+                rotation: UnitQuaternion::identity(),
+                translation: Vector3::new(1e-150, 0.0, 1e-150),
+            },
+            CentredPose {
+                rotation: UnitQuaternion::identity(),
+                translation: Vector3::new(0.0, 1e150, 1e-150),
+            },
+        ];
+        for config in [
+            PnpConfig::default(),
+            PnpConfig {
+                max_refine_iterations: MAX_REFINE_ITERATIONS_LIMIT,
+                robust_loss: RobustLoss::Cauchy,
+                ..PnpConfig::default()
+            },
+        ] {
+            for world in &worlds {
+                for image in &images {
+                    let Ok(problem) = Problem::new(world, image, &ones(car.len())) else {
+                        continue;
+                    };
+                    for start in &starts {
+                        for mode in [Mode::Adaptive, Mode::Fixed] {
+                            let r =
+                                levenberg_marquardt(&problem, problem.active, start, &config, mode);
+                            assert!(r.iterations <= config.max_refine_iterations);
+                            assert!(r.pose.is_finite());
+                        }
+                        let c = polish(&problem, start, &config);
+                        assert!(c.iterations <= 4 * config.max_refine_iterations);
+                        assert!(c.pose.is_finite() && c.classification.sq.is_finite());
+                    }
+                }
+            }
+        }
+    }
+}

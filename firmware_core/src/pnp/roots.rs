@@ -188,4 +188,33 @@ mod tests {
             }
         }
     }
+
+    /// Extreme finite coefficients: the closed forms and their fixed Newton steps return
+    /// only finite roots, at most as many as the degree.
+    #[test]
+    fn extreme_coefficients_give_finite_roots_or_none() {
+        let quartics: [Poly<5>; 8] = [
+            [0.0; 5],
+            [1e150; 5],
+            [1e-150; 5],
+            [1e150, -1e-150, 1.0, 1e150, 1e-150],
+            [-1e-150, 1e150, -1e150, 1e-150, 1.0],
+            [1.0, 0.0, 0.0, 0.0, 1e-150],
+            [1e150, 0.0, 0.0, 0.0, -1e-150],
+            [-1e150, 0.0, -1e150, 0.0, 1e150],
+        ];
+        for c in &quartics {
+            let mut roots = [0.0; 4];
+            let n = quartic_roots(c, &mut roots);
+            assert!(n <= 4);
+            assert!(roots[..n].iter().all(|r| r.is_finite()), "{c:?}: {roots:?}");
+            let q = [c[0], c[1], c[2]];
+            let mut out = [0.0; 2];
+            let n = quadratic_roots(&q, &mut out);
+            assert!(
+                n <= 2 && out[..n].iter().all(|r| r.is_finite()),
+                "{q:?}: {out:?}"
+            );
+        }
+    }
 }

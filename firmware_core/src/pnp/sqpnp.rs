@@ -50,6 +50,13 @@ fn vec_of(m: &Matrix3<f64>) -> Vector9 {
     Vector9::from_column_slice(m.transpose().as_slice())
 }
 
+/// Sweeps allowed to the SVD in [`nearest_rotation`] (3x3; it converges in a handful).
+const SVD_MAX_ITERATIONS: usize = 200;
+
+/// Sweeps allowed to the symmetric eigen-decomposition of the 9x9 Omega in
+/// [`sqpnp_decomposed`]; no convergence within them is [`PnpError::Degenerate`].
+const EIGEN_MAX_ITERATIONS: usize = 500;
+
 /// Newton iterations of the polar decomposition in [`nearest_rotation`].
 const POLAR_ITERATIONS: u32 = 10;
 
@@ -80,7 +87,7 @@ fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
             }
         }
     }
-    let svd = SVD::try_new_unordered(*m, true, true, f64::EPSILON, 200)?;
+    let svd = SVD::try_new_unordered(*m, true, true, f64::EPSILON, SVD_MAX_ITERATIONS)?;
     let mut u = svd.u?;
     let v_t = svd.v_t?;
     if (u * v_t).determinant() < 0.0 {
@@ -364,7 +371,8 @@ pub(super) fn sqpnp_decomposed(
     mask: u32,
     quad: &Quadratic,
 ) -> Result<CentredPose, PnpError> {
-    let eig = SymmetricEigen::try_new(quad.omega, 1e-15, 500).ok_or(PnpError::Degenerate)?;
+    let eig = SymmetricEigen::try_new(quad.omega, 1e-15, EIGEN_MAX_ITERATIONS)
+        .ok_or(PnpError::Degenerate)?;
     let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
     order.sort_unstable_by(|&a, &b| {
         let ea = eig.eigenvalues.get(a).copied().unwrap_or(f64::INFINITY);
@@ -442,5 +450,70 @@ mod tests {
         }
         // The shortcut is the common case for noisy views.
         assert!(shortcuts >= 300, "{shortcuts} of 400");
+    }
+
+    fn is_rotation(r: &Matrix3<f64>) -> bool {
+        r.iter().all(|v| v.is_finite())
+            && (r * r.transpose() - Matrix3::identity()).norm() < 1e-9
+            && r.determinant() > 0.0
+    }
+
+    /// Extreme finite inputs to the iterative parts of SQPnP: the polar Newton iteration and
+    /// the SVD of `nearest_rotation`, inverse iteration, SQP and the full eigen-decomposition
+    /// (each capped) return, with a finite result or none.
+    #[test]
+    fn iterative_steps_return_on_extreme_inputs() {
+        let m3 = [
+            Matrix3::zeros(),
+            Matrix3::identity() * 1e150,
+            Matrix3::identity() * 1e-150,
+            -Matrix3::identity() * 1e-150,
+            Matrix3::from_element(1e150),
+            Matrix3::new(1e150, 1e-150, 0.0, -1e-150, 1e150, 1.0, 0.0, 1.0, -1e150),
+            Matrix3::new(1e-150, 1e150, 1.0, 1.0, 1e-150, 1e150, 1e150, 1.0, 1e-150),
+        ];
+        for m in &m3 {
+            if let Some(r) = nearest_rotation(m) {
+                assert!(is_rotation(&r), "{m}: {r}");
+            }
+        }
+        let diag = |d: [f64; 9]| Matrix9::from_diagonal(&Vector9::from_column_slice(&d));
+        let omegas = [
+            Matrix9::zeros(),
+            Matrix9::identity() * 1e150,
+            Matrix9::identity() * 1e-150,
+            diag([1e150, 1e-150, 1.0, 1e150, 1e-150, 1.0, 1e150, 1e-150, 1.0]),
+            diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]) * 1e150,
+            diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]) * 1e-150,
+            Matrix9::from_element(1e150),
+            Matrix9::from_fn(|i, j| if (i + j) % 2 == 0 { 1e150 } else { -1e-150 }),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(97);
+        let car = car_metres();
+        let case = noisy_case(&mut rng, &car, 4.0..8.0, 0.0, 0);
+        let problem = Problem::new(&car, &case.image, &ones(car.len())).unwrap();
+        let starts = [
+            Matrix3::identity(),
+            exp_so3(&Vector3::new(0.3, -2.0, 1.1))
+                .to_rotation_matrix()
+                .into_inner(),
+        ];
+        for omega in &omegas {
+            if let Some(e) = isolated_smallest_eigenvector(omega) {
+                assert!(e.iter().all(|v| v.is_finite()) && (e.norm() - 1.0).abs() < 1e-9);
+            }
+            let quad = Quadratic {
+                omega: *omega,
+                p: Matrix39::zeros(),
+            };
+            for start in &starts {
+                if let Some(r) = quad.sqp(start) {
+                    assert!(is_rotation(&r), "{r}");
+                }
+            }
+            if let Ok(pose) = sqpnp_decomposed(&problem, problem.active, &quad) {
+                assert!(pose.is_finite());
+            }
+        }
     }
 }

@@ -620,3 +620,70 @@ pub(super) fn check_solution(
             .collect::<Vec<_>>()
     );
 }
+
+/// Extreme finite inputs through both entry points, with the largest iteration and
+/// hypothesis budgets: every call returns, an `Ok` keeps every promise, and the LM
+/// iterations stay within the cap (at most 4 passes of `max_refine_iterations`).
+#[test]
+fn extreme_finite_inputs_return_within_the_caps() {
+    let car = car_metres();
+    let mut rng = ChaCha8Rng::seed_from_u64(71);
+    let case = noisy_case(&mut rng, &car, 4.0..8.0, 1.0, 2);
+    let w = ones(car.len());
+    let mixed = |p: &Point3<f64>| Point3::new(p.x * 1e150, p.y * 1e-150, p.z);
+    let worlds: [Vec<Point3<f64>>; 5] = [
+        car.clone(),
+        car.iter().map(|p| p * 1e150).collect(),
+        car.iter().map(|p| p * 1e-150).collect(),
+        car.iter().map(mixed).collect(),
+        vec![Point3::origin(); car.len()],
+    ];
+    let images: [Vec<Vector2<f64>>; 5] = [
+        case.image.clone(),
+        case.image.iter().map(|x| x * 1e150).collect(),
+        case.image.iter().map(|x| x * 1e-150).collect(),
+        case.image
+            .iter()
+            .enumerate()
+            .map(|(i, x)| if i % 2 == 0 { x * 1e150 } else { x * 1e-150 })
+            .collect(),
+        vec![Vector2::zeros(); car.len()],
+    ];
+    let priors = [
+        case.truth,
+        Pose::from_parts(Translation3::new(1e150, -1e150, 1e150), case.truth.rotation),
+        Pose::from_parts(Translation3::new(1e-150, 0.0, 1e-150), case.truth.rotation),
+        Pose::from_parts(
+            Translation3::new(0.0, 0.0, 1e150),
+            UnitQuaternion::identity(),
+        ),
+    ];
+    let configs = [
+        PnpConfig::default(),
+        PnpConfig {
+            max_refine_iterations: MAX_REFINE_ITERATIONS_LIMIT,
+            max_hypotheses: MAX_HYPOTHESES_LIMIT,
+            ..PnpConfig::default()
+        },
+    ];
+    let mut solved = 0;
+    for config in &configs {
+        let cap = 4 * config.max_refine_iterations;
+        for world in &worlds {
+            for image in &images {
+                if let Ok(sol) = solve_pnp(world, image, &w, config) {
+                    check_solution(&sol, world, image, &w, config);
+                    assert!(sol.iterations <= cap, "{} iterations", sol.iterations);
+                    solved += 1;
+                }
+                for prior in &priors {
+                    if let Ok(sol) = refine_pnp(prior, world, image, &w, config) {
+                        check_solution(&sol, world, image, &w, config);
+                        assert!(sol.iterations <= cap, "{} iterations", sol.iterations);
+                    }
+                }
+            }
+        }
+    }
+    assert!(solved > 0);
+}
