@@ -723,4 +723,50 @@ mod tests {
             Err(AlignmentError::Degenerate)
         );
     }
+
+    /// Extreme finite keypoint sets (the car scaled by 1e150 or 1e-150, mixed magnitudes per
+    /// axis, all at the origin) against the template: the template fits (their SVD capped)
+    /// and the protocol give a finite alignment or a typed error.
+    #[test]
+    fn extreme_finite_sets_give_a_finite_alignment_or_an_error() {
+        let template = car_set(1.0);
+        let mixed = {
+            let mut s = car_set(1.0);
+            for p in s.iter_mut().flatten() {
+                *p = Point3::new(p.x * 1e150, p.y * 1e-150, p.z);
+            }
+            s
+        };
+        let zero = {
+            let mut s = car_set(1.0);
+            for p in s.iter_mut().flatten() {
+                *p = Point3::origin();
+            }
+            s
+        };
+        let weights = [1.0; shm_schemas::MAX_KEYPOINTS];
+        let finite = |a: &Alignment| {
+            let s = &a.canonical_from_object;
+            s.scaling().is_finite()
+                && s.isometry.translation.vector.iter().all(|v| v.is_finite())
+                && s.isometry.rotation.coords.iter().all(|v| v.is_finite())
+                && !a.uncertainty.is_nan()
+        };
+        for set in [car_set(1e150), car_set(1e-150), mixed, zero] {
+            for t in [template, set] {
+                if let Ok(a) = template_alignment(&set, &t, &weights) {
+                    assert!(finite(&a), "{a:?}");
+                }
+                if let Ok(a) = upright_template_alignment(&set, &t, &weights, &Vector3::z()) {
+                    assert!(finite(&a), "{a:?}");
+                }
+                if let Ok(a) = align(&set, &CAR, &t, Some(&Vector3::z())) {
+                    assert!(finite(&a), "{a:?}");
+                }
+            }
+            if let Ok(a) = canonical_alignment(&set, &CAR.canonical) {
+                assert!(finite(&a), "{a:?}");
+            }
+        }
+    }
 }

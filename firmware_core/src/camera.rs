@@ -266,4 +266,32 @@ mod tests {
             Err(UndistortError::NonFinite)
         );
     }
+
+    /// Extreme finite pixels (1e150, 1e-150, zero, mixed) and strong distortion: the Newton
+    /// undistortion (capped at 20 steps) gives a finite point or a typed error.
+    #[test]
+    fn extreme_finite_pixels_undistort_or_fail_cleanly() {
+        let mut strong = CameraIntrinsics::bebop2();
+        strong.distortion.k1 = -0.9;
+        strong.distortion.k3 = 0.5;
+        let pixels = [
+            Point2::new(1e150, 1e150),
+            Point2::new(1e-150, -1e-150),
+            Point2::new(0.0, 0.0),
+            Point2::new(1e150, 1e-150),
+            Point2::new(-1e150, 3.0),
+            Point2::new(5e3, -4e3),
+        ];
+        for cam in [
+            CameraIntrinsics::bebop2(),
+            CameraIntrinsics::bebop1(),
+            strong,
+        ] {
+            for px in &pixels {
+                if let Ok(x) = cam.undistort(px) {
+                    assert!(x.x.is_finite() && x.y.is_finite(), "{px}: {x}");
+                }
+            }
+        }
+    }
 }

@@ -156,4 +156,40 @@ mod tests {
         assert!((a - core::f64::consts::FRAC_PI_4).abs() < 1e-12);
         assert!(ray_angle(&c, &d, &Point3::new(0.0, 0.0, -1.0)) > 3.0);
     }
+
+    /// Extreme finite rays (centres at 1e150 or 1e-150, directions of mixed magnitudes,
+    /// weights at the extremes, all-zero): the eigen-decomposition (capped) gives a finite
+    /// point or none.
+    #[test]
+    fn extreme_finite_rays_give_a_finite_point_or_none() {
+        let centres = [
+            Vector3::new(1e150, -1e150, 1e150),
+            Vector3::new(1e-150, 0.0, -1e-150),
+            Vector3::new(1e150, 1e-150, 1.0),
+            Vector3::zeros(),
+        ];
+        let directions = [
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(1e150, 1e-150, 0.0),
+            Vector3::new(1e-150, 1e-150, 1e-150),
+            Vector3::new(-1e150, 1e150, 1e-150),
+            Vector3::zeros(),
+        ];
+        for weight in [1.0, 1e150, 1e-150, 0.0] {
+            let mut acc = RayAccumulator::default();
+            for (k, c) in centres.iter().enumerate() {
+                for (j, d) in directions.iter().enumerate() {
+                    acc.add(c, d, weight * (1 + k + j) as f64);
+                    if let Some((p, spread)) = acc.solve(0.002) {
+                        assert!(p.coords.iter().all(|v| v.is_finite()) && spread.is_finite());
+                    }
+                }
+            }
+        }
+        let mut zero = RayAccumulator::default();
+        for _ in 0..3 {
+            zero.add(&Vector3::zeros(), &Vector3::zeros(), 0.0);
+        }
+        assert!(zero.solve(0.0).is_none());
+    }
 }

@@ -503,4 +503,39 @@ pub(crate) mod tests {
         let p = triangulate(&views, &TriangulationConfig::default()).unwrap();
         assert!((p - target).norm() < 1e-9 * target.coords.norm(), "{p:?}");
     }
+
+    /// Extreme finite views (camera centres and points at 1e150 or 1e-150 m, image points at
+    /// 1e150, 1e-150 or zero, mixed magnitudes, coincident cameras): the linear estimate and
+    /// its Gauss-Newton steps (capped) return a finite point or a typed error.
+    #[test]
+    fn extreme_finite_views_give_a_finite_point_or_an_error() {
+        let config = TriangulationConfig::default();
+        let target = Point3::new(0.3, -0.2, 0.5);
+        for scale in [1.0, 1e150, 1e-150] {
+            for obs_scale in [1.0, 1e150, 1e-150, 0.0] {
+                for mixed in [false, true] {
+                    let mut views = heapless::Vec::<(Pose, Vector2<f64>), 4>::new();
+                    for k in 0..4 {
+                        let a = 0.4 * k as f64;
+                        let centre =
+                            Point3::new(5.0 * libm::cos(a), 5.0 * libm::sin(a), 1.5) * scale;
+                        let pose = look_at(centre, target * scale);
+                        let x = project(&pose, &(target * scale));
+                        let x = if mixed && k % 2 == 1 {
+                            Vector2::new(x.x * 1e150, x.y * 1e-150)
+                        } else {
+                            x * obs_scale
+                        };
+                        views.push((pose, x)).unwrap();
+                    }
+                    if let Ok(p) = triangulate(&views, &config) {
+                        assert!(point_is_finite(&p), "{p}");
+                    }
+                }
+            }
+        }
+        // All-zero: coincident identity cameras, zero image points.
+        let zero = [(Pose::identity(), Vector2::zeros()); 3];
+        assert!(triangulate(&zero, &config).is_err());
+    }
 }
