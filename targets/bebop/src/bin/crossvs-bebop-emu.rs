@@ -59,6 +59,11 @@ struct Args {
     /// Write the true pose to this CSV file (50 Hz; `-` for stdout).
     #[arg(long)]
     pose_log: Option<PathBuf>,
+    /// Write the true state as JSON lines to this file: one `"step"` record per physics
+    /// step and one `"navdata"` record per navdata burst sent (the state it carried),
+    /// stamped with CLOCK_MONOTONIC (fields: `truth_record`).
+    #[arg(long)]
+    truth_log: Option<PathBuf>,
     /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
     #[arg(long)]
     iceoryx2: bool,
@@ -148,6 +153,38 @@ const CSV_HEADER: &str = "t_s,seq,x_m,y_m,z_m,qw,qx,qy,qz,vx_m_s,vy_m_s,vz_m_s,r
 flying_state,battery_pct,max_tilt_deg,max_altitude_m,max_vertical_speed_m_s,max_rotation_speed_deg_s,\
 pcmd_flag,pcmd_roll,pcmd_pitch,pcmd_yaw,pcmd_gaz,controller";
 
+/// One truth-log line, JSON with shortest round-trip floats: `{"kind", "mono_ns", "t_s",
+/// "position_m", "velocity_m_s", "roll_rad", "pitch_rad", "yaw_rad", "yaw_rate_rad_s",
+/// "flying_state", "pcmd"}`. `kind` is `"step"` (after a physics step) or `"navdata"` (a
+/// navdata burst carrying this state was sent); `mono_ns` is CLOCK_MONOTONIC, `t_s` the
+/// model's time; position and velocity in the world frame (NWU), roll/pitch/yaw FLU (yaw
+/// counter-clockwise from north), `pcmd` the one in force as `[flag, roll, pitch, yaw, gaz]`.
+fn truth_record(kind: &str, mono_ns: u64, t_s: f64, d: &Drone) -> String {
+    let p = d.pose();
+    let pc = d.active_pcmd();
+    format!(
+        "{{\"kind\":\"{kind}\",\"mono_ns\":{mono_ns},\"t_s\":{t_s},\"position_m\":[{},{},{}],\
+\"velocity_m_s\":[{},{},{}],\"roll_rad\":{},\"pitch_rad\":{},\"yaw_rad\":{},\"yaw_rate_rad_s\":{},\
+\"flying_state\":\"{}\",\"pcmd\":[{},{},{},{},{}]}}",
+        p.position_m[0],
+        p.position_m[1],
+        p.position_m[2],
+        p.velocity_m_s[0],
+        p.velocity_m_s[1],
+        p.velocity_m_s[2],
+        p.roll,
+        p.pitch,
+        p.yaw,
+        p.yaw_rate,
+        state_name(d.flying_state()),
+        pc.flag,
+        pc.roll,
+        pc.pitch,
+        pc.yaw,
+        pc.gaz,
+    )
+}
+
 #[cfg(feature = "iceoryx2")]
 mod truth {
     use iceoryx2::prelude::*;
@@ -181,8 +218,6 @@ mod truth {
     }
 }
 
-/// Nanoseconds since the emulator started (std's `Instant` exposes no epoch).
-#[cfg(feature = "iceoryx2")]
 /// CLOCK_MONOTONIC in nanoseconds: the clock every crossvs process stamps messages with, so
 /// a synthetic perception that follows this pose stamps frames the servo can age.
 fn monotonic_ns() -> u64 {
@@ -265,6 +300,10 @@ fn main() -> Result<()> {
         Some(p) if p.as_os_str() == "-" => Some(Box::new(std::io::stdout())),
         Some(p) => Some(Box::new(BufWriter::new(std::fs::File::create(p)?))),
     };
+    let mut truth_log: Option<BufWriter<std::fs::File>> = match &args.truth_log {
+        None => None,
+        Some(p) => Some(BufWriter::new(std::fs::File::create(p)?)),
+    };
     println!("crossvs-bebop-emu ready tcp={tcp_port} udp={c2d_port}");
     std::io::stdout().flush()?;
     if let Some(w) = log.as_mut() {
@@ -342,6 +381,7 @@ fn main() -> Result<()> {
             let dt = now.duration_since(last_step).as_secs_f64();
             last_step = now;
             c.drone.step(dt);
+            write_truth(&mut truth_log, "step", &c.drone);
             next_physics += physics_dt;
             if next_physics < now {
                 next_physics = now + physics_dt;
@@ -382,6 +422,7 @@ fn main() -> Result<()> {
                 for m in c.drone.navdata() {
                     let _ = c.session.send_message(now_ns, &m, &mut out);
                 }
+                write_truth(&mut truth_log, "navdata", &c.drone);
             }
             if now >= next_battery {
                 next_battery = now + Duration::from_secs(1);
@@ -428,6 +469,18 @@ fn main() -> Result<()> {
                     log = None;
                 }
             }
+        }
+    }
+}
+
+/// Appends one record to the truth log (flushed: a test reads it while the emulator runs);
+/// on a write error it says so and stops logging.
+fn write_truth(log: &mut Option<BufWriter<std::fs::File>>, kind: &str, d: &Drone) {
+    if let Some(w) = log.as_mut() {
+        let line = truth_record(kind, monotonic_ns(), d.time_s(), d);
+        if writeln!(w, "{line}").and_then(|_| w.flush()).is_err() {
+            warn!("truth log write failed; logging stops");
+            *log = None;
         }
     }
 }
