@@ -7,129 +7,24 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::net::UdpSocket;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{read_log, state_sequence, temp_path, Emu};
-
-fn venv_dir() -> PathBuf {
-    // targets/bebop -> workspace root -> target/
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../target/pyparrot-venv")
-        .to_path_buf()
-}
-
-/// A python with pyparrot: `$CROSSVS_PYTHON` (set by scripts/setup.sh) when it has it,
-/// else the venv under target/, created and filled on first use.
-fn python() -> PathBuf {
-    let dir = venv_dir();
-    let py = dir.join("bin/python");
-    let ready = |py: &Path| {
-        Command::new(py)
-            .args(["-c", "import pyparrot.Bebop, zeroconf, untangle"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if let Some(shared) = std::env::var_os("CROSSVS_PYTHON").map(PathBuf::from) {
-        if ready(&shared) {
-            return shared;
-        }
-    }
-    if ready(&py) {
-        return py;
-    }
-    let status = Command::new("python3")
-        .args(["-m", "venv"])
-        .arg(&dir)
-        .status()
-        .expect("python3 is needed for the pyparrot interop test");
-    assert!(status.success(), "python3 -m venv {} failed", dir.display());
-    let out = Command::new(dir.join("bin/pip"))
-        .args([
-            "install",
-            "--disable-pip-version-check",
-            "pyparrot",
-            "zeroconf",
-            "untangle",
-        ])
-        .output()
-        .expect("run pip");
-    assert!(
-        out.status.success(),
-        "pip install pyparrot zeroconf untangle failed (is PyPI reachable?):\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(ready(&py), "pyparrot installed but does not import");
-    py
-}
-
-fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use common::pyparrot::{free_udp_port, run_script, start_emu_on_44444};
+use common::{read_log, state_sequence, temp_path};
 
 #[test]
 fn pyparrot_takes_off_sets_limits_flies_forward_and_lands() {
-    let py = python();
     let log = temp_path("pyparrot-pose.csv");
     // Heading 30 deg left of north, so "forward" is not a world axis.
     let heading_deg = 30.0f64;
-    // Another test of the workspace may hold 44444 for a while: wait for it (30 s).
     let args = ["--start-yaw-deg".to_string(), heading_deg.to_string()];
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let t_wait = Instant::now();
-    let _emu = loop {
-        if let Some(e) = Emu::try_start(44444, 0, &log, &args) {
-            break e;
-        }
-        assert!(
-            t_wait.elapsed() < Duration::from_secs(30),
-            "TCP 44444 on 127.0.0.1 stayed busy for 30 s: pyparrot needs it"
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    };
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/pyparrot/fly.py");
-    let mut child = Command::new(&py)
-        .arg("-u")
-        .arg(&script)
-        .arg(free_udp_port().to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("run pyparrot script");
-    let stdout = child.stdout.take().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut results = Vec::new();
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            println!("pyparrot: {line}");
-            if let Some(r) = line.strip_prefix("RESULT ") {
-                results.push(r.to_string());
-            }
-        }
-        results
-    });
-    let t0 = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if t0.elapsed() > Duration::from_secs(90) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("pyparrot script hung for 90 s (a blocking call never got its confirmation)");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let results = reader.join().unwrap();
-    println!("pyparrot took {:.1} s", t0.elapsed().as_secs_f64());
+    let _emu = start_emu_on_44444(&log, &args);
+    let (status, results) = run_script(
+        "fly.py",
+        &[free_udp_port().to_string()],
+        Duration::from_secs(90),
+    );
     assert!(
         status.success(),
         "pyparrot script failed: {status}, {results:?}"

@@ -1,6 +1,8 @@
 //! Test helpers: run the emulator binary as a child process and read its pose log.
 #![allow(dead_code)]
 
+pub mod pyparrot;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
