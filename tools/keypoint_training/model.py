@@ -11,6 +11,9 @@
   (linear: targets are in [0, 1], the peak value is the confidence); between stacks the
   features are merged back by two 1x1 convs (intermediate supervision: every stack's
   heatmaps are an output and get a loss).
+- the heads start near zero (weights N(0, 1e-3), zero bias): with PyTorch's default init a
+  2 x 32 model did not yet separate 32 training images after 800 steps; with this one it
+  located all their visible keypoints within 2 cells after 400.
 
 2 stacks x 64 channels at 256x256 input: 0.44 M parameters, about 0.7 GMAC.
 """
@@ -68,6 +71,12 @@ class StackedHourglass(nn.Module):
             nn.Sequential(nn.Conv2d(features, features, 1), nn.BatchNorm2d(features), nn.ReLU())
             for _ in range(stacks))
         self.heads = nn.ModuleList(nn.Conv2d(features, keypoints, 1) for _ in range(stacks))
+        for head in self.heads:
+            # Start at the all-zero heatmaps that nearly every cell's target is: with the default
+            # init the heads output about 0.45 everywhere, and Adam spends thousands of steps
+            # (about lr per step) removing that offset before any peak is learnt.
+            nn.init.normal_(head.weight, std=1e-3)
+            nn.init.zeros_(head.bias)
         self.merge_feat = nn.ModuleList(nn.Conv2d(features, features, 1) for _ in range(stacks - 1))
         self.merge_pred = nn.ModuleList(nn.Conv2d(keypoints, features, 1) for _ in range(stacks - 1))
 

@@ -62,14 +62,14 @@ def parse_args(argv=None):
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--stacks", type=int, default=2)
-    ap.add_argument("--features", type=int, default=64)
-    ap.add_argument("--stem", type=int, default=32)
+    ap.add_argument("--features", type=int, default=32)
+    ap.add_argument("--stem", type=int, default=16)
     ap.add_argument("--input-size", type=int, default=256)
     ap.add_argument("--sigma", type=float, default=tg.DEFAULT_SIGMA)
     ap.add_argument("--fg-weight", type=float, default=0.0,
                     help="extra loss weight near keypoints in the image, seen or not (targets.loss_weights)")
     ap.add_argument("--crop-margin", type=float, default=cropmod.DEFAULT_CROP_MARGIN)
-    ap.add_argument("--letterbox-frac", type=float, default=0.05,
+    ap.add_argument("--letterbox-frac", type=float, default=0.1,
                     help="share of samples cropped as the whole frame (no box)")
     ap.add_argument("--flip", type=float, default=0.5)
     ap.add_argument("--box-scale", type=float, nargs=2, default=(0.75, 1.25),
