@@ -12,6 +12,8 @@
 //!   "model": "hourglass.onnx",
 //!   "confidence_threshold": 0.3,
 //!   "bbox": null,
+//!   "crop_box": { "source": "tracking", "x_min_px": 250.1, "y_min_px": 180.0,
+//!                 "x_max_px": 610.7, "y_max_px": 330.2 },
 //!   "keypoints": [
 //!     { "index": 0, "name": "L_F_WheelCenter", "u_px": 312.4, "v_px": 301.9,
 //!       "confidence": 0.87, "detected": true, "flags": 1 }
@@ -27,13 +29,16 @@
 //! `detected: false` (their coordinates are kept for inspection). `flags` are the
 //! `shm_schemas::keypoint_flags` bits. `bbox` is the detector's box
 //! (`{x_min_px, y_min_px, x_max_px, y_max_px, score}`) or null when none was used.
+//! `crop_box` is the box whose crop the keypoints come from and where it came from:
+//! `detector`, `tracking` (without a detector: the box of a first pass's keypoints on the
+//! letterboxed image, see `Perception::process_still`) or `full_frame` (the whole image).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use shm_schemas::keypoint_flags;
 
-use crate::pipeline::FrameResult;
+use crate::pipeline::{BoxSource, FrameResult};
 
 /// The `format` value of this version of the file.
 pub const DESIRED_FORMAT: &str = "crossvs.desired_keypoints.v1";
@@ -72,6 +77,21 @@ pub struct DesiredBox {
     pub score: f32,
 }
 
+/// The box whose crop gave the keypoints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DesiredCropBox {
+    /// `detector`, `tracking` or `full_frame`.
+    pub source: String,
+    /// Left edge, pixels.
+    pub x_min_px: f64,
+    /// Top edge, pixels.
+    pub y_min_px: f64,
+    /// Right edge, pixels.
+    pub x_max_px: f64,
+    /// Bottom edge, pixels.
+    pub y_max_px: f64,
+}
+
 /// The whole file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DesiredKeypoints {
@@ -89,6 +109,9 @@ pub struct DesiredKeypoints {
     pub confidence_threshold: f32,
     /// The detector box, if a detector was used and found a car.
     pub bbox: Option<DesiredBox>,
+    /// The box of the crop the keypoints come from (absent in files of older versions).
+    #[serde(default)]
+    pub crop_box: Option<DesiredCropBox>,
     /// One entry per keypoint, in order.
     pub keypoints: Vec<DesiredKeypoint>,
 }
@@ -145,6 +168,18 @@ impl DesiredKeypoints {
             y_max_px: frame.bbox.y_max_px,
             score: frame.bbox.score,
         });
+        let source = match result.box_source {
+            BoxSource::Detector => "detector",
+            BoxSource::Tracking => "tracking",
+            BoxSource::FullFrame => "full_frame",
+        };
+        let crop_box = Some(DesiredCropBox {
+            source: source.to_string(),
+            x_min_px: result.bbox.x_min,
+            y_min_px: result.bbox.y_min,
+            x_max_px: result.bbox.x_max,
+            y_max_px: result.bbox.y_max,
+        });
         Self {
             format: DESIRED_FORMAT.to_string(),
             image: image.to_string(),
@@ -153,6 +188,7 @@ impl DesiredKeypoints {
             model: model.to_string(),
             confidence_threshold,
             bbox,
+            crop_box,
             keypoints,
         }
     }

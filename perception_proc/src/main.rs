@@ -302,7 +302,7 @@ fn desired(args: DesiredArgs) -> anyhow::Result<()> {
     let Some(frame) = source.next_frame()? else {
         bail!("could not read {:?}", args.image);
     };
-    let result = perception.process(&frame)?;
+    let result = perception.process_still(&frame)?;
     let names = perception.keypoint_model().spec().names.clone();
     let d = DesiredKeypoints::from_result(
         &result,

@@ -192,6 +192,28 @@ impl Perception {
         b.is_valid().then_some(b)
     }
 
+    /// Runs one still image with no history (the desired view). Without a detector box the
+    /// first pass sees the letterboxed frame, where a car 15 m away is a few dozen input
+    /// pixels wide; the box of its keypoints (as tracking makes it) gives a second pass on
+    /// the same image at the crop's resolution. The first pass stands when it found too few
+    /// keypoints for a box, or with tracking off.
+    pub fn process_still(&mut self, frame: &Frame) -> Result<FrameResult, PipelineError> {
+        self.reset_tracking();
+        let first = self.process(frame)?;
+        let result = if first.box_source == BoxSource::FullFrame && self.config.tracking {
+            let second = self.process(frame)?;
+            if second.box_source == BoxSource::Tracking {
+                second
+            } else {
+                first
+            }
+        } else {
+            first
+        };
+        self.reset_tracking();
+        Ok(result)
+    }
+
     /// Runs one frame.
     pub fn process(&mut self, frame: &Frame) -> Result<FrameResult, PipelineError> {
         let (width, height) = (frame.width(), frame.height());

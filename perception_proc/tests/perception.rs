@@ -401,6 +401,26 @@ fn tracking_boxes_the_previous_keypoints() {
         .process(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
         .unwrap();
     assert_eq!(third.box_source, BoxSource::FullFrame);
+    // A still image: the second pass's crop, the same however often, and no history left.
+    let still = p
+        .process_still(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
+        .unwrap();
+    assert_eq!(still.box_source, BoxSource::Tracking);
+    assert_eq!(still.bbox, second.bbox);
+    let again = p
+        .process_still(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
+        .unwrap();
+    assert_eq!(again.frame.keypoints(), still.frame.keypoints());
+    let after = p
+        .process(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
+        .unwrap();
+    assert_eq!(after.box_source, BoxSource::FullFrame);
+    // Tracking off: the first pass stands.
+    let mut off = pipeline(&rt, "kp_constant", None, false);
+    let single = off
+        .process_still(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
+        .unwrap();
+    assert_eq!(single.box_source, BoxSource::FullFrame);
 }
 
 /// Blob positions of frame `i` of the test video: frame 0's positions shifted by 1.7 px per frame.
@@ -815,33 +835,65 @@ fn desired_subcommand_writes_the_documented_json() {
     assert_eq!(d.keypoints.len(), 14);
     assert_eq!(d.keypoints[0].name, "L_F_WheelCenter");
     assert_eq!(d.keypoints[13].name, "R_B_RoofTop");
+    // Without a detector: a first pass on the letterboxed image (640x640 region centred on
+    // (319.5, 239.5)), then a second on the crop of the box of the first pass's usable
+    // keypoints grown 10 % (the tracking box), with the model's 1.25 margin.
     let t = truth("kp_constant");
-    for (k, peak) in t["peaks_heatmap_cells"]
-        .as_array()
-        .unwrap()
+    let peaks = t["peaks_heatmap_cells"].as_array().unwrap();
+    let inside = |(u, v): (f64, f64)| u >= 0.0 && v >= 0.0 && u <= 640.0 && v <= 480.0;
+    let strong = |k: usize| peaks[k]["amplitude"].as_f64().unwrap() >= 0.3;
+    let cell = |k: usize| {
+        (
+            peaks[k]["x"].as_f64().unwrap(),
+            peaks[k]["y"].as_f64().unwrap(),
+        )
+    };
+    let first: Vec<(f64, f64)> = (0..14)
+        .map(|k| expected_image_point(cell(k).0, cell(k).1, -0.5, 239.5 - 320.0, 640.0, 256.0, 4.0))
+        .collect();
+    let usable: Vec<(f64, f64)> = (0..14)
+        .filter(|&k| inside(first[k]) && strong(k))
+        .map(|k| first[k])
+        .collect();
+    assert!(usable.len() >= 4);
+    let (x0, x1) = usable
         .iter()
-        .enumerate()
-    {
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (y0, y1) = usable
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let side = (x1 - x0).max(y1 - y0).max(8.0);
+    let (w, h) = (
+        (x1 - x0).max(0.25 * side) * 1.1,
+        (y1 - y0).max(0.25 * side) * 1.1,
+    );
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let crop_box = d.crop_box.as_ref().expect("crop_box");
+    assert_eq!(crop_box.source, "tracking");
+    assert!(
+        (crop_box.x_min_px - (cx - 0.5 * w)).abs() < 0.05
+            && (crop_box.x_max_px - (cx + 0.5 * w)).abs() < 0.05
+            && (crop_box.y_min_px - (cy - 0.5 * h)).abs() < 0.05
+            && (crop_box.y_max_px - (cy + 0.5 * h)).abs() < 0.05,
+        "{crop_box:?}"
+    );
+    let region = 1.25 * w.max(h);
+    for k in 0..14 {
         let (u, v) = expected_image_point(
-            peak["x"].as_f64().unwrap(),
-            peak["y"].as_f64().unwrap(),
-            -0.5,
-            239.5 - 320.0,
-            640.0,
+            cell(k).0,
+            cell(k).1,
+            cx - 0.5 * region,
+            cy - 0.5 * region,
+            region,
             256.0,
             4.0,
         );
         let kp = &d.keypoints[k];
         assert!(
             (kp.u_px - u).abs() < 0.02 && (kp.v_px - v).abs() < 0.02,
-            "{kp:?}"
+            "{kp:?} vs ({u}, {v})"
         );
-        let inside = u >= 0.0 && v >= 0.0 && u <= 640.0 && v <= 480.0;
-        assert_eq!(
-            kp.detected,
-            inside && peak["amplitude"].as_f64().unwrap() >= 0.3,
-            "{kp:?}"
-        );
+        assert_eq!(kp.detected, inside((u, v)) && strong(k), "{kp:?}");
     }
     // The raw JSON has the documented keys.
     let raw: serde_json::Value =
@@ -858,6 +910,7 @@ fn desired_subcommand_writes_the_documented_json() {
     ] {
         assert!(raw["keypoints"][0].get(key).is_some(), "missing {key}");
     }
+    assert!(raw["crop_box"].get("source").is_some());
 }
 
 #[test]

@@ -526,6 +526,9 @@ pub struct DesiredKeypointsJson {
     /// The detector box (informational).
     #[serde(default)]
     pub bbox: Option<serde_json::Value>,
+    /// The box of the crop the keypoints come from (informational).
+    #[serde(default)]
+    pub crop_box: Option<serde_json::Value>,
     /// Image width, pixels.
     pub image_width_px: u32,
     /// Image height, pixels.
