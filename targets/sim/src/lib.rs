@@ -19,6 +19,7 @@
 pub mod cars;
 pub mod dataset;
 pub mod experiment;
+pub mod frames;
 pub mod plots;
 pub mod procedural;
 pub mod render;

@@ -1,8 +1,12 @@
 //! Command-line interface: one module per subcommand.
 
+#[cfg(feature = "ipc")]
+mod camera_loop;
 mod cars;
 mod dataset;
 mod demo;
+#[cfg(feature = "ipc")]
+mod frames;
 #[cfg(feature = "ipc")]
 mod keypoints;
 mod render;
@@ -29,6 +33,13 @@ enum Command {
     /// Publish synthetic KeypointFrames over iceoryx2 (this build lacks feature `ipc`).
     #[cfg(not(feature = "ipc"))]
     Keypoints(MissingFeature),
+    /// Render the drone camera's images and publish them as CameraFrames over iceoryx2
+    /// (feature `ipc`).
+    #[cfg(feature = "ipc")]
+    Frames(frames::Args),
+    /// Render the drone camera's images over iceoryx2 (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    Frames(MissingFeature),
     /// One servo run from a scenario file.
     Run(run::Args),
     /// The Figure 8 experiment: final errors against keypoint noise.
@@ -63,6 +74,14 @@ impl Cli {
                  (it publishes over iceoryx2): build it with \
                  `cargo build --release -p crossvs-sim --features ipc` (needs libclang), \
                  as ./scripts/demo.sh does"
+            ),
+            #[cfg(feature = "ipc")]
+            Command::Frames(a) => frames::main(a),
+            #[cfg(not(feature = "ipc"))]
+            Command::Frames(_) => anyhow::bail!(
+                "this crossvs-sim was built without the `ipc` feature, which `frames` needs \
+                 (it publishes over iceoryx2): build it with \
+                 `cargo build --release -p crossvs-sim --features ipc` (needs libclang)"
             ),
             Command::Run(a) => run::main(a),
             Command::Sweep(a) => sweep::main(a),

@@ -48,7 +48,7 @@ use self::camera::{pixel_to_sample, Projected, Projector, RayTable};
 use self::car_mesh::{build_car_mesh, CarMesh, CarMeshError, MAX_EDGE_M};
 use self::mesh::Mesh;
 use self::output::{KeypointLabel, PixelBox, Rendered, RgbImage, Visibility};
-use self::post::{encode, gaussian_blur, GammaLut};
+use self::post::{encode_into, gaussian_blur, GammaLut};
 use self::raster::{draw_triangle, DepthBuffer, NO_TRIANGLE};
 use self::scene::{clutter_mesh, Look};
 use self::shade::{Shader, Textures};
@@ -80,6 +80,14 @@ pub enum RenderError {
     /// The camera pose has a NaN or infinite component.
     #[error("the camera pose is not finite")]
     NonFinitePose,
+    /// The output buffer does not hold one image.
+    #[error("the output buffer holds {got} bytes, the image needs {expected}")]
+    OutputSize {
+        /// `width * height * 3`.
+        expected: usize,
+        /// The buffer's length.
+        got: usize,
+    },
     /// The camera is at or below the ground plane.
     #[error("the camera is at or below the ground (z = {z_m:.3} m)")]
     CameraBelowGround {
@@ -124,6 +132,16 @@ pub fn scene_mesh(car: &CarModel, look: &Look) -> Result<SceneMesh, RenderError>
         car_triangles,
         car: car_mesh,
     })
+}
+
+/// A shaded frame before encoding.
+struct Shaded {
+    /// Linear RGB per pixel, interleaved.
+    linear: Vec<f32>,
+    /// Share of each pixel's samples on the car.
+    coverage: Vec<f32>,
+    /// The inverse of the camera pose.
+    camera_from_world: Pose,
 }
 
 /// A renderer for one camera: its ray tables, buffers and textures, reused frame after
@@ -177,6 +195,61 @@ impl Renderer {
 
     /// Renders one frame.
     pub fn render(&mut self, scene: &Scene<'_>) -> Result<Rendered, RenderError> {
+        let shaded = self.shade(scene)?;
+        let cam = self.projector.camera;
+        let (w, h) = (cam.width_px as usize, cam.height_px as usize);
+        let mut data = vec![0u8; w * h * 3];
+        let look = scene.look;
+        encode_into(
+            &shaded.linear,
+            &look.post,
+            look.lighting.exposure,
+            &self.lut,
+            &mut data,
+        );
+        let image = RgbImage {
+            width: cam.width_px,
+            height: cam.height_px,
+            data,
+        };
+        let keypoints = self.labels(scene.car, &shaded.camera_from_world);
+        let (bbox, silhouette_area_px) = silhouette_box(&shaded.coverage, w, h, &keypoints);
+        Ok(Rendered {
+            image,
+            keypoints,
+            bbox,
+            silhouette_area_px,
+            coverage: shaded.coverage,
+        })
+    }
+
+    /// Renders one frame's pixels into `rgb` (8-bit RGB, rows packed, `width * height * 3`
+    /// bytes, e.g. a loaned shared-memory sample): the same bytes as
+    /// [`Renderer::render`]'s image, without labels and without allocating the image.
+    pub fn render_into(&mut self, scene: &Scene<'_>, rgb: &mut [u8]) -> Result<(), RenderError> {
+        let cam = self.projector.camera;
+        let expected = cam.width_px as usize * cam.height_px as usize * 3;
+        if rgb.len() != expected {
+            return Err(RenderError::OutputSize {
+                expected,
+                got: rgb.len(),
+            });
+        }
+        let shaded = self.shade(scene)?;
+        let look = scene.look;
+        encode_into(
+            &shaded.linear,
+            &look.post,
+            look.lighting.exposure,
+            &self.lut,
+            rgb,
+        );
+        Ok(())
+    }
+
+    /// Rasterises and shades a frame: linear RGB and the car's coverage per pixel, blurred
+    /// as the look says, not yet encoded.
+    fn shade(&mut self, scene: &Scene<'_>) -> Result<Shaded, RenderError> {
         let pose = &scene.world_from_camera;
         let t = pose.translation.vector;
         if !(t.iter().all(|v| v.is_finite()) && pose.rotation.coords.iter().all(|v| v.is_finite()))
@@ -271,20 +344,10 @@ impl Renderer {
         }
         let post = &scene.look.post;
         gaussian_blur(&mut linear, w, h, post.blur_sigma_px);
-        let data = encode(&linear, post, scene.look.lighting.exposure, &self.lut);
-        let image = RgbImage {
-            width: cam.width_px,
-            height: cam.height_px,
-            data,
-        };
-        let keypoints = self.labels(scene.car, &camera_from_world);
-        let (bbox, silhouette_area_px) = silhouette_box(&coverage, w, h, &keypoints);
-        Ok(Rendered {
-            image,
-            keypoints,
-            bbox,
-            silhouette_area_px,
+        Ok(Shaded {
+            linear,
             coverage,
+            camera_from_world,
         })
     }
 

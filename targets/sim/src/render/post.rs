@@ -91,10 +91,20 @@ fn gauss_from_bits(h: u64) -> f32 {
 
 /// Linear RGB to 8-bit: white balance, exposure, gamma, then sensor noise.
 pub fn encode(linear: &[f32], fx: &PostFx, exposure: f32, lut: &GammaLut) -> Vec<u8> {
+    let mut out = vec![0u8; linear.len()];
+    encode_into(linear, fx, exposure, lut, &mut out);
+    out
+}
+
+/// [`encode`] into `out` (as many values as fit both: callers pass `linear.len()` bytes).
+pub fn encode_into(linear: &[f32], fx: &PostFx, exposure: f32, lut: &GammaLut, out: &mut [u8]) {
     let gain = fx.gain.map(|g| g * exposure);
-    let mut out = Vec::with_capacity(linear.len());
     let noisy = fx.noise_sigma > 0.0;
-    for (i, px) in linear.chunks_exact(3).enumerate() {
+    for (i, (px, o)) in linear
+        .chunks_exact(3)
+        .zip(out.chunks_exact_mut(3))
+        .enumerate()
+    {
         let h = if noisy {
             mix64(fx.noise_seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
         } else {
@@ -105,10 +115,9 @@ pub fn encode(linear: &[f32], fx: &PostFx, exposure: f32, lut: &GammaLut) -> Vec
             if noisy {
                 v += fx.noise_sigma * gauss_from_bits(h >> (21 * c));
             }
-            out.push((v + 0.5).clamp(0.0, 255.0) as u8);
+            o[c] = (v + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
-    out
 }
 
 #[cfg(test)]
