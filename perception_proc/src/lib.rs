@@ -12,6 +12,7 @@ pub mod model;
 pub mod pipeline;
 pub mod publish;
 pub mod runtime;
+pub mod shm_source;
 pub mod source;
 
 pub use decode::{decode_heatmap, decode_heatmaps, DecodeError, HeatmapPeak};

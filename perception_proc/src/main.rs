@@ -75,13 +75,14 @@ struct ModelArgs {
 struct RunArgs {
     #[command(flatten)]
     models: ModelArgs,
-    /// Frame source: image, folder, video file, `camera:N`, or an .sdp file (RTP/H.264).
+    /// Frame source: image, folder, video file, `camera:N`, an .sdp file (RTP/H.264), or
+    /// `iceoryx2:SERVICE` (CameraFrames, e.g. `iceoryx2:crossvs/frames`).
     #[arg(long)]
     source: String,
     /// iceoryx2 service to publish on.
     #[arg(long, default_value = shm_schemas::KEYPOINTS_SERVICE)]
     service: String,
-    /// Camera id written into every frame.
+    /// Camera id written into every frame (an iceoryx2 source's frames carry their own).
     #[arg(long, default_value_t = 0)]
     camera_id: u32,
     /// Stop after this many frames.
@@ -235,8 +236,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         if args.max_frames.is_some_and(|m| processed >= m) {
             break;
         }
-        let Some(frame) = source.next_frame()? else {
-            break;
+        let frame = match source.next_frame() {
+            Ok(Some(frame)) => frame,
+            Ok(None) => break,
+            Err(e) if e.is_frame_local() => {
+                failed += 1;
+                tracing::warn!(error = %e, "frame refused");
+                continue;
+            }
+            Err(e) => return Err(e.into()),
         };
         match perception.process(&frame) {
             Ok(result) => {

@@ -27,7 +27,7 @@ pub struct PipelineConfig {
     pub min_track_keypoints: usize,
     /// Growth of the keypoints' bounding box for tracking (the crop margin applies on top).
     pub track_expand: f64,
-    /// Written into every frame's `camera_id`.
+    /// Written into every frame's `camera_id` (unless the frame's source reports its own).
     pub camera_id: u32,
 }
 
@@ -260,7 +260,7 @@ impl Perception {
 
         let mut msg = KeypointFrame {
             schema_version: SCHEMA_VERSION,
-            camera_id: self.config.camera_id,
+            camera_id: frame.camera_id.unwrap_or(self.config.camera_id),
             capture_time_ns: frame.capture_time_ns,
             image_width_px: width,
             image_height_px: height,

@@ -1,5 +1,7 @@
 //! Frame sources through OpenCV: an image file, a folder of images, a video file, a camera,
-//! or an RTP/H.264 stream described by an SDP file (the Bebop 2 streams to UDP port 55004).
+//! or an RTP/H.264 stream described by an SDP file (the Bebop 2 streams to UDP port 55004),
+//! or [`shm_schemas::CameraFrame`]s over iceoryx2 (`iceoryx2:crossvs/frames`, the
+//! simulator's rendered camera; see [`crate::shm_source`]).
 //!
 //! Every [`Frame`] carries its capture time on CLOCK_MONOTONIC, taken when OpenCV handed
 //! the decoded frame over (the earliest instant this process can observe; the camera's
@@ -51,14 +53,31 @@ pub enum SourceSpec {
     /// grabber thread, latest wins (command line: `live:PATH`). For testing the live path
     /// and for replaying recorded flights in real time.
     LiveVideo(PathBuf),
+    /// [`shm_schemas::CameraFrame`]s on an iceoryx2 service (command line:
+    /// `iceoryx2:SERVICE`, e.g. `iceoryx2:crossvs/frames`). Live: a reader that falls
+    /// behind gets the newest frame.
+    Iceoryx2(String),
 }
 
 impl SourceSpec {
-    /// Interprets a command-line source: `camera:N` or a bare integer is a camera,
+    /// Interprets a command-line source: `iceoryx2:SERVICE` an iceoryx2 frame service,
+    /// `camera:N` or a bare integer is a camera,
     /// `live:PATH` a video replayed in real time, a path ending in `.sdp` an RTP stream, a
     /// folder a folder of images, a path with an image extension an image, and any other
     /// existing file a video. Paths must exist.
     pub fn parse(s: &str) -> Result<Self, SourceError> {
+        if let Some(name) = s.strip_prefix("iceoryx2:") {
+            if name.is_empty() {
+                return Err(SourceError::Iceoryx2 {
+                    service: String::new(),
+                    reason: format!(
+                        "`iceoryx2:` needs a service name, e.g. `iceoryx2:{}`",
+                        shm_schemas::FRAMES_SERVICE
+                    ),
+                });
+            }
+            return Ok(Self::Iceoryx2(name.to_string()));
+        }
         if let Some(p) = s.strip_prefix("live:") {
             let path = PathBuf::from(p);
             if !path.is_file() {
@@ -89,7 +108,10 @@ impl SourceSpec {
 
     /// True for sources that produce frames in real time (camera, stream).
     pub fn is_live(&self) -> bool {
-        matches!(self, Self::Camera(_) | Self::Sdp(_) | Self::LiveVideo(_))
+        matches!(
+            self,
+            Self::Camera(_) | Self::Sdp(_) | Self::LiveVideo(_) | Self::Iceoryx2(_)
+        )
     }
 }
 
@@ -151,12 +173,38 @@ pub enum SourceError {
         /// The time waited.
         seconds: f64,
     },
+    /// An iceoryx2 frame service could not be opened or read.
+    #[error("iceoryx2 frame source `{service}`: {reason}")]
+    Iceoryx2 {
+        /// The service name.
+        service: String,
+        /// What failed.
+        reason: String,
+    },
+    /// A frame sample failed [`shm_schemas::CameraFrame::validate`]; the source goes on
+    /// with the next sample.
+    #[error("malformed frame {sequence} on `{service}`: {reason}")]
+    MalformedFrame {
+        /// The service name.
+        service: String,
+        /// The sample's sequence number (as it claims).
+        sequence: u64,
+        /// Why it was refused.
+        reason: shm_schemas::CameraFrameError,
+    },
     /// The grabber thread of a live source stopped unexpectedly.
     #[error("the grabber thread of {what} died")]
     GrabberDied {
         /// The source, in words.
         what: String,
     },
+}
+
+impl SourceError {
+    /// True when only this frame is lost and the source can go on (a malformed sample).
+    pub fn is_frame_local(&self) -> bool {
+        matches!(self, Self::MalformedFrame { .. })
+    }
 }
 
 /// One captured frame.
@@ -170,6 +218,9 @@ pub struct Frame {
     pub index: u64,
     /// For video files, the frame's position in the stream, milliseconds (from OpenCV).
     pub stream_time_ms: Option<f64>,
+    /// The camera id the source reports (iceoryx2 frames carry one); `None` takes the
+    /// pipeline's configured id.
+    pub camera_id: Option<u32>,
 }
 
 impl Frame {
@@ -192,9 +243,18 @@ pub struct FrameSource {
 }
 
 enum Kind {
-    Images { paths: Vec<PathBuf>, next: usize },
-    Video { capture: videoio::VideoCapture },
+    Images {
+        paths: Vec<PathBuf>,
+        next: usize,
+    },
+    Video {
+        capture: videoio::VideoCapture,
+    },
     Live(LiveGrabber),
+    Shm {
+        subscriber: crate::shm_source::FrameSubscriber,
+        first_timeout: std::time::Duration,
+    },
 }
 
 impl std::fmt::Debug for FrameSource {
@@ -278,6 +338,13 @@ impl FrameSource {
                 })?;
                 (what, Kind::Live(grabber))
             }
+            SourceSpec::Iceoryx2(name) => (
+                format!("iceoryx2 service `{name}`"),
+                Kind::Shm {
+                    subscriber: crate::shm_source::FrameSubscriber::open(name)?,
+                    first_timeout: open_timeout,
+                },
+            ),
         };
         Ok(Self {
             what,
@@ -293,13 +360,14 @@ impl FrameSource {
 
     /// True for a camera or stream (frames may be dropped, latest wins).
     pub fn is_live(&self) -> bool {
-        matches!(self.kind, Kind::Live(_))
+        matches!(self.kind, Kind::Live(_) | Kind::Shm { .. })
     }
 
     /// Frames a live source captured but overwrote before they were taken (0 for files).
     pub fn dropped(&self) -> u64 {
         match &self.kind {
             Kind::Live(g) => g.dropped(),
+            Kind::Shm { subscriber, .. } => subscriber.dropped(),
             _ => 0,
         }
     }
@@ -323,6 +391,7 @@ impl FrameSource {
                     capture_time_ns,
                     index: self.next_index,
                     stream_time_ms: None,
+                    camera_id: None,
                 })
             }
             Kind::Video { capture } => {
@@ -337,9 +406,14 @@ impl FrameSource {
                     capture_time_ns,
                     index: self.next_index,
                     stream_time_ms,
+                    camera_id: None,
                 })
             }
             Kind::Live(grabber) => grabber.take()?,
+            Kind::Shm {
+                subscriber,
+                first_timeout,
+            } => subscriber.next_frame(*first_timeout)?,
         };
         if let Some(f) = &frame {
             self.next_index = f.index + 1;
@@ -587,6 +661,7 @@ fn grab_loop(
                     capture_time_ns,
                     index,
                     stream_time_ms: None,
+                    camera_id: None,
                 });
                 index += 1;
             }

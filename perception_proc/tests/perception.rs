@@ -28,6 +28,7 @@ fn frame_of(image: Mat) -> Frame {
         capture_time_ns: perception_proc::clock::monotonic_ns(),
         index: 0,
         stream_time_ms: None,
+        camera_id: None,
     }
 }
 
