@@ -68,6 +68,29 @@ pub enum FrameError {
     },
 }
 
+/// The look of a run's frames (before the per-frame noise seed): paint, light, sky and
+/// ground drawn from `options.seed` as `crossvs-sim render` draws them, then (with
+/// `options.clutter`) the clutter around the target car, kept clear of the scenario's
+/// initial camera.
+pub fn frame_look(scenario: &Scenario, options: &FrameOptions) -> Result<Look, RenderError> {
+    let car = &scenario.target.model;
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let paint = random_paint(&mut rng, None);
+    let mut look = Look::random(&mut rng, paint);
+    if options.clean {
+        look = look.without_sensor_effects();
+    }
+    if options.clutter {
+        let footprint = scene_mesh(car, &look)?.car.footprint;
+        let initial =
+            scenario.target.world_from_car.inverse() * scenario.requested_initial_world_from_camera;
+        let t = initial.translation.vector;
+        let c = car.centroid();
+        look.clutter = random_clutter(&mut rng, &footprint, [t.x, t.y], [c.x, c.y], 0.0);
+    }
+    Ok(look)
+}
+
 /// The scenario's target car and the vehicle's camera, ready to render frames.
 pub struct FrameScene {
     car: CarModel,
@@ -105,25 +128,11 @@ impl FrameScene {
                 stride_bytes: camera.width_px.saturating_mul(3),
             }));
         }
-        let car = scenario.target.model.clone();
-        let car_from_world = scenario.target.world_from_car.inverse();
-        let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-        let paint = random_paint(&mut rng, None);
-        let mut look = Look::random(&mut rng, paint);
-        if options.clean {
-            look = look.without_sensor_effects();
-        }
-        if options.clutter {
-            let footprint = scene_mesh(&car, &look)?.car.footprint;
-            let initial = car_from_world * scenario.requested_initial_world_from_camera;
-            let t = initial.translation.vector;
-            let c = car.centroid();
-            look.clutter = random_clutter(&mut rng, &footprint, [t.x, t.y], [c.x, c.y], 0.0);
-        }
+        let look = frame_look(scenario, &options)?;
         let renderer = Renderer::new(camera, options.supersampling)?;
         Ok(Self {
-            car,
-            car_from_world,
+            car: scenario.target.model.clone(),
+            car_from_world: scenario.target.world_from_car.inverse(),
             body_from_camera: scenario.vehicle.body_from_camera(),
             look,
             camera_id: scenario.camera.camera_id,

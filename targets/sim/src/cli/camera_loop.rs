@@ -38,6 +38,10 @@ pub struct CameraArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// No vehicle: capture the scenario's initial view at every tick, stamped with the
+    /// tick's time (to look at the output, or to measure the rate reached).
+    #[arg(long)]
+    pub still: bool,
 }
 
 /// The loop's timing, checked.
@@ -51,6 +55,8 @@ pub struct Timing {
     pub latency_ns: u64,
     /// Run for this long, nanoseconds (None: until stopped).
     pub duration_ns: Option<u64>,
+    /// `--still`: the vehicle's initial body pose, captured at every tick.
+    pub still: Option<Pose>,
 }
 
 impl CameraArgs {
@@ -73,11 +79,16 @@ impl CameraArgs {
             Some(d) => bail!("--duration-s must be a non-negative number of seconds (got {d})"),
             None => None,
         };
+        let vehicle = &scenario.vehicle;
+        let still = self
+            .still
+            .then(|| vehicle.world_from_camera() * vehicle.body_from_camera().inverse());
         Ok(Timing {
             rate_hz,
             period_ns: (1e9 / rate_hz).round() as u64,
             latency_ns,
             duration_ns,
+            still,
         })
     }
 
@@ -203,6 +214,17 @@ pub fn run<C: Camera>(
         let now = monotonic_ns();
         if now >= next {
             next += period_ns * (1 + (now - next) / period_ns);
+            if let Some(pose) = &timing.still {
+                latest = Some(GroundTruthPose {
+                    time_ns: now,
+                    sequence: 0,
+                    position_m: pose.translation.vector.into(),
+                    orientation_wxyz: {
+                        let q = pose.rotation.quaternion();
+                        [q.w, q.i, q.j, q.k]
+                    },
+                });
+            }
             let fresh = latest.filter(|g| Some(g.time_ns) != last_capture);
             if let Some((gt, pose)) = fresh.and_then(|g| Some((g, pose_of(&g)?))) {
                 last_capture = Some(gt.time_ns);
