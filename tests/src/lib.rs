@@ -2,8 +2,9 @@
 //!
 //! Cross-crate binaries: `env!("CARGO_BIN_EXE_...")` only names binaries of this package,
 //! so [`binaries`] runs `cargo build` once per test process for `crossvs-servo`,
-//! `crossvs-sim` (with its `ipc` feature, the synthetic perception) and `crossvs-bebop-emu`
-//! (with its `iceoryx2` feature, publishing its true pose) in the same profile
+//! `crossvs-sim` (with its `ipc` feature, the synthetic perception and the rendered
+//! camera), `crossvs-bebop-emu` (with its `iceoryx2` feature, publishing its true pose) and
+//! `crossvs-perception` in the same profile
 //! and target directory as the tests, and returns their paths (`target/<profile>/...`,
 //! found from this crate's `CARGO_MANIFEST_DIR`; `CARGO_TARGET_DIR` is honoured). Set
 //! `CROSSVS_TESTS_NO_BUILD=1` to use binaries built beforehand.
@@ -52,10 +53,12 @@ pub struct Binaries {
     pub sim: PathBuf,
     /// `crossvs-bebop-emu` with the `iceoryx2` feature.
     pub emulator: PathBuf,
+    /// `crossvs-perception`.
+    pub perception: PathBuf,
 }
 
-/// Builds (once per process) and locates `crossvs-servo`, `crossvs-sim` and
-/// `crossvs-bebop-emu`.
+/// Builds (once per process) and locates `crossvs-servo`, `crossvs-sim`,
+/// `crossvs-bebop-emu` and `crossvs-perception`.
 pub fn binaries() -> &'static Binaries {
     static BINS: OnceLock<Binaries> = OnceLock::new();
     BINS.get_or_init(|| {
@@ -70,6 +73,8 @@ pub fn binaries() -> &'static Binaries {
                 "crossvs-sim",
                 "-p",
                 "crossvs-bebop",
+                "-p",
+                "perception_proc",
                 "--features",
                 "crossvs-sim/ipc,crossvs-bebop/iceoryx2",
                 "--bins",
@@ -82,7 +87,7 @@ pub fn binaries() -> &'static Binaries {
                 .expect("running cargo build for the test binaries");
             assert!(
                 status.success(),
-                "cargo build of crossvs-servo, crossvs-sim and crossvs-bebop failed"
+                "cargo build of crossvs-servo, crossvs-sim, crossvs-bebop and perception_proc failed"
             );
         }
         let dir = profile_dir();
@@ -90,12 +95,38 @@ pub fn binaries() -> &'static Binaries {
             servo: dir.join("crossvs-servo"),
             sim: dir.join("crossvs-sim"),
             emulator: dir.join("crossvs-bebop-emu"),
+            perception: dir.join("crossvs-perception"),
         };
-        for bin in [&b.servo, &b.sim, &b.emulator] {
+        for bin in [&b.servo, &b.sim, &b.emulator, &b.perception] {
             assert!(bin.exists(), "{} missing", bin.display());
         }
         b
     })
+}
+
+/// Writes perception's test models (`perception_proc/models/make_test_models.py`: small
+/// ONNX models with known outputs, not trained ones) into `dir` and returns `dir`. The
+/// Python is `CROSSVS_PERCEPTION_PYTHON`, else `CROSSVS_PYTHON` (`.cache/env.sh`), else
+/// `target/perception-venv` (made by perception_proc's tests); it needs onnx and numpy.
+pub fn perception_test_models(dir: &Path) -> PathBuf {
+    let python = std::env::var_os("CROSSVS_PERCEPTION_PYTHON")
+        .or_else(|| std::env::var_os("CROSSVS_PYTHON"))
+        .map(PathBuf::from)
+        .unwrap_or_else(|| target_dir().join("perception-venv/bin/python"));
+    let script = workspace_root().join("perception_proc/models/make_test_models.py");
+    let out = Command::new(&python)
+        .arg(&script)
+        .arg(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("running {} {}: {e}", python.display(), script.display()));
+    assert!(
+        out.status.success(),
+        "{} failed (set CROSSVS_PYTHON to a Python with onnx and numpy, e.g. by sourcing \
+         .cache/env.sh):\n{}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir.to_path_buf()
 }
 
 /// A unique iceoryx2 service prefix for one test, so parallel tests never cross-talk.
