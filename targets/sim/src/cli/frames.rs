@@ -50,9 +50,13 @@ struct FrameCamera {
     service: String,
     render_ns_sum: u64,
     render_ns_max: u64,
-    /// Frames sent later than their capture time plus the latency.
+    /// Frames sent more than a millisecond later than their capture time plus the latency
+    /// (their rendering took longer than the latency).
     late: u64,
     latency_ns: u64,
+    /// Capture to send, summed and largest, nanoseconds.
+    delay_ns_sum: u64,
+    delay_ns_max: u64,
 }
 
 impl camera_loop::Camera for FrameCamera {
@@ -96,6 +100,9 @@ impl camera_loop::Camera for FrameCamera {
         if now > frame.capture_time_ns + self.latency_ns + 1_000_000 {
             self.late += 1;
         }
+        let delay = now.saturating_sub(frame.capture_time_ns);
+        self.delay_ns_sum += delay;
+        self.delay_ns_max = self.delay_ns_max.max(delay);
         frame.publish_time_ns = now.max(frame.capture_time_ns);
         sample
             .send()
@@ -159,6 +166,8 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         render_ns_max: 0,
         late: 0,
         latency_ns: timing.latency_ns,
+        delay_ns_sum: 0,
+        delay_ns_max: 0,
     };
     let started = monotonic_ns();
     let published = camera_loop::run(&node, &ground_truth, &timing, &mut camera)?;
@@ -166,11 +175,15 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     let rendered = camera.sequence.max(1);
     eprintln!(
         "crossvs-sim frames: stopped after {published} frames in {seconds:.1} s ({:.1} Hz); \
-         render mean {:.1} ms, max {:.1} ms; {} sent later than capture + latency",
+         render mean {:.1} ms, max {:.1} ms; capture to send mean {:.1} ms, max {:.1} ms \
+         ({} frames later than the {:.1} ms latency)",
         published as f64 / seconds.max(1e-9),
         camera.render_ns_sum as f64 / rendered as f64 * 1e-6,
         camera.render_ns_max as f64 * 1e-6,
-        camera.late
+        camera.delay_ns_sum as f64 / published.max(1) as f64 * 1e-6,
+        camera.delay_ns_max as f64 * 1e-6,
+        camera.late,
+        timing.latency_ns as f64 * 1e-6,
     );
     Ok(())
 }
