@@ -103,12 +103,13 @@ pub trait Camera {
     /// A capture waiting for its publish time.
     type Pending;
 
-    /// Captures what the camera sees from `world_from_body` at `capture_time_ns`.
+    /// Captures what the camera sees from `world_from_body` at `capture_time_ns`; `None`
+    /// when this pose gives no capture (the tick is skipped).
     fn capture(
         &mut self,
         world_from_body: &Pose,
         capture_time_ns: u64,
-    ) -> anyhow::Result<Self::Pending>;
+    ) -> anyhow::Result<Option<Self::Pending>>;
 
     /// Sends a capture whose time has come.
     fn publish(&mut self, pending: Self::Pending) -> anyhow::Result<()>;
@@ -228,8 +229,9 @@ pub fn run<C: Camera>(
             let fresh = latest.filter(|g| Some(g.time_ns) != last_capture);
             if let Some((gt, pose)) = fresh.and_then(|g| Some((g, pose_of(&g)?))) {
                 last_capture = Some(gt.time_ns);
-                let capture = camera.capture(&pose, gt.time_ns)?;
-                pending.push_back((gt.time_ns + timing.latency_ns, capture));
+                if let Some(capture) = camera.capture(&pose, gt.time_ns)? {
+                    pending.push_back((gt.time_ns + timing.latency_ns, capture));
+                }
             }
         }
         let now = monotonic_ns();

@@ -54,6 +54,8 @@ struct FrameCamera {
     /// (their rendering took longer than the latency).
     late: u64,
     latency_ns: u64,
+    /// Poses the renderer refused.
+    skipped: u64,
     /// Capture to send, summed and largest, nanoseconds.
     delay_ns_sum: u64,
     delay_ns_max: u64,
@@ -66,7 +68,7 @@ impl camera_loop::Camera for FrameCamera {
         &mut self,
         world_from_body: &Pose,
         capture_time_ns: u64,
-    ) -> anyhow::Result<Self::Pending> {
+    ) -> anyhow::Result<Option<Self::Pending>> {
         let started = monotonic_ns();
         let mut sample = self.publisher.loan_uninit().map_err(|e| {
             anyhow::anyhow!(
@@ -81,17 +83,29 @@ impl camera_loop::Camera for FrameCamera {
             sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
             sample.assume_init()
         };
-        self.scene.render_into(
+        if let Err(e) = self.scene.render_into(
             world_from_body,
             self.sequence,
             capture_time_ns,
             sample.payload_mut(),
-        )?;
+        ) {
+            // A pose the renderer refuses (the camera at or below the ground, e.g. a drone
+            // that has not taken off): no frame this tick, the loan goes back.
+            self.skipped += 1;
+            if self.skipped.is_power_of_two() {
+                eprintln!(
+                    "crossvs-sim frames: no frame for the pose at {capture_time_ns} ns: {e} \
+                     ({} skipped so far)",
+                    self.skipped
+                );
+            }
+            return Ok(None);
+        }
         self.sequence += 1;
         let took = monotonic_ns() - started;
         self.render_ns_sum += took;
         self.render_ns_max = self.render_ns_max.max(took);
-        Ok(sample)
+        Ok(Some(sample))
     }
 
     fn publish(&mut self, mut sample: Self::Pending) -> anyhow::Result<()> {
@@ -165,6 +179,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         render_ns_sum: 0,
         render_ns_max: 0,
         late: 0,
+        skipped: 0,
         latency_ns: timing.latency_ns,
         delay_ns_sum: 0,
         delay_ns_max: 0,
@@ -176,7 +191,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     eprintln!(
         "crossvs-sim frames: stopped after {published} frames in {seconds:.1} s ({:.1} Hz); \
          render mean {:.1} ms, max {:.1} ms; capture to send mean {:.1} ms, max {:.1} ms \
-         ({} frames later than the {:.1} ms latency)",
+         ({} frames later than the {:.1} ms latency); {} poses not renderable",
         published as f64 / seconds.max(1e-9),
         camera.render_ns_sum as f64 / rendered as f64 * 1e-6,
         camera.render_ns_max as f64 * 1e-6,
@@ -184,6 +199,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         camera.delay_ns_max as f64 * 1e-6,
         camera.late,
         timing.latency_ns as f64 * 1e-6,
+        camera.skipped,
     );
     Ok(())
 }

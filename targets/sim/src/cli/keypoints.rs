@@ -52,7 +52,7 @@ impl camera_loop::Camera for KeypointCamera {
         &mut self,
         world_from_body: &Pose,
         capture_time_ns: u64,
-    ) -> anyhow::Result<KeypointFrame> {
+    ) -> anyhow::Result<Option<KeypointFrame>> {
         let camera_pose = world_from_body * self.mount;
         let mut frame = self.scenario.camera.observe(
             &camera_pose,
@@ -70,7 +70,7 @@ impl camera_loop::Camera for KeypointCamera {
             frame.keypoints[0].flags |= shm_schemas::keypoint_flags::DETECTED;
         }
         self.sequence += 1;
-        Ok(frame)
+        Ok(Some(frame))
     }
 
     fn publish(&mut self, mut frame: KeypointFrame) -> anyhow::Result<()> {
