@@ -18,6 +18,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--model", required=True)
     ap.add_argument("--eval", required=True, help="evaluate.py --json output (ideally with --negative-control)")
+    ap.add_argument("--track-eval", default=None,
+                    help="evaluate.py --box track --json output: the first frame without a detector")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     c = read_contract(a.model)
@@ -33,7 +35,8 @@ def main():
     def fmt_target(k):
         op, bound = TARGETS[k]
         ok = ev["targets"][k]
-        return f"{op} {bound} ({'met' if ok else 'NOT met'})"
+        value = f"{bound:g} px" if k.endswith("_px") else f"{100 * bound:g} %"
+        return f"{op} {value} ({'met' if ok else 'NOT met'})"
 
     lines = [
         f"# {os.path.basename(a.model)}: car keypoints for crossvs-perception",
@@ -60,7 +63,9 @@ def main():
         "14 names of firmware_core's car category), from scratch or from this model's checkpoint",
         "(`train.py --init`).",
         "",
-        f"## Held-out metrics ({ev['split']} split, {ev['samples']} images, box {s['box']})",
+        f"## Held-out metrics ({ev['split']} split, {ev['samples']} images"
+        + (f", {ev['distance_m'][0]:g}-{ev['distance_m'][1]:g} m" if ev.get("distance_m") else "")
+        + f", box {s['box']})",
         "",
         "| metric | value | target |",
         "|---|---|---|",
@@ -83,6 +88,24 @@ def main():
             "",
         ]
     lines += ["### Per keypoint", "", metrics.format_table(ev["per_keypoint"]), ""]
+    if a.track_eval:
+        with open(a.track_eval) as f:
+            tr = json.load(f)
+        t = tr["summary"]
+        dist = (f", {tr['distance_m'][0]:g}-{tr['distance_m'][1]:g} m" if tr.get("distance_m") else "")
+        lines += [
+            f"## The first frame without a detector ({tr['split']} split, {tr['samples']} images{dist})",
+            "",
+            "The perception process letterboxes the whole frame, then crops the box of the usable",
+            "keypoints it found (grown 10 %, at least 4) for the next pass (`evaluate.py --box track`).",
+            "",
+            f"- the first pass gave that box in {100 * t['second_pass_share']:.1f} % of the frames;",
+            f"- after the second pass: PCK@2 {100 * t['pck2_heatmap']:.1f} %, median "
+            f"{t['img_err_median_px']:.2f} px, p90 {t['img_err_p90_px']:.2f} px, visible over the "
+            f"threshold {100 * t['visible_over_threshold']:.1f} %, occluded under it "
+            f"{100 * t['occluded_under_threshold']:.1f} %.",
+            "",
+        ]
     with open(a.out, "w") as f:
         f.write("\n".join(lines))
     print(f"wrote {a.out}")
