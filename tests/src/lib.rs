@@ -218,6 +218,7 @@ pub fn demo_options(
         vehicle_process: false,
         bebop_emulator: None,
         pcmd_on_new_setpoint: false,
+        visual: None,
     }
 }
 

@@ -279,6 +279,7 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
                 vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
                 bebop_emulator: emulator_bin.clone(),
                 pcmd_on_new_setpoint: early,
+                visual: None,
             };
             let outcome =
                 run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;

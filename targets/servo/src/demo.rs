@@ -4,6 +4,11 @@
 //!   vehicle's true pose), and
 //! - `crossvs-sim keypoints` (synthetic perception following that pose),
 //!
+//! (with [`DemoOptions::visual`], instead of the synthetic perception, `crossvs-sim frames`
+//! rendering the camera's images from that pose and `crossvs-perception run` detecting the
+//! keypoints on them, the desired keypoints detected on the source car's rendered desired
+//! view; `figure10.png` shows the desired, start and final views),
+//!
 //! or, with [`DemoOptions::bebop_emulator`], `crossvs-bebop-emu` (the emulated Bebop 2,
 //! started first, publishing its true pose) and the servo with the Bebop link flying it
 //! over ARSDK3/UDP, the perception following the emulator;
@@ -23,6 +28,9 @@ use crossvs_sim::experiment::{
     ground_truth, map_error, pose_errors, summarize, write_run, GroundTruth, RunCounts, RunOutput,
     RunResult, TickRecord as SimTick, WrittenRun,
 };
+use crossvs_sim::frames::{frame_look, FrameOptions, FrameScene};
+use crossvs_sim::render::output::{RgbImage, Visibility};
+use crossvs_sim::render::{Renderer, Scene};
 use crossvs_sim::scenario::{
     AdaptiveGainToml, IntrinsicsToml, Mode, Scenario, ScenarioFile, ViewToml,
 };
@@ -34,8 +42,8 @@ use firmware_core::servo::ServoState;
 use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crate::config::{
-    ConfigFile, ControlToml, DesiredToml, IpcToml, LinkKind, LinkToml, LogToml, ModeToml,
-    MountToml, ServoToml, SimLinkToml, SourceToml,
+    ConfigFile, ControlToml, DesiredKeypointsJson, DesiredToml, IpcToml, LinkKind, LinkToml,
+    LogToml, ModeToml, MountToml, ServoToml, SimLinkToml, SourceToml,
 };
 use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
 use crate::host::tick_on_record;
@@ -99,6 +107,31 @@ pub enum DemoError {
     /// The emulator did not say which TCP port it listens on.
     #[error("crossvs-bebop-emu printed no `tcp=<port>` within {0:?} (see emulator.log)")]
     EmulatorNotReady(Duration),
+    /// The keypoint model of a visual run is missing.
+    #[error(
+        "the keypoint model {0} does not exist: the shipped model is \
+         perception_proc/models/car_keypoints.onnx in the repository (`git pull`, or \
+         `git lfs pull` where it is a pointer), or pass another with --model"
+    )]
+    ModelMissing(PathBuf),
+    /// Rendering the desired view or the Figure 10 picture.
+    #[error("rendering {what}: {detail}")]
+    Render {
+        /// Which image.
+        what: String,
+        /// The renderer's error.
+        detail: String,
+    },
+}
+
+/// The visual loop: rendered frames and the keypoint network instead of projected
+/// keypoints.
+#[derive(Clone, Debug)]
+pub struct VisualOptions {
+    /// The `crossvs-perception` binary.
+    pub perception_bin: PathBuf,
+    /// The keypoint model (ONNX).
+    pub model: PathBuf,
 }
 
 /// Options of a demo run.
@@ -140,6 +173,30 @@ pub struct DemoOptions {
     /// With `bebop_emulator`: the link sends a PCMD as soon as a new set-point arrives
     /// (`[link.bebop.arsdk] pcmd_on_new_setpoint`), not only every 25 ms.
     pub pcmd_on_new_setpoint: bool,
+    /// Servo from pixels: `crossvs-sim frames` renders the camera's images, `crossvs-perception
+    /// run` turns them into keypoints, and the desired keypoints come from the source car's
+    /// rendered desired view through `crossvs-perception desired`.
+    pub visual: Option<VisualOptions>,
+}
+
+/// The shipped keypoint model, in the repository.
+pub const MODEL: &str = "perception_proc/models/car_keypoints.onnx";
+
+/// Where the shipped keypoint model is: [`MODEL`] under the working folder, else under the
+/// repository that holds the binaries' folder `bin_dir` (`target/<profile>`), else the
+/// first (named in the error when it is missing).
+pub fn default_model(bin_dir: &Path) -> PathBuf {
+    let here = PathBuf::from(MODEL);
+    if here.is_file() {
+        return here;
+    }
+    bin_dir
+        .ancestors()
+        .skip(1)
+        .take(3)
+        .map(|d| d.join(MODEL))
+        .find(|p| p.is_file())
+        .unwrap_or(here)
 }
 
 /// What the demo produced.
@@ -155,6 +212,9 @@ pub struct DemoOutcome {
     pub servo_config: PathBuf,
     /// The last ground-truth pose received over iceoryx2.
     pub final_ground_truth: Option<GroundTruthPose>,
+    /// With [`DemoOptions::visual`]: `figure10.png`, the desired view of the source, the
+    /// start view and the final view of the target side by side.
+    pub figure10: Option<PathBuf>,
 }
 
 fn pose_parts(p: &Pose) -> ([f64; 3], [f64; 4]) {
@@ -585,7 +645,21 @@ fn nearest_truth(track: &[GroundTruthPose], time_ns: u64) -> Option<&GroundTruth
     }
 }
 
-fn perception_command(o: &DemoOptions, scenario_path: &Path) -> Command {
+/// The perception process: its name and its command (`crossvs-sim keypoints`, or with
+/// [`DemoOptions::visual`] `crossvs-perception run` on the rendered frames).
+fn perception_command(o: &DemoOptions, scenario_path: &Path) -> (&'static str, Command) {
+    if let Some(v) = &o.visual {
+        let mut c = Command::new(&v.perception_bin);
+        c.arg("run")
+            .arg("--model")
+            .arg(&v.model)
+            .arg("--source")
+            .arg(format!("iceoryx2:{}/frames", o.prefix))
+            .arg("--service")
+            .arg(format!("{}/keypoints", o.prefix))
+            .arg("--no-spin");
+        return ("crossvs-perception run", c);
+    }
     let mut c = Command::new(&o.sim_bin);
     c.arg("keypoints")
         .arg("--scenario")
@@ -595,7 +669,179 @@ fn perception_command(o: &DemoOptions, scenario_path: &Path) -> Command {
         .arg("--node-name")
         .arg(format!("crossvs-sim-keypoints-{}", std::process::id()))
         .args(&o.perception_args);
+    ("crossvs-sim keypoints", c)
+}
+
+/// `crossvs-sim frames`: the scenario's target car rendered from the true pose.
+fn frames_command(o: &DemoOptions, scenario_path: &Path) -> Command {
+    let mut c = Command::new(&o.sim_bin);
+    c.arg("frames")
+        .arg("--scenario")
+        .arg(scenario_path)
+        .arg("--prefix")
+        .arg(&o.prefix)
+        .arg("--node-name")
+        .arg(format!("crossvs-sim-frames-{}", std::process::id()));
     c
+}
+
+fn render_error(what: &str) -> impl Fn(crossvs_sim::render::RenderError) -> DemoError + '_ {
+    move |e| DemoError::Render {
+        what: what.to_string(),
+        detail: e.to_string(),
+    }
+}
+
+/// The look of the rendered frames without the clutter around the target (the desired
+/// view is of the source car).
+fn frame_options(scenario: &Scenario) -> FrameOptions {
+    FrameOptions {
+        seed: scenario.seed,
+        ..FrameOptions::default()
+    }
+}
+
+/// Renders the source car from the scenario's desired view with the frames' look.
+fn render_desired_view(scenario: &Scenario) -> Result<RgbImage, DemoError> {
+    let what = "the desired view";
+    let options = FrameOptions {
+        clutter: false,
+        ..frame_options(scenario)
+    };
+    let look = frame_look(scenario, &options).map_err(render_error(what))?;
+    let mut renderer = Renderer::new(scenario.camera.intrinsics, options.supersampling)
+        .map_err(render_error(what))?;
+    let scene = Scene {
+        car: &scenario.source,
+        world_from_camera: scenario.source_from_desired_camera,
+        look: &look,
+    };
+    Ok(renderer.render(&scene).map_err(render_error(what))?.image)
+}
+
+/// The desired view of a visual run: `desired.png` rendered, `desired.json` detected on it
+/// by `crossvs-perception desired` (log `desired.log`).
+fn desired_keypoints(
+    v: &VisualOptions,
+    scenario: &Scenario,
+    out: &Path,
+) -> Result<PathBuf, DemoError> {
+    let png = out.join("desired.png");
+    let json = out.join("desired.json");
+    render_desired_view(scenario)?
+        .write_png(&png)
+        .map_err(|e| DemoError::Render {
+            what: "the desired view".into(),
+            detail: e.to_string(),
+        })?;
+    let mut c = Command::new(&v.perception_bin);
+    c.arg("desired")
+        .arg("--model")
+        .arg(&v.model)
+        .arg("--image")
+        .arg(&png)
+        .arg("--out")
+        .arg(&json);
+    let mut child = ManagedChild::spawn("crossvs-perception desired", c, &out.join("desired.log"))?;
+    loop {
+        if let Some(status) = child.exited() {
+            if !status.success() {
+                return Err(child.failure("crossvs-perception desired", status));
+            }
+            return Ok(json);
+        }
+        if signals::stop_requested() {
+            return Err(DemoError::Interrupted);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A cross of `half` pixels with a dark outline.
+fn mark(img: &mut RgbImage, x: f64, y: f64, colour: [u8; 3]) {
+    let (x, y) = (x.round() as i64, y.round() as i64);
+    for d in -5i64..=5 {
+        for w in -1i64..=1 {
+            img.put(x + d, y + w, colour);
+            img.put(x + w, y + d, colour);
+        }
+    }
+}
+
+/// The paper's Figure 10: the desired view of the source (its detected keypoints in
+/// yellow), the start view and the final view of the target (true keypoints green where
+/// visible; the desired keypoints in yellow on the final view), side by side.
+fn write_figure10(
+    scenario: &Scenario,
+    desired_json: &Path,
+    final_gt: Option<&GroundTruthPose>,
+    out: &Path,
+) -> Result<PathBuf, DemoError> {
+    let what = "figure10.png";
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| DemoError::Io { path, source }
+    };
+    let text = std::fs::read_to_string(desired_json).map_err(io(desired_json))?;
+    let wanted: DesiredKeypointsJson =
+        serde_json::from_str(&text).map_err(|e| DemoError::Render {
+            what: what.into(),
+            detail: format!("{}: {e}", desired_json.display()),
+        })?;
+    let yellow = [255, 220, 0];
+    let mut left = render_desired_view(scenario)?;
+    for k in wanted.keypoints.iter().filter(|k| k.detected) {
+        mark(&mut left, k.u_px, k.v_px, yellow);
+    }
+    let mut scene =
+        FrameScene::new(scenario, frame_options(scenario)).map_err(|e| DemoError::Render {
+            what: what.into(),
+            detail: e.to_string(),
+        })?;
+    let initial = scenario.vehicle.state(0);
+    let start_pose = body_pose(&initial.position_m, &initial.orientation_wxyz);
+    let final_pose = final_gt.map_or(start_pose, |g| {
+        body_pose(&g.position_m, &g.orientation_wxyz)
+    });
+    let mut views = vec![left];
+    for (i, pose) in [start_pose, final_pose].iter().enumerate() {
+        let r = scene.render(pose, 0).map_err(render_error(what))?;
+        let mut img = r.image;
+        for k in &r.keypoints {
+            if let (Some(p), Visibility::Visible) = (k.pixel, k.visibility) {
+                mark(&mut img, p.x, p.y, [0, 230, 0]);
+            }
+        }
+        if i == 1 {
+            for k in wanted.keypoints.iter().filter(|k| k.detected) {
+                mark(&mut img, k.u_px, k.v_px, yellow);
+            }
+        }
+        views.push(img);
+    }
+    let gap = 8u32;
+    let (w, h) = (views[0].width, views[0].height);
+    let width = 3 * w + 2 * gap;
+    let mut fig = RgbImage {
+        width,
+        height: h,
+        data: vec![255; (width * h * 3) as usize],
+    };
+    for (i, v) in views.iter().enumerate() {
+        let x0 = i as u32 * (w + gap);
+        for y in 0..h.min(v.height) {
+            let src = (y * v.width * 3) as usize;
+            let dst = ((y * width + x0) * 3) as usize;
+            let n = (w.min(v.width) * 3) as usize;
+            fig.data[dst..dst + n].copy_from_slice(&v.data[src..src + n]);
+        }
+    }
+    let path = out.join("figure10.png");
+    fig.write_png(&path).map_err(|e| DemoError::Render {
+        what: what.into(),
+        detail: e.to_string(),
+    })?;
+    Ok(path)
 }
 
 /// Runs the demo.
@@ -627,6 +873,22 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     if o.vehicle_process && emulator.is_none() {
         config.link.kind = crate::config::LinkKind::SimProcess;
     }
+    // Servoing from pixels: the desired keypoints are detected on the source car's
+    // rendered desired view.
+    let desired_json = match &o.visual {
+        Some(v) => {
+            if !v.model.is_file() {
+                return Err(DemoError::ModelMissing(v.model.clone()));
+            }
+            let json = desired_keypoints(v, &scenario, &o.out)?;
+            config.desired = DesiredToml {
+                keypoints: Some("desired.json".into()),
+                view: None,
+            };
+            Some(json)
+        }
+        None => None,
+    };
     // The config must be valid before any process starts.
     config.resolve(&o.out)?;
     let servo_config = o.out.join("servo.toml");
@@ -675,11 +937,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     };
     let mut servo = ManagedChild::spawn("crossvs-servo", servo_cmd, &o.out.join("servo.log"))?;
     // Scenario paths in the copy are relative to the original folder: use the original.
-    let mut perception = ManagedChild::spawn(
-        "crossvs-sim keypoints",
-        perception_command(o, &o.scenario),
-        &o.out.join("perception.log"),
-    )?;
+    let mut frames = match &o.visual {
+        Some(_) => Some(ManagedChild::spawn(
+            "crossvs-sim frames",
+            frames_command(o, &o.scenario),
+            &o.out.join("frames.log"),
+        )?),
+        None => None,
+    };
+    let (perception_name, command) = perception_command(o, &o.scenario);
+    let mut perception =
+        ManagedChild::spawn(perception_name, command, &o.out.join("perception.log"))?;
 
     let start = Instant::now();
     let mut killed_at: Option<Instant> = None;
@@ -737,6 +1005,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             ));
             break;
         }
+        if let Some(status) = frames.as_mut().and_then(ManagedChild::exited) {
+            failure = Some(frames.as_ref().map_or_else(
+                || DemoError::ChildFailed {
+                    what: "crossvs-sim frames".into(),
+                    status,
+                    detail: String::new(),
+                },
+                |c| c.failure("crossvs-sim frames", status),
+            ));
+            break;
+        }
         if let Some(t) = o.kill_perception_at_s {
             if killed_at.is_none() && start.elapsed().as_secs_f64() >= t {
                 perception.kill();
@@ -747,9 +1026,10 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             Some(k) if !restarted => {
                 if k.elapsed().as_secs_f64() >= o.restart_after_s {
                     perception_logs += 1;
+                    let (_, command) = perception_command(o, &o.scenario);
                     perception = ManagedChild::spawn(
-                        "crossvs-sim keypoints",
-                        perception_command(o, &o.scenario),
+                        perception_name,
+                        command,
                         &o.out.join(format!("perception.{perception_logs}.log")),
                     )?;
                     restarted = true;
@@ -757,7 +1037,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             }
             _ => {
                 if let Some(status) = perception.exited() {
-                    failure = Some(perception.failure("crossvs-sim keypoints", status));
+                    failure = Some(perception.failure(perception_name, status));
                     break;
                 }
             }
@@ -765,6 +1045,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         std::thread::sleep(Duration::from_millis(10));
     }
     // Perception first (no new frames), then the servo: it holds, flushes its log, exits.
+    if let Some(f) = frames.as_mut() {
+        f.stop(Duration::from_secs(3));
+    }
     perception.stop(Duration::from_secs(3));
     let servo_status = servo.stop(Duration::from_secs(10));
     // The vehicle last: it applies the servo's final hold and publishes its final pose.
@@ -808,12 +1091,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let truth_track = (!track.is_empty()).then_some(track.as_slice());
     let (output, _) = judge(&scenario, &log, last_gt.as_ref(), truth_track)?;
     let written = write_run(&o.out, &output, o.plots)?;
+    let figure10 = match &desired_json {
+        Some(json) => Some(write_figure10(&scenario, json, last_gt.as_ref(), &o.out)?),
+        None => None,
+    };
     Ok(DemoOutcome {
         result: output.result,
         written,
         flight_log,
         servo_config,
         final_ground_truth: last_gt,
+        figure10,
     })
 }
 

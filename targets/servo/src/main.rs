@@ -87,6 +87,19 @@ enum Command {
         /// only every 25 ms (`[link.bebop.arsdk] pcmd_on_new_setpoint`).
         #[arg(long, requires = "bebop_emulator")]
         pcmd_on_new_setpoint: bool,
+        /// Servo from pixels: `crossvs-sim frames` renders the camera's images and
+        /// `crossvs-perception run` detects the keypoints (instead of `crossvs-sim
+        /// keypoints`); the desired keypoints are detected on the source car's rendered
+        /// desired view; writes figure10.png.
+        #[arg(long)]
+        visual: bool,
+        /// With --visual: the keypoint model (default:
+        /// perception_proc/models/car_keypoints.onnx in the repository).
+        #[arg(long, requires = "visual")]
+        model: Option<PathBuf>,
+        /// With --visual: the crossvs-perception binary (default: next to this one).
+        #[arg(long, requires = "visual")]
+        perception_bin: Option<PathBuf>,
     },
     /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
     BenchJitter {
@@ -279,6 +292,9 @@ impl Command {
                 bebop_emulator,
                 emulator_bin,
                 pcmd_on_new_setpoint,
+                visual,
+                model,
+                perception_bin,
             } => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
@@ -300,6 +316,11 @@ impl Command {
                     bebop_emulator: bebop_emulator
                         .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
                     pcmd_on_new_setpoint,
+                    visual: visual.then(|| crossvs_servo::demo::VisualOptions {
+                        perception_bin: perception_bin
+                            .unwrap_or_else(|| dir.join("crossvs-perception")),
+                        model: model.unwrap_or_else(|| crossvs_servo::demo::default_model(&dir)),
+                    }),
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
                         ..Default::default()
@@ -330,6 +351,9 @@ impl Command {
                 );
                 println!("  result: {}", o.written.result_json.display());
                 println!("  flight log: {}", o.flight_log.display());
+                if let Some(f) = &o.figure10 {
+                    println!("  figure 10: {}", f.display());
+                }
                 for p in &o.written.plots {
                     println!("  plot: {}", p.display());
                 }
