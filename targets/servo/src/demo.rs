@@ -182,20 +182,23 @@ pub struct DemoOptions {
 /// The shipped keypoint model, in the repository.
 pub const MODEL: &str = "perception_proc/models/car_keypoints.onnx";
 
-/// Where the shipped keypoint model is: [`MODEL`] under the working folder, else under the
-/// repository that holds the binaries' folder `bin_dir` (`target/<profile>`), else the
-/// first (named in the error when it is missing).
-pub fn default_model(bin_dir: &Path) -> PathBuf {
-    let here = PathBuf::from(MODEL);
-    if here.is_file() {
+/// The visual demo's scenario, in the repository.
+pub const VISUAL_SCENARIO: &str = "targets/sim/scenarios/demo_visual.toml";
+
+/// Where a file of the repository is (e.g. [`MODEL`]): `relative` under the working folder,
+/// else under the repository that holds the binaries' folder `bin_dir` (`target/<profile>`),
+/// else the first (named in the error when it is missing).
+pub fn in_repository(relative: &str, bin_dir: &Path) -> PathBuf {
+    let here = PathBuf::from(relative);
+    if here.exists() {
         return here;
     }
     bin_dir
         .ancestors()
         .skip(1)
         .take(3)
-        .map(|d| d.join(MODEL))
-        .find(|p| p.is_file())
+        .map(|d| d.join(relative))
+        .find(|p| p.exists())
         .unwrap_or(here)
 }
 

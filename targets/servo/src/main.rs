@@ -42,9 +42,10 @@ enum Command {
     /// The multi-process closed loop from a sim scenario: servo + synthetic perception,
     /// judged against the simulator's ground truth (result.json, plots, flight log).
     Demo {
-        /// Sim scenario (TOML), e.g. targets/sim/scenarios/demo_side_to_front.toml.
-        #[arg(long)]
-        scenario: PathBuf,
+        /// Sim scenario (TOML), e.g. targets/sim/scenarios/demo_side_to_front.toml (with
+        /// --visual, default targets/sim/scenarios/demo_visual.toml in the repository).
+        #[arg(long, required_unless_present = "visual")]
+        scenario: Option<PathBuf>,
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
@@ -299,6 +300,9 @@ impl Command {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
                 let dir = me.parent().map(PathBuf::from).unwrap_or_default();
+                let scenario = scenario.unwrap_or_else(|| {
+                    crossvs_servo::demo::in_repository(crossvs_servo::demo::VISUAL_SCENARIO, &dir)
+                });
                 let options = crossvs_servo::demo::DemoOptions {
                     scenario,
                     out,
@@ -319,7 +323,9 @@ impl Command {
                     visual: visual.then(|| crossvs_servo::demo::VisualOptions {
                         perception_bin: perception_bin
                             .unwrap_or_else(|| dir.join("crossvs-perception")),
-                        model: model.unwrap_or_else(|| crossvs_servo::demo::default_model(&dir)),
+                        model: model.unwrap_or_else(|| {
+                            crossvs_servo::demo::in_repository(crossvs_servo::demo::MODEL, &dir)
+                        }),
                     }),
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
