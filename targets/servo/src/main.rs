@@ -42,9 +42,10 @@ enum Command {
     /// The multi-process closed loop from a sim scenario: servo + synthetic perception,
     /// judged against the simulator's ground truth (result.json, plots, flight log).
     Demo {
-        /// Sim scenario (TOML), e.g. targets/sim/scenarios/demo_side_to_front.toml.
-        #[arg(long)]
-        scenario: PathBuf,
+        /// Sim scenario (TOML), e.g. targets/sim/scenarios/demo_side_to_front.toml (with
+        /// --visual, default targets/sim/scenarios/demo_visual.toml in the repository).
+        #[arg(long, required_unless_present = "visual")]
+        scenario: Option<PathBuf>,
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
@@ -87,6 +88,19 @@ enum Command {
         /// only every 25 ms (`[link.bebop.arsdk] pcmd_on_new_setpoint`).
         #[arg(long, requires = "bebop_emulator")]
         pcmd_on_new_setpoint: bool,
+        /// Servo from pixels: `crossvs-sim frames` renders the camera's images and
+        /// `crossvs-perception run` detects the keypoints (instead of `crossvs-sim
+        /// keypoints`); the desired keypoints are detected on the source car's rendered
+        /// desired view; writes figure10.png.
+        #[arg(long)]
+        visual: bool,
+        /// With --visual: the keypoint model (default:
+        /// perception_proc/models/car_keypoints.onnx in the repository).
+        #[arg(long, requires = "visual")]
+        model: Option<PathBuf>,
+        /// With --visual: the crossvs-perception binary (default: next to this one).
+        #[arg(long, requires = "visual")]
+        perception_bin: Option<PathBuf>,
     },
     /// Loop wake-up jitter of the fixed-rate loop (p50, p99, p99.9, max, misses).
     BenchJitter {
@@ -279,10 +293,16 @@ impl Command {
                 bebop_emulator,
                 emulator_bin,
                 pcmd_on_new_setpoint,
+                visual,
+                model,
+                perception_bin,
             } => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
                 let me = std::env::current_exe().context("locating this binary")?;
                 let dir = me.parent().map(PathBuf::from).unwrap_or_default();
+                let scenario = scenario.unwrap_or_else(|| {
+                    crossvs_servo::demo::in_repository(crossvs_servo::demo::VISUAL_SCENARIO, &dir)
+                });
                 let options = crossvs_servo::demo::DemoOptions {
                     scenario,
                     out,
@@ -300,6 +320,13 @@ impl Command {
                     bebop_emulator: bebop_emulator
                         .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
                     pcmd_on_new_setpoint,
+                    visual: visual.then(|| crossvs_servo::demo::VisualOptions {
+                        perception_bin: perception_bin
+                            .unwrap_or_else(|| dir.join("crossvs-perception")),
+                        model: model.unwrap_or_else(|| {
+                            crossvs_servo::demo::in_repository(crossvs_servo::demo::MODEL, &dir)
+                        }),
+                    }),
                     realtime: crossvs_servo::rate::RealtimeOptions {
                         fifo_priority,
                         ..Default::default()
@@ -330,6 +357,9 @@ impl Command {
                 );
                 println!("  result: {}", o.written.result_json.display());
                 println!("  flight log: {}", o.flight_log.display());
+                if let Some(f) = &o.figure10 {
+                    println!("  figure 10: {}", f.display());
+                }
                 for p in &o.written.plots {
                     println!("  plot: {}", p.display());
                 }
