@@ -114,6 +114,12 @@ pub enum DemoError {
          `git lfs pull` where it is a pointer), or pass another with --model"
     )]
     ModelMissing(PathBuf),
+    /// The perception binary of a visual run is missing.
+    #[error(
+        "{0} does not exist: build it beside crossvs-servo with \
+         `cargo build --release -p perception_proc` (or pass --perception-bin)"
+    )]
+    PerceptionMissing(PathBuf),
     /// Rendering the desired view or the Figure 10 picture.
     #[error("rendering {what}: {detail}")]
     Render {
@@ -882,6 +888,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         Some(v) => {
             if !v.model.is_file() {
                 return Err(DemoError::ModelMissing(v.model.clone()));
+            }
+            if !v.perception_bin.is_file() {
+                return Err(DemoError::PerceptionMissing(v.perception_bin.clone()));
             }
             let json = desired_keypoints(v, &scenario, &o.out)?;
             config.desired = DesiredToml {
