@@ -1310,6 +1310,12 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     read_log_from(BufReader::with_capacity(1 << 16, file), file_bytes, path)
 }
 
+/// [`read_log`] on a log held in memory (`path` names it in errors): the same reader, for
+/// logs that did not come from a file and for the fuzz targets.
+pub fn read_log_bytes(bytes: &[u8], path: &Path) -> Result<LogContents, LogError> {
+    read_log_from(bytes, bytes.len() as u64, path)
+}
+
 /// [`read_log`] on `file_bytes` bytes from `input` (`path` names them in errors).
 fn read_log_from<R: Read>(
     mut input: R,
