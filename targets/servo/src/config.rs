@@ -870,45 +870,56 @@ impl ConfigFile {
                     path: path.clone(),
                     source,
                 })?;
-                let json: DesiredKeypointsJson =
-                    serde_json::from_str(&text).map_err(|e| ConfigError::Parse {
-                        origin: path.display().to_string(),
-                        message: e.to_string(),
-                    })?;
-                let frame = json.to_frame()?;
-                let intrinsics = self
-                    .camera
-                    .resolve()
-                    .map_err(|e| ConfigError::field("camera", e.to_string()))?;
-                if frame.image_width_px != intrinsics.width_px
-                    || frame.image_height_px != intrinsics.height_px
-                {
-                    return Err(ConfigError::field(
-                        "desired.keypoints",
-                        format!(
-                            "image is {}x{} px, the camera's {}x{} px",
-                            frame.image_width_px,
-                            frame.image_height_px,
-                            intrinsics.width_px,
-                            intrinsics.height_px
-                        ),
-                    ));
-                }
-                let min_conf = self
-                    .servo
-                    .min_confidence
-                    .unwrap_or(ServoConfig::default().min_confidence);
-                DesiredView::from_keypoints(
-                    &frame,
-                    &source_model,
-                    &intrinsics,
-                    min_conf,
-                    &PnpConfig::default(),
-                )
-                .map_err(|e| ConfigError::field("desired.keypoints", e.to_string()))?
+                self.desired_from_json(&text, &path.display().to_string(), &source_model)?
             }
         };
         Ok((source_model, desired))
+    }
+
+    /// The desired view from a desired-keypoints JSON text (`origin` names it in errors):
+    /// parsed, checked against the camera's image size, solved by PnP on `source_model`.
+    pub fn desired_from_json(
+        &self,
+        text: &str,
+        origin: &str,
+        source_model: &KeypointSet,
+    ) -> Result<DesiredView, ConfigError> {
+        let json: DesiredKeypointsJson =
+            serde_json::from_str(text).map_err(|e| ConfigError::Parse {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })?;
+        let frame = json.to_frame()?;
+        let intrinsics = self
+            .camera
+            .resolve()
+            .map_err(|e| ConfigError::field("camera", e.to_string()))?;
+        if frame.image_width_px != intrinsics.width_px
+            || frame.image_height_px != intrinsics.height_px
+        {
+            return Err(ConfigError::field(
+                "desired.keypoints",
+                format!(
+                    "image is {}x{} px, the camera's {}x{} px",
+                    frame.image_width_px,
+                    frame.image_height_px,
+                    intrinsics.width_px,
+                    intrinsics.height_px
+                ),
+            ));
+        }
+        let min_conf = self
+            .servo
+            .min_confidence
+            .unwrap_or(ServoConfig::default().min_confidence);
+        DesiredView::from_keypoints(
+            &frame,
+            source_model,
+            &intrinsics,
+            min_conf,
+            &PnpConfig::default(),
+        )
+        .map_err(|e| ConfigError::field("desired.keypoints", e.to_string()))
     }
 
     fn resolve_bebop(
