@@ -21,6 +21,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::{TensorElementType, TensorRef};
 
+use crate::description::car_class_from_names;
 use crate::geometry::{BoxPx, CropTransform};
 use crate::model::{self, LoadedModel, ModelError, SessionOptions};
 use crate::runtime::Runtime;
@@ -109,21 +110,6 @@ impl std::fmt::Debug for Detector {
     }
 }
 
-/// Finds `car` in Ultralytics' `names` metadata (`{0: 'person', 1: 'bicycle', 2: 'car'}`).
-fn car_from_names(names: &str) -> Option<usize> {
-    names
-        .trim_matches(|c| c == '{' || c == '}')
-        .split(',')
-        .filter_map(|entry| {
-            let (idx, name) = entry.split_once(':')?;
-            let name = name.trim().trim_matches(|c| c == '\'' || c == '"');
-            (name == "car")
-                .then(|| idx.trim().parse::<usize>().ok())
-                .flatten()
-        })
-        .next()
-}
-
 impl Detector {
     /// Loads and checks a detector.
     pub fn load(
@@ -194,7 +180,12 @@ impl Detector {
         };
         let car_class = config
             .car_class
-            .or_else(|| model.metadata.get("names").and_then(|n| car_from_names(n)))
+            .or_else(|| {
+                model
+                    .metadata
+                    .get("names")
+                    .and_then(|n| car_class_from_names(n))
+            })
             .unwrap_or(COCO_CAR_CLASS);
         if layout != YoloLayout::EndToEnd && car_class >= num_classes {
             return Err(contract_err(format!(
@@ -410,16 +401,6 @@ pub fn nms(mut boxes: Vec<(BoxPx, f32)>, iou_threshold: f32) -> Vec<(BoxPx, f32)
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn names_metadata_lookup() {
-        assert_eq!(
-            car_from_names("{0: 'person', 1: 'bicycle', 2: 'car'}"),
-            Some(2)
-        );
-        assert_eq!(car_from_names("{0: 'car'}"), Some(0));
-        assert_eq!(car_from_names("{0: 'person', 1: 'cart'}"), None);
-    }
 
     #[test]
     fn nms_keeps_the_best_of_overlapping_boxes() {

@@ -27,62 +27,18 @@ use std::path::{Path, PathBuf};
 use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::{TensorElementType, TensorRef};
-use serde::Deserialize;
-use shm_schemas::{keypoint_flags, Keypoint, MAX_KEYPOINTS};
+use shm_schemas::{keypoint_flags, Keypoint};
 
-use firmware_core::category::CAR_KEYPOINT_NAMES;
+use crate::description::{
+    check_car_names, describe_keypoint_model, DeclaredTensor, Sidecar, TensorShape,
+};
 
 use crate::decode::decode_heatmaps;
 use crate::geometry::{heatmap_to_input, CropTransform};
 use crate::model::{self, LoadedModel, ModelError, SessionOptions};
 use crate::runtime::Runtime;
 
-const CONTRACT: &str = "stacked-hourglass keypoint (input 1x3xHxW float, output 1xKxhxw float)";
-
-/// Default crop margin around the car box (25 % padding, as in the hourglass papers).
-pub const DEFAULT_CROP_MARGIN: f64 = 1.25;
-
-/// Everything needed to feed the model and read its output.
-#[derive(Clone, Debug, PartialEq)]
-pub struct KeypointModelSpec {
-    /// Name of the input tensor.
-    pub input_name: String,
-    /// Input width `W`, pixels.
-    pub input_width: u32,
-    /// Input height `H`, pixels.
-    pub input_height: u32,
-    /// Name of the heatmap output.
-    pub output_name: String,
-    /// Heatmap width `w`, cells.
-    pub heatmap_width: u32,
-    /// Heatmap height `h`, cells.
-    pub heatmap_height: u32,
-    /// Keypoints `K` (at most [`MAX_KEYPOINTS`]).
-    pub num_keypoints: usize,
-    /// Per-channel mean (R, G, B) subtracted after scaling to `[0, 1]`.
-    pub mean: [f32; 3],
-    /// Per-channel standard deviation (R, G, B) divided by after subtracting the mean.
-    pub std: [f32; 3],
-    /// Crop region size relative to the car box.
-    pub crop_margin: f64,
-    /// Keypoint names, `num_keypoints` of them (`kp0`, `kp1`, ... when not described).
-    pub names: Vec<String>,
-}
-
-/// The sidecar JSON (every field optional).
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Sidecar {
-    keypoint_names: Option<Vec<String>>,
-    input_mean: Option<[f32; 3]>,
-    input_std: Option<[f32; 3]>,
-    crop_margin: Option<f64>,
-    heatmap_output: Option<String>,
-    input_width: Option<u32>,
-    input_height: Option<u32>,
-    heatmap_width: Option<u32>,
-    heatmap_height: Option<u32>,
-}
+pub use crate::description::{KeypointModelSpec, DEFAULT_CROP_MARGIN};
 
 /// Heatmaps of one inference, `[channels][height][width]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -128,7 +84,7 @@ fn read_sidecar(path: &Path) -> Result<Sidecar, ModelError> {
                 path: path.to_path_buf(),
                 problem: format!("cannot read {p:?}: {e}"),
             })?;
-            return serde_json::from_str(&text).map_err(|e| ModelError::Description {
+            return Sidecar::parse(&text).map_err(|e| ModelError::Description {
                 path: path.to_path_buf(),
                 problem: format!("{p:?}: {e}"),
             });
@@ -146,189 +102,30 @@ impl KeypointModel {
     ) -> Result<Self, ModelError> {
         let sidecar = read_sidecar(path)?;
         let model = model::load(runtime, path, options)?;
-        let contract_err = |problem: String| ModelError::Contract {
-            path: path.to_path_buf(),
-            contract: CONTRACT,
-            problem,
+        let declared = |name: &str, dtype: &ort::value::ValueType| DeclaredTensor {
+            name: name.to_string(),
+            shape: model::tensor_info(dtype).map(|(ty, dims)| TensorShape {
+                float32: ty == TensorElementType::Float32,
+                element_type: format!("{ty:?}"),
+                dims,
+            }),
         };
-        let desc_err = |problem: String| ModelError::Description {
-            path: path.to_path_buf(),
-            problem,
-        };
-        let meta = &model.metadata;
-
-        // Input.
-        let inputs = model.session.inputs();
-        if inputs.len() != 1 {
-            return Err(contract_err(format!("{} inputs, expected 1", inputs.len())));
-        }
-        let input_name = inputs[0].name().to_string();
-        let (ty, dims) = model::tensor_info(inputs[0].dtype())
-            .ok_or_else(|| contract_err("the input is not a tensor".into()))?;
-        if ty != TensorElementType::Float32 {
-            return Err(contract_err(format!(
-                "input element type {ty:?}, expected float32"
-            )));
-        }
-        if dims.len() != 4 || (dims[0] > 0 && dims[0] != 1) || dims[1] != 3 {
-            return Err(contract_err(format!(
-                "input shape {dims:?}, expected [1, 3, H, W]"
-            )));
-        }
-        let meta_u32 = |key: &str| meta.get(key).and_then(|v| v.trim().parse::<u32>().ok());
-        let input_height = model::resolve_dim(
-            path,
-            CONTRACT,
-            "input height",
-            dims[2],
-            sidecar.input_height.or_else(|| meta_u32("input_height")),
-        )?;
-        let input_width = model::resolve_dim(
-            path,
-            CONTRACT,
-            "input width",
-            dims[3],
-            sidecar.input_width.or_else(|| meta_u32("input_width")),
-        )?;
-
-        // Output: named, or the last one (the last hourglass stack).
-        let outputs = model.session.outputs();
-        let wanted = sidecar
-            .heatmap_output
-            .clone()
-            .or_else(|| meta.get("heatmap_output").cloned());
-        let output_index = match &wanted {
-            Some(name) => outputs
-                .iter()
-                .position(|o| o.name() == name)
-                .ok_or_else(|| {
-                    contract_err(format!(
-                        "no output named {name:?} (outputs: {:?})",
-                        outputs.iter().map(|o| o.name()).collect::<Vec<_>>()
-                    ))
-                })?,
-            None => outputs
-                .len()
-                .checked_sub(1)
-                .ok_or_else(|| contract_err("the model has no output".into()))?,
-        };
-        let output_name = outputs[output_index].name().to_string();
-        let (ty, odims) = model::tensor_info(outputs[output_index].dtype())
-            .ok_or_else(|| contract_err(format!("output {output_name:?} is not a tensor")))?;
-        if ty != TensorElementType::Float32 {
-            return Err(contract_err(format!(
-                "output {output_name:?} element type {ty:?}, expected float32"
-            )));
-        }
-        if odims.len() != 4 || (odims[0] > 0 && odims[0] != 1) {
-            return Err(contract_err(format!(
-                "output {output_name:?} has shape {odims:?}, expected [1, K, h, w] heatmaps"
-            )));
-        }
-        let names_meta: Option<Vec<String>> = sidecar.keypoint_names.clone().or_else(|| {
-            meta.get("keypoint_names")
-                .map(|s| s.split(',').map(|n| n.trim().to_string()).collect())
-        });
-        let num_keypoints = model::resolve_dim(
-            path,
-            CONTRACT,
-            "keypoint count K",
-            odims[1],
-            names_meta.as_ref().map(|n| n.len() as u32),
-        )? as usize;
-        if num_keypoints == 0 || num_keypoints > MAX_KEYPOINTS {
-            return Err(contract_err(format!(
-                "K = {num_keypoints} keypoints, expected 1..={MAX_KEYPOINTS}"
-            )));
-        }
-        let heatmap_height = model::resolve_dim(
-            path,
-            CONTRACT,
-            "heatmap height",
-            odims[2],
-            sidecar
-                .heatmap_height
-                .or_else(|| meta_u32("heatmap_height")),
-        )?;
-        let heatmap_width = model::resolve_dim(
-            path,
-            CONTRACT,
-            "heatmap width",
-            odims[3],
-            sidecar.heatmap_width.or_else(|| meta_u32("heatmap_width")),
-        )?;
-        if heatmap_width > input_width || heatmap_height > input_height {
-            return Err(contract_err(format!(
-                "heatmaps {heatmap_width}x{heatmap_height} are larger than the input {input_width}x{input_height}"
-            )));
-        }
-
-        let triple = |key: &str,
-                      side: Option<[f32; 3]>,
-                      default: [f32; 3]|
-         -> Result<[f32; 3], ModelError> {
-            if let Some(v) = side {
-                return Ok(v);
-            }
-            match meta.get(key) {
-                Some(s) => model::parse_triple(s)
-                    .ok_or_else(|| desc_err(format!("{key} = {s:?} is not three numbers"))),
-                None => Ok(default),
-            }
-        };
-        let mean = triple("input_mean", sidecar.input_mean, [0.0; 3])?;
-        let std = triple("input_std", sidecar.input_std, [1.0; 3])?;
-        if std.iter().any(|s| !s.is_finite() || s.abs() <= 1e-12)
-            || mean.iter().any(|m| !m.is_finite())
-        {
-            return Err(desc_err(format!(
-                "input_mean {mean:?} / input_std {std:?} are not usable"
-            )));
-        }
-        let crop_margin = match sidecar.crop_margin {
-            Some(m) => m,
-            None => match meta.get("crop_margin") {
-                Some(s) => s
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| desc_err(format!("crop_margin = {s:?} is not a number")))?,
-                None => DEFAULT_CROP_MARGIN,
-            },
-        };
-        if !(crop_margin > 0.0 && crop_margin.is_finite()) {
-            return Err(desc_err(format!(
-                "crop_margin {crop_margin} must be positive"
-            )));
-        }
-        let names = names_meta.unwrap_or_else(|| {
-            (0..num_keypoints)
-                .map(|i| match CAR_KEYPOINT_NAMES.get(i) {
-                    Some(n) => n.to_string(),
-                    None => format!("kp{i}"),
-                })
-                .collect()
-        });
-        if names.len() != num_keypoints {
-            return Err(desc_err(format!(
-                "{} keypoint names for {num_keypoints} heatmaps",
-                names.len()
-            )));
-        }
-        check_car_keypoints(path, &names)?;
-
-        let spec = KeypointModelSpec {
-            input_name,
-            input_width,
-            input_height,
-            output_name,
-            heatmap_width,
-            heatmap_height,
-            num_keypoints,
-            mean,
-            std,
-            crop_margin,
-            names,
-        };
+        let inputs: Vec<DeclaredTensor> = model
+            .session
+            .inputs()
+            .iter()
+            .map(|i| declared(i.name(), i.dtype()))
+            .collect();
+        let outputs: Vec<DeclaredTensor> = model
+            .session
+            .outputs()
+            .iter()
+            .map(|o| declared(o.name(), o.dtype()))
+            .collect();
+        let (spec, output_index) =
+            describe_keypoint_model(&sidecar, &model.metadata, &inputs, &outputs)
+                .map_err(|e| model::description_error(path, e))?;
+        let (input_width, input_height) = (spec.input_width, spec.input_height);
         let input = vec![0.0; 3 * input_width as usize * input_height as usize];
         Ok(Self {
             model,
@@ -454,26 +251,7 @@ impl KeypointModel {
 /// heatmaps as `firmware_core::category::CAR_KEYPOINT_NAMES`, named the same, in the same
 /// order (the servo reads keypoint `i` as the category's keypoint `i`).
 pub fn check_car_keypoints(path: &Path, names: &[String]) -> Result<(), ModelError> {
-    if names.len() != CAR_KEYPOINT_NAMES.len() {
-        return Err(ModelError::KeypointCount {
-            path: path.to_path_buf(),
-            found: names.len(),
-            expected: CAR_KEYPOINT_NAMES.len(),
-        });
-    }
-    match names
-        .iter()
-        .zip(CAR_KEYPOINT_NAMES.iter())
-        .position(|(n, e)| n != e)
-    {
-        Some(index) => Err(ModelError::KeypointNames {
-            path: path.to_path_buf(),
-            index,
-            found: names[index].clone(),
-            expected: CAR_KEYPOINT_NAMES[index],
-        }),
-        None => Ok(()),
-    }
+    check_car_names(names).map_err(|e| model::description_error(path, e))
 }
 
 /// Decodes heatmaps into keypoints in full-image pixels: sub-cell peaks, through the

@@ -1,25 +1,43 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+#[cfg(feature = "runtime")]
 pub mod bench;
 pub mod clock;
 pub mod decode;
+pub mod description;
+#[cfg(feature = "runtime")]
 pub mod desired;
+#[cfg(feature = "runtime")]
 pub mod detector;
 pub mod geometry;
+#[cfg(feature = "runtime")]
 pub mod keypoint;
+#[cfg(feature = "runtime")]
 pub mod model;
+#[cfg(feature = "runtime")]
 pub mod pipeline;
+#[cfg(feature = "runtime")]
 pub mod publish;
+#[cfg(feature = "runtime")]
 pub mod runtime;
+#[cfg(feature = "runtime")]
 pub mod source;
 
 pub use decode::{decode_heatmap, decode_heatmaps, DecodeError, HeatmapPeak};
+pub use description::{DescriptionError, KeypointModelSpec};
+#[cfg(feature = "runtime")]
 pub use detector::{Detection, Detector, DetectorConfig, YoloLayout};
 pub use geometry::{BoxPx, CropTransform};
-pub use keypoint::{KeypointModel, KeypointModelSpec};
+#[cfg(feature = "runtime")]
+pub use keypoint::KeypointModel;
+#[cfg(feature = "runtime")]
 pub use model::{ModelError, SessionOptions};
+#[cfg(feature = "runtime")]
 pub use pipeline::{BoxSource, Perception, PipelineConfig, PipelineError, StageTimes};
+#[cfg(feature = "runtime")]
 pub use publish::{KeypointPublisher, PublishError};
+#[cfg(feature = "runtime")]
 pub use runtime::{Runtime, RuntimeError};
+#[cfg(feature = "runtime")]
 pub use source::{Frame, FrameSource, SourceError, SourceSpec};

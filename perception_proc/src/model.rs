@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 
+use crate::description::DescriptionError;
 use crate::runtime::Runtime;
 
 /// Why a model could not be loaded or run.
@@ -197,41 +198,31 @@ pub(crate) fn tensor_info(dtype: &ValueType) -> Option<(TensorElementType, Vec<i
     }
 }
 
-/// Parses `"a,b,c"` into three floats.
-pub(crate) fn parse_triple(s: &str) -> Option<[f32; 3]> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|p| p.trim().parse::<f32>())
-        .collect::<Result<_, _>>()
-        .ok()?;
-    (v.len() == 3 && v.iter().all(|x| x.is_finite())).then(|| [v[0], v[1], v[2]])
-}
-
-/// Resolves a dimension from the model (`declared`, -1 when dynamic) and a description
-/// (`described`): they must agree when both are known.
-pub(crate) fn resolve_dim(
-    path: &Path,
-    contract: &'static str,
-    what: &str,
-    declared: i64,
-    described: Option<u32>,
-) -> Result<u32, ModelError> {
-    let contract_err = |problem: String| ModelError::Contract {
-        path: path.to_path_buf(),
-        contract,
-        problem,
-    };
-    match (declared, described) {
-        (d, Some(s)) if d > 0 && d != s as i64 => Err(contract_err(format!(
-            "{what} is {d} in the model but {s} in its description"
-        ))),
-        (d, _) if d > 0 => {
-            u32::try_from(d).map_err(|_| contract_err(format!("{what} {d} is too large")))
-        }
-        (_, Some(s)) if s > 0 => Ok(s),
-        _ => Err(contract_err(format!(
-            "{what} is dynamic in the model and not given in its metadata or sidecar JSON"
-        ))),
+/// A description error of the model at `path`.
+pub(crate) fn description_error(path: &Path, e: DescriptionError) -> ModelError {
+    let path = path.to_path_buf();
+    match e {
+        DescriptionError::Contract { contract, problem } => ModelError::Contract {
+            path,
+            contract,
+            problem,
+        },
+        DescriptionError::KeypointCount { found, expected } => ModelError::KeypointCount {
+            path,
+            found,
+            expected,
+        },
+        DescriptionError::KeypointNames {
+            index,
+            found,
+            expected,
+        } => ModelError::KeypointNames {
+            path,
+            index,
+            found,
+            expected,
+        },
+        DescriptionError::Description { problem } => ModelError::Description { path, problem },
     }
 }
 
