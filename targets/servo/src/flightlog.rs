@@ -809,7 +809,7 @@ fn telemetry_json(r: &TickRecord) -> serde_json::Value {
         "frame_age_ms": frame_age,
         "wake_latency_us": r.wake_latency_ns as f64 * 1e-3,
         "core_us": r.core_ns as f64 * 1e-3,
-        "frames_rejected": o.frames_rejected + r.frames_rejected_host,
+        "frames_rejected": o.frames_rejected.saturating_add(r.frames_rejected_host),
         "stale_ticks": o.stale_ticks,
         "overruns": r.overruns,
     })
@@ -1291,6 +1291,43 @@ impl LogScan<'_> {
     }
 }
 
+/// Whether every length-prefixed string of a metadata or channel record lies inside the
+/// record (other records have none). mcap's parser reserves a string's declared length
+/// before reading it, so one corrupt length field would ask for up to 4 GiB.
+fn lengths_fit(opcode: u8, data: &[u8]) -> bool {
+    fn u32_at(rest: &mut &[u8]) -> Option<usize> {
+        let (n, tail) = rest.split_first_chunk::<4>()?;
+        *rest = tail;
+        usize::try_from(u32::from_le_bytes(*n)).ok()
+    }
+    fn string(rest: &mut &[u8]) -> Option<()> {
+        let n = u32_at(rest)?;
+        *rest = rest.get(n..)?;
+        Some(())
+    }
+    fn map(rest: &mut &[u8]) -> Option<()> {
+        let byte_len = u32_at(rest)?;
+        let start = rest.len();
+        while start - rest.len() < byte_len {
+            string(rest)?;
+            string(rest)?;
+        }
+        Some(())
+    }
+    let mut rest = data;
+    match opcode {
+        mcap::records::op::METADATA => string(&mut rest).and_then(|()| map(&mut rest)),
+        mcap::records::op::CHANNEL => rest
+            .get(4..)
+            .map(|r| rest = r)
+            .and_then(|()| string(&mut rest))
+            .and_then(|()| string(&mut rest))
+            .and_then(|()| map(&mut rest)),
+        _ => Some(()),
+    }
+    .is_some()
+}
+
 /// Longest MCAP record a flight log holds (the header with a large config is a few KiB): a
 /// longer one is corruption, reported as such rather than read to the end of the file.
 const MAX_MCAP_RECORD: usize = 64 << 20;
@@ -1371,10 +1408,23 @@ fn read_log_from<R: Read>(
                 fed += n as u64;
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
+                use mcap::records::op;
                 last_end = fed;
-                let rec = mcap::parse_record(opcode, data).map_err(mcap_error)?;
-                footer |= matches!(rec, mcap::records::Record::Footer(_));
-                scan.record(rec)?;
+                // Only the records the log needs are parsed (the summary's indexes and
+                // statistics are skipped), and only once their lengths are known to fit.
+                match opcode {
+                    op::FOOTER => footer = true,
+                    op::METADATA | op::CHANNEL | op::MESSAGE => {
+                        if !lengths_fit(opcode, data) {
+                            return Err(scan.fmt(format!(
+                                "record {opcode:#04x} ending at byte {fed}: a length field \
+                                 runs past the record (corrupt)"
+                            )));
+                        }
+                        scan.record(mcap::parse_record(opcode, data).map_err(mcap_error)?)?;
+                    }
+                    _ => {}
+                }
             }
             Err(mcap::McapError::UnexpectedEof) => {
                 break LogEnd::Cut {
@@ -1504,6 +1554,63 @@ mod tests {
             model,
             Pose::identity(),
         )
+    }
+
+    fn log_in_memory(records: &[TickRecord]) -> Vec<u8> {
+        let path = Path::new("x.mcap");
+        let mut w = McapLogWriter::new(std::io::Cursor::new(Vec::new()), path, &header()).unwrap();
+        for r in records {
+            w.write(r).unwrap();
+        }
+        w.finish().unwrap().0.into_inner()
+    }
+
+    /// Fuzzing regression (target `flightlog_read`, the input kept in
+    /// `tests/fuzz_regressions/`): a metadata record whose string length field runs past the
+    /// record made mcap's parser reserve that length (540 MB here, up to 4 GiB) first.
+    #[test]
+    fn a_length_field_past_its_record_is_refused_before_it_is_allocated() {
+        let input = include_bytes!("../tests/fuzz_regressions/flightlog_read-string-length");
+        let e = read_log_bytes(input, Path::new("x.mcap")).unwrap_err();
+        assert!(e.to_string().contains("runs past the record"), "{e}");
+
+        // The same corruption by hand, in the header's name, a metadata key and the tick
+        // channel's topic: a format error each time.
+        let good = log_in_memory(&[sample(0)]);
+        assert!(read_log_bytes(&good, Path::new("x.mcap")).is_ok());
+        for text in [HEADER_NAME, "format_version", TICK_TOPIC] {
+            let mut needle = (text.len() as u32).to_le_bytes().to_vec();
+            needle.extend_from_slice(text.as_bytes());
+            let at = good
+                .windows(needle.len())
+                .position(|w| w == needle)
+                .unwrap_or_else(|| panic!("{text} is in the log"));
+            let mut bad = good.clone();
+            bad[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+            let e = read_log_bytes(&bad, Path::new("x.mcap")).unwrap_err();
+            assert!(
+                matches!(e, LogError::Format { .. }) && e.to_string().contains("runs past"),
+                "{text}: {e}"
+            );
+        }
+    }
+
+    /// Fuzzing regression (target `flightlog_roundtrip`, input kept in
+    /// `tests/fuzz_regressions/`): the telemetry of a record whose rejection counters sum
+    /// past `u64::MAX` overflowed (a panic in debug builds) when the record was written.
+    #[test]
+    fn counters_at_their_limit_write_and_read_back() {
+        let input =
+            include_bytes!("../tests/fuzz_regressions/flightlog_roundtrip-counter-overflow");
+        let r = TickRecord::decode(&input[1..1 + RECORD_SIZE]).unwrap();
+        let mut big = sample(1);
+        big.outputs.frames_rejected = u64::MAX;
+        big.frames_rejected_host = 1;
+        let bytes = log_in_memory(&[r, big]);
+        let back = read_log_bytes(&bytes, Path::new("x.mcap")).unwrap();
+        assert_eq!(back.records.len(), 2);
+        assert!(same_bits(&back.records[0], &r) && same_bits(&back.records[1], &big));
+        assert_eq!(crate::host::telemetry(&big).frames_rejected, u64::MAX);
     }
 
     fn push_all(log: &mut FlightLog, ticks: std::ops::Range<u64>) {

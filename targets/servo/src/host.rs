@@ -230,7 +230,9 @@ pub fn telemetry(record: &TickRecord) -> Telemetry {
         reprojection_rms_px: o.reprojection_rms_px,
         command: o.command,
         tick_duration_ns: record.core_ns,
-        frames_rejected: o.frames_rejected + record.frames_rejected_host,
+        frames_rejected: o
+            .frames_rejected
+            .saturating_add(record.frames_rejected_host),
         stale_ticks: o.stale_ticks,
         overruns: record.overruns,
     }
