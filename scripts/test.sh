@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, from a fresh machine: set-up, every crate's tests (unit, workspace
-# integration, pyparrot interop, iceoryx2 multi-process), doc tests and the no_std proof.
+# integration, pyparrot interop, iceoryx2 multi-process), doc tests, the no_std proof and a
+# short run of every fuzz target on its seeds (CROSSVS_SKIP_FUZZ=1 leaves that out).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,3 +21,7 @@ else
 fi
 cargo test --workspace --doc
 ./scripts/check-nostd.sh
+# Installs the nightly toolchain and cargo-fuzz when missing (scripts/setup-fuzz.sh).
+if [ "${CROSSVS_SKIP_FUZZ:-0}" != 1 ]; then
+    ./scripts/fuzz.sh ci
+fi

@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Coverage-guided fuzzing of every decoder of untrusted bytes (fuzz/README.md).
+#
+#   scripts/fuzz.sh ci [SECONDS]     each target SECONDS (default 15) on the committed seeds
+#   scripts/fuzz.sh long [SECONDS]   each target SECONDS (default 600), corpus kept in fuzz/corpus
+#   scripts/fuzz.sh build            build the targets only
+#
+# FUZZ_TARGETS="a b" limits the run to those targets. Installs what is missing
+# (scripts/setup-fuzz.sh: the nightly toolchain, minimal profile, and cargo-fuzz).
+# Targets run one at a time; the script fails when a target finds a crash, a leak or a
+# timeout (the input is left in fuzz/artifacts/<target>/).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+mode=${1:-ci}
+case "$mode" in
+    ci) seconds=${2:-15} ;;
+    long) seconds=${2:-600} ;;
+    build) seconds=0 ;;
+    *) echo "usage: $0 ci|long|build [SECONDS]" >&2; exit 2 ;;
+esac
+
+./scripts/setup-fuzz.sh
+
+cd fuzz
+targets=${FUZZ_TARGETS:-$(cargo +nightly fuzz list)}
+start=$(date +%s)
+cargo +nightly fuzz build
+echo "fuzz: targets built in $(($(date +%s) - start)) s"
+[ "$mode" = build ] && exit 0
+
+mkdir -p target/logs
+summary=()
+failed=()
+for t in $targets; do
+    corpus="corpus/$t"
+    mkdir -p "$corpus" "seeds/$t"
+    # ci starts from the committed seeds alone, so a run is reproducible from a fresh clone.
+    [ "$mode" = ci ] && rm -rf "${corpus:?}"/*
+    log="target/logs/$t.log"
+    echo "fuzz: $t for ${seconds} s"
+    # New inputs go to the first folder (scratch); the seeds folder is only read.
+    if cargo +nightly fuzz run "$t" "$corpus" "seeds/$t" -- \
+        -max_total_time="$seconds" -rss_limit_mb=2048 -malloc_limit_mb=512 \
+        -timeout=10 -print_final_stats=1 >"$log" 2>&1; then
+        status=ok
+    else
+        status=FAILED
+        failed+=("$t")
+        tail -n 40 "$log" >&2
+    fi
+    runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)
+    cov=$(grep -Eo 'cov: [0-9]+ ft: [0-9]+ corp: [0-9]+/[0-9]+[a-zA-Z]*' "$log" | tail -n 1 || true)
+    summary+=("$(printf '%-24s %-6s %12s runs  %s' "$t" "$status" "${runs:-?}" "${cov:-}")")
+done
+
+printf '%s\n' "fuzz: summary (logs in fuzz/target/logs/)" "${summary[@]}"
+if ((${#failed[@]})); then
+    echo "fuzz: FAILED: ${failed[*]} (inputs in fuzz/artifacts/)" >&2
+    exit 1
+fi
