@@ -19,6 +19,11 @@ pub const KEYPOINT_CONTRACT: &str =
 /// Default crop margin around the car box (25 % padding, as in the hourglass papers).
 pub const DEFAULT_CROP_MARGIN: f64 = 1.25;
 
+/// Largest input width or height a keypoint model may declare or be described with,
+/// pixels: the input buffer (`3 * W * H` floats) is allocated when the model loads, so a
+/// description must not be able to ask for gigabytes (4096 x 4096: 192 MiB).
+pub const MAX_INPUT_SIDE: u32 = 4096;
+
 /// Everything needed to feed the model and read its output.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KeypointModelSpec {
@@ -245,6 +250,12 @@ pub fn describe_keypoint_model(
         sidecar.input_width.or_else(|| meta_u32("input_width")),
     )?;
 
+    if input_width > MAX_INPUT_SIDE || input_height > MAX_INPUT_SIDE {
+        return Err(contract_err(format!(
+            "input {input_width}x{input_height} is larger than {MAX_INPUT_SIDE}x{MAX_INPUT_SIDE}"
+        )));
+    }
+
     // Output: named, or the last one.
     let wanted = sidecar
         .heatmap_output
@@ -390,6 +401,66 @@ pub fn describe_keypoint_model(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fuzz targets' input format (`fuzz/fuzz_targets/perception_description.rs`):
+    /// sidecar JSON, `key=value` metadata lines, `in|out NAME TYPE dims` tensor lines,
+    /// separated by `%%` lines.
+    fn describe_text(text: &str) -> Result<(KeypointModelSpec, usize), DescriptionError> {
+        let mut sections = text.split("\n%%\n");
+        let sidecar = match sections.next().unwrap_or("").trim() {
+            "" => Sidecar::default(),
+            json => Sidecar::parse(json).unwrap(),
+        };
+        let meta: HashMap<String, String> = sections
+            .next()
+            .unwrap_or("")
+            .lines()
+            .filter_map(|l| l.split_once('='))
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        let (mut inputs, mut outputs) = (Vec::new(), Vec::new());
+        for line in sections.next().unwrap_or("").lines() {
+            let p: Vec<&str> = line.split_whitespace().collect();
+            let t = DeclaredTensor {
+                name: p[1].to_string(),
+                shape: Some(TensorShape {
+                    float32: p[2] == "f32",
+                    element_type: p[2].to_string(),
+                    dims: p[3].split(',').map(|d| d.parse().unwrap()).collect(),
+                }),
+            };
+            if p[0] == "in" {
+                inputs.push(t)
+            } else {
+                outputs.push(t)
+            }
+        }
+        describe_keypoint_model(&sidecar, &meta, &inputs, &outputs)
+    }
+
+    /// Fuzzing regression (target `perception_description`, the input kept in
+    /// `tests/fuzz_regressions/`): a dynamic-size model described as 2411111111 x 192 was
+    /// accepted, and loading it would have allocated a 5.5 TB input buffer.
+    #[test]
+    fn an_input_too_large_to_allocate_is_refused() {
+        let input = include_str!("../tests/fuzz_regressions/description-huge-input");
+        let e = describe_text(input).unwrap_err();
+        assert!(e.to_string().contains("larger than 4096x4096"), "{e}");
+        // The largest accepted input, and one pixel more.
+        let names = CAR_KEYPOINT_NAMES.join(",");
+        let text = |w: u32| {
+            format!(
+                "\n%%\nkeypoint_names={names}\ninput_width={w}\ninput_height=4096\n\
+                 heatmap_width=64\nheatmap_height=64\n%%\n\
+                 in input f32 1,3,-1,-1\nout heatmaps f32 1,14,-1,-1\n"
+            )
+        };
+        assert_eq!(
+            describe_text(&text(MAX_INPUT_SIDE)).unwrap().0.input_width,
+            4096
+        );
+        assert!(describe_text(&text(MAX_INPUT_SIDE + 1)).is_err());
+    }
 
     #[test]
     fn detector_names_find_the_car_class() {
