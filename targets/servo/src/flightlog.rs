@@ -1252,6 +1252,25 @@ impl LogScan<'_> {
         }
     }
 
+    /// A record as read: parsed when the log needs it, once its lengths are known to fit.
+    fn raw(&mut self, opcode: u8, data: &[u8], fed: u64) -> Result<(), LogError> {
+        use mcap::records::op;
+        if !matches!(opcode, op::METADATA | op::CHANNEL | op::MESSAGE) {
+            return Ok(());
+        }
+        if !lengths_fit(opcode, data) {
+            return Err(self.fmt(format!(
+                "record {opcode:#04x} ending at byte {fed}: a length field runs past the \
+                 record (corrupt)"
+            )));
+        }
+        let rec = mcap::parse_record(opcode, data).map_err(|source| LogError::Mcap {
+            path: self.path.to_path_buf(),
+            source,
+        })?;
+        self.record(rec)
+    }
+
     fn record(&mut self, rec: mcap::records::Record<'_>) -> Result<(), LogError> {
         match rec {
             mcap::records::Record::Metadata(m) if m.name == HEADER_NAME => {
@@ -1328,6 +1347,35 @@ fn lengths_fit(opcode: u8, data: &[u8]) -> bool {
     .is_some()
 }
 
+/// The records of an uncompressed chunk record's body, `(opcode, data)` each, every
+/// length checked against the chunk; an error for a compressed or corrupt chunk.
+fn chunk_records(data: &[u8]) -> Result<Vec<(u8, &[u8])>, String> {
+    let corrupt = || "a length field runs past the chunk (corrupt)".to_string();
+    // message_start_time, message_end_time, uncompressed_size (u64), uncompressed_crc (u32)
+    let rest = data.get(28..).ok_or_else(corrupt)?;
+    let (n, rest) = rest.split_first_chunk::<4>().ok_or_else(corrupt)?;
+    let n = usize::try_from(u32::from_le_bytes(*n)).map_err(|_| corrupt())?;
+    let (compression, rest) = rest.split_at_checked(n).ok_or_else(corrupt)?;
+    if !compression.is_empty() {
+        return Err(format!(
+            "compressed ({}): this build reads uncompressed logs",
+            String::from_utf8_lossy(compression)
+        ));
+    }
+    let (n, rest) = rest.split_first_chunk::<8>().ok_or_else(corrupt)?;
+    let n = usize::try_from(u64::from_le_bytes(*n)).map_err(|_| corrupt())?;
+    let mut rest = rest.get(..n).ok_or_else(corrupt)?;
+    let mut records = Vec::new();
+    while let Some((&opcode, tail)) = rest.split_first() {
+        let (len, tail) = tail.split_first_chunk::<8>().ok_or_else(corrupt)?;
+        let len = usize::try_from(u64::from_le_bytes(*len)).map_err(|_| corrupt())?;
+        let (record, tail) = tail.split_at_checked(len).ok_or_else(corrupt)?;
+        records.push((opcode, record));
+        rest = tail;
+    }
+    Ok(records)
+}
+
 /// Longest MCAP record a flight log holds (the header with a large config is a few KiB): a
 /// longer one is corruption, reported as such rather than read to the end of the file.
 const MAX_MCAP_RECORD: usize = 64 << 20;
@@ -1369,7 +1417,9 @@ fn read_log_from<R: Read>(
         source,
     };
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(MAX_MCAP_RECORD),
+        LinearReaderOptions::default()
+            .with_record_length_limit(MAX_MCAP_RECORD)
+            .with_emit_chunks(true),
     );
     let mut scan = LogScan {
         path,
@@ -1414,16 +1464,17 @@ fn read_log_from<R: Read>(
                 // statistics are skipped), and only once their lengths are known to fit.
                 match opcode {
                     op::FOOTER => footer = true,
-                    op::METADATA | op::CHANNEL | op::MESSAGE => {
-                        if !lengths_fit(opcode, data) {
-                            return Err(scan.fmt(format!(
-                                "record {opcode:#04x} ending at byte {fed}: a length field \
-                                 runs past the record (corrupt)"
-                            )));
+                    // Logs of earlier builds are chunked (uncompressed): their records are
+                    // walked here, each length checked against the chunk (mcap's reader
+                    // subtracts an inner record's length from the chunk's unchecked).
+                    op::CHUNK => {
+                        let records = chunk_records(data)
+                            .map_err(|m| scan.fmt(format!("chunk ending at byte {fed}: {m}")))?;
+                        for (opcode, data) in records {
+                            scan.raw(opcode, data, fed)?;
                         }
-                        scan.record(mcap::parse_record(opcode, data).map_err(mcap_error)?)?;
                     }
-                    _ => {}
+                    _ => scan.raw(opcode, data, fed)?,
                 }
             }
             Err(mcap::McapError::UnexpectedEof) => {
@@ -1593,6 +1644,33 @@ mod tests {
                 "{text}: {e}"
             );
         }
+    }
+
+    fn op_message_with_len(len: u64) -> Vec<u8> {
+        let mut v = vec![mcap::records::op::MESSAGE];
+        v.extend_from_slice(&len.to_le_bytes());
+        v.extend_from_slice(&[0u8; 22]);
+        v
+    }
+
+    /// Fuzzing regression (target `flightlog_read`, the input kept in
+    /// `tests/fuzz_regressions/`): a record inside an uncompressed chunk longer than the
+    /// chunk overflowed mcap's count of the chunk's remaining bytes (a panic in builds with
+    /// overflow checks, garbage records without).
+    #[test]
+    fn a_record_longer_than_its_chunk_is_an_error() {
+        let input = include_bytes!("../tests/fuzz_regressions/flightlog_read-chunk-record-length");
+        let e = read_log_bytes(input, Path::new("x.mcap")).unwrap_err();
+        assert!(matches!(e, LogError::Format { .. }), "{e}");
+        // A whole chunk whose inner record claims more bytes than the chunk holds.
+        let mut chunk = vec![0u8; 28];
+        chunk.extend_from_slice(&0u32.to_le_bytes()); // compression ""
+        let inner = [op_message_with_len(1000)].concat();
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&inner);
+        assert!(chunk_records(&chunk)
+            .unwrap_err()
+            .contains("runs past the chunk"));
     }
 
     /// Fuzzing regression (target `flightlog_roundtrip`, input kept in
