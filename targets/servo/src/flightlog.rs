@@ -809,7 +809,7 @@ fn telemetry_json(r: &TickRecord) -> serde_json::Value {
         "frame_age_ms": frame_age,
         "wake_latency_us": r.wake_latency_ns as f64 * 1e-3,
         "core_us": r.core_ns as f64 * 1e-3,
-        "frames_rejected": o.frames_rejected + r.frames_rejected_host,
+        "frames_rejected": o.frames_rejected.saturating_add(r.frames_rejected_host),
         "stale_ticks": o.stale_ticks,
         "overruns": r.overruns,
     })
@@ -1252,6 +1252,25 @@ impl LogScan<'_> {
         }
     }
 
+    /// A record as read: parsed when the log needs it, once its lengths are known to fit.
+    fn raw(&mut self, opcode: u8, data: &[u8], fed: u64) -> Result<(), LogError> {
+        use mcap::records::op;
+        if !matches!(opcode, op::METADATA | op::CHANNEL | op::MESSAGE) {
+            return Ok(());
+        }
+        if !lengths_fit(opcode, data) {
+            return Err(self.fmt(format!(
+                "record {opcode:#04x} ending at byte {fed}: a length field runs past the \
+                 record (corrupt)"
+            )));
+        }
+        let rec = mcap::parse_record(opcode, data).map_err(|source| LogError::Mcap {
+            path: self.path.to_path_buf(),
+            source,
+        })?;
+        self.record(rec)
+    }
+
     fn record(&mut self, rec: mcap::records::Record<'_>) -> Result<(), LogError> {
         match rec {
             mcap::records::Record::Metadata(m) if m.name == HEADER_NAME => {
@@ -1291,6 +1310,72 @@ impl LogScan<'_> {
     }
 }
 
+/// Whether every length-prefixed string of a metadata or channel record lies inside the
+/// record (other records have none). mcap's parser reserves a string's declared length
+/// before reading it, so one corrupt length field would ask for up to 4 GiB.
+fn lengths_fit(opcode: u8, data: &[u8]) -> bool {
+    fn u32_at(rest: &mut &[u8]) -> Option<usize> {
+        let (n, tail) = rest.split_first_chunk::<4>()?;
+        *rest = tail;
+        usize::try_from(u32::from_le_bytes(*n)).ok()
+    }
+    fn string(rest: &mut &[u8]) -> Option<()> {
+        let n = u32_at(rest)?;
+        *rest = rest.get(n..)?;
+        Some(())
+    }
+    fn map(rest: &mut &[u8]) -> Option<()> {
+        let byte_len = u32_at(rest)?;
+        let start = rest.len();
+        while start - rest.len() < byte_len {
+            string(rest)?;
+            string(rest)?;
+        }
+        Some(())
+    }
+    let mut rest = data;
+    match opcode {
+        mcap::records::op::METADATA => string(&mut rest).and_then(|()| map(&mut rest)),
+        mcap::records::op::CHANNEL => rest
+            .get(4..)
+            .map(|r| rest = r)
+            .and_then(|()| string(&mut rest))
+            .and_then(|()| string(&mut rest))
+            .and_then(|()| map(&mut rest)),
+        _ => Some(()),
+    }
+    .is_some()
+}
+
+/// The records of an uncompressed chunk record's body, `(opcode, data)` each, every
+/// length checked against the chunk; an error for a compressed or corrupt chunk.
+fn chunk_records(data: &[u8]) -> Result<Vec<(u8, &[u8])>, String> {
+    let corrupt = || "a length field runs past the chunk (corrupt)".to_string();
+    // message_start_time, message_end_time, uncompressed_size (u64), uncompressed_crc (u32)
+    let rest = data.get(28..).ok_or_else(corrupt)?;
+    let (n, rest) = rest.split_first_chunk::<4>().ok_or_else(corrupt)?;
+    let n = usize::try_from(u32::from_le_bytes(*n)).map_err(|_| corrupt())?;
+    let (compression, rest) = rest.split_at_checked(n).ok_or_else(corrupt)?;
+    if !compression.is_empty() {
+        return Err(format!(
+            "compressed ({}): this build reads uncompressed logs",
+            String::from_utf8_lossy(compression)
+        ));
+    }
+    let (n, rest) = rest.split_first_chunk::<8>().ok_or_else(corrupt)?;
+    let n = usize::try_from(u64::from_le_bytes(*n)).map_err(|_| corrupt())?;
+    let mut rest = rest.get(..n).ok_or_else(corrupt)?;
+    let mut records = Vec::new();
+    while let Some((&opcode, tail)) = rest.split_first() {
+        let (len, tail) = tail.split_first_chunk::<8>().ok_or_else(corrupt)?;
+        let len = usize::try_from(u64::from_le_bytes(*len)).map_err(|_| corrupt())?;
+        let (record, tail) = tail.split_at_checked(len).ok_or_else(corrupt)?;
+        records.push((opcode, record));
+        rest = tail;
+    }
+    Ok(records)
+}
+
 /// Longest MCAP record a flight log holds (the header with a large config is a few KiB): a
 /// longer one is corruption, reported as such rather than read to the end of the file.
 const MAX_MCAP_RECORD: usize = 64 << 20;
@@ -1310,6 +1395,12 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     read_log_from(BufReader::with_capacity(1 << 16, file), file_bytes, path)
 }
 
+/// [`read_log`] on a log held in memory (`path` names it in errors): the same reader, for
+/// logs that did not come from a file and for the fuzz targets.
+pub fn read_log_bytes(bytes: &[u8], path: &Path) -> Result<LogContents, LogError> {
+    read_log_from(bytes, bytes.len() as u64, path)
+}
+
 /// [`read_log`] on `file_bytes` bytes from `input` (`path` names them in errors).
 fn read_log_from<R: Read>(
     mut input: R,
@@ -1326,7 +1417,9 @@ fn read_log_from<R: Read>(
         source,
     };
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(MAX_MCAP_RECORD),
+        LinearReaderOptions::default()
+            .with_record_length_limit(MAX_MCAP_RECORD)
+            .with_emit_chunks(true),
     );
     let mut scan = LogScan {
         path,
@@ -1365,10 +1458,24 @@ fn read_log_from<R: Read>(
                 fed += n as u64;
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
+                use mcap::records::op;
                 last_end = fed;
-                let rec = mcap::parse_record(opcode, data).map_err(mcap_error)?;
-                footer |= matches!(rec, mcap::records::Record::Footer(_));
-                scan.record(rec)?;
+                // Only the records the log needs are parsed (the summary's indexes and
+                // statistics are skipped), and only once their lengths are known to fit.
+                match opcode {
+                    op::FOOTER => footer = true,
+                    // Logs of earlier builds are chunked (uncompressed): their records are
+                    // walked here, each length checked against the chunk (mcap's reader
+                    // subtracts an inner record's length from the chunk's unchecked).
+                    op::CHUNK => {
+                        let records = chunk_records(data)
+                            .map_err(|m| scan.fmt(format!("chunk ending at byte {fed}: {m}")))?;
+                        for (opcode, data) in records {
+                            scan.raw(opcode, data, fed)?;
+                        }
+                    }
+                    _ => scan.raw(opcode, data, fed)?,
+                }
             }
             Err(mcap::McapError::UnexpectedEof) => {
                 break LogEnd::Cut {
@@ -1498,6 +1605,90 @@ mod tests {
             model,
             Pose::identity(),
         )
+    }
+
+    fn log_in_memory(records: &[TickRecord]) -> Vec<u8> {
+        let path = Path::new("x.mcap");
+        let mut w = McapLogWriter::new(std::io::Cursor::new(Vec::new()), path, &header()).unwrap();
+        for r in records {
+            w.write(r).unwrap();
+        }
+        w.finish().unwrap().0.into_inner()
+    }
+
+    /// Fuzzing regression (target `flightlog_read`, the input kept in
+    /// `tests/fuzz_regressions/`): a metadata record whose string length field runs past the
+    /// record made mcap's parser reserve that length (540 MB here, up to 4 GiB) first.
+    #[test]
+    fn a_length_field_past_its_record_is_refused_before_it_is_allocated() {
+        let input = include_bytes!("../tests/fuzz_regressions/flightlog_read-string-length");
+        let e = read_log_bytes(input, Path::new("x.mcap")).unwrap_err();
+        assert!(e.to_string().contains("runs past the record"), "{e}");
+
+        // The same corruption by hand, in the header's name, a metadata key and the tick
+        // channel's topic: a format error each time.
+        let good = log_in_memory(&[sample(0)]);
+        assert!(read_log_bytes(&good, Path::new("x.mcap")).is_ok());
+        for text in [HEADER_NAME, "format_version", TICK_TOPIC] {
+            let mut needle = (text.len() as u32).to_le_bytes().to_vec();
+            needle.extend_from_slice(text.as_bytes());
+            let at = good
+                .windows(needle.len())
+                .position(|w| w == needle)
+                .unwrap_or_else(|| panic!("{text} is in the log"));
+            let mut bad = good.clone();
+            bad[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+            let e = read_log_bytes(&bad, Path::new("x.mcap")).unwrap_err();
+            assert!(
+                matches!(e, LogError::Format { .. }) && e.to_string().contains("runs past"),
+                "{text}: {e}"
+            );
+        }
+    }
+
+    fn op_message_with_len(len: u64) -> Vec<u8> {
+        let mut v = vec![mcap::records::op::MESSAGE];
+        v.extend_from_slice(&len.to_le_bytes());
+        v.extend_from_slice(&[0u8; 22]);
+        v
+    }
+
+    /// Fuzzing regression (target `flightlog_read`, the input kept in
+    /// `tests/fuzz_regressions/`): a record inside an uncompressed chunk longer than the
+    /// chunk overflowed mcap's count of the chunk's remaining bytes (a panic in builds with
+    /// overflow checks, garbage records without).
+    #[test]
+    fn a_record_longer_than_its_chunk_is_an_error() {
+        let input = include_bytes!("../tests/fuzz_regressions/flightlog_read-chunk-record-length");
+        let e = read_log_bytes(input, Path::new("x.mcap")).unwrap_err();
+        assert!(matches!(e, LogError::Format { .. }), "{e}");
+        // A whole chunk whose inner record claims more bytes than the chunk holds.
+        let mut chunk = vec![0u8; 28];
+        chunk.extend_from_slice(&0u32.to_le_bytes()); // compression ""
+        let inner = [op_message_with_len(1000)].concat();
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&inner);
+        assert!(chunk_records(&chunk)
+            .unwrap_err()
+            .contains("runs past the chunk"));
+    }
+
+    /// Fuzzing regression (target `flightlog_roundtrip`, input kept in
+    /// `tests/fuzz_regressions/`): the telemetry of a record whose rejection counters sum
+    /// past `u64::MAX` overflowed (a panic in debug builds) when the record was written.
+    #[test]
+    fn counters_at_their_limit_write_and_read_back() {
+        let input =
+            include_bytes!("../tests/fuzz_regressions/flightlog_roundtrip-counter-overflow");
+        let r = TickRecord::decode(&input[1..1 + RECORD_SIZE]).unwrap();
+        let mut big = sample(1);
+        big.outputs.frames_rejected = u64::MAX;
+        big.frames_rejected_host = 1;
+        let bytes = log_in_memory(&[r, big]);
+        let back = read_log_bytes(&bytes, Path::new("x.mcap")).unwrap();
+        assert_eq!(back.records.len(), 2);
+        assert!(same_bits(&back.records[0], &r) && same_bits(&back.records[1], &big));
+        assert_eq!(crate::host::telemetry(&big).frames_rejected, u64::MAX);
     }
 
     fn push_all(log: &mut FlightLog, ticks: std::ops::Range<u64>) {
