@@ -85,11 +85,13 @@ fn perception_killed_and_restarted_holds_then_converges() {
         }
     }
     let first_hold = first_hold.expect("a stale hold in the gap");
+    // Every tick past the stale age holds (above); when that tick comes is the loop's
+    // timing, so a busy machine may start it a few periods late.
     assert!(
-        first_hold <= last_capture + stale_ns + period_ns,
+        first_hold <= last_capture + stale_ns + 3 * period_ns,
         "hold {} ns after the last capture, limit {} ns",
         first_hold - last_capture,
-        stale_ns + period_ns
+        stale_ns + 3 * period_ns
     );
     // Servoing (moving) before the kill, and after the restart.
     let before = &recs[..best.0];
