@@ -1,11 +1,17 @@
 //! The per-stage latency benchmark behind `crossvs-perception bench`.
 //!
-//! It writes a short synthetic MJPG video (a drawn car-like shape moving across the frame)
-//! into a temporary folder, then for each intra-op thread count runs the real pipeline on
-//! it: capture (OpenCV decode of the next frame), detection (if a detector is given),
+//! It runs the real pipeline on a source (by default a short synthetic MJPG video, a drawn
+//! car-like shape moving across the frame, written into a temporary folder; or any
+//! [`SourceSpec`], e.g. a folder of rendered car views), for each intra-op thread count:
+//! capture (OpenCV decode of the next frame), detection (if a detector is given),
 //! preprocess (crop warp + normalisation), inference, decode, publish (iceoryx2 loan + send
 //! on a benchmark service). Each stage's latency goes into an HDR histogram; the report
 //! gives p50, p99 and max per stage and for the whole frame.
+//!
+//! Two modes: every frame as a tracked frame (one keypoint pass on the frame's box), or
+//! every frame as a first frame without a detector ([`Perception::process_still`]: the
+//! letterboxed frame, then the crop of the box of its keypoints: the crop finder), where a
+//! stage's figure is the sum of both passes.
 
 use std::fmt;
 use std::path::PathBuf;
@@ -45,6 +51,10 @@ pub struct BenchOptions {
     pub service: String,
     /// ONNX Runtime intra-op spinning.
     pub spinning: bool,
+    /// Frames to run on (`None`: the synthetic video, at `width` x `height`).
+    pub source: Option<SourceSpec>,
+    /// Every frame as a first frame: the letterbox pass, then the crop of its keypoints.
+    pub still: bool,
 }
 
 /// Why the benchmark failed.
@@ -78,6 +88,8 @@ pub struct ThreadResult {
     pub load_after: String,
     /// One histogram per entry of [`STAGES`].
     pub stages: Vec<Histogram<u64>>,
+    /// Timed frames that took two keypoint passes (first-frame mode only).
+    pub two_pass_frames: usize,
 }
 
 /// The benchmark's results.
@@ -94,6 +106,8 @@ pub struct BenchReport {
     pub frames: usize,
     /// ONNX Runtime intra-op spinning.
     pub spinning: bool,
+    /// Every frame as a first frame (both passes timed together).
+    pub still: bool,
     /// Per thread count.
     pub results: Vec<ThreadResult>,
 }
@@ -102,7 +116,7 @@ impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "model {:?}{}, frames {}x{}, ONNX Runtime {} (CPU, spinning {}), {} timed frames per row",
+            "model {:?}{}, frames {}x{}, ONNX Runtime {} (CPU, spinning {}), {} timed frames per row{}",
             self.model,
             self.detector
                 .as_ref()
@@ -112,7 +126,12 @@ impl fmt::Display for BenchReport {
             self.size.1,
             self.runtime_version,
             if self.spinning { "on" } else { "off" },
-            self.frames
+            self.frames,
+            if self.still {
+                ", each frame as a first frame (letterbox pass + crop pass)"
+            } else {
+                ""
+            }
         )?;
         writeln!(f, "| threads | stage | p50 ms | p99 ms | max ms |")?;
         writeln!(f, "|---|---|---|---|---|")?;
@@ -134,6 +153,13 @@ impl fmt::Display for BenchReport {
         }
         for r in &self.results {
             writeln!(f, "threads {}: {}", r.threads, r.load_after)?;
+            if self.still {
+                writeln!(
+                    f,
+                    "threads {}: {} of {} frames took the second pass",
+                    r.threads, r.two_pass_frames, self.frames
+                )?;
+            }
         }
         Ok(())
     }
@@ -219,6 +245,9 @@ pub fn run(runtime: &Runtime, options: &BenchOptions) -> Result<BenchReport, Ben
     if options.threads.is_empty() || options.frames == 0 {
         return Err(stage_err("need at least one thread count and one frame"));
     }
+    if let Some(source) = &options.source {
+        return run_on_source(runtime, options, source);
+    }
     let dir = std::env::temp_dir().join(format!("crossvs-perception-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(stage_err)?;
     let video = dir.join("synthetic.avi");
@@ -227,18 +256,19 @@ pub fn run(runtime: &Runtime, options: &BenchOptions) -> Result<BenchReport, Ben
         .inspect_err(|_| {
             let _ = std::fs::remove_dir_all(&dir);
         })?;
-    let result = run_on_video(runtime, options, &video);
+    let result = run_on_source(runtime, options, &SourceSpec::Video(video));
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
 
-fn run_on_video(
+fn run_on_source(
     runtime: &Runtime,
     options: &BenchOptions,
-    video: &std::path::Path,
+    spec: &SourceSpec,
 ) -> Result<BenchReport, BenchError> {
     let mut publisher = KeypointPublisher::new(&options.service).map_err(stage_err)?;
     let mut results = Vec::new();
+    let mut size = (options.width, options.height);
     for &threads in &options.threads {
         let session = SessionOptions {
             intra_threads: threads,
@@ -256,7 +286,8 @@ fn run_on_video(
             keypoints,
             detector,
             PipelineConfig {
-                tracking: false,
+                // a first frame boxes its own keypoints for the second pass
+                tracking: options.still,
                 ..PipelineConfig::default()
             },
         )
@@ -264,29 +295,35 @@ fn run_on_video(
         let mut stages = (0..STAGES.len())
             .map(|_| histogram())
             .collect::<Result<Vec<_>, _>>()?;
-        let mut source =
-            FrameSource::open(&SourceSpec::Video(video.to_path_buf())).map_err(stage_err)?;
+        let mut source = FrameSource::open(spec).map_err(stage_err)?;
+        let mut two_pass_frames = 0;
         for i in 0..options.frames + options.warmup {
             let t0 = monotonic_ns();
             let frame = match source.next_frame().map_err(stage_err)? {
                 Some(f) => f,
                 None => {
-                    source = FrameSource::open(&SourceSpec::Video(video.to_path_buf()))
-                        .map_err(stage_err)?;
+                    source = FrameSource::open(spec).map_err(stage_err)?;
                     source
                         .next_frame()
                         .map_err(stage_err)?
-                        .ok_or_else(|| stage_err("the benchmark video is empty"))?
+                        .ok_or_else(|| stage_err("the benchmark source has no frame"))?
                 }
             };
             let t1 = monotonic_ns();
-            let result = perception.process(&frame).map_err(stage_err)?;
+            size = (frame.width(), frame.height());
+            let result = if options.still {
+                perception.process_still(&frame)
+            } else {
+                perception.process(&frame)
+            }
+            .map_err(stage_err)?;
             let t2 = monotonic_ns();
             publisher.publish(result.frame).map_err(stage_err)?;
             let t3 = monotonic_ns();
             if i < options.warmup {
                 continue;
             }
+            two_pass_frames += usize::from(result.passes > 1);
             let us = |ns: u64| (ns / 1000).max(1);
             let times = result.times;
             let values = [
@@ -306,15 +343,17 @@ fn run_on_video(
             threads,
             load_after: load_average(),
             stages,
+            two_pass_frames,
         });
     }
     Ok(BenchReport {
         model: options.model.clone(),
         detector: options.detector.clone(),
-        size: (options.width, options.height),
+        size,
         runtime_version: runtime.version().to_string(),
         frames: options.frames,
         spinning: options.spinning,
+        still: options.still,
         results,
     })
 }

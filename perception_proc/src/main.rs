@@ -137,6 +137,14 @@ struct BenchArgs {
     /// iceoryx2 service the benchmark publishes on (not the live one by default).
     #[arg(long, default_value = "crossvs/bench/keypoints")]
     service: String,
+    /// Frames to run on, as `run --source` takes them (e.g. a folder of rendered views;
+    /// default: a synthetic video of `--size`).
+    #[arg(long)]
+    source: Option<String>,
+    /// Every frame as a first frame without a detector: the letterboxed frame, then the
+    /// crop of the box of its keypoints (the crop finder); stage times sum both passes.
+    #[arg(long)]
+    still: bool,
 }
 
 #[derive(Args)]
@@ -361,6 +369,8 @@ fn bench_cmd(args: BenchArgs) -> anyhow::Result<()> {
         height: h,
         service: args.service,
         spinning: !args.no_spin,
+        source: args.source.as_deref().map(SourceSpec::parse).transpose()?,
+        still: args.still,
     };
     let report = bench::run(&runtime, &options)?;
     print!("{report}");

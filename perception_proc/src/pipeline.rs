@@ -88,6 +88,18 @@ pub struct StageTimes {
     pub decode_ns: u64,
 }
 
+impl StageTimes {
+    /// The stage-by-stage sum of two passes over one frame.
+    pub fn plus(&self, other: &StageTimes) -> StageTimes {
+        StageTimes {
+            detect_ns: self.detect_ns.saturating_add(other.detect_ns),
+            preprocess_ns: self.preprocess_ns.saturating_add(other.preprocess_ns),
+            inference_ns: self.inference_ns.saturating_add(other.inference_ns),
+            decode_ns: self.decode_ns.saturating_add(other.decode_ns),
+        }
+    }
+}
+
 /// The result of one frame.
 #[derive(Clone, Debug)]
 pub struct FrameResult {
@@ -99,8 +111,11 @@ pub struct FrameResult {
     pub bbox: BoxPx,
     /// The crop transform used.
     pub crop: CropTransform,
-    /// Stage timings.
+    /// Stage timings (of every pass: [`Perception::process_still`] adds both).
     pub times: StageTimes,
+    /// Keypoint-model passes over the frame: 1, or 2 when a still needed a second pass on
+    /// the crop of the first pass's keypoints.
+    pub passes: u32,
     /// The raw heatmaps (for inspection and tests).
     pub heatmaps: Heatmaps,
 }
@@ -202,11 +217,15 @@ impl Perception {
         let first = self.process(frame)?;
         let result = if first.box_source == BoxSource::FullFrame && self.config.tracking {
             let second = self.process(frame)?;
-            if second.box_source == BoxSource::Tracking {
+            let times = first.times.plus(&second.times);
+            let mut kept = if second.box_source == BoxSource::Tracking {
                 second
             } else {
                 first
-            }
+            };
+            kept.times = times;
+            kept.passes = 2;
+            kept
         } else {
             first
         };
@@ -310,6 +329,7 @@ impl Perception {
             bbox,
             crop,
             times,
+            passes: 1,
             heatmaps,
         })
     }

@@ -135,9 +135,15 @@ struct AllocArgs {
 
 #[derive(Args, Clone)]
 struct PerceptionArgs {
-    /// Keypoint model (ONNX).
-    #[arg(long, default_value = "target/perception-bench/hourglass8.onnx")]
-    model: PathBuf,
+    /// Keypoint models (ONNX), comma-separated, each timed as a tracked frame and as a
+    /// first frame; figures are given against the first (default: the shipped model, then
+    /// the paper-size 8-stack hourglass).
+    #[arg(
+        long = "model",
+        value_delimiter = ',',
+        default_values = ["perception_proc/models/car_keypoints.onnx", "target/perception-bench/hourglass8.onnx"]
+    )]
+    models: Vec<PathBuf>,
     /// Detector model (ONNX), run before the keypoint model.
     #[arg(long)]
     detector: Option<PathBuf>,
@@ -370,7 +376,7 @@ fn run_alloc(args: &AllocArgs, out: &Path) -> anyhow::Result<Section> {
 fn run_perception(args: &PerceptionArgs, out: &Path) -> anyhow::Result<Section> {
     use crossvs_timing::perception;
     let config = perception::PerceptionConfig {
-        model: args.model.clone(),
+        models: args.models.clone(),
         detector: args.detector.clone(),
         threads: args.threads.clone(),
         frames: args.frames,
@@ -386,9 +392,17 @@ fn run_perception(args: &PerceptionArgs, out: &Path) -> anyhow::Result<Section> 
             .rows
             .iter()
             .filter_map(|r| {
-                r.stages
-                    .last()
-                    .map(|h| (format!("{} thread(s): whole frame", r.threads), h))
+                r.stages.last().map(|h| {
+                    let model = r
+                        .model
+                        .file_stem()
+                        .map(|s| s.to_string_lossy())
+                        .unwrap_or_default();
+                    (
+                        format!("{model}, {}, {} thread(s)", r.mode.name(), r.threads),
+                        h,
+                    )
+                })
             })
             .collect();
         plot::plot_distributions(path, "perception time per frame", &series)
@@ -500,7 +514,10 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
     sections.push(("core", run_core(&core_args, out)));
     sections.push(("alloc", run_alloc(&AllocArgs { runs: 1 }, out)));
     let perception_args = PerceptionArgs {
-        model: PathBuf::from("target/perception-bench/hourglass8.onnx"),
+        models: vec![
+            PathBuf::from("perception_proc/models/car_keypoints.onnx"),
+            PathBuf::from("target/perception-bench/hourglass8.onnx"),
+        ],
         detector: None,
         threads: vec![1, 2],
         frames: args.perception_frames,

@@ -1,0 +1,134 @@
+//! The shipped keypoint model on desired views of held-out cars, through the command a user
+//! runs: `crossvs-perception desired --image` (no detector: the letterboxed frame, then the
+//! crop of the box of its keypoints), against the renderer's projected truth.
+//!
+//! The cars and paints are the test split of the training data set (seed 1, the one the
+//! shipped model was trained on: `crossvs-sim dataset --seed 1`): shapes and hue bands that
+//! were never in training. The views are that split's views with what a desired view is
+//! (the car in full view at 4-10 m, nothing in between): the data set's view ranges with
+//! the distance narrowed and the occluders left out.
+//!
+//! The issue's target for this figure is a median error of 1 px; the test asserts a
+//! regression bound above it (the measured figure is printed, and the README quotes it).
+//! The keypoint model: `CROSSVS_KEYPOINT_MODEL`, else the shipped
+//! `perception_proc/models/car_keypoints.onnx`.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use crossvs_sim::dataset::{image_seed, render_image, split_cars, split_seed, Split, SplitCars};
+use crossvs_sim::render::output::Visibility;
+use crossvs_sim::render::{Renderer, SUPERSAMPLING};
+use crossvs_sim::dataset::sample::ViewRanges;
+use crossvs_tests::{binaries, temp_dir, workspace_root};
+use firmware_core::camera::CameraIntrinsics;
+
+/// The data set seed of the shipped model's training data (its card says so).
+const DATASET_SEED: u64 = 1;
+/// Desired views measured.
+const VIEWS: usize = 24;
+/// Regression bounds (the measured figures are printed).
+const MAX_MEDIAN_PX: f64 = 2.5;
+const MAX_P90_PX: f64 = 8.0;
+const MIN_VISIBLE_DETECTED: f64 = 0.85;
+
+fn model() -> PathBuf {
+    std::env::var_os("CROSSVS_KEYPOINT_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("perception_proc/models/car_keypoints.onnx"))
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+#[test]
+fn desired_views_of_held_out_cars_match_the_projected_truth() {
+    let model = model();
+    assert!(model.is_file(), "{} missing", model.display());
+    let dir = temp_dir("shipped-model");
+    let cars = split_cars(DATASET_SEED).expect("the data set's cars");
+    let test_cars = SplitCars::of(Split::Test, &cars);
+    let ranges = ViewRanges {
+        distance_m: [4.0, 10.0],
+        occluder_probability: 0.0,
+        ..ViewRanges::default()
+    };
+    let mut renderer = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
+    let s_seed = split_seed(DATASET_SEED, Split::Test);
+
+    let mut errors = Vec::new();
+    let (mut visible, mut visible_detected) = (0usize, 0usize);
+    let (mut hidden, mut hidden_detected) = (0usize, 0usize);
+    let mut cars_seen = std::collections::BTreeSet::new();
+    for k in 0..VIEWS {
+        let image = render_image(&mut renderer, &test_cars, image_seed(s_seed, k), &ranges)
+            .expect("rendering a desired view");
+        cars_seen.insert(image.car.clone());
+        let png = dir.join(format!("desired_{k:02}.png"));
+        image.frame.image.write_png(&png).unwrap();
+        let out = dir.join(format!("desired_{k:02}.json"));
+        let run = Command::new(&binaries().perception)
+            .args(["desired", "--image"])
+            .arg(&png)
+            .arg("--out")
+            .arg(&out)
+            .arg("--model")
+            .arg(&model)
+            .output()
+            .expect("running crossvs-perception desired");
+        assert!(
+            run.status.success(),
+            "crossvs-perception desired failed: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        let detected = doc["keypoints"].as_array().expect("keypoints");
+        assert_eq!(detected.len(), image.frame.keypoints.len());
+        for (truth, found) in image.frame.keypoints.iter().zip(detected) {
+            let is_detected = found["detected"].as_bool().expect("detected");
+            match truth.visibility {
+                Visibility::Visible => {
+                    visible += 1;
+                    if is_detected {
+                        visible_detected += 1;
+                        let p = truth.pixel.expect("a visible keypoint has a pixel");
+                        let du = found["u_px"].as_f64().unwrap() - p.x;
+                        let dv = found["v_px"].as_f64().unwrap() - p.y;
+                        errors.push(du.hypot(dv));
+                    }
+                }
+                Visibility::Occluded | Visibility::Outside => {
+                    hidden += 1;
+                    hidden_detected += usize::from(is_detected);
+                }
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    assert!(errors.len() > VIEWS * 4, "too few detected keypoints");
+    let median = quantile(&errors, 0.5);
+    let p90 = quantile(&errors, 0.9);
+    let visible_share = visible_detected as f64 / visible as f64;
+    let hidden_share = 1.0 - hidden_detected as f64 / hidden.max(1) as f64;
+    println!(
+        "{} desired views of {} held-out cars at 4-10 m, {}: visible keypoints' image error \
+         median {median:.2} px, p90 {p90:.2} px (target median <= 1 px); visible detected \
+         {:.1} % ({visible_detected}/{visible}); occluded or outside not detected {:.1} % \
+         ({}/{hidden})",
+        VIEWS,
+        cars_seen.len(),
+        model.display(),
+        100.0 * visible_share,
+        100.0 * hidden_share,
+        hidden - hidden_detected,
+    );
+    assert!(median <= MAX_MEDIAN_PX, "median {median:.2} px");
+    assert!(p90 <= MAX_P90_PX, "p90 {p90:.2} px");
+    assert!(
+        visible_share >= MIN_VISIBLE_DETECTED,
+        "visible detected {visible_share:.3}"
+    );
+}
