@@ -16,10 +16,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+use crossvs_sim::dataset::sample::ViewRanges;
 use crossvs_sim::dataset::{image_seed, render_image, split_cars, split_seed, Split, SplitCars};
 use crossvs_sim::render::output::Visibility;
 use crossvs_sim::render::{Renderer, SUPERSAMPLING};
-use crossvs_sim::dataset::sample::ViewRanges;
 use crossvs_tests::{binaries, temp_dir, workspace_root};
 use firmware_core::camera::CameraIntrinsics;
 
