@@ -25,6 +25,8 @@ pub mod runtime;
 pub mod shm_source;
 #[cfg(feature = "runtime")]
 pub mod source;
+#[cfg(feature = "runtime")]
+pub mod video;
 
 pub use decode::{decode_heatmap, decode_heatmaps, DecodeError, HeatmapPeak};
 pub use description::{DescriptionError, KeypointModelSpec};

@@ -1,6 +1,6 @@
 //! `crossvs-perception`: frames through the keypoint model to `crossvs/keypoints`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -94,6 +94,14 @@ struct RunArgs {
     /// Wait until a subscriber is connected before the first frame (at most this many seconds).
     #[arg(long)]
     wait_subscriber_s: Option<f64>,
+    /// Also write every processed frame with its detected keypoints and crop box drawn on
+    /// it to this MJPG AVI (after publishing; a failing writer is reported and dropped,
+    /// perception goes on).
+    #[arg(long)]
+    video_out: Option<PathBuf>,
+    /// Frame rate written into the annotated video's header.
+    #[arg(long, default_value_t = 10.0)]
+    video_fps: f64,
 }
 
 #[derive(Args)]
@@ -218,6 +226,10 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
             );
         }
     }
+    let mut video = args
+        .video_out
+        .as_deref()
+        .map(|p| perception_proc::video::AnnotatedVideo::new(p, args.video_fps));
     tracing::info!(source = source.description(), service = %args.service, "publishing");
     let mut processed = 0u64;
     let mut failed = 0u64;
@@ -269,11 +281,30 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                     .iter()
                     .filter(|k| k.is_usable())
                     .count() as u64;
+                if let Some(v) = video.as_mut() {
+                    if let Err(e) = v.write(&frame, &result) {
+                        tracing::warn!(error = %e, "annotated video stopped");
+                        video = None;
+                    }
+                }
             }
             Err(e) => {
                 failed += 1;
                 tracing::warn!(frame = frame.index, error = %e, "frame not processed");
             }
+        }
+    }
+    if let Some(mut v) = video {
+        match v.finish() {
+            Ok(()) => eprintln!(
+                "annotated video: {} frames in {}",
+                v.frames(),
+                args.video_out
+                    .as_deref()
+                    .unwrap_or(Path::new("?"))
+                    .display()
+            ),
+            Err(e) => tracing::warn!(error = %e, "annotated video"),
         }
     }
     let stats = publisher.stats();
