@@ -14,6 +14,8 @@ source .cache/env.sh
 # iceoryx2 ground truth), and tell the tests not to run cargo themselves.
 cargo build --workspace --bins --features crossvs-sim/ipc,crossvs-bebop/iceoryx2
 export CROSSVS_TESTS_NO_BUILD=1
+# The READMEs' deterministic tables must be what the code makes now (a stale one fails).
+CROSSVS_FIGURES_BIN_DIR=target/debug ./scripts/figures.sh --check
 if cargo nextest --version >/dev/null 2>&1; then
     cargo nextest run --workspace --no-fail-fast
 else
