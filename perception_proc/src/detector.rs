@@ -21,7 +21,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::{TensorElementType, TensorRef};
 
-use crate::description::car_class_from_names;
+use crate::description::{car_class_from_names, MAX_INPUT_SIDE};
 use crate::geometry::{BoxPx, CropTransform};
 use crate::model::{self, LoadedModel, ModelError, SessionOptions};
 use crate::runtime::Runtime;
@@ -147,9 +147,7 @@ impl Detector {
                 "input {ty:?} {dims:?}, expected float32 [1, 3, H, W]"
             )));
         }
-        // Dynamic-size exports default to 640x640.
-        let input_height = if dims[2] > 0 { dims[2] as u32 } else { 640 };
-        let input_width = if dims[3] > 0 { dims[3] as u32 } else { 640 };
+        let (input_width, input_height) = input_size(dims[3], dims[2]).map_err(&contract_err)?;
 
         let outputs = model.session.outputs();
         let first = outputs
@@ -311,6 +309,22 @@ impl Detector {
     }
 }
 
+/// The detector's input size from its declared width and height: a dynamic side (0 or
+/// negative in ONNX) is the exports' default 640; a declared side must be at most
+/// [`MAX_INPUT_SIDE`] (the input buffer is allocated from it).
+pub fn input_size(width: i64, height: i64) -> Result<(u32, u32), String> {
+    let side = |d: i64, what: &str| -> Result<u32, String> {
+        if d <= 0 {
+            return Ok(640);
+        }
+        u32::try_from(d)
+            .ok()
+            .filter(|&v| v <= MAX_INPUT_SIDE)
+            .ok_or_else(|| format!("input {what} {d} is larger than {MAX_INPUT_SIDE}"))
+    };
+    Ok((side(width, "width")?, side(height, "height")?))
+}
+
 /// Car candidates (input-pixel edge boxes and scores) from a raw output `1 x a x b`;
 /// `None` when the shape does not fit the layout.
 pub fn decode_yolo(
@@ -401,6 +415,25 @@ pub fn nms(mut boxes: Vec<(BoxPx, f32)>, iou_threshold: f32) -> Vec<(BoxPx, f32)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn declared_input_sizes_are_bounded_and_dynamic_ones_default() {
+        assert_eq!(input_size(640, 480), Ok((640, 480)));
+        assert_eq!(input_size(-1, 0), Ok((640, 640)));
+        assert_eq!(
+            input_size(MAX_INPUT_SIDE as i64, 1),
+            Ok((MAX_INPUT_SIDE, 1))
+        );
+        // Too large, or a side that a cast to u32 would have wrapped to 640.
+        for (w, h) in [
+            (MAX_INPUT_SIDE as i64 + 1, 640),
+            (640, (1 << 32) + 640),
+            (i64::MAX, i64::MAX),
+        ] {
+            let e = input_size(w, h).expect_err("too large");
+            assert!(e.contains("larger than 4096"), "{e}");
+        }
+    }
 
     #[test]
     fn nms_keeps_the_best_of_overlapping_boxes() {
