@@ -10,6 +10,8 @@ pub mod description;
 pub mod desired;
 #[cfg(feature = "runtime")]
 pub mod detector;
+#[cfg(feature = "runtime")]
+pub mod frame_log;
 pub mod geometry;
 #[cfg(feature = "runtime")]
 pub mod keypoint;
@@ -30,6 +32,8 @@ pub use decode::{decode_heatmap, decode_heatmaps, DecodeError, HeatmapPeak};
 pub use description::{DescriptionError, KeypointModelSpec};
 #[cfg(feature = "runtime")]
 pub use detector::{Detection, Detector, DetectorConfig, YoloLayout};
+#[cfg(feature = "runtime")]
+pub use frame_log::{FrameLog, FrameLogError};
 pub use geometry::{BoxPx, CropTransform};
 #[cfg(feature = "runtime")]
 pub use keypoint::KeypointModel;

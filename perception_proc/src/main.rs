@@ -10,9 +10,10 @@ use clap::{Args, Parser, Subcommand};
 use perception_proc::bench::{self, BenchOptions};
 use perception_proc::desired::DesiredKeypoints;
 use perception_proc::{
-    Detector, DetectorConfig, FrameSource, KeypointModel, KeypointPublisher, Perception,
+    Detector, DetectorConfig, FrameLog, FrameSource, KeypointModel, KeypointPublisher, Perception,
     PipelineConfig, Runtime, SessionOptions, SourceSpec, YoloLayout,
 };
+use shm_schemas::KeypointFrame;
 
 #[derive(Parser)]
 #[command(
@@ -94,6 +95,11 @@ struct RunArgs {
     /// Wait until a subscriber is connected before the first frame (at most this many seconds).
     #[arg(long)]
     wait_subscriber_s: Option<f64>,
+    /// Log every processed frame (JPEG) and its keypoints to this new MCAP file, in
+    /// Foxglove's schemas, stamped with the capture time (opens beside the servo's flight
+    /// log); refused if the file exists.
+    #[arg(long)]
+    log_frames: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -196,6 +202,12 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     )?;
     let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id)?;
     let mut publisher = KeypointPublisher::new(&args.service)?;
+    let mut frame_log = args
+        .log_frames
+        .as_deref()
+        .map(FrameLog::create)
+        .transpose()?;
+    let mut log_ns = 0u64;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
@@ -248,8 +260,21 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         };
         match perception.process(&frame) {
             Ok(result) => {
-                publisher.publish(result.frame)?;
+                let sequence = publisher.publish(result.frame)?;
                 processed += 1;
+                if let Some(log) = frame_log.as_mut() {
+                    let t0 = std::time::Instant::now();
+                    let logged = KeypointFrame {
+                        sequence,
+                        ..result.frame
+                    };
+                    if let Err(e) = log.write(&frame.image, &logged) {
+                        // The keypoints matter more than their record: keep publishing.
+                        tracing::error!(error = %e, "frame log stopped");
+                        frame_log = None;
+                    }
+                    log_ns += t0.elapsed().as_nanos() as u64;
+                }
                 let latency_ns =
                     perception_proc::clock::monotonic_ns().saturating_sub(frame.capture_time_ns);
                 window.frames += 1;
@@ -276,6 +301,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         source.dropped(),
         failed
     );
+    if let Some(log) = frame_log {
+        let path = log.path().to_path_buf();
+        let frames = log.finish()?;
+        eprintln!(
+            "frame log {}: {frames} frames ({:.1} ms a frame to encode and write)",
+            path.display(),
+            log_ns as f64 / frames.max(1) as f64 / 1e6
+        );
+    }
     Ok(())
 }
 

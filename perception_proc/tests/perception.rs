@@ -1005,6 +1005,77 @@ fn publisher_process_to_subscriber_over_iceoryx2() {
     eprintln!("received {} of {N} frames", frames.len());
 }
 
+/// `run --log-frames`: every processed frame as a JPEG and its keypoints, read back by an
+/// independent MCAP reader that validates every message against its Foxglove schema
+/// (`crossvs_foxglove::check`: the `mcap` and `jsonschema` packages from PyPI); the
+/// keypoints are where the blobs were drawn, both channels carry each frame's capture time.
+#[test]
+fn run_logs_every_frame_and_its_keypoints_in_foxglove_schemas() {
+    use perception_proc::frame_log::{IMAGE_TOPIC, KEYPOINTS_TOPIC};
+    let dir = scratch("frame-log");
+    let video = dir.join("blobs.avi");
+    const N: usize = 8;
+    write_blob_video(&video, N);
+    let log = dir.join("frames.mcap");
+    let lib = common::ort_lib();
+    let run = || {
+        Command::new(BIN)
+            .args(["run", "--source", video.to_str().unwrap(), "--model"])
+            .arg(model("kp_blobs"))
+            .args(["--ort-lib", lib.to_str().unwrap(), "--no-tracking"])
+            .args([
+                "--service",
+                &format!("crossvs/test/frame-log-{}", std::process::id()),
+            ])
+            .arg("--log-frames")
+            .arg(&log)
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap()
+    };
+    let out = run();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("{N} frames (")), "{stderr}");
+    eprintln!("{stderr}");
+
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("foxglove-venv");
+    let report =
+        crossvs_foxglove::check::check_logs(&venv, &[&log]).unwrap_or_else(|e| panic!("{e}"));
+    let topics = &report[log.to_str().unwrap()];
+    let times = |topic: &str, key: &str| -> Vec<u64> {
+        let v = topics[topic][key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{topic} in {topics}"));
+        v.iter().map(|x| x.as_u64().unwrap()).collect()
+    };
+    assert_eq!(topics[IMAGE_TOPIC]["schema"], "foxglove.CompressedImage");
+    assert_eq!(
+        topics[KEYPOINTS_TOPIC]["schema"],
+        "foxglove.ImageAnnotations"
+    );
+    let stamps = times(IMAGE_TOPIC, "timestamps");
+    assert_eq!(stamps.len(), N);
+    assert!(stamps.windows(2).all(|w| w[1] > w[0]), "{stamps:?}");
+    assert_eq!(times(IMAGE_TOPIC, "log_times"), stamps);
+    assert_eq!(times(KEYPOINTS_TOPIC, "timestamps"), stamps);
+    assert_eq!(times(KEYPOINTS_TOPIC, "log_times"), stamps);
+    let last = &topics[KEYPOINTS_TOPIC]["last"]["points"][0]["points"];
+    let drawn = video_positions(N - 1);
+    assert_eq!(last.as_array().unwrap().len(), drawn.len(), "{last}");
+    for (p, &(x, y)) in last.as_array().unwrap().iter().zip(&drawn) {
+        let (u, v) = (p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap());
+        assert!((u - x).hypot(v - y) < 0.8, "{p} vs ({x}, {y})");
+    }
+
+    // A log is never overwritten.
+    let before = std::fs::read(&log).unwrap();
+    let again = run();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
+    assert_eq!(std::fs::read(&log).unwrap(), before);
+}
+
 #[test]
 fn live_source_drops_stale_frames_and_counts_them() {
     let dir = scratch("live");

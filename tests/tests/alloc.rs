@@ -133,7 +133,7 @@ fn the_loop_body_allocates_nothing_per_tick_after_warm_up() {
             let t = telemetry(&record);
             std::hint::black_box(t);
             std::hint::black_box(link.ground_truth());
-            log.push(&record);
+            log.push_with_map(&record, &host.servo().reconstruction().points());
             record
         });
         let n = ALLOCATIONS.load(Ordering::Relaxed) - before;

@@ -95,4 +95,64 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     assert_eq!(outcome.figure10, Some(out.join("figure10.png")));
+    foxglove_channels_match_the_ticks(&outcome.flight_log);
+}
+
+/// The visual run's flight log opens in Foxglove: an independent reader (the `mcap` and
+/// `jsonschema` packages from PyPI) validates every message of its Foxglove channels, and
+/// their counts and time stamps follow from the tick records.
+fn foxglove_channels_match_the_ticks(path: &std::path::Path) {
+    use crossvs_servo::flightlog::foxglove::{KEYPOINTS_TOPIC, SCENE_TOPIC, TF_TOPIC};
+    use shm_schemas::vehicle_flags::POSE_VALID;
+    let log = crossvs_servo::flightlog::read_log(path).unwrap();
+    let venv = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("foxglove-venv");
+    let report =
+        crossvs_foxglove::check::check_logs(&venv, &[path]).unwrap_or_else(|e| panic!("{e}"));
+    let topics = &report[path.to_str().unwrap()];
+    let u64s = |topic: &str, key: &str| -> Vec<u64> {
+        let v = topics[topic][key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{topic} in {topics}"));
+        v.iter().map(|x| x.as_u64().unwrap()).collect()
+    };
+    // One annotation set per frame the servo used, stamped with its capture time.
+    let mut frames: Vec<(u64, u64, u64)> = log
+        .records
+        .iter()
+        .filter(|r| r.has_frame == 1)
+        .map(|r| (r.frame.sequence, r.frame.capture_time_ns, r.now_ns))
+        .collect();
+    frames.dedup_by_key(|f| (f.0, f.1));
+    assert!(frames.len() > 50, "{} frames", frames.len());
+    assert_eq!(
+        u64s(KEYPOINTS_TOPIC, "timestamps"),
+        frames.iter().map(|f| f.1).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        u64s(KEYPOINTS_TOPIC, "log_times"),
+        frames.iter().map(|f| f.2).collect::<Vec<_>>()
+    );
+    // Transforms on every tick with an estimated, desired or odometry pose.
+    let posed: Vec<u64> = log
+        .records
+        .iter()
+        .filter(|r| r.outputs.pose_flags != 0 || r.vehicle.flags & POSE_VALID != 0)
+        .map(|r| r.now_ns)
+        .collect();
+    assert_eq!(u64s(TF_TOPIC, "log_times"), posed);
+    // The last scene holds the map of its tick: the reconstructed car.
+    let scene_times = u64s(SCENE_TOPIC, "log_times");
+    let last = *scene_times.last().expect("a scene update");
+    let record = log.records.iter().find(|r| r.now_ns == last).unwrap();
+    let entities = topics[SCENE_TOPIC]["last"]["entities"].as_array().unwrap();
+    let map = entities.iter().find(|e| e["id"] == "map").unwrap();
+    assert_eq!(
+        map["spheres"].as_array().unwrap().len() as u32,
+        record.outputs.map_points
+    );
+    assert!(
+        record.outputs.map_points >= 4,
+        "{} map points",
+        record.outputs.map_points
+    );
 }

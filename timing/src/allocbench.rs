@@ -200,7 +200,9 @@ pub fn host_loop(
                 ports.out.ground_truth(&gt);
             }
         });
-        let (_, push) = count_allocations(|| log.push(&record));
+        let (_, push) = count_allocations(|| {
+            log.push_with_map(&record, &host.servo().reconstruction().points())
+        });
         let steps = [drain, core, publish, push];
         for (total, c) in r.steps.iter_mut().zip(&steps) {
             total.1 = sum(&total.1, c);

@@ -205,7 +205,8 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
             ports.out.ground_truth(&gt);
         }
         if let Some(log) = log.as_mut() {
-            log.push(&record);
+            // The map is copied into the ring (no allocation); the writer thread encodes it.
+            log.push_with_map(&record, &host.servo().reconstruction().points());
         }
         previous_work_ns = monotonic_ns().saturating_sub(wake.woke_ns);
     }

@@ -16,8 +16,12 @@
 //!   tick number (low 32 bits). This is what replay reads.
 //! - Channel `crossvs/telemetry`, encoding `json` with a JSON Schema: a readable summary
 //!   per tick (state, errors, command, counters) for Foxglove's plots.
+//! - Channels in Foxglove's well-known schemas (JSON, see [`foxglove`]): the keypoints as
+//!   image annotations, the estimated, desired and odometry poses as frame transforms, and
+//!   a 3D scene of the reconstructed car and the camera path.
 //!
-//! Raw bytes keep replay exact (every f64 bit); the JSON channel is for people.
+//! Raw bytes keep replay exact (every f64 bit); the JSON channels are for people, and the
+//! reader skips them.
 //!
 //! # A black box
 //! - A log is never overwritten or shared: [`FlightLog::start`] and [`write_log`] create
@@ -36,11 +40,12 @@
 //!
 //! # Modules
 //! One concern each: [`record`] (the tick codec), [`header`] (the header and build id),
-//! [`telemetry`] (the readable JSON channel), [`writer`] (files, the MCAP writer and the
+//! [`telemetry`] (the readable JSON channel), [`foxglove`] (the Foxglove channels), [`writer`] (files, the MCAP writer and the
 //! writer thread), [`reader`] (the linear reader). Their public items are re-exported here.
 
 use std::path::PathBuf;
 
+pub mod foxglove;
 pub mod header;
 pub mod reader;
 pub mod record;

@@ -278,7 +278,7 @@ fn a_log_cut_at_any_byte_reads_back_up_to_its_last_whole_record() {
         .end;
 
     // Every k-th byte, and each record's end with the bytes either side of it. k = 1:
-    // every byte (66,801 cuts of the 66,800-byte log, about 2.5 s in a debug build).
+    // every byte (82,592 cuts of the 82,591-byte log, about 5 s in a debug build).
     let k = 1;
     let mut cuts: Vec<usize> = (0..=bytes.len()).step_by(k).collect();
     for f in &frames {

@@ -10,8 +10,11 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use firmware_core::category::KeypointSet;
+
 use crate::ring::{ring, Consumer, Producer};
 
+use super::foxglove::FoxgloveChannels;
 use super::header::{LogHeader, HEADER_NAME};
 use super::record::{
     layout_text, TickRecord, RECORD_SIZE, TICK_ENCODING, TICK_SCHEMA, TICK_SCHEMA_ENCODING,
@@ -103,6 +106,7 @@ pub struct McapLogWriter<W: Write + Seek> {
     writer: mcap::Writer<W>,
     tick_channel: u16,
     telemetry_channel: u16,
+    foxglove: FoxgloveChannels,
     path: PathBuf,
     records: u64,
     flushed: u64,
@@ -146,10 +150,12 @@ impl<W: Write + Seek> McapLogWriter<W> {
         let telemetry_channel = writer
             .add_channel(telemetry_schema, TELEMETRY_TOPIC, "json", &BTreeMap::new())
             .map_err(m)?;
+        let foxglove = FoxgloveChannels::add(&mut writer).map_err(m)?;
         Ok(Self {
             writer,
             tick_channel,
             telemetry_channel,
+            foxglove,
             path: path.to_path_buf(),
             records: 0,
             flushed: 0,
@@ -157,8 +163,18 @@ impl<W: Write + Seek> McapLogWriter<W> {
         })
     }
 
-    /// Appends one record on both channels (buffered until [`Self::flush`]).
+    /// Appends one record on every channel (buffered until [`Self::flush`]); the scene
+    /// has no map.
     pub fn write(&mut self, r: &TickRecord) -> Result<(), LogError> {
+        self.write_with_map(r, None)
+    }
+
+    /// [`Self::write`], with the core's map points of this tick for the scene.
+    pub fn write_with_map(
+        &mut self,
+        r: &TickRecord,
+        map: Option<&KeypointSet>,
+    ) -> Result<(), LogError> {
         let m = |source| LogError::Mcap {
             path: self.path.clone(),
             source,
@@ -189,6 +205,19 @@ impl<W: Write + Seek> McapLogWriter<W> {
                 path: self.path.clone(),
                 source,
             })?;
+        for message in self.foxglove.messages(r, map) {
+            let header = mcap::records::MessageHeader {
+                channel_id: message.channel,
+                log_time: message.log_time,
+                ..header
+            };
+            self.writer
+                .write_to_known_channel(&header, message.json.as_bytes())
+                .map_err(|source| LogError::Mcap {
+                    path: self.path.clone(),
+                    source,
+                })?;
+        }
         self.records += 1;
         Ok(())
     }
@@ -219,10 +248,17 @@ impl<W: Write + Seek> McapLogWriter<W> {
     }
 }
 
+/// What the loop hands the writer thread: the tick's record and, optionally, the map.
+#[derive(Clone, Copy)]
+struct LogEntry {
+    record: TickRecord,
+    map: Option<KeypointSet>,
+}
+
 /// The loop's end of the flight log: push records, never blocks; a writer thread drains
 /// the ring into the file.
 pub struct FlightLog {
-    producer: Producer<TickRecord>,
+    producer: Producer<LogEntry>,
     stop: Arc<AtomicBool>,
     written: Arc<AtomicU64>,
     thread: Option<JoinHandle<Result<u64, LogError>>>,
@@ -230,12 +266,12 @@ pub struct FlightLog {
 }
 
 fn drain_into(
-    consumer: &mut Consumer<TickRecord>,
+    consumer: &mut Consumer<LogEntry>,
     writer: &mut McapLogWriter<BufWriter<File>>,
 ) -> Result<usize, LogError> {
     let mut n = 0;
-    while let Some(r) = consumer.pop() {
-        writer.write(&r)?;
+    while let Some(e) = consumer.pop() {
+        writer.write_with_map(&e.record, e.map.as_ref())?;
         n += 1;
     }
     Ok(n)
@@ -272,7 +308,7 @@ impl FlightLog {
         let sync_file = file.try_clone().map_err(io)?;
         let mut writer = McapLogWriter::new(BufWriter::new(file), path, header)?;
         writer.flush()?;
-        let (producer, mut consumer) = ring::<TickRecord>(capacity);
+        let (producer, mut consumer) = ring::<LogEntry>(capacity);
         let stop = Arc::new(AtomicBool::new(false));
         let stop_w = Arc::clone(&stop);
         let written = Arc::new(AtomicU64::new(0));
@@ -323,7 +359,19 @@ impl FlightLog {
     /// Queues a record for the writer; false (counted) when the ring is full. Never blocks,
     /// never allocates.
     pub fn push(&mut self, record: &TickRecord) -> bool {
-        self.producer.push(record)
+        self.producer.push(&LogEntry {
+            record: *record,
+            map: None,
+        })
+    }
+
+    /// [`Self::push`] with the core's map points of this tick, for the log's 3D scene
+    /// (the reconstructed car). Never blocks, never allocates.
+    pub fn push_with_map(&mut self, record: &TickRecord, map: &KeypointSet) -> bool {
+        self.producer.push(&LogEntry {
+            record: *record,
+            map: Some(*map),
+        })
     }
 
     /// Records dropped so far.

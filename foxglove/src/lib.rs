@@ -1,0 +1,17 @@
+//! Foxglove's well-known message schemas in their JSON Schema encoding, and the crossvs
+//! messages in them, so that the MCAP logs (the servo's flight log, the perception's frame
+//! log) open in Foxglove with images, keypoints, poses and the 3D scene.
+//!
+//! Channels written with these schemas use message encoding [`MESSAGE_ENCODING`] and schema
+//! encoding [`SCHEMA_ENCODING`]. Time stamps are CLOCK_MONOTONIC nanoseconds, the clock of
+//! every crossvs process, so logs of one flight line up when opened together.
+#![warn(missing_docs)]
+
+pub mod check;
+pub mod messages;
+pub mod schemas;
+
+/// MCAP message encoding of the Foxglove channels.
+pub const MESSAGE_ENCODING: &str = "json";
+/// MCAP schema encoding of the Foxglove channels.
+pub const SCHEMA_ENCODING: &str = "jsonschema";
