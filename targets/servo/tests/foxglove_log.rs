@@ -185,7 +185,7 @@ fn the_foxglove_channels_validate_against_their_schemas_and_match_the_flight() {
     assert!(last.iter().all(|t| t["parent_frame_id"] == "world"));
 
     // Scene: at most one update per period, the last one holds the final map and the
-    // whole camera path (a point per tick: the camera moves 3 cm > 1 cm each tick).
+    // whole camera path (a point per tick: the camera moves 3 cm > 2 cm each tick).
     let scene = topic(SCENE_TOPIC);
     assert_eq!(scene["schema"], "foxglove.SceneUpdate");
     let times = u64s(&scene["log_times"]);

@@ -40,11 +40,13 @@ pub const DESIRED_FRAME: &str = "camera_desired";
 /// The vehicle's body as its odometry reports it.
 pub const BODY_FRAME: &str = "body";
 /// Shortest time between two scene updates (log time).
-pub const SCENE_PERIOD_NS: u64 = 200_000_000;
+pub const SCENE_PERIOD_NS: u64 = 500_000_000;
 /// The camera path gets a point when the camera moved at least this far (metres).
-pub const PATH_STEP_M: f64 = 0.01;
-/// Longest camera path kept; past it, every other point is dropped.
-pub const MAX_PATH_POINTS: usize = 20_000;
+pub const PATH_STEP_M: f64 = 0.02;
+/// Longest camera path kept; past it, every other point is dropped. Each scene update
+/// holds the whole path (so Foxglove shows it after a seek), about 60 bytes a point: at
+/// most about 120 KB an update.
+pub const MAX_PATH_POINTS: usize = 2_000;
 /// Diameter of a map point's sphere, metres.
 const MAP_POINT_DIAMETER_M: f64 = 0.08;
 const MAP_COLOR: Color = Color::rgb(0.9, 0.2, 0.2);
