@@ -10,9 +10,10 @@ use clap::{Args, Parser, Subcommand};
 use perception_proc::bench::{self, BenchOptions};
 use perception_proc::desired::DesiredKeypoints;
 use perception_proc::{
-    Detector, DetectorConfig, FrameSource, KeypointModel, KeypointPublisher, Perception,
+    Detector, DetectorConfig, FrameLog, FrameSource, KeypointModel, KeypointPublisher, Perception,
     PipelineConfig, Runtime, SessionOptions, SourceSpec, YoloLayout,
 };
+use shm_schemas::KeypointFrame;
 
 #[derive(Parser)]
 #[command(
@@ -102,6 +103,11 @@ struct RunArgs {
     /// Frame rate written into the annotated video's header.
     #[arg(long, default_value_t = 10.0)]
     video_fps: f64,
+    /// Log every processed frame (JPEG) and its keypoints to this new MCAP file, in
+    /// Foxglove's schemas, stamped with the capture time (opens beside the servo's flight
+    /// log); refused if the file exists.
+    #[arg(long)]
+    log_frames: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -212,6 +218,12 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     )?;
     let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id)?;
     let mut publisher = KeypointPublisher::new(&args.service)?;
+    let mut frame_log = args
+        .log_frames
+        .as_deref()
+        .map(FrameLog::create)
+        .transpose()?;
+    let mut log_ns = 0u64;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
@@ -268,7 +280,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         };
         match perception.process(&frame) {
             Ok(result) => {
-                publisher.publish(result.frame)?;
+                let sequence = publisher.publish(result.frame)?;
                 processed += 1;
                 let latency_ns =
                     perception_proc::clock::monotonic_ns().saturating_sub(frame.capture_time_ns);
@@ -281,6 +293,19 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                     .iter()
                     .filter(|k| k.is_usable())
                     .count() as u64;
+                if let Some(log) = frame_log.as_mut() {
+                    let t0 = std::time::Instant::now();
+                    let logged = KeypointFrame {
+                        sequence,
+                        ..result.frame
+                    };
+                    if let Err(e) = log.write(&frame.image, &logged) {
+                        // The keypoints matter more than their record: keep publishing.
+                        tracing::error!(error = %e, "frame log stopped");
+                        frame_log = None;
+                    }
+                    log_ns += t0.elapsed().as_nanos() as u64;
+                }
                 if let Some(v) = video.as_mut() {
                     if let Err(e) = v.write(&frame, &result) {
                         tracing::warn!(error = %e, "annotated video stopped");
@@ -315,6 +340,15 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         source.dropped(),
         failed
     );
+    if let Some(log) = frame_log {
+        let path = log.path().to_path_buf();
+        let frames = log.finish()?;
+        eprintln!(
+            "frame log {}: {frames} frames ({:.1} ms a frame to encode and write)",
+            path.display(),
+            log_ns as f64 / frames.max(1) as f64 / 1e6
+        );
+    }
     Ok(())
 }
 
