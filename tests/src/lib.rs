@@ -258,3 +258,496 @@ pub fn replay_with_binary(log: &Path) -> ReplayRun {
         stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
     }
 }
+
+// ---------------------------------------------------------------------------------------
+// Processes of the fault tests. Every test starts its processes through these functions,
+// so that a command that moves changes here only.
+
+/// A child process of a test (stdout and stderr into a file), SIGKILLed when dropped.
+#[derive(Debug)]
+pub struct Proc {
+    name: String,
+    child: Option<std::process::Child>,
+    log: PathBuf,
+}
+
+impl Proc {
+    /// Starts `command`, its output into `log`.
+    pub fn spawn(name: &str, mut command: Command, log: &Path) -> Self {
+        let out = std::fs::File::create(log).expect("creating a process log");
+        let err = out.try_clone().expect("cloning a process log");
+        let child = command
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Self {
+            name: name.to_string(),
+            child: Some(child),
+            log: log.to_path_buf(),
+        }
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> libc::pid_t {
+        self.child.as_ref().map_or(0, |c| c.id() as libc::pid_t)
+    }
+
+    /// Sends `signal` (SIGSTOP, SIGCONT, SIGUSR1, SIGTERM, SIGKILL, ...).
+    pub fn signal(&self, signal: libc::c_int) {
+        if self.child.is_some() {
+            // SAFETY: signalling our own child, which has not been reaped.
+            let rc = unsafe { libc::kill(self.pid(), signal) };
+            assert_eq!(rc, 0, "kill({}, {signal}) for {}", self.pid(), self.name);
+        }
+    }
+
+    /// Waits up to `limit` for it to exit.
+    pub fn wait_exit(&mut self, limit: std::time::Duration) -> Option<std::process::ExitStatus> {
+        let t0 = std::time::Instant::now();
+        let child = self.child.as_mut()?;
+        loop {
+            if let Ok(Some(s)) = child.try_wait() {
+                self.child = None;
+                return Some(s);
+            }
+            if t0.elapsed() > limit {
+                return None;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// Its output so far.
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Its output file.
+    pub fn log_path(&self) -> &Path {
+        &self.log
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = &self.child {
+            // A stopped child must run to die cleanly.
+            // SAFETY: signalling our own child.
+            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGCONT) };
+        }
+        self.kill();
+    }
+}
+
+/// The servo config of a scenario (as `crossvs-servo config-from-scenario` writes it) on
+/// the iceoryx2 prefix `prefix`, with the simulated vehicle in the servo process.
+pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::ConfigFile {
+    let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
+    let dir = scenario.parent().unwrap_or(Path::new("."));
+    let resolved = file.resolve(dir).expect("resolving the scenario");
+    crossvs_servo::demo::config_from_scenario(&file, &resolved, dir, prefix, None)
+}
+
+/// `[link]` of `targets/servo/config/demo_bebop_emu.toml` pointed at an emulator on
+/// `127.0.0.1:tcp_port`, hovering on exit.
+pub fn emulator_link(tcp_port: u16) -> crossvs_servo::config::LinkToml {
+    let path = workspace_root().join("targets/servo/config/demo_bebop_emu.toml");
+    let (file, _) = crossvs_servo::config::ConfigFile::load(&path).expect("the emulator config");
+    let mut link = file.link;
+    let b = link
+        .bebop
+        .as_mut()
+        .expect("[link.bebop] in the emulator config");
+    b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
+    b.arsdk.d2c_port = 0;
+    b.on_exit = crossvs_servo::config::ExitAction::Hover;
+    link
+}
+
+/// Writes `config` as `dir/name` and returns its path.
+pub fn write_config(dir: &Path, name: &str, config: &crossvs_servo::config::ConfigFile) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, config.to_toml().expect("config to TOML")).expect("writing the config");
+    p
+}
+
+/// `crossvs-servo run --config CONFIG --log LOG` (output in `dir/servo-TAG.log`).
+pub fn spawn_servo_run(config: &Path, log: &Path, tag: &str, dir: &Path) -> Proc {
+    let mut c = Command::new(&binaries().servo);
+    c.args(["run", "--config"])
+        .arg(config)
+        .arg("--log")
+        .arg(log)
+        .args([
+            "--node-name",
+            &format!("servo-{tag}-{}", std::process::id()),
+        ]);
+    Proc::spawn(
+        "crossvs-servo run",
+        c,
+        &dir.join(format!("servo-{tag}.log")),
+    )
+}
+
+/// The synthetic perception, `crossvs-sim keypoints --scenario SCENARIO --prefix PREFIX`,
+/// following the true pose on `PREFIX/sim/ground_truth`.
+pub fn spawn_keypoints(scenario: &Path, prefix: &str, tag: &str, dir: &Path) -> Proc {
+    let mut c = Command::new(&binaries().sim);
+    c.args(["keypoints", "--scenario"])
+        .arg(scenario)
+        .args(["--prefix", prefix])
+        .args([
+            "--node-name",
+            &format!("camera-{tag}-{}", std::process::id()),
+        ]);
+    Proc::spawn(
+        "crossvs-sim keypoints",
+        c,
+        &dir.join(format!("keypoints-{tag}.log")),
+    )
+}
+
+/// A running `crossvs-bebop-emu`.
+#[derive(Debug)]
+pub struct Emulator {
+    /// The process.
+    pub proc: Proc,
+    /// Its TCP handshake port.
+    pub tcp_port: u16,
+    /// Its truth log (JSON lines, [`read_truth`]).
+    pub truth_log: PathBuf,
+}
+
+/// Starts `crossvs-bebop-emu` on free ports on the ground below the scenario's start (same
+/// heading), publishing its true pose on `PREFIX/sim/ground_truth` and writing its truth log
+/// into `dir`.
+pub fn spawn_emulator(scenario: &Path, prefix: &str, dir: &Path) -> Emulator {
+    let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
+    let resolved = file
+        .resolve(scenario.parent().unwrap_or(Path::new(".")))
+        .expect("resolving the scenario");
+    let s = resolved.vehicle.state(0);
+    let [w, x, y, z] = s.orientation_wxyz;
+    let yaw_deg = (2.0 * (w * z + x * y))
+        .atan2(1.0 - 2.0 * (y * y + z * z))
+        .to_degrees();
+    let truth_log = dir.join("emulator-truth.jsonl");
+    let mut c = Command::new(&binaries().emulator);
+    c.args([
+        "--bind",
+        "127.0.0.1",
+        "--tcp-port",
+        "0",
+        "--c2d-port",
+        "0",
+        "--start",
+    ])
+    .arg(s.position_m[0].to_string())
+    .arg(s.position_m[1].to_string())
+    .arg("0")
+    .arg("--start-yaw-deg")
+    .arg(yaw_deg.to_string())
+    .arg("--iceoryx2")
+    .arg("--ground-truth-service")
+    .arg(format!("{prefix}/sim/ground_truth"))
+    .arg("--truth-log")
+    .arg(&truth_log)
+    .env("RUST_LOG", "info");
+    let proc = Proc::spawn("crossvs-bebop-emu", c, &dir.join("emulator.log"));
+    let t0 = std::time::Instant::now();
+    loop {
+        let port = proc
+            .output()
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("tcp=").and_then(|p| p.parse().ok()));
+        if let Some(tcp_port) = port {
+            return Emulator {
+                proc,
+                tcp_port,
+                truth_log,
+            };
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(15),
+            "the emulator did not start: {}",
+            proc.output()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// One physics step of the emulator's truth log.
+#[derive(Clone, Debug)]
+pub struct TruthStep {
+    /// CLOCK_MONOTONIC, ns (the servo's clock).
+    pub mono_ns: u64,
+    /// World position, m.
+    pub position_m: [f64; 3],
+    /// World velocity, m/s.
+    pub velocity_m_s: [f64; 3],
+    /// The PCMD in force (`[flag, roll, pitch, yaw, gaz]`; all zero: hover).
+    pub pcmd: [i64; 5],
+    /// The flying state's name.
+    pub flying_state: String,
+}
+
+impl TruthStep {
+    /// Horizontal speed, m/s.
+    pub fn horizontal_speed_m_s(&self) -> f64 {
+        self.velocity_m_s[0].hypot(self.velocity_m_s[1])
+    }
+
+    /// Whether the PCMD in force is a hover (no stick moved).
+    pub fn pcmd_hover(&self) -> bool {
+        self.pcmd[1..].iter().all(|v| *v == 0)
+    }
+}
+
+/// The `"step"` records of an emulator truth log written so far.
+pub fn read_truth(path: &Path) -> Vec<TruthStep> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let f3 = |v: &serde_json::Value| -> [f64; 3] {
+        let a = |i: usize| {
+            v.get(i)
+                .and_then(serde_json::Value::as_f64)
+                .unwrap_or(f64::NAN)
+        };
+        [a(0), a(1), a(2)]
+    };
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "step")
+        .map(|v| TruthStep {
+            mono_ns: v["mono_ns"].as_u64().unwrap_or(0),
+            position_m: f3(&v["position_m"]),
+            velocity_m_s: f3(&v["velocity_m_s"]),
+            pcmd: {
+                let p = |i: usize| {
+                    v["pcmd"]
+                        .get(i)
+                        .and_then(serde_json::Value::as_i64)
+                        .unwrap_or(0)
+                };
+                [p(0), p(1), p(2), p(3), p(4)]
+            },
+            flying_state: v["flying_state"].as_str().unwrap_or("").to_string(),
+        })
+        .collect()
+}
+
+/// The servo's telemetry, subscribed from the test process.
+pub struct TelemetryWatch {
+    _node: iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::service::ipc::Service,
+        shm_schemas::Telemetry,
+        (),
+    >,
+    /// The latest sample received.
+    pub latest: Option<shm_schemas::Telemetry>,
+    /// Samples received.
+    pub received: u64,
+}
+
+impl TelemetryWatch {
+    /// Subscribes to `PREFIX/telemetry`.
+    pub fn new(prefix: &str, tag: &str) -> Self {
+        crossvs_servo::ipc::quiet_iceoryx2();
+        let node = crossvs_servo::ipc::create_node(&format!("watch-{tag}-{}", std::process::id()))
+            .expect("an iceoryx2 node");
+        let subscriber = crossvs_servo::ipc::subscriber::<shm_schemas::Telemetry>(
+            &node,
+            &format!("{prefix}/telemetry"),
+        )
+        .expect("a telemetry subscriber");
+        Self {
+            _node: node,
+            subscriber,
+            latest: None,
+            received: 0,
+        }
+    }
+
+    /// Takes every sample waiting; calls `f` on each.
+    pub fn drain(&mut self, mut f: impl FnMut(&shm_schemas::Telemetry)) {
+        while let Ok(Some(s)) = self.subscriber.receive() {
+            self.received += 1;
+            f(s.payload());
+            self.latest = Some(*s.payload());
+        }
+    }
+
+    /// Waits up to `limit` for a sample that satisfies `pred`.
+    pub fn wait_for(
+        &mut self,
+        limit: std::time::Duration,
+        pred: impl Fn(&shm_schemas::Telemetry) -> bool,
+    ) -> Option<shm_schemas::Telemetry> {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < limit {
+            let mut hit = None;
+            self.drain(|t| {
+                if hit.is_none() && pred(t) {
+                    hit = Some(*t);
+                }
+            });
+            if hit.is_some() {
+                return hit;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        None
+    }
+}
+
+/// Moving under servo control: a non-hold command while servoing.
+pub fn servoing(t: &shm_schemas::Telemetry) -> bool {
+    t.command.hold == 0 && t.state == firmware_core::servo::ServoState::Servoing as u32
+}
+
+/// Reads a flight log back and checks that no record before its end is lost: the ticks are
+/// 0, 1, 2, ... without a gap and their times increase. Returns the log.
+pub fn read_log_without_gaps(path: &Path) -> crossvs_servo::flightlog::LogContents {
+    let log = crossvs_servo::flightlog::read_log(path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let r = &log.records;
+    assert!(!r.is_empty(), "{}: no records", path.display());
+    assert_eq!(
+        r[0].tick,
+        0,
+        "{}: the first tick is missing",
+        path.display()
+    );
+    for w in r.windows(2) {
+        assert!(
+            w[1].tick == w[0].tick + 1 && w[1].now_ns > w[0].now_ns,
+            "{}: tick {} followed by tick {}",
+            path.display(),
+            w[0].tick,
+            w[1].tick
+        );
+    }
+    log
+}
+
+/// `(ticks, records, dropped)` from `crossvs-servo run`'s last line ("stopped after N ticks
+/// ... flight log P: R records, D dropped").
+pub fn servo_summary(output: &str) -> Option<(u64, u64, u64)> {
+    let line = output.lines().rev().find(|l| l.contains("stopped after"))?;
+    let num_before = |key: &str| -> Option<u64> {
+        let i = line.find(key)?;
+        line[..i].split_whitespace().last()?.parse().ok()
+    };
+    let ticks = line
+        .split("stopped after ")
+        .nth(1)?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some((ticks, num_before(" records")?, num_before(" dropped")?))
+}
+
+/// CLOCK_MONOTONIC, ns: the clock every crossvs process stamps with.
+pub fn monotonic_ns() -> u64 {
+    crossvs_servo::rate::monotonic_ns()
+}
+
+/// A flight of [`FAST_4DOF_SCENARIO`] as separate processes: `crossvs-servo run` (the
+/// simulated vehicle in the servo, or the Bebop link to `crossvs-bebop-emu`) and the
+/// synthetic perception, with the servo's telemetry watched from the test.
+pub struct Flight {
+    /// The test's folder.
+    pub dir: PathBuf,
+    /// The scenario file.
+    pub scenario: PathBuf,
+    /// The iceoryx2 prefix.
+    pub prefix: String,
+    /// The servo's config file.
+    pub config: PathBuf,
+    /// The flight log.
+    pub log: PathBuf,
+    /// The emulator, for a Bebop flight.
+    pub emulator: Option<Emulator>,
+    /// `crossvs-servo run`.
+    pub servo: Proc,
+    /// The perception.
+    pub perception: Proc,
+    /// The servo's telemetry.
+    pub telemetry: TelemetryWatch,
+}
+
+impl Flight {
+    /// Starts a flight of at most `duration_s` (the servo stops by itself then); with
+    /// `bebop` through the emulator. `edit` changes the servo config first.
+    pub fn start(
+        test: &str,
+        duration_s: f64,
+        bebop: bool,
+        edit: impl FnOnce(&mut crossvs_servo::config::ConfigFile),
+    ) -> Self {
+        let dir = temp_dir(test);
+        let scenario = write_scenario(&dir, "");
+        let prefix = unique_prefix(test);
+        let mut config = servo_config(&scenario, &prefix);
+        config.duration_s = duration_s;
+        let emulator = bebop.then(|| spawn_emulator(&scenario, &prefix, &dir));
+        if let Some(e) = &emulator {
+            config.link = emulator_link(e.tcp_port);
+            // Odometry dead-reckoned from 5 Hz navdata: PnP keyframes (as the demo does).
+            config.servo.keyframes_on_odometry = Some(false);
+        }
+        edit(&mut config);
+        let config_path = write_config(&dir, "servo.toml", &config);
+        let telemetry = TelemetryWatch::new(&prefix, test);
+        let log = dir.join("flight.mcap");
+        let servo = spawn_servo_run(&config_path, &log, test, &dir);
+        let perception = spawn_keypoints(&scenario, &prefix, test, &dir);
+        Self {
+            dir,
+            scenario,
+            prefix,
+            config: config_path,
+            log,
+            emulator,
+            servo,
+            perception,
+            telemetry,
+        }
+    }
+
+    /// Waits (up to `limit`) until the servo moves the vehicle under servo control.
+    pub fn wait_servoing(&mut self, limit: std::time::Duration) -> shm_schemas::Telemetry {
+        let t = self.telemetry.wait_for(limit, servoing);
+        t.unwrap_or_else(|| {
+            panic!(
+                "the servo never servoed; its output:\n{}\nperception:\n{}",
+                self.servo.output(),
+                self.perception.output()
+            )
+        })
+    }
+
+    /// Restarts the perception (after it was killed).
+    pub fn restart_perception(&mut self, tag: &str) {
+        self.perception.kill();
+        self.perception = spawn_keypoints(&self.scenario, &self.prefix, tag, &self.dir);
+    }
+
+    /// Waits for the servo to exit (its duration or a signal); its status and output.
+    pub fn wait_servo(&mut self, limit: std::time::Duration) -> (std::process::ExitStatus, String) {
+        let status = self.servo.wait_exit(limit);
+        let output = self.servo.output();
+        let status = status.unwrap_or_else(|| panic!("the servo did not stop:\n{output}"));
+        (status, output)
+    }
+}

@@ -1,15 +1,22 @@
-//! Failsafes across processes: the perception process killed and restarted mid-run (hold
-//! within the staleness timeout plus one tick, no crash, convergence after the restart),
-//! invalid frames rejected and counted, and a clean stop on SIGINT/SIGTERM.
+//! Failsafes across processes, the perception side: the perception process killed and
+//! restarted mid-run (hold within the staleness timeout plus one tick, no crash,
+//! convergence after the restart), stalled (SIGSTOP, SIGCONT) and replaced by a publisher
+//! of garbage at full rate (every frame rejected and counted, the loop at its rate, a hold,
+//! servoing again after), and a clean stop on SIGINT/SIGTERM. Each flight's log is read
+//! back: every tick from the first to the last is there (records lost: 0). The measured
+//! figures are printed (`--nocapture`).
 
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use crossvs_servo::flightlog::read_log;
-use crossvs_tests::{binaries, demo_options, temp_dir, unique_prefix, write_scenario};
+use crossvs_tests::{
+    binaries, demo_options, monotonic_ns, read_log_without_gaps, servo_summary, temp_dir,
+    unique_prefix, write_scenario, Flight,
+};
 use firmware_core::servo::HoldReason;
 use iceoryx2::prelude::*;
-use shm_schemas::Telemetry;
+use shm_schemas::{Keypoint, KeypointFrame, Telemetry};
 
 #[test]
 fn perception_killed_and_restarted_holds_then_converges() {
@@ -204,4 +211,198 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
         assert_eq!(replayed.code, 0, "{replayed:?}");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every tick whose newest accepted frame is older than the staleness timeout holds (zero
+/// command, `StaleKeypoints`); returns the time from the last capture to the first such
+/// hold, ns, checked against the timeout plus a few loop periods.
+fn check_stale_holds(recs: &[crossvs_servo::flightlog::TickRecord], from: usize, to: usize) -> u64 {
+    let stale_ns = 300_000_000; // the scenario's (the core's default) staleness timeout
+    let period_ns = recs[1].deadline_ns - recs[0].deadline_ns;
+    let last_capture = recs[from].frame.capture_time_ns;
+    let mut first_hold = None;
+    for rec in &recs[from..to] {
+        let age = rec.now_ns.saturating_sub(rec.frame.capture_time_ns);
+        if age > stale_ns {
+            let c = &rec.outputs.command;
+            assert_eq!(c.hold, 1, "tick {} not holding at age {age}", rec.tick);
+            assert!(c
+                .linear_m_s
+                .iter()
+                .chain(c.angular_rad_s.iter())
+                .all(|v| *v == 0.0));
+            assert_eq!(rec.outputs.hold_reason, HoldReason::StaleKeypoints as u32);
+            first_hold.get_or_insert(rec.now_ns);
+        }
+    }
+    let first_hold = first_hold.expect("a stale hold in the gap");
+    // A busy machine may run the first stale tick a few periods late.
+    assert!(
+        first_hold <= last_capture + stale_ns + 3 * period_ns,
+        "hold {} ns after the last capture",
+        first_hold - last_capture
+    );
+    first_hold - last_capture
+}
+
+/// The first record at or after `t_ns`.
+fn index_at(recs: &[crossvs_servo::flightlog::TickRecord], t_ns: u64) -> usize {
+    recs.partition_point(|r| r.now_ns < t_ns)
+}
+
+#[test]
+fn perception_stalled_holds_then_servos_again_with_no_record_lost() {
+    let mut f = Flight::start("faults-stall", 9.0, false, |_| {});
+    f.wait_servoing(Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(300));
+    let t_stop = monotonic_ns();
+    f.perception.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(1500));
+    let t_cont = monotonic_ns();
+    f.perception.signal(libc::SIGCONT);
+    let (status, out) = f.wait_servo(Duration::from_secs(30));
+    assert!(status.success(), "{status}:\n{out}");
+    let (ticks, records, dropped) = servo_summary(&out).expect("the servo's summary");
+
+    let log = read_log_without_gaps(&f.log);
+    assert!(log.end.is_complete(), "{}", log.end);
+    let recs = &log.records;
+    assert_eq!((recs.len() as u64, records, dropped), (ticks, ticks, 0));
+    // The stall: from the last frame before SIGSTOP to the first frame after SIGCONT.
+    let stall = index_at(recs, t_stop);
+    let last_before = recs[..stall]
+        .iter()
+        .rposition(|r| r.has_frame == 1)
+        .expect("frames before the stall");
+    let back = (index_at(recs, t_cont)..recs.len())
+        .find(|&i| recs[i].frame.capture_time_ns > recs[last_before].frame.capture_time_ns)
+        .expect("frames after SIGCONT");
+    let hold_after_ns = check_stale_holds(recs, last_before, back);
+    let moving_again = recs[back..]
+        .iter()
+        .find(|r| r.outputs.command.hold == 0)
+        .expect("servoing after SIGCONT");
+    println!(
+        "perception stalled 1.5 s: first hold {:.0} ms after the last frame (stale timeout 300 ms), \
+         moving again {:.0} ms after SIGCONT; {} ticks, {} records, 0 lost",
+        hold_after_ns as f64 * 1e-6,
+        (moving_again.now_ns - t_cont) as f64 * 1e-6,
+        ticks,
+        recs.len()
+    );
+    assert!(moving_again.now_ns - t_cont < 1_000_000_000);
+    let _ = std::fs::remove_dir_all(&f.dir);
+}
+
+/// A frame that looks like perception's, stamped now, with one thing wrong (`kind`).
+fn garbage(kind: u64, sequence: u64) -> KeypointFrame {
+    let now = monotonic_ns();
+    let mut f = KeypointFrame {
+        sequence,
+        capture_time_ns: now,
+        publish_time_ns: now,
+        image_width_px: 640,
+        image_height_px: 480,
+        keypoint_count: 14,
+        ..KeypointFrame::default()
+    };
+    for (i, kp) in f.keypoints.iter_mut().enumerate() {
+        *kp = Keypoint::detected(100.0 + 20.0 * i as f64, 200.0 + 5.0 * i as f64, 0.9);
+    }
+    match kind % 8 {
+        0 => f.keypoints[3].u_px = f64::NAN,
+        1 => f.keypoints[5].v_px = f64::INFINITY,
+        2 => f.keypoints[7].u_px = 1e9, // outside the image
+        3 => f.keypoints[2].confidence = 7.5,
+        4 => f.keypoint_count = 200,
+        5 => f.schema_version = f.schema_version.wrapping_add(1),
+        6 => {
+            // published before it was captured
+            f.capture_time_ns = now + 1_000_000;
+        }
+        _ => {
+            // stamped a second in the future
+            f.capture_time_ns = now + 1_000_000_000;
+            f.publish_time_ns = now + 1_000_000_000;
+        }
+    }
+    f
+}
+
+#[test]
+fn perception_publishing_garbage_at_full_rate_is_rejected_and_the_loop_keeps_its_rate() {
+    let mut f = Flight::start("faults-garbage", 10.0, false, |_| {});
+    f.wait_servoing(Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(300));
+    // The perception goes bad: killed, and in its place garbage as fast as it goes out
+    // (a sample every 0.5 ms, 40 per servo tick) for 2 s.
+    f.perception.kill();
+    let node = crossvs_servo::ipc::create_node(&format!("garbage-{}", std::process::id())).unwrap();
+    let publisher =
+        crossvs_servo::ipc::publisher::<KeypointFrame>(&node, &format!("{}/keypoints", f.prefix))
+            .unwrap();
+    let before = f.telemetry.latest.expect("telemetry before the garbage");
+    let t_start = monotonic_ns();
+    let mut sent = 0u64;
+    while monotonic_ns() - t_start < 2_000_000_000 {
+        if crossvs_servo::ipc::send(&publisher, &garbage(sent, 1 << 40 | sent)) {
+            sent += 1;
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    let t_end = monotonic_ns();
+    drop(publisher);
+    drop(node);
+    f.telemetry.drain(|_| {});
+    let during = f.telemetry.latest.expect("telemetry during the garbage");
+    f.restart_perception("faults-garbage-2");
+    let (status, out) = f.wait_servo(Duration::from_secs(30));
+    assert!(status.success(), "{status}:\n{out}");
+    let (ticks, records, dropped) = servo_summary(&out).expect("the servo's summary");
+
+    let log = read_log_without_gaps(&f.log);
+    assert!(log.end.is_complete(), "{}", log.end);
+    let recs = &log.records;
+    assert_eq!((recs.len() as u64, records, dropped), (ticks, ticks, 0));
+    // No garbage ever reached the core: every frame a tick saw is perception's.
+    assert!(recs
+        .iter()
+        .all(|r| r.has_frame == 0 || r.frame.sequence < 1 << 40));
+    let (a, b) = (index_at(recs, t_start), index_at(recs, t_end));
+    let rejected = recs[b].frames_rejected_host - recs[a].frames_rejected_host;
+    let flood_ticks = (b - a) as u64;
+    // The servo drains what iceoryx2 kept for it each tick (the newest samples): at least
+    // one per tick, all rejected.
+    assert!(
+        rejected >= flood_ticks && rejected <= sent,
+        "{rejected} rejected over {flood_ticks} ticks, {sent} sent"
+    );
+    assert!(during.frames_rejected > before.frames_rejected);
+    // The loop kept its rate: ticks came at the period (the deadline of every tick is the
+    // one before plus one period, a skipped deadline is counted) and few overran.
+    let period = recs[1].deadline_ns - recs[0].deadline_ns;
+    let span = recs[b].deadline_ns - recs[a].deadline_ns;
+    let skipped = recs[b].skipped - recs[a].skipped;
+    let overruns = recs[b].overruns - recs[a].overruns;
+    assert_eq!(span, (flood_ticks + skipped) * period);
+    assert!(
+        skipped + overruns <= flood_ticks / 10,
+        "{skipped} skipped, {overruns} overruns in {flood_ticks} ticks"
+    );
+    // Holding once the last good frame went stale; servoing again on good frames after.
+    let last_good = recs[..a].iter().rposition(|r| r.has_frame == 1).unwrap();
+    let back = (b..recs.len())
+        .find(|&i| recs[i].frame.capture_time_ns > recs[last_good].frame.capture_time_ns)
+        .expect("good frames after the garbage");
+    let hold_after_ns = check_stale_holds(recs, last_good, back);
+    let moving_again = recs[back..].iter().find(|r| r.outputs.command.hold == 0);
+    assert!(moving_again.is_some(), "no servoing after the garbage");
+    println!(
+        "garbage at full rate for 2 s: {sent} frames sent, {rejected} received and rejected \
+         over {flood_ticks} ticks ({skipped} skipped deadlines, {overruns} overruns), 0 reached \
+         the core; first hold {:.0} ms after the last good frame; {} ticks, 0 records lost",
+        hold_after_ns as f64 * 1e-6,
+        ticks
+    );
+    let _ = std::fs::remove_dir_all(&f.dir);
 }

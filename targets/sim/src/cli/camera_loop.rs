@@ -249,8 +249,12 @@ pub fn run<C: Camera>(
         let sleep = wake
             .saturating_sub(monotonic_ns())
             .clamp(100_000, 2_000_000);
-        if node.wait(Duration::from_nanos(sleep)).is_err() {
-            break; // SIGINT/SIGTERM
+        match node.wait(Duration::from_nanos(sleep)) {
+            Ok(()) => {}
+            // A signal cut the sleep short: SIGINT/SIGTERM stop (the check without a sleep
+            // fails for them alone); any other (SIGSTOP then SIGCONT: a stalled process) goes on.
+            Err(_) if node.wait(Duration::ZERO).is_err() => break,
+            Err(_) => {}
         }
     }
     Ok(published)
