@@ -517,7 +517,7 @@ pub enum LogError {
         source: std::io::Error,
     },
     /// The MCAP library.
-    #[error("flight log {path}: MCAP: {source}")]
+    #[error("flight log {path}: MCAP: {source}{}", os_cause(source))]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -538,6 +538,15 @@ pub enum LogError {
         /// What is wrong.
         message: String,
     },
+}
+
+/// The OS error under an MCAP I/O error (`": File too large (os error 27)"`), which mcap's
+/// own message leaves out.
+fn os_cause(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => format!(": {io}"),
+        _ => String::new(),
+    }
 }
 
 /// The log's header.
@@ -1139,6 +1148,13 @@ impl FlightLog {
     /// The file.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// True once the writer thread stopped before [`Self::finish`]: a write failed (a full
+    /// disk, the file-size limit) and records pushed from then on are not written;
+    /// [`Self::finish`] returns the error. Never blocks.
+    pub fn writer_failed(&self) -> bool {
+        self.thread.as_ref().is_some_and(JoinHandle::is_finished)
     }
 
     /// Stops the writer after it drained the ring, finishes the file and returns what was

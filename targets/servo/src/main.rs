@@ -259,10 +259,15 @@ impl Command {
                 )?;
                 let log_line = match (&summary.log, &summary.log_path) {
                     (Some(l), Some(p)) => format!(
-                        "; flight log {}: {} records, {} dropped",
+                        "; flight log {}: {} records, {} dropped{}",
                         p.display(),
                         l.records,
-                        l.dropped
+                        l.dropped,
+                        if summary.log_error.is_some() {
+                            " (the writer failed)"
+                        } else {
+                            ""
+                        }
                     ),
                     _ => String::new(),
                 };
@@ -276,6 +281,13 @@ impl Command {
                     crossvs_servo::flightlog::state_name(summary.final_state),
                     log_line
                 );
+                if let Some(e) = summary.log_error {
+                    // The flight went on; the record of it did not: not a success.
+                    anyhow::bail!(
+                        "{e}; the log holds the records before the failure (crossvs-servo \
+                         log-stats reads it)"
+                    );
+                }
                 Ok(ExitCode::SUCCESS)
             }
             Command::Demo {

@@ -25,7 +25,7 @@ pub enum RunError {
     /// iceoryx2 setup.
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    /// The flight log failed (it is truncated).
+    /// The flight log could not be started.
     #[error(transparent)]
     Log(#[from] LogError),
     /// The core refused the configuration.
@@ -71,8 +71,12 @@ pub struct RunSummary {
     pub frames_rejected_host: u64,
     /// The last tick's servo state (`ServoState as u32`).
     pub final_state: u32,
-    /// The flight log's summary, if one was written.
+    /// The flight log's summary, if one was written. When the writer failed, `records` is
+    /// what reached the file before the failure and `dropped` every other tick.
     pub log: Option<LogSummary>,
+    /// Why the flight log's writer failed (a full disk, the file-size limit); the loop
+    /// flew on and the file holds the records before the failure.
+    pub log_error: Option<String>,
     /// The flight log's file, if one was written.
     pub log_path: Option<PathBuf>,
     /// iceoryx2 send/receive errors.
@@ -187,6 +191,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
     let mut previous_work_ns = 0;
     let mut final_state = 0;
     let mut now = start;
+    let mut log_failed = false;
     while !signals::stop_requested() && end.is_none_or(|e| now < e) {
         let wake = rate.wait();
         ports.drain_keypoints(|f| host.offer_frame(f));
@@ -206,6 +211,17 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         }
         if let Some(log) = log.as_mut() {
             log.push(&record);
+            if !log_failed && log.writer_failed() {
+                // Said once, at once; the error itself comes from finish().
+                log_failed = true;
+                tracing::error!(
+                    "flight log {}: the writer stopped after {} records; the loop flies on, \
+                     ticks from {} on are not logged",
+                    log.path().display(),
+                    log.written(),
+                    record.tick
+                );
+            }
         }
         previous_work_ns = monotonic_ns().saturating_sub(wake.woke_ns);
     }
@@ -217,9 +233,22 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
     }
     ports.out.finish();
     let publish_failures = ports.out.failures();
-    let log_summary = match log.take() {
-        Some(l) => Some(l.finish()?),
-        None => None,
+    let (log_summary, log_error) = match log.take() {
+        Some(l) => {
+            // What reached the file, should finishing fail.
+            let written = l.written();
+            match l.finish() {
+                Ok(s) => (Some(s), None),
+                Err(e) => (
+                    Some(LogSummary {
+                        records: written,
+                        dropped: host.ticks().saturating_sub(written),
+                    }),
+                    Some(e.to_string()),
+                ),
+            }
+        }
+        None => (None, None),
     };
     hold?;
     Ok(RunSummary {
@@ -230,6 +259,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         frames_rejected_host: host.frames_rejected(),
         final_state,
         log: log_summary,
+        log_error,
         log_path,
         ipc_errors: ports.errors,
         publish_failures,

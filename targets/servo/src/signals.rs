@@ -1,5 +1,9 @@
 //! SIGINT/SIGTERM handling: the handler only sets an atomic flag; the loop polls it once
 //! per tick, holds the vehicle, flushes the log and exits cleanly.
+//!
+//! SIGXFSZ (a write past the file-size limit, `RLIMIT_FSIZE`) is ignored: its default
+//! action kills the process mid-flight; ignored, the write fails with `EFBIG`, which the
+//! flight log reports like a full disk while the loop flies on.
 
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
@@ -12,8 +16,13 @@ extern "C" fn on_signal(signal: libc::c_int) {
     STOP.store(true, Ordering::Release);
 }
 
-/// Installs the handler for SIGINT and SIGTERM (SA_RESTART, so blocking calls resume).
+/// Installs the handler for SIGINT and SIGTERM (SA_RESTART, so blocking calls resume) and
+/// ignores SIGXFSZ.
 pub fn install() -> std::io::Result<()> {
+    // SAFETY: setting a signal's disposition to SIG_IGN has no preconditions.
+    if unsafe { libc::signal(libc::SIGXFSZ, libc::SIG_IGN) } == libc::SIG_ERR {
+        return Err(std::io::Error::last_os_error());
+    }
     for sig in [libc::SIGINT, libc::SIGTERM] {
         // SAFETY: a zeroed sigaction is valid; the handler is an extern "C" fn that only
         // touches atomics; sa_mask is initialised by sigemptyset.

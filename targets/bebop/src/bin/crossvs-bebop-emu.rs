@@ -1,7 +1,8 @@
 //! `crossvs-bebop-emu`: an emulated Parrot Bebop 2 speaking ARSDK3 over TCP/UDP.
 //!
-//! Pause it with SIGSTOP / SIGCONT to emulate a Wi-Fi drop-out; kill it to emulate a
-//! drone reboot. On start it prints one line `crossvs-bebop-emu ready tcp=<port> udp=<port>`
+//! Pause it with SIGSTOP / SIGCONT to emulate a frozen drone; SIGUSR1 switches its radio
+//! off and on (a Wi-Fi drop-out: the drone flies on, hears and sends nothing, and its PCMD
+//! watchdog hovers it); kill it to emulate a drone reboot. On start it prints one line `crossvs-bebop-emu ready tcp=<port> udp=<port>`
 //! on stdout (ports may be 0 on the command line: the OS picks free ones).
 
 use std::io::{BufWriter, Read, Write};
@@ -72,6 +73,18 @@ struct Args {
     ground_truth_service: String,
 }
 
+/// The radio is off (SIGUSR1 toggles it): no datagram in or out, no handshake answered.
+static RADIO_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn toggle_radio(_signal: libc::c_int) {
+    // Async-signal-safe: one atomic read-modify-write.
+    RADIO_OFF.fetch_xor(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+fn radio_off() -> bool {
+    RADIO_OFF.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 struct Controller {
     ip: IpAddr,
     d2c: SocketAddr,
@@ -89,6 +102,9 @@ fn lock(core: &Mutex<Core>) -> MutexGuard<'_, Core> {
 }
 
 fn handshake(mut stream: TcpStream, core: &Mutex<Core>, c2d_port: u16, busy_timeout: Duration) {
+    if radio_off() {
+        return;
+    }
     let peer = match stream.peer_addr() {
         Ok(p) => p,
         Err(_) => return,
@@ -271,6 +287,16 @@ fn main() -> Result<()> {
         .into());
     }
 
+    // SAFETY: the handler is an extern "C" fn that only touches an atomic.
+    if unsafe {
+        libc::signal(
+            libc::SIGUSR1,
+            toggle_radio as *const () as libc::sighandler_t,
+        )
+    } == libc::SIG_ERR
+    {
+        return Err(std::io::Error::last_os_error().into());
+    }
     let tcp = TcpListener::bind((args.bind, args.tcp_port))?;
     let udp = UdpSocket::bind((args.bind, args.c2d_port))?;
     let c2d_port = udp.local_addr()?.port();
@@ -341,6 +367,8 @@ fn main() -> Result<()> {
                 None
             }
         };
+        let radio_off = radio_off();
+        let received = received.filter(|_| !radio_off);
         let now = Instant::now();
         let now_ns = now.duration_since(t0).as_nanos() as u64;
         let mut c = lock(&core);
@@ -435,7 +463,7 @@ fn main() -> Result<()> {
                 c.session.poll(now_ns, &mut out, &mut events);
             }
         }
-        if !out.is_empty() {
+        if !out.is_empty() && !radio_off {
             if let Some(k) = c.controller.as_ref() {
                 if let Err(e) = udp.send_to(&out, k.d2c) {
                     debug!("udp send: {e}");
