@@ -44,7 +44,10 @@ fn perception_killed_and_restarted_holds_then_converges() {
 
     let log = read_log(&outcome.flight_log).unwrap();
     let recs = &log.records;
-    // No crash: one process ran throughout, ticks consecutive, none dropped.
+    // No crash: one process ran throughout, ticks consecutive from the first, none
+    // dropped, and the servo finished the file.
+    assert!(log.end.is_complete(), "{}", log.end);
+    assert_eq!(recs[0].tick, 0);
     assert!(recs
         .windows(2)
         .all(|w| w[1].tick == w[0].tick + 1 && w[1].now_ns > w[0].now_ns));

@@ -110,6 +110,7 @@ fn flight_log_disk_full_the_loop_keeps_its_rate_and_the_log_reads_back_to_the_fa
 /// (1 MB at a time) beside the logs; every log read back (complete, every tick, as many
 /// records as the servo reported) and replayed bit for bit. Returns the flights read back.
 fn soak(test: &str, flights: usize, seconds: f64, parallel: usize) -> usize {
+    crossvs_tests::binaries(); // built before the clock starts
     let dir = crossvs_tests::temp_dir(test);
     let scenario = crossvs_tests::write_scenario(&dir, "");
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
