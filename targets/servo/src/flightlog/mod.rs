@@ -96,7 +96,7 @@ pub enum LogError {
         source: std::io::Error,
     },
     /// The MCAP library.
-    #[error("flight log {path}: MCAP: {source}")]
+    #[error("flight log {path}: MCAP: {source}{}", os_cause(source))]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -117,4 +117,13 @@ pub enum LogError {
         /// What is wrong.
         message: String,
     },
+}
+
+/// The OS error under an MCAP I/O error (`": File too large (os error 27)"`), which mcap's
+/// own message leaves out.
+fn os_cause(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => format!(": {io}"),
+        _ => String::new(),
+    }
 }

@@ -390,6 +390,13 @@ impl FlightLog {
         &self.path
     }
 
+    /// True once the writer thread stopped before [`Self::finish`]: a write failed (a full
+    /// disk, the file-size limit) and records pushed from then on are not written;
+    /// [`Self::finish`] returns the error. Never blocks.
+    pub fn writer_failed(&self) -> bool {
+        self.thread.as_ref().is_some_and(JoinHandle::is_finished)
+    }
+
     /// Stops the writer after it drained the ring, finishes the file and returns what was
     /// written; any write, finish or sync error is returned (the log is then cut, and
     /// [`read_log`](super::read_log) reads the records before the cut).
