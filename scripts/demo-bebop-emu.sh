@@ -12,7 +12,7 @@ out=${OUT:-out/demo-bebop}
 cargo build --release -p crossvs-servo -p crossvs-sim -p crossvs-bebop \
     --features crossvs-sim/ipc,crossvs-bebop/iceoryx2 --bins
 # The demo prints its flight log's name (flight-N.mcap when an earlier flight's is there).
-log=$(target/release/crossvs-servo demo --bebop-emulator \
+log=$(target/release/crossvs-sim demo --bebop-emulator \
     --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out" |
     tee /dev/stderr | sed -n 's/^  flight log: //p')
 target/release/crossvs-servo log-stats "$log"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job: the multi-process closed-loop demo on the simulated drone. The simulated
-# quadcopter, the synthetic perception and the servo run as separate processes over
+# quadcopter (crossvs-sim vehicle), the synthetic perception and the flight binary
+# (crossvs-servo run) run as separate processes over
 # iceoryx2; a camera drone servos from the side view of one car to the front view given on
 # another. Prints the result and where the plots, CSV and flight log are.
 #   OUT=dir ./scripts/demo.sh      (default out/demo)
@@ -11,5 +12,5 @@ cd "$(dirname "$0")/.."
 source .cache/env.sh
 out=${OUT:-out/demo}
 cargo build --release -p crossvs-servo -p crossvs-sim --features crossvs-sim/ipc --bins
-exec target/release/crossvs-servo demo --vehicle-process \
+exec target/release/crossvs-sim demo --vehicle-process \
     --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out"

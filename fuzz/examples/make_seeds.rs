@@ -14,7 +14,9 @@ use crossvs_bebop::session::{encode_timespec, Role, Session};
 use crossvs_fuzz::{
     encode_steps, fixed_config, fixed_header, fresh_servo, FixedLink, Step, START_NS,
 };
-use crossvs_servo::config::{DesiredKeypointJson, DesiredKeypointsJson, DESIRED_FORMAT};
+use crossvs_config::desired::{
+    DesiredKeypoint as DesiredKeypointJson, DesiredKeypoints as DesiredKeypointsJson, DESIRED_FORMAT,
+};
 use crossvs_servo::flightlog::{McapLogWriter, TickRecord, RECORD_SIZE};
 use crossvs_servo::host::{ServoHost, TickTiming};
 use crossvs_sim::scenario::load_scenario;

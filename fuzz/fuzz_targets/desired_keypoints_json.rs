@@ -5,7 +5,7 @@
 #![no_main]
 
 use crossvs_fuzz::fixed_config;
-use crossvs_servo::config::DesiredKeypointsJson;
+use crossvs_config::desired::DesiredKeypoints as DesiredKeypointsJson;
 use libfuzzer_sys::fuzz_target;
 use serde_json::Value;
 

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
 use perception_proc::bench::{self, BenchOptions};
-use perception_proc::desired::DesiredKeypoints;
+use perception_proc::desired;
 use perception_proc::{
     Detector, DetectorConfig, FrameSource, KeypointModel, KeypointPublisher, Perception,
     PipelineConfig, Runtime, SessionOptions, SourceSpec, YoloLayout,
@@ -312,7 +312,7 @@ fn desired(args: DesiredArgs) -> anyhow::Result<()> {
     };
     let result = perception.process_still(&frame)?;
     let names = perception.keypoint_model().spec().names.clone();
-    let d = DesiredKeypoints::from_result(
+    let d = desired::from_result(
         &result,
         &names,
         &args.image.to_string_lossy(),

@@ -834,8 +834,8 @@ fn desired_subcommand_writes_the_documented_json() {
     let d = DesiredKeypoints::load(&out).unwrap();
     assert_eq!((d.image_width_px, d.image_height_px), (640, 480));
     assert_eq!(d.keypoints.len(), 14);
-    assert_eq!(d.keypoints[0].name, "L_F_WheelCenter");
-    assert_eq!(d.keypoints[13].name, "R_B_RoofTop");
+    assert_eq!(d.keypoints[0].name.as_deref(), Some("L_F_WheelCenter"));
+    assert_eq!(d.keypoints[13].name.as_deref(), Some("R_B_RoofTop"));
     // Without a detector: a first pass on the letterboxed image (640x640 region centred on
     // (319.5, 239.5)), then a second on the crop of the box of the first pass's usable
     // keypoints grown 10 % (the tracking box), with the model's 1.25 margin.

@@ -196,13 +196,9 @@ pub fn write_scenario(dir: &Path, top_level: &str) -> PathBuf {
 }
 
 /// Demo options for a test: the scenario, a unique prefix, the built binaries, no plots.
-pub fn demo_options(
-    test: &str,
-    scenario: PathBuf,
-    out: PathBuf,
-) -> crossvs_servo::demo::DemoOptions {
+pub fn demo_options(test: &str, scenario: PathBuf, out: PathBuf) -> crossvs_sim::demo::DemoOptions {
     let b = binaries();
-    crossvs_servo::demo::DemoOptions {
+    crossvs_sim::demo::DemoOptions {
         scenario,
         out,
         prefix: unique_prefix(test),

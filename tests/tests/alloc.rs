@@ -7,10 +7,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crossvs_servo::demo::config_from_scenario;
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
 use crossvs_servo::host::{build_servo, telemetry, ServoHost, TickTiming};
-use crossvs_servo::link::{SimLink, VehicleLink};
+use crossvs_servo::link::VehicleLink;
+use crossvs_sim::demo::config_from_scenario;
+use crossvs_sim::link::SimLink;
 use crossvs_sim::scenario::ScenarioFile;
 use crossvs_tests::{temp_dir, write_scenario};
 use rand::SeedableRng;

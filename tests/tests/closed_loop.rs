@@ -1,5 +1,5 @@
 //! The multi-process closed loop (servo process + synthetic perception process over
-//! iceoryx2, launched by `crossvs_servo::demo`) converges to the desired pose induced from
+//! iceoryx2, launched by `crossvs_sim::demo`) converges to the desired pose induced from
 //! the TRUE target model, judged from the ground-truth pose the simulated vehicle (or the
 //! Bebop emulator, flown over ARSDK3) published.
 
@@ -22,7 +22,7 @@ fn multi_process_closed_loop_converges_to_the_ground_truth() {
     closed_loop("closed-loop", Vehicle::InServo);
 }
 
-/// Three processes: the simulated vehicle on its own (`crossvs-servo sim-vehicle`), the
+/// Three processes: the simulated vehicle on its own (`crossvs-sim vehicle`), the
 /// servo talking to it over iceoryx2 (`link.kind = "sim_process"`), the perception.
 #[test]
 fn closed_loop_with_a_separate_vehicle_process_converges_to_the_ground_truth() {
@@ -45,7 +45,7 @@ fn closed_loop(name: &str, vehicle: Vehicle) {
     if vehicle == Vehicle::BebopEmulator {
         options.bebop_emulator = Some(binaries().emulator.clone());
     }
-    let outcome = crossvs_servo::demo::run_demo(&options).expect("the demo runs");
+    let outcome = crossvs_sim::demo::run_demo(&options).expect("the demo runs");
     let r = &outcome.result;
     assert!(r.converged, "not converged: {r:#?}");
 

@@ -21,7 +21,7 @@ fn perception_killed_and_restarted_holds_then_converges() {
     options.kill_perception_at_s = Some(4.0);
     options.restart_after_s = 2.0;
     options.perception_args = vec!["--corrupt-every".into(), "9".into()];
-    let outcome = crossvs_servo::demo::run_demo(&options).expect("the demo runs to the end");
+    let outcome = crossvs_sim::demo::run_demo(&options).expect("the demo runs to the end");
     let r = &outcome.result;
     assert!(r.converged, "not converged after the restart: {r:#?}");
     assert!(
@@ -145,8 +145,7 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
     set_log_level_from_env_or(LogLevel::Error);
     for (i, signal) in [libc::SIGINT, libc::SIGTERM].into_iter().enumerate() {
         let prefix = unique_prefix(&format!("signal{i}"));
-        let config =
-            crossvs_servo::demo::config_from_scenario(&file, &scenario, &dir, &prefix, None);
+        let config = crossvs_sim::demo::config_from_scenario(&file, &scenario, &dir, &prefix, None);
         let config_path = dir.join(format!("servo{i}.toml"));
         std::fs::write(&config_path, config.to_toml().unwrap()).unwrap();
         let node =
@@ -156,8 +155,8 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
             crossvs_servo::ipc::subscriber::<Telemetry>(&node, &format!("{prefix}/telemetry"))
                 .unwrap();
         let log_path = dir.join(format!("flight{i}.mcap"));
-        let mut servo = Command::new(&bins.servo)
-            .args(["run", "--config"])
+        let mut servo = Command::new(&bins.sim)
+            .args(["servo", "--config"])
             .arg(&config_path)
             .arg("--log")
             .arg(&log_path)

@@ -53,9 +53,7 @@ impl Drop for Reaper {
     }
 }
 
-fn monotonic_ns() -> u64 {
-    perception_proc::clock::monotonic_ns()
-}
+use crossvs_clock::monotonic_ns;
 
 /// Body pose `k`: the scenario's initial camera, stepped sideways and turned a little.
 fn body_pose(initial_body: &Pose, k: usize) -> Pose {

@@ -11,7 +11,7 @@ fn record(dir: &Path) -> (std::path::PathBuf, LogContents) {
     let scenario = write_scenario(dir, "stop_on_converged = false");
     let mut options = demo_options("replay", scenario, dir.join("out"));
     options.duration_s = Some(7.0);
-    let outcome = crossvs_servo::demo::run_demo(&options).expect("the recording run");
+    let outcome = crossvs_sim::demo::run_demo(&options).expect("the recording run");
     let log = read_log(&outcome.flight_log).unwrap();
     (outcome.flight_log, log)
 }

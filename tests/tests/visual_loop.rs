@@ -1,4 +1,4 @@
-//! Servoing from pixels across processes: `crossvs_servo::demo` with `visual` starts
+//! Servoing from pixels across processes: `crossvs_sim::demo` with `visual` starts
 //! `crossvs-sim frames` (the target car rendered from the true pose) and `crossvs-perception
 //! run` (the keypoint network on those frames) instead of the synthetic perception, the
 //! desired keypoints detected on the source car's rendered desired view. A short run of the
@@ -10,7 +10,7 @@
 
 use std::path::PathBuf;
 
-use crossvs_servo::demo::{run_demo, DemoError, VisualOptions, MODEL, VISUAL_SCENARIO};
+use crossvs_sim::demo::{run_demo, DemoError, VisualOptions, MODEL, VISUAL_SCENARIO};
 use crossvs_tests::{binaries, demo_options, temp_dir, workspace_root};
 
 fn model() -> PathBuf {

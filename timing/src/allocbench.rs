@@ -5,7 +5,7 @@
 //! - `host loop body`: what the servo process does per tick after its sleep, with the
 //!   process's own code: drain the keypoint subscriber (iceoryx2) into
 //!   `ServoHost::offer_frame` (`ServoPorts::drain_keypoints`), `ServoHost::tick` (vehicle
-//!   link state, core tick, command out on crossvs-servo's `SimLink`), Telemetry and the
+//!   link state, core tick, command out on the simulator's `SimLink`), Telemetry and the
 //!   simulated ground truth queued for the output thread (`ServoPorts::out`), the tick's
 //!   record pushed into the flight log's ring: the body of `crossvs_servo::run`. The
 //!   simulated camera publishes the frames from outside the counted region (that is the
@@ -16,7 +16,8 @@ use crossvs_servo::config::{ServiceNames, SimLinkConfig};
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
 use crossvs_servo::host::{telemetry, ServoHost, TickTiming};
 use crossvs_servo::ipc::ServoPorts;
-use crossvs_servo::link::{SimLink, VehicleLink};
+use crossvs_servo::link::VehicleLink;
+use crossvs_sim::link::SimLink;
 use crossvs_sim::scenario::Scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -1,6 +1,6 @@
 //! `e2e`: latency from a frame's capture timestamp to the PCMD datagram that first carried
 //! a command computed from it leaving for the drone, in crossvs-servo's multi-process demo
-//! (`crossvs_servo::demo`: `crossvs-servo run` + `crossvs-sim keypoints` as separate
+//! (`crossvs_sim::demo`: `crossvs-servo run` + `crossvs-sim keypoints` as separate
 //! processes over iceoryx2; by default flying `crossvs-bebop-emu` over ARSDK3/UDP through
 //! the Bebop link), read back from the servo's own flight log.
 //!
@@ -32,9 +32,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crossvs_servo::demo::{run_demo, DemoError, DemoOptions};
 use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
 use crossvs_servo::rate::RealtimeOptions;
+use crossvs_sim::demo::{run_demo, DemoError, DemoOptions};
 use serde::Serialize;
 
 use crate::report::{Section, Table};

@@ -155,7 +155,7 @@ fn recorded_log(path: &Path, ticks: u64) {
     use crossvs_servo::config::ConfigFile;
     use crossvs_servo::flightlog::{write_log, LogHeader};
     use crossvs_servo::host::{build_servo, ServoHost, TickTiming};
-    use crossvs_servo::link::SimLink;
+    use crossvs_sim::link::SimLink;
     let config_path =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/servo/config/sim_4dof.toml");
     let (file, text) = ConfigFile::load(&config_path).unwrap();

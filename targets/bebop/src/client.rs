@@ -37,35 +37,9 @@ use crate::message::{FlyingState, Message, Pcmd, SettingRange};
 use crate::session::{Role, Session, SessionError, SessionEvent, SessionStats};
 use crate::tracking::{limit_command, LimitFlags, TrackerInput, VelocityTracker};
 
-/// A monotonic clock in nanoseconds (the host's; the link never reads a global clock
-/// other than through this).
-pub trait Clock: Send + Sync {
-    /// Now, ns.
-    fn now_ns(&self) -> u64;
-}
-
-/// Nanoseconds since the clock was created (std's `Instant`).
-#[derive(Clone, Copy, Debug)]
-pub struct InstantClock(Instant);
-
-impl InstantClock {
-    /// A clock starting now at 0.
-    pub fn new() -> Self {
-        Self(Instant::now())
-    }
-}
-
-impl Default for InstantClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock for InstantClock {
-    fn now_ns(&self) -> u64 {
-        self.0.elapsed().as_nanos() as u64
-    }
-}
+/// The link reads time only through a [`Clock`] (`crossvs_clock`, the one clock of every
+/// crossvs process): [`Monotonic`] by default, so its state times compare with the servo's.
+pub use crossvs_clock::{Clock, ManualClock, Monotonic};
 
 /// Errors of the link.
 #[derive(Debug, Error)]
@@ -388,9 +362,9 @@ impl BebopLink {
         Self::connect(config)
     }
 
-    /// Connects with the link's own clock ([`InstantClock`]).
+    /// Connects on CLOCK_MONOTONIC ([`Monotonic`]).
     pub fn connect(config: BebopConfig) -> Result<Self, BebopError> {
-        Self::connect_with_clock(config, Arc::new(InstantClock::new()))
+        Self::connect_with_clock(config, Arc::new(Monotonic))
     }
 
     /// Connects: handshake (within `connect_timeout_ms`), UDP, AllSettings, AllStates,

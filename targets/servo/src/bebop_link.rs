@@ -10,31 +10,19 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use crossvs_bebop::client::{BebopError, BebopLink, Clock};
+use crossvs_bebop::client::{BebopError, BebopLink};
 use crossvs_bebop::message::FlyingState;
-use crossvs_sim::vehicle::VehicleError;
+use crossvs_clock::Clock;
 use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
 
 use crate::config::{BebopLinkConfig, ExitAction};
-use crate::link::{Delivery, LinkError, VehicleLink};
-use crate::rate::monotonic_ns;
+use crate::link::{Delivery, LinkError, Refusal, VehicleLink};
 use crate::signals;
-
-/// The servo's clock (`CLOCK_MONOTONIC`, [`monotonic_ns`]) for the Bebop link, so that
-/// `VehicleState::time_ns` and the servo's tick times are on one time base.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct ServoClock;
-
-impl Clock for ServoClock {
-    fn now_ns(&self) -> u64 {
-        monotonic_ns()
-    }
-}
 
 /// Refuses what the Bebop cannot fly: a frame other than the body frame, non-finite values.
 fn check_command(command: &VelocityCommand) -> Result<(), LinkError> {
     if command.frame != CommandFrame::Body {
-        return Err(LinkError::Refused(VehicleError::WrongFrame {
+        return Err(LinkError::Refused(Refusal::WrongFrame {
             expected: CommandFrame::Body,
             found: command.frame,
         }));
@@ -45,7 +33,7 @@ fn check_command(command: &VelocityCommand) -> Result<(), LinkError> {
         .chain(command.angular_rad_s.iter())
         .all(|v| v.is_finite())
     {
-        return Err(LinkError::Refused(VehicleError::NonFinite));
+        return Err(LinkError::Refused(Refusal::NonFinite));
     }
     Ok(())
 }
@@ -64,7 +52,7 @@ fn servo_state(mut state: VehicleState) -> Result<VehicleState, LinkError> {
 
 impl VehicleLink for BebopLink {
     /// The drone's odometry; [`LinkError::Down`] while the link is down. Connect with
-    /// [`BebopLink::connect_with_clock`] and [`ServoClock`] so its times are the servo's.
+    /// [`BebopLink::connect_with_clock`] and the servo's clock so its times are the servo's.
     fn state(&mut self, _now_ns: u64) -> Result<VehicleState, LinkError> {
         servo_state(BebopLink::state(self))
     }
@@ -76,7 +64,7 @@ impl VehicleLink for BebopLink {
             return Err(LinkError::Down);
         }
         BebopLink::send(self, command).map_err(|e| match e {
-            BebopError::UnsupportedFrame(found) => LinkError::Refused(VehicleError::WrongFrame {
+            BebopError::UnsupportedFrame(found) => LinkError::Refused(Refusal::WrongFrame {
                 expected: CommandFrame::Body,
                 found,
             }),
@@ -159,12 +147,15 @@ fn wait_flying_state(
 }
 
 impl BebopVehicle {
-    /// Connects on the servo's clock, then (with `take_off`) checks the battery, takes off
-    /// and waits until hovering. SIGINT/SIGTERM during the take-off lands the drone and
-    /// returns [`BebopVehicleError::Interrupted`].
-    pub fn start(config: &BebopLinkConfig) -> Result<Self, BebopVehicleError> {
+    /// Connects on the servo's clock (its state times are then the loop's), then (with
+    /// `take_off`) checks the battery, takes off and waits until hovering. SIGINT/SIGTERM
+    /// during the take-off lands the drone and returns [`BebopVehicleError::Interrupted`].
+    pub fn start(
+        config: &BebopLinkConfig,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, BebopVehicleError> {
         let addr = config.arsdk.drone;
-        let link = BebopLink::connect_with_clock(config.arsdk.clone(), Arc::new(ServoClock))
+        let link = BebopLink::connect_with_clock(config.arsdk.clone(), clock)
             .map_err(|source| BebopVehicleError::Connect { addr, source })?;
         let status = link.status();
         tracing::info!(
@@ -313,7 +304,7 @@ mod tests {
         c.frame = CommandFrame::Camera.code();
         assert_eq!(
             check_command(&c),
-            Err(LinkError::Refused(VehicleError::WrongFrame {
+            Err(LinkError::Refused(Refusal::WrongFrame {
                 expected: CommandFrame::Body,
                 found: CommandFrame::Camera.code()
             }))
@@ -322,15 +313,7 @@ mod tests {
         c.linear_m_s[1] = f64::NAN;
         assert_eq!(
             check_command(&c),
-            Err(LinkError::Refused(VehicleError::NonFinite))
+            Err(LinkError::Refused(Refusal::NonFinite))
         );
-    }
-
-    #[test]
-    fn the_servo_clock_is_the_loops_clock() {
-        let a = monotonic_ns();
-        let b = ServoClock.now_ns();
-        let c = monotonic_ns();
-        assert!(a <= b && b <= c);
     }
 }

@@ -242,16 +242,40 @@ pub fn telemetry(record: &TickRecord) -> Telemetry {
 mod tests {
     use super::*;
     use crate::config::ConfigFile;
-    use crate::link::SimLink;
+    use crate::link::LinkError;
     use firmware_core::servo::HoldReason;
-    use shm_schemas::Keypoint;
+    use shm_schemas::{vehicle_flags, Keypoint, VehicleState, VelocityCommand};
     use std::path::Path;
 
-    fn host() -> (ServoHost, SimLink, Resolved) {
+    /// A vehicle standing still at the config's initial pose, taking every command.
+    struct StillLink(VehicleState);
+
+    impl VehicleLink for StillLink {
+        fn state(&mut self, now_ns: u64) -> Result<VehicleState, LinkError> {
+            Ok(VehicleState {
+                time_ns: now_ns,
+                ..self.0
+            })
+        }
+        fn send(&mut self, _: &VelocityCommand) -> Result<(), LinkError> {
+            Ok(())
+        }
+        fn hold(&mut self, _: u64) -> Result<(), LinkError> {
+            Ok(())
+        }
+    }
+
+    fn host() -> (ServoHost, StillLink, Resolved) {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
         let (file, _) = ConfigFile::load(&dir.join("sim_4dof.toml")).unwrap();
         let r = file.resolve(&dir).unwrap();
-        let link = SimLink::new(&r.sim_link.unwrap(), r.servo.mode, r.servo.body_from_camera);
+        let sim = file.link.sim.as_ref().unwrap();
+        let link = StillLink(VehicleState {
+            flags: vehicle_flags::POSE_VALID | vehicle_flags::FLYING | vehicle_flags::LINK_UP,
+            position_m: sim.initial_position_m,
+            orientation_wxyz: sim.initial_orientation_wxyz,
+            ..VehicleState::default()
+        });
         (ServoHost::new(build_servo(&r).unwrap()), link, r)
     }
 

@@ -2,13 +2,12 @@
 #![warn(missing_docs)]
 
 pub mod bebop_link;
-pub mod bench;
 pub mod config;
-pub mod demo;
 pub mod flightlog;
 pub mod host;
 pub mod ipc;
 pub mod link;
+pub mod log_stats;
 pub mod rate;
 pub mod replay;
 pub mod ring;

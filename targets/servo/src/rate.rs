@@ -23,21 +23,9 @@ use std::fmt;
 /// Nanoseconds per second.
 pub const NS_PER_S: u64 = 1_000_000_000;
 
-/// The CLOCK_MONOTONIC time in nanoseconds: the clock of every timestamp in crossvs.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64)
-        .saturating_mul(NS_PER_S)
-        .saturating_add(ts.tv_nsec as u64)
-}
+/// The CLOCK_MONOTONIC time in nanoseconds: the clock of every timestamp in crossvs
+/// (`crossvs_clock`, the one definition).
+pub use crossvs_clock::monotonic_ns;
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute), resuming after signals.
 /// Returns at once when the deadline has passed.
@@ -252,52 +240,7 @@ impl RateLoop {
     }
 }
 
-/// Real-time settings asked of the OS, and the loop's spin margin.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealtimeOptions {
-    /// SCHED_FIFO priority (1..=99); `None` keeps the default scheduler.
-    #[serde(default)]
-    pub fifo_priority: Option<u8>,
-    /// Pin the loop thread to this CPU; `None` leaves it free.
-    #[serde(default)]
-    pub cpu: Option<u16>,
-    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page faults in the loop.
-    #[serde(default)]
-    pub lock_memory: bool,
-    /// Timer slack of the loop thread, ns (`PR_SET_TIMERSLACK`, no privilege needed;
-    /// default 1: wake-ups as exact as the timer allows; 0 keeps the OS default of 50 us).
-    #[serde(default = "default_timer_slack_ns")]
-    pub timer_slack_ns: u64,
-    /// Spin on the clock for this long before each deadline instead of sleeping, us
-    /// (default 0: sleep to the deadline). Costs `margin / period` of one CPU.
-    #[serde(default)]
-    pub spin_margin_us: u32,
-}
-
-fn default_timer_slack_ns() -> u64 {
-    1
-}
-
-impl Default for RealtimeOptions {
-    /// No priority, no pinning, no locking; timer slack 1 ns; no spinning.
-    fn default() -> Self {
-        Self {
-            fifo_priority: None,
-            cpu: None,
-            lock_memory: false,
-            timer_slack_ns: default_timer_slack_ns(),
-            spin_margin_us: 0,
-        }
-    }
-}
-
-impl RealtimeOptions {
-    /// The spin margin, ns.
-    pub fn spin_margin_ns(&self) -> u64 {
-        u64::from(self.spin_margin_us).saturating_mul(1_000)
-    }
-}
+pub use crossvs_config::realtime::RealtimeOptions;
 
 /// What [`apply_realtime`] obtained.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

@@ -7,15 +7,17 @@
 //! end of the configured duration the vehicle is told to hold, and the log is finished.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use crate::bebop_link::{BebopVehicle, BebopVehicleError};
 use crate::config::{LinkKind, Resolved};
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
 use crate::ipc::{IpcError, IpcLink, ServoPorts};
-use crate::link::{LinkError, SimLink, VehicleLink};
-use crate::rate::{apply_realtime, monotonic_ns, RateLoop};
+use crate::link::{LinkError, VehicleLink};
+use crate::rate::{apply_realtime, RateLoop};
 use crate::signals;
+use crossvs_clock::Clock;
 use firmware_core::servo::ControlMode;
 use shm_schemas::CommandFrame;
 
@@ -34,6 +36,14 @@ pub enum RunError {
     /// The config has no usable vehicle link.
     #[error("no vehicle link configured (link.kind)")]
     NoLink,
+    /// `link.kind = "sim"`: the simulated vehicle inside the servo's process, which only
+    /// the simulator hosts.
+    #[error(
+        "link.kind = \"sim\" runs the simulated vehicle inside the servo's process: run it with \
+         `crossvs-sim servo --config <file>`, or fly `link.kind = \"sim_process\"` against \
+         `crossvs-sim vehicle --config <file>`"
+    )]
+    InProcessSim,
     /// The final hold could not be sent.
     #[error("final hold: {0}")]
     Hold(#[from] LinkError),
@@ -84,14 +94,14 @@ pub struct RunSummary {
 }
 
 /// Runs the servo process until a signal or the configured duration, with the vehicle
-/// link of the config.
-pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunError> {
+/// link of the config, on `clock`.
+pub fn run(
+    config: &Resolved,
+    options: &RunOptions,
+    clock: Arc<dyn Clock>,
+) -> Result<RunSummary, RunError> {
     match config.link_kind {
-        LinkKind::Sim => {
-            let sim = config.sim_link.ok_or(RunError::NoLink)?;
-            let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
-            run_with_link(config, options, &mut link)
-        }
+        LinkKind::Sim => Err(RunError::InProcessSim),
         LinkKind::SimProcess => {
             config.sim_link.ok_or(RunError::NoLink)?;
             let mut ports = ServoPorts::open(&options.node_name, &config.services, false, true)?;
@@ -107,12 +117,12 @@ pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunErr
                 config.state_timeout_ns,
                 frame,
             )?;
-            run_with_ports(config, options, &mut ports, &mut link)
+            run_with_ports(config, options, &mut ports, &mut link, &*clock)
         }
         LinkKind::Bebop => {
             let bebop = config.bebop_link.as_ref().ok_or(RunError::NoLink)?;
-            let mut vehicle = BebopVehicle::start(bebop)?;
-            let summary = run_with_link(config, options, &mut vehicle);
+            let mut vehicle = BebopVehicle::start(bebop, clock.clone())?;
+            let summary = run_with_link(config, options, &mut vehicle, &*clock);
             // Land (or hover) whatever the loop's outcome; the loop's error comes first.
             let finished = vehicle.finish();
             let summary = summary?;
@@ -122,11 +132,12 @@ pub fn run(config: &Resolved, options: &RunOptions) -> Result<RunSummary, RunErr
     }
 }
 
-/// Runs the servo process with a given vehicle link.
+/// Runs the servo process with a given vehicle link, on `clock`.
 pub fn run_with_link<L: VehicleLink + ?Sized>(
     config: &Resolved,
     options: &RunOptions,
     link: &mut L,
+    clock: &dyn Clock,
 ) -> Result<RunSummary, RunError> {
     let mut ports = ServoPorts::open(
         &options.node_name,
@@ -134,15 +145,18 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
         link.ground_truth().is_some(),
         false,
     )?;
-    run_with_ports(config, options, &mut ports, link)
+    run_with_ports(config, options, &mut ports, link, clock)
 }
 
-/// Runs the servo loop on opened ports with a given vehicle link.
+/// Runs the servo loop on opened ports with a given vehicle link. Tick times, link times and
+/// the loop's work time are read from `clock`; the loop sleeps to CLOCK_MONOTONIC deadlines
+/// ([`RateLoop`]), so a clock other than [`crossvs_clock::Monotonic`] only restamps them.
 pub fn run_with_ports<L: VehicleLink + ?Sized>(
     config: &Resolved,
     options: &RunOptions,
     ports: &mut ServoPorts,
     link: &mut L,
+    clock: &dyn Clock,
 ) -> Result<RunSummary, RunError> {
     let servo = build_servo(config).map_err(RunError::Servo)?;
     let mut host = ServoHost::new(servo);
@@ -180,7 +194,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         config.services.telemetry
     );
 
-    let start = monotonic_ns();
+    let start = clock.now_ns();
     let end = config.duration_ns.map(|d| start.saturating_add(d));
     let mut rate = RateLoop::new(config.period_ns, start + config.period_ns)
         .with_spin_margin_ns(config.file.realtime.spin_margin_ns());
@@ -190,7 +204,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
     while !signals::stop_requested() && end.is_none_or(|e| now < e) {
         let wake = rate.wait();
         ports.drain_keypoints(|f| host.offer_frame(f));
-        now = monotonic_ns();
+        now = clock.now_ns();
         let timing = TickTiming {
             deadline_ns: wake.deadline_ns,
             wake_latency_ns: wake.latency_ns(),
@@ -207,11 +221,11 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         if let Some(log) = log.as_mut() {
             log.push(&record);
         }
-        previous_work_ns = monotonic_ns().saturating_sub(wake.woke_ns);
+        previous_work_ns = clock.now_ns().saturating_sub(wake.woke_ns);
     }
 
     // Zero velocity first, then the log.
-    let hold = link.hold(monotonic_ns());
+    let hold = link.hold(clock.now_ns());
     if let Some(gt) = link.ground_truth() {
         ports.out.ground_truth(&gt);
     }
@@ -235,50 +249,4 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
         publish_failures,
         stop_signal: signals::stop_signal(),
     })
-}
-
-/// `crossvs-servo sim-vehicle`: the simulated vehicle of the config (`[link.sim]`) as its
-/// own process. At `rate_hz` it applies the latest VelocityCommand from
-/// `<prefix>/velocity_command`, integrates, and publishes VehicleState on
-/// `<prefix>/vehicle_state` and the true pose on `<prefix>/sim/ground_truth`; it stops
-/// by itself when commands stop (`command_timeout_s`). Runs until SIGINT/SIGTERM; returns
-/// the number of commands the vehicle refused.
-pub fn run_sim_vehicle(config: &Resolved, node_name: &str, rate_hz: f64) -> Result<u64, RunError> {
-    use crate::ipc::{create_node, publisher, send, subscriber};
-    use shm_schemas::{GroundTruthPose, VehicleState, VelocityCommand};
-    let sim = config.sim_link.ok_or(RunError::NoLink)?;
-    let mut link = SimLink::new(&sim, config.servo.mode, config.servo.body_from_camera);
-    let node = create_node(node_name)?;
-    let commands = subscriber::<VelocityCommand>(&node, &config.services.velocity_command)?;
-    let states = publisher::<VehicleState>(&node, &config.services.vehicle_state)?;
-    let truth = publisher::<GroundTruthPose>(&node, &config.services.ground_truth)?;
-    let mut rate = RateLoop::at_rate(rate_hz).map_err(|e| {
-        RunError::Ipc(IpcError::Setup {
-            what: "sim-vehicle rate".into(),
-            message: e.to_string(),
-        })
-    })?;
-    let mut refused = 0u64;
-    while !signals::stop_requested() {
-        rate.wait();
-        let mut latest = None;
-        while let Ok(Some(c)) = commands.receive() {
-            latest = Some(*c.payload());
-        }
-        let now = monotonic_ns();
-        // Integrate up to now under the previous command, then take the new one.
-        let state = link.state(now);
-        if let Some(c) = latest {
-            if link.send(&c).is_err() {
-                refused += 1;
-            }
-        }
-        if let Ok(s) = state {
-            send(&states, &s);
-        }
-        if let Some(g) = link.ground_truth() {
-            send(&truth, &g);
-        }
-    }
-    Ok(refused)
 }

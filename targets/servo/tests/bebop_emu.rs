@@ -124,7 +124,8 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     let bebop = resolved.bebop_link.as_ref().unwrap();
 
     let t0 = Instant::now();
-    let mut vehicle = BebopVehicle::start(bebop).expect("connect and take off");
+    let mut vehicle = BebopVehicle::start(bebop, std::sync::Arc::new(crossvs_clock::Monotonic))
+        .expect("connect and take off");
     let started = vehicle.state(monotonic_ns()).unwrap();
     assert_ne!(started.flags & vehicle_flags::FLYING, 0, "{started:?}");
     assert_ne!(started.flags & vehicle_flags::POSE_VALID, 0, "{started:?}");

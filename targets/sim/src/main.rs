@@ -4,6 +4,12 @@ mod cli;
 
 use clap::Parser;
 
-fn main() -> anyhow::Result<()> {
-    cli::Cli::parse().run()
+fn main() -> std::process::ExitCode {
+    match cli::Cli::parse().run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("crossvs-sim: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

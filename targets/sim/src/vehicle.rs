@@ -1,7 +1,7 @@
 //! Simulated vehicles: a kinematic free 6-DOF camera and a 4-DOF quadcopter with a
 //! first-order velocity lag. Both report exact odometry as `shm_schemas::VehicleState`.
 
-use firmware_core::geometry::{exp_so3, rotation_from_matrix, yaw_of_x_axis, Pose};
+use firmware_core::geometry::{exp_so3, yaw_of_x_axis, Pose};
 use firmware_core::nalgebra::{Matrix3, Translation3, UnitQuaternion, Vector3};
 use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
 
@@ -230,18 +230,7 @@ impl Quadcopter {
     }
 }
 
-/// The camera mount of a forward-looking camera tilted down by `tilt_deg`, its centre at
-/// `offset_m` in the body frame (FLU).
-pub fn forward_camera_mount(tilt_deg: f64, offset_m: [f64; 3]) -> Pose {
-    // Columns: camera x, y, z in body coordinates (x right = -y body, y down = -z body,
-    // z optical axis = +x body).
-    let forward = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-    let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt_deg.to_radians());
-    Pose::from_parts(
-        Translation3::new(offset_m[0], offset_m[1], offset_m[2]),
-        tilt * rotation_from_matrix(&forward),
-    )
-}
+pub use crossvs_config::camera::forward_camera_mount;
 
 /// Downward pitch of a camera's optical axis below the horizontal, degrees.
 pub fn camera_pitch_down_deg(world_from_camera: &Pose) -> f64 {

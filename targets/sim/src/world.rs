@@ -6,69 +6,15 @@
 //! x right, y down, z along the optical axis.
 
 use firmware_core::camera::CameraIntrinsics;
-use firmware_core::geometry::{rotation_from_matrix, Pose};
-use firmware_core::nalgebra::{Matrix3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use firmware_core::geometry::Pose;
+use firmware_core::nalgebra::{Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use shm_schemas::{BoundingBox, Keypoint, KeypointFrame, SCHEMA_VERSION};
 
 use crate::cars::{CarModel, CAR_KEYPOINTS};
 
-/// Why a viewpoint could not be built.
-#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-pub enum ViewError {
-    /// The camera looks straight up or down: the camera's right axis is undefined.
-    #[error("the line of sight is vertical, so the camera's roll is undefined")]
-    VerticalLineOfSight,
-    /// The camera sits on the point it looks at.
-    #[error("the camera position coincides with the point it looks at")]
-    ZeroDistance,
-    /// A number is not finite.
-    #[error("a view coordinate is not finite")]
-    NonFinite,
-}
-
-/// A camera looking from `position` at `target` with no roll (its x axis horizontal), world
-/// z up; returns `world_from_camera`.
-pub fn look_at(position: &Point3<f64>, target: &Point3<f64>) -> Result<Pose, ViewError> {
-    if !position
-        .coords
-        .iter()
-        .chain(target.coords.iter())
-        .all(|v| v.is_finite())
-    {
-        return Err(ViewError::NonFinite);
-    }
-    let d = target - position;
-    let n = d.norm();
-    if n < 1e-9 {
-        return Err(ViewError::ZeroDistance);
-    }
-    let z = d / n;
-    let x_raw = z.cross(&Vector3::z());
-    if x_raw.norm() < 1e-9 {
-        return Err(ViewError::VerticalLineOfSight);
-    }
-    let x = x_raw.normalize();
-    let y = z.cross(&x);
-    let r = Matrix3::from_columns(&[x, y, z]);
-    Ok(Pose::from_parts(
-        Translation3::from(position.coords),
-        rotation_from_matrix(&r),
-    ))
-}
-
-/// Camera position on a sphere around `centre`: azimuth about +z from +x (0 = in front of a
-/// car, 90 = on its left, 180 = behind), elevation above the horizontal, in degrees.
-pub fn spherical_position(
-    centre: &Point3<f64>,
-    azimuth_deg: f64,
-    elevation_deg: f64,
-    distance_m: f64,
-) -> Point3<f64> {
-    let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
-    centre + Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * distance_m
-}
+pub use crossvs_config::view::{look_at, spherical_position, ViewError};
 
 /// A viewpoint expressed in spherical coordinates about a point.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]

@@ -218,22 +218,7 @@ mod truth {
     }
 }
 
-/// CLOCK_MONOTONIC in nanoseconds: the clock every crossvs process stamps messages with, so
-/// a synthetic perception that follows this pose stamps frames the servo can age.
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
+use crossvs_clock::monotonic_ns;
 
 fn main() -> Result<()> {
     let args = Args::parse();

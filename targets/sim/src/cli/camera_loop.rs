@@ -115,16 +115,7 @@ pub trait Camera {
     fn publish(&mut self, pending: Self::Pending) -> anyhow::Result<()>;
 }
 
-/// CLOCK_MONOTONIC in nanoseconds: the clock of every crossvs timestamp.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use crossvs_clock::monotonic_ns;
 
 /// The body pose a ground-truth sample carries (None when it is not finite or not a
 /// rotation).

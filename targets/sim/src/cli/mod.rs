@@ -3,10 +3,14 @@
 #[cfg(feature = "ipc")]
 mod camera_loop;
 mod cars;
+mod config_from_scenario;
 mod dataset;
+#[cfg(feature = "ipc")]
 mod demo;
 #[cfg(feature = "ipc")]
 mod frames;
+#[cfg(feature = "ipc")]
+mod host;
 #[cfg(feature = "ipc")]
 mod keypoints;
 mod render;
@@ -44,8 +48,30 @@ enum Command {
     Run(run::Args),
     /// The Figure 8 experiment: final errors against keypoint noise.
     Sweep(sweep::Args),
-    /// The main demo: side view to front view across car instances.
+    /// The multi-process closed loop: the servo, perception and the simulated vehicle (or
+    /// the emulated Bebop) as separate processes over iceoryx2 (feature `ipc`).
+    #[cfg(feature = "ipc")]
     Demo(demo::Args),
+    /// The multi-process closed loop (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    Demo(MissingFeature),
+    /// The servo loop of a `link.kind = "sim"` config with its simulated vehicle in this
+    /// process (feature `ipc`).
+    #[cfg(feature = "ipc")]
+    Servo(host::ServoArgs),
+    /// The servo hosted with its simulated vehicle (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    Servo(MissingFeature),
+    /// The simulated vehicle of a config as its own process, for `link.kind =
+    /// "sim_process"` (feature `ipc`).
+    #[cfg(feature = "ipc")]
+    Vehicle(host::VehicleArgs),
+    /// The simulated vehicle process (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    Vehicle(MissingFeature),
+    /// Write the servo config equivalent to a scenario (camera, mount, `[servo]`, source,
+    /// desired view, the simulated vehicle's initial state).
+    ConfigFromScenario(config_from_scenario::Args),
     /// Render one view of a car to a PNG file.
     Render(render::Args),
     /// Write a keypoint data set: rendered PNG images with COCO keypoint annotations.
@@ -61,33 +87,47 @@ struct MissingFeature {
     args: Vec<String>,
 }
 
+/// The error of a subcommand this build lacks: which feature, and how to build it.
+#[cfg(not(feature = "ipc"))]
+fn missing_ipc(subcommand: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "this crossvs-sim was built without the `ipc` feature, which `{subcommand}` needs (it \
+         talks iceoryx2): build it with `cargo build --release -p crossvs-sim --features ipc` \
+         (needs libclang), as ./scripts/demo.sh does"
+    )
+}
+
 impl Cli {
-    /// Runs the chosen subcommand.
-    pub fn run(self) -> anyhow::Result<()> {
+    /// Runs the chosen subcommand; its exit code.
+    pub fn run(self) -> anyhow::Result<std::process::ExitCode> {
+        let ok = |r: anyhow::Result<()>| r.map(|()| std::process::ExitCode::SUCCESS);
         match self.command {
-            Command::Cars(a) => cars::run(a),
+            Command::Cars(a) => ok(cars::run(a)),
             #[cfg(feature = "ipc")]
-            Command::Keypoints(a) => keypoints::main(a),
+            Command::Keypoints(a) => ok(keypoints::main(a)),
             #[cfg(not(feature = "ipc"))]
-            Command::Keypoints(_) => anyhow::bail!(
-                "this crossvs-sim was built without the `ipc` feature, which `keypoints` needs \
-                 (it publishes over iceoryx2): build it with \
-                 `cargo build --release -p crossvs-sim --features ipc` (needs libclang), \
-                 as ./scripts/demo.sh does"
-            ),
+            Command::Keypoints(_) => Err(missing_ipc("keypoints")),
             #[cfg(feature = "ipc")]
-            Command::Frames(a) => frames::main(a),
+            Command::Frames(a) => ok(frames::main(a)),
             #[cfg(not(feature = "ipc"))]
-            Command::Frames(_) => anyhow::bail!(
-                "this crossvs-sim was built without the `ipc` feature, which `frames` needs \
-                 (it publishes over iceoryx2): build it with \
-                 `cargo build --release -p crossvs-sim --features ipc` (needs libclang)"
-            ),
-            Command::Run(a) => run::main(a),
-            Command::Sweep(a) => sweep::main(a),
+            Command::Frames(_) => Err(missing_ipc("frames")),
+            #[cfg(feature = "ipc")]
             Command::Demo(a) => demo::main(a),
-            Command::Render(a) => render::main(a),
-            Command::Dataset(a) => dataset::main(a),
+            #[cfg(not(feature = "ipc"))]
+            Command::Demo(_) => Err(missing_ipc("demo")),
+            #[cfg(feature = "ipc")]
+            Command::Servo(a) => ok(host::servo(a)),
+            #[cfg(not(feature = "ipc"))]
+            Command::Servo(_) => Err(missing_ipc("servo")),
+            #[cfg(feature = "ipc")]
+            Command::Vehicle(a) => ok(host::vehicle(a)),
+            #[cfg(not(feature = "ipc"))]
+            Command::Vehicle(_) => Err(missing_ipc("vehicle")),
+            Command::ConfigFromScenario(a) => ok(config_from_scenario::main(a)),
+            Command::Run(a) => ok(run::main(a)),
+            Command::Sweep(a) => ok(sweep::main(a)),
+            Command::Render(a) => ok(render::main(a)),
+            Command::Dataset(a) => ok(dataset::main(a)),
         }
     }
 }

@@ -1,7 +1,8 @@
-//! `crossvs-servo demo`: the multi-process closed loop. From one sim scenario it writes a
+//! `crossvs-sim demo`: the multi-process closed loop. From one sim scenario it writes a
 //! servo config, then starts, as separate processes,
-//! - `crossvs-servo run` (the servo with the simulated vehicle link, which publishes the
-//!   vehicle's true pose), and
+//! - `crossvs-sim servo` (the servo's loop hosted with the simulated vehicle link, which
+//!   publishes the vehicle's true pose; with [`DemoOptions::vehicle_process`], the flight
+//!   binary `crossvs-servo run` and the vehicle as `crossvs-sim vehicle`), and
 //! - `crossvs-sim keypoints` (synthetic perception following that pose),
 //!
 //! (with [`DemoOptions::visual`], instead of the synthetic perception, `crossvs-sim frames`
@@ -10,7 +11,7 @@
 //! view; `figure10.png` shows the desired, start and final views),
 //!
 //! or, with [`DemoOptions::bebop_emulator`], `crossvs-bebop-emu` (the emulated Bebop 2,
-//! started first, publishing its true pose) and the servo with the Bebop link flying it
+//! started first, publishing its true pose) and `crossvs-servo run` with the Bebop link flying it
 //! over ARSDK3/UDP, the perception following the emulator;
 //!
 //! watches their Telemetry and the ground truth over iceoryx2 until the servo converges
@@ -24,42 +25,33 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crossvs_sim::experiment::{
+use crate::experiment::{
     ground_truth, map_error, pose_errors, summarize, write_run, GroundTruth, RunCounts, RunOutput,
     RunResult, TickRecord as SimTick, WrittenRun,
 };
-use crossvs_sim::frames::{frame_look, FrameOptions, FrameScene};
-use crossvs_sim::render::output::{RgbImage, Visibility};
-use crossvs_sim::render::{Renderer, Scene};
-use crossvs_sim::scenario::{
-    AdaptiveGainToml, IntrinsicsToml, Mode, Scenario, ScenarioFile, ViewToml,
-};
-use crossvs_sim::vehicle::Vehicle;
-use crossvs_sim::world::detected_count;
+use crate::frames::{frame_look, FrameOptions, FrameScene};
+use crate::render::output::{RgbImage, Visibility};
+use crate::render::{Renderer, Scene};
+use crate::scenario::{Scenario, ScenarioFile};
+use crate::world::detected_count;
 use firmware_core::geometry::Pose;
-use firmware_core::pbvs::GainSchedule;
 use firmware_core::servo::ServoState;
 use shm_schemas::{GroundTruthPose, Telemetry};
 
-use crate::config::{
-    ConfigFile, ControlToml, DesiredKeypointsJson, DesiredToml, IpcToml, LinkKind, LinkToml,
-    LogToml, ModeToml, MountToml, ServoToml, SimLinkToml, SourceToml,
-};
-use crate::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
-use crate::host::tick_on_record;
-use crate::ipc::{create_node, subscriber};
-use crate::rate::RealtimeOptions;
-use crate::signals;
+use crossvs_config::desired::DesiredKeypoints;
+use crossvs_servo::config::{ConfigFile, DesiredToml, LinkKind, LinkToml};
+use crossvs_servo::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
+use crossvs_servo::host::tick_on_record;
+use crossvs_servo::ipc::{create_node, subscriber};
+use crossvs_servo::rate::RealtimeOptions;
+use crossvs_servo::signals;
 
 /// Why the demo failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
-    /// The scenario is invalid.
+    /// The scenario or the generated config is invalid (the error names the field).
     #[error(transparent)]
-    Scenario(#[from] crossvs_sim::scenario::ScenarioError),
-    /// The generated config is invalid.
-    #[error(transparent)]
-    Config(#[from] crate::config::ConfigError),
+    Config(#[from] crossvs_config::ConfigError),
     /// A process could not be started or stopped.
     #[error("{what}: {source}")]
     Process {
@@ -80,13 +72,13 @@ pub enum DemoError {
     },
     /// iceoryx2.
     #[error(transparent)]
-    Ipc(#[from] crate::ipc::IpcError),
+    Ipc(#[from] crossvs_servo::ipc::IpcError),
     /// The flight log.
     #[error(transparent)]
-    Log(#[from] crate::flightlog::LogError),
+    Log(#[from] crossvs_servo::flightlog::LogError),
     /// Ground truth or writing the outputs.
     #[error(transparent)]
-    Experiment(#[from] crossvs_sim::experiment::ExperimentError),
+    Experiment(#[from] crate::experiment::ExperimentError),
     /// File I/O.
     #[error("{path}: {source}")]
     Io {
@@ -116,10 +108,18 @@ pub enum DemoError {
     ModelMissing(PathBuf),
     /// The perception binary of a visual run is missing.
     #[error(
-        "{0} does not exist: build it beside crossvs-servo with \
+        "{0} does not exist: build it beside crossvs-sim with \
          `cargo build --release -p perception_proc` (or pass --perception-bin)"
     )]
     PerceptionMissing(PathBuf),
+    /// A binary the demo starts is missing.
+    #[error("{path} does not exist: the demo starts it; build it with `{build}`")]
+    BinaryMissing {
+        /// Where it was looked for.
+        path: PathBuf,
+        /// The command that builds it.
+        build: &'static str,
+    },
     /// Rendering the desired view or the Figure 10 picture.
     #[error("rendering {what}: {detail}")]
     Render {
@@ -168,7 +168,7 @@ pub struct DemoOptions {
     pub perception_args: Vec<String>,
     /// Real-time settings of the servo.
     pub realtime: RealtimeOptions,
-    /// Run the simulated vehicle as its own process (`crossvs-servo sim-vehicle`) and the
+    /// Run the simulated vehicle as its own process (`crossvs-sim vehicle`) and the
     /// servo with `link.kind = "sim_process"`.
     pub vehicle_process: bool,
     /// Fly this `crossvs-bebop-emu` binary (built with its `iceoryx2` feature) through the
@@ -226,127 +226,7 @@ pub struct DemoOutcome {
     pub figure10: Option<PathBuf>,
 }
 
-fn pose_parts(p: &Pose) -> ([f64; 3], [f64; 4]) {
-    let t = p.translation.vector;
-    let q = p.rotation.into_inner();
-    ([t.x, t.y, t.z], [q.w, q.i, q.j, q.k])
-}
-
-/// The servo config equivalent to a scenario (camera, mount, gains, limits, thresholds,
-/// source car, desired view, the simulated vehicle's initial state).
-pub fn config_from_scenario(
-    file: &ScenarioFile,
-    scenario: &Scenario,
-    scenario_dir: &Path,
-    prefix: &str,
-    rate_hz: Option<f64>,
-) -> ConfigFile {
-    let s = &scenario.servo;
-    let k = &s.intrinsics;
-    let d = &k.distortion;
-    let (offset, mount_q) = pose_parts(&s.body_from_camera);
-    let (gain, adaptive_gain) = match s.gain {
-        GainSchedule::Constant { lambda } => (Some(lambda), None),
-        GainSchedule::Adaptive {
-            at_zero,
-            at_infinity,
-            slope_at_zero,
-        } => (
-            None,
-            Some(AdaptiveGainToml {
-                at_zero,
-                at_infinity,
-                slope_at_zero,
-            }),
-        ),
-    };
-    let source_car = if file.source.car.contains('/') || file.source.car.ends_with(".toml") {
-        scenario_dir.join(&file.source.car).display().to_string()
-    } else {
-        file.source.car.clone()
-    };
-    let (dp, dq) = pose_parts(&scenario.source_from_desired_camera);
-    let initial = scenario.vehicle.state(0);
-    let time_constant_s = match &scenario.vehicle {
-        Vehicle::Quad(q) => q.time_constant_s,
-        Vehicle::Free(_) => 0.0,
-    };
-    let ns = |v: u64| v as f64 * 1e-9;
-    ConfigFile {
-        rate_hz: rate_hz.unwrap_or(file.tick_rate_hz),
-        duration_s: 0.0,
-        realtime: RealtimeOptions::default(),
-        ipc: IpcToml {
-            prefix: prefix.to_string(),
-        },
-        camera: IntrinsicsToml {
-            preset: None,
-            fx: Some(k.fx),
-            fy: Some(k.fy),
-            cx: Some(k.cx),
-            cy: Some(k.cy),
-            width_px: Some(k.width_px),
-            height_px: Some(k.height_px),
-            distortion: Some([d.k1, d.k2, d.p1, d.p2, d.k3]),
-        },
-        mount: MountToml {
-            forward_tilt_deg: None,
-            orientation_wxyz: Some(mount_q),
-            offset_m: offset,
-        },
-        control: ControlToml {
-            mode: match scenario.mode {
-                Mode::SixDof => ModeToml::SixDof,
-                Mode::FourDof => ModeToml::FourDof,
-            },
-            gain,
-            adaptive_gain,
-            max_linear_m_s: Some(s.limits.max_linear_m_s),
-            max_angular_rad_s: Some(s.limits.max_angular_rad_s),
-            max_linear_accel_m_s2: Some(s.limits.max_linear_accel_m_s2),
-            max_angular_accel_rad_s2: Some(s.limits.max_angular_accel_rad_s2),
-        },
-        servo: ServoToml {
-            stale_timeout_s: Some(ns(s.stale_timeout_ns)),
-            min_keypoints: Some(s.min_keypoints),
-            min_confidence: Some(s.min_confidence),
-            stereo_baseline_m: Some(s.stereo_baseline_m),
-            stereo_speed_m_s: Some(s.stereo_speed_m_s),
-            still_speed_m_s: Some(s.still_speed_m_s),
-            stereo_timeout_s: Some(ns(s.stereo_timeout_ns)),
-            converged_position_m: Some(s.converged_position_m),
-            converged_rotation_deg: Some(s.converged_rotation_rad.to_degrees()),
-            converged_dwell_s: Some(ns(s.converged_dwell_ns)),
-            max_tracking_failures: Some(s.max_tracking_failures),
-            standoff_margin_m: Some(s.standoff_margin_m),
-            converged_relative_position: Some(s.converged_relative_position),
-            dead_reckoning_timeout_s: Some(ns(s.dead_reckoning_timeout_ns)),
-            search_after_s: Some(ns(s.search_after_ns)),
-            keyframes_on_odometry: Some(s.reconstruction.keyframes_on_odometry),
-        },
-        source: SourceToml { car: source_car },
-        desired: DesiredToml {
-            keypoints: None,
-            view: Some(ViewToml {
-                position_m: Some(dp),
-                orientation_wxyz: Some(dq),
-                ..ViewToml::default()
-            }),
-        },
-        link: LinkToml {
-            kind: LinkKind::Sim,
-            sim: Some(SimLinkToml {
-                initial_position_m: initial.position_m,
-                initial_orientation_wxyz: initial.orientation_wxyz,
-                time_constant_s,
-                command_timeout_s: 0.5,
-            }),
-            bebop: None,
-            state_timeout_s: None,
-        },
-        log: LogToml::default(),
-    }
-}
+pub use crate::servo_config::config_from_scenario;
 
 /// A started child process, stopped (SIGTERM, then SIGKILL) when dropped.
 pub struct ManagedChild {
@@ -491,7 +371,7 @@ pub fn judge(
         &scenario.target,
     )?;
     let mut servo =
-        crate::replay::servo_for_log(log).map_err(|e| DemoError::Servo(e.to_string()))?;
+        crossvs_servo::replay::servo_for_log(log).map_err(|e| DemoError::Servo(e.to_string()))?;
     let mount = scenario.vehicle.body_from_camera();
     let first = records.first().ok_or(DemoError::EmptyLog)?;
     let t0 = first.now_ns;
@@ -569,7 +449,7 @@ pub fn judge(
 }
 
 /// The Bebop link settings of the emulator demo, built into the binary.
-const EMULATOR_CONFIG: &str = include_str!("../config/demo_bebop_emu.toml");
+const EMULATOR_CONFIG: &str = include_str!("../../servo/config/demo_bebop_emu.toml");
 
 /// How long the emulator may take to print its ready line.
 const EMULATOR_READY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -582,7 +462,7 @@ fn emulator_link(tcp_port: u16, pcmd_on_new_setpoint: bool) -> Result<LinkToml, 
         b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
         b.arsdk.d2c_port = 0;
         b.arsdk.pcmd_on_new_setpoint = pcmd_on_new_setpoint;
-        b.on_exit = crate::config::ExitAction::Hover;
+        b.on_exit = crossvs_servo::config::ExitAction::Hover;
     }
     Ok(link)
 }
@@ -694,7 +574,7 @@ fn frames_command(o: &DemoOptions, scenario_path: &Path) -> Command {
     c
 }
 
-fn render_error(what: &str) -> impl Fn(crossvs_sim::render::RenderError) -> DemoError + '_ {
+fn render_error(what: &str) -> impl Fn(crate::render::RenderError) -> DemoError + '_ {
     move |e| DemoError::Render {
         what: what.to_string(),
         detail: e.to_string(),
@@ -792,11 +672,10 @@ fn write_figure10(
         move |source| DemoError::Io { path, source }
     };
     let text = std::fs::read_to_string(desired_json).map_err(io(desired_json))?;
-    let wanted: DesiredKeypointsJson =
-        serde_json::from_str(&text).map_err(|e| DemoError::Render {
-            what: what.into(),
-            detail: format!("{}: {e}", desired_json.display()),
-        })?;
+    let wanted: DesiredKeypoints = serde_json::from_str(&text).map_err(|e| DemoError::Render {
+        what: what.into(),
+        detail: format!("{}: {e}", desired_json.display()),
+    })?;
     let yellow = [255, 220, 0];
     let mut left = render_desired_view(scenario)?;
     for k in wanted.keypoints.iter().filter(|k| k.detected) {
@@ -853,6 +732,36 @@ fn write_figure10(
     Ok(path)
 }
 
+/// Checks, before anything starts, that every binary the demo will start is there. The
+/// simulator's own subcommands (`servo`, `vehicle`, `keypoints`, `frames`) are in
+/// `sim_bin`, built with the same features as the demo itself.
+fn check_binaries(o: &DemoOptions) -> Result<(), DemoError> {
+    let need = |path: &Path, build: &'static str| {
+        if path.is_file() {
+            Ok(())
+        } else {
+            Err(DemoError::BinaryMissing {
+                path: path.to_path_buf(),
+                build,
+            })
+        }
+    };
+    need(
+        &o.sim_bin,
+        "cargo build --release -p crossvs-sim --features ipc",
+    )?;
+    if o.vehicle_process || o.bebop_emulator.is_some() {
+        need(&o.servo_bin, "cargo build --release -p crossvs-servo")?;
+    }
+    if let Some(emulator) = &o.bebop_emulator {
+        need(
+            emulator,
+            "cargo build --release -p crossvs-bebop --features iceoryx2",
+        )?;
+    }
+    Ok(())
+}
+
 /// Runs the demo.
 pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let io = |path: &Path| {
@@ -860,12 +769,13 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         move |source| DemoError::Io { path, source }
     };
     std::fs::create_dir_all(&o.out).map_err(io(&o.out))?;
+    check_binaries(o)?;
     let file = ScenarioFile::load(&o.scenario)?;
     let scenario_dir = o.scenario.parent().unwrap_or(Path::new("."));
     let scenario = file.resolve(scenario_dir)?;
     let mut config = config_from_scenario(&file, &scenario, scenario_dir, &o.prefix, o.rate_hz);
     config.realtime = o.realtime;
-    let names = crate::config::ServiceNames::with_prefix(&o.prefix);
+    let names = crossvs_servo::config::ServiceNames::with_prefix(&o.prefix);
     // The emulator first: its port goes into the servo's config.
     let mut emulator = match &o.bebop_emulator {
         Some(binary) => {
@@ -880,7 +790,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         None => None,
     };
     if o.vehicle_process && emulator.is_none() {
-        config.link.kind = crate::config::LinkKind::SimProcess;
+        config.link.kind = crossvs_servo::config::LinkKind::SimProcess;
     }
     // Servoing from pixels: the desired keypoints are detected on the source car's
     // rendered desired view.
@@ -908,7 +818,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let scenario_copy = o.out.join("scenario.toml");
     std::fs::copy(&o.scenario, &scenario_copy).map_err(io(&scenario_copy))?;
     // An earlier flight's log in the folder is kept: this one takes a free name beside it.
-    let flight_log = crate::flightlog::free_name(&o.out.join("flight.mcap"))?;
+    let flight_log = crossvs_servo::flightlog::free_name(&o.out.join("flight.mcap"))?;
     if flight_log.file_name() != Some("flight.mcap".as_ref()) {
         eprintln!(
             "{} exists: this flight's log is {}",
@@ -922,9 +832,18 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let telemetry = subscriber::<Telemetry>(&node, &names.telemetry)?;
     let gt = subscriber::<GroundTruthPose>(&node, &names.ground_truth)?;
 
-    let mut servo_cmd = Command::new(&o.servo_bin);
+    // The simulated vehicle inside the servo's process is the simulator's to host; a
+    // vehicle process or the emulator is flown by the flight binary itself.
+    let (servo_name, mut servo_cmd) = if config.link.kind == LinkKind::Sim {
+        let mut c = Command::new(&o.sim_bin);
+        c.arg("servo");
+        ("crossvs-sim servo", c)
+    } else {
+        let mut c = Command::new(&o.servo_bin);
+        c.arg("run");
+        ("crossvs-servo run", c)
+    };
     servo_cmd
-        .arg("run")
         .arg("--config")
         .arg(&servo_config)
         .arg("--log")
@@ -933,21 +852,21 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         .arg(format!("crossvs-servo-{}", std::process::id()));
     // The vehicle first (the servo holds on a missing vehicle state until it is up).
     let mut vehicle = if o.vehicle_process && emulator.is_none() {
-        let mut c = Command::new(&o.servo_bin);
-        c.arg("sim-vehicle")
+        let mut c = Command::new(&o.sim_bin);
+        c.arg("vehicle")
             .arg("--config")
             .arg(&servo_config)
             .arg("--node-name")
             .arg(format!("crossvs-sim-vehicle-{}", std::process::id()));
         Some(ManagedChild::spawn(
-            "crossvs-servo sim-vehicle",
+            "crossvs-sim vehicle",
             c,
             &o.out.join("vehicle.log"),
         )?)
     } else {
         None
     };
-    let mut servo = ManagedChild::spawn("crossvs-servo", servo_cmd, &o.out.join("servo.log"))?;
+    let mut servo = ManagedChild::spawn(servo_name, servo_cmd, &o.out.join("servo.log"))?;
     // Scenario paths in the copy are relative to the original folder: use the original.
     let mut frames = match &o.visual {
         Some(_) => Some(ManagedChild::spawn(
@@ -994,16 +913,16 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         if let Some(status) = vehicle.as_mut().and_then(ManagedChild::exited) {
             failure = Some(vehicle.as_ref().map_or_else(
                 || DemoError::ChildFailed {
-                    what: "crossvs-servo sim-vehicle".into(),
+                    what: "crossvs-sim vehicle".into(),
                     status,
                     detail: String::new(),
                 },
-                |c| c.failure("crossvs-servo sim-vehicle", status),
+                |c| c.failure("crossvs-sim vehicle", status),
             ));
             break;
         }
         if let Some(status) = servo.exited() {
-            failure = Some(servo.failure("crossvs-servo", status));
+            failure = Some(servo.failure(servo_name, status));
             break;
         }
         if let Some(status) = emulator.as_mut().and_then(ManagedChild::exited) {
@@ -1085,11 +1004,11 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     if let Some(status) = vehicle_status.filter(|s| !s.success()) {
         return Err(vehicle.as_ref().map_or_else(
             || DemoError::ChildFailed {
-                what: "crossvs-servo sim-vehicle (at shutdown)".into(),
+                what: "crossvs-sim vehicle (at shutdown)".into(),
                 status,
                 detail: String::new(),
             },
-            |c| c.failure("crossvs-servo sim-vehicle (at shutdown)", status),
+            |c| c.failure("crossvs-sim vehicle (at shutdown)", status),
         ));
     }
     if let Some(status) = servo_status.filter(|s| !s.success()) {
@@ -1175,7 +1094,7 @@ mod tests {
         assert_eq!(b.arsdk.d2c_port, 0);
         assert!(b.arsdk.pcmd_on_new_setpoint);
         // The final pose must be where the servo left the drone, not on the ground.
-        assert_eq!(b.on_exit, crate::config::ExitAction::Hover);
+        assert_eq!(b.on_exit, crossvs_servo::config::ExitAction::Hover);
         assert!(b.take_off);
     }
 }

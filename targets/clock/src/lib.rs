@@ -1,0 +1,139 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// A monotonic clock in nanoseconds. Every crossvs process reads time only through one, so
+/// the loop, the links and the tests can run on [`Monotonic`] or on a [`ManualClock`].
+pub trait Clock: Send + Sync {
+    /// Now, ns.
+    fn now_ns(&self) -> u64;
+}
+
+/// CLOCK_MONOTONIC now, nanoseconds: one clock with one zero for every process on the
+/// machine (never jumps, stops during suspend), so a frame's capture time taken in one
+/// process compares with a tick time taken in another. std's `Instant` reads the same
+/// clock on Linux.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    debug_assert_eq!(rc, 0);
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// The machine's CLOCK_MONOTONIC ([`monotonic_ns`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Monotonic;
+
+impl Clock for Monotonic {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// A clock that moves only when told to (tests, replay, simulated time). Shareable: `set`
+/// and `advance` take `&self`.
+#[derive(Debug, Default)]
+pub struct ManualClock(AtomicU64);
+
+impl ManualClock {
+    /// A clock reading `start_ns`.
+    pub fn new(start_ns: u64) -> Self {
+        Self(AtomicU64::new(start_ns))
+    }
+
+    /// Sets the time; it may go backwards only if the caller wants it to (tests of the
+    /// code that must survive that).
+    pub fn set(&self, now_ns: u64) {
+        self.0.store(now_ns, Ordering::SeqCst);
+    }
+
+    /// Moves the time forward by `dt_ns` (saturating); returns the new time.
+    pub fn advance(&self, dt_ns: u64) -> u64 {
+        let mut now = self.0.load(Ordering::SeqCst);
+        loop {
+            let next = now.saturating_add(dt_ns);
+            match self
+                .0
+                .compare_exchange(now, next, Ordering::SeqCst, Ordering::SeqCst)
+            {
+                Ok(_) => return next,
+                Err(seen) => now = seen,
+            }
+        }
+    }
+}
+
+impl Clock for ManualClock {
+    fn now_ns(&self) -> u64 {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+impl<C: Clock + ?Sized> Clock for &C {
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+}
+
+impl<C: Clock + ?Sized> Clock for std::sync::Arc<C> {
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_is_the_clock_std_instant_uses() {
+        // An interval measured with Instant inside an interval measured here cannot be
+        // longer if both read CLOCK_MONOTONIC (no timing tolerance needed).
+        let a = Monotonic.now_ns();
+        let t = std::time::Instant::now();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let inner = t.elapsed().as_nanos() as u64;
+        let b = Monotonic.now_ns();
+        assert!(inner >= 20_000_000);
+        assert!(b - a >= inner, "outer {} ns < inner {inner} ns", b - a);
+        assert!(b - a < inner + 1_000_000_000);
+    }
+
+    #[test]
+    fn monotonic_has_the_system_wide_zero() {
+        // Another process's reading (the kernel's uptime clock, /proc/uptime, counts from
+        // the same boot zero as CLOCK_MONOTONIC, suspend aside) is close to ours: the zero
+        // is not this process's start.
+        let ours = monotonic_ns() as f64 * 1e-9;
+        let uptime: f64 = std::fs::read_to_string("/proc/uptime")
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse().ok())
+            .unwrap_or(ours);
+        assert!(ours > 1.0, "{ours} s: a per-process zero");
+        assert!(
+            ours <= uptime + 1.0,
+            "monotonic {ours} s > uptime {uptime} s"
+        );
+    }
+
+    #[test]
+    fn manual_moves_only_when_told() {
+        let c = ManualClock::new(5);
+        assert_eq!(c.now_ns(), 5);
+        assert_eq!(c.now_ns(), 5);
+        assert_eq!(c.advance(10), 15);
+        c.set(100);
+        let by_ref: &dyn Clock = &&c;
+        assert_eq!(by_ref.now_ns(), 100);
+        assert_eq!(c.advance(u64::MAX), u64::MAX);
+        let shared: std::sync::Arc<dyn Clock> = std::sync::Arc::new(ManualClock::new(7));
+        assert_eq!(shared.now_ns(), 7);
+    }
+}

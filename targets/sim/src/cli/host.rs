@@ -1,0 +1,99 @@
+//! `crossvs-sim servo` and `crossvs-sim vehicle`: the simulator hosting the servo
+//! ([`crossvs_sim::host`]).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use crossvs_clock::Monotonic;
+use crossvs_servo::config::ConfigFile;
+use crossvs_servo::run::RunOptions;
+
+/// Arguments of `crossvs-sim servo`.
+#[derive(clap::Args, Debug)]
+pub struct ServoArgs {
+    /// The servo config (`link.kind = "sim"`: its `[link.sim]` is the vehicle).
+    #[arg(long)]
+    config: PathBuf,
+    /// Flight log (MCAP); overrides `log.path`, refused if the file exists.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// iceoryx2 service prefix; overrides `ipc.prefix`.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Stop after this many seconds; overrides `duration_s`.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// iceoryx2 node name.
+    #[arg(long, default_value = "crossvs-servo")]
+    node_name: String,
+}
+
+/// Arguments of `crossvs-sim vehicle`.
+#[derive(clap::Args, Debug)]
+pub struct VehicleArgs {
+    /// The servo config (its `[link.sim]`, control mode, mount and prefix).
+    #[arg(long)]
+    config: PathBuf,
+    /// iceoryx2 service prefix; overrides `ipc.prefix`.
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Integration and publishing rate, Hz.
+    #[arg(long, default_value_t = 200.0)]
+    rate_hz: f64,
+    /// iceoryx2 node name.
+    #[arg(long, default_value = "crossvs-sim-vehicle")]
+    node_name: String,
+}
+
+fn load(config: &Path, prefix: Option<String>) -> anyhow::Result<(ConfigFile, PathBuf)> {
+    let (mut file, _) = ConfigFile::load(config)?;
+    if let Some(p) = prefix {
+        file.ipc.prefix = p;
+    }
+    Ok((
+        file,
+        config.parent().unwrap_or(Path::new(".")).to_path_buf(),
+    ))
+}
+
+/// Runs `crossvs-sim servo`.
+pub fn servo(a: ServoArgs) -> anyhow::Result<()> {
+    crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    let (mut file, base) = load(&a.config, a.prefix)?;
+    if let Some(d) = a.duration_s {
+        file.duration_s = d;
+    }
+    let resolved = file.resolve(&base)?;
+    let summary = crossvs_sim::host::run_servo(
+        &resolved,
+        &RunOptions {
+            log_path: a.log,
+            config_text: file.to_toml()?,
+            config_path: a.config.display().to_string(),
+            node_name: a.node_name,
+        },
+        &Monotonic,
+    )?;
+    eprintln!(
+        "crossvs-sim servo: stopped after {} ticks ({} overruns, {} frames received, state {}){}",
+        summary.ticks,
+        summary.overruns,
+        summary.frames_received,
+        crossvs_servo::flightlog::state_name(summary.final_state),
+        summary
+            .log_path
+            .map(|p| format!("; flight log {}", p.display()))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
+/// Runs `crossvs-sim vehicle`.
+pub fn vehicle(a: VehicleArgs) -> anyhow::Result<()> {
+    crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    let (file, base) = load(&a.config, a.prefix)?;
+    let resolved = file.resolve(&base)?;
+    let refused = crossvs_sim::host::run_vehicle(&resolved, &a.node_name, a.rate_hz, &Monotonic)?;
+    eprintln!("crossvs-sim vehicle: stopped ({refused} commands refused)");
+    Ok(())
+}
