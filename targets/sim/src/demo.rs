@@ -120,6 +120,16 @@ pub enum DemoError {
         /// The command that builds it.
         build: &'static str,
     },
+    /// A binary the demo starts lacks what the demo needs of it (built without a feature).
+    #[error("{path} {what} (built without a feature): build it with `{build}`")]
+    BinaryLacks {
+        /// The binary.
+        path: PathBuf,
+        /// What it lacks.
+        what: String,
+        /// The command that builds it with what is missing.
+        build: &'static str,
+    },
     /// Rendering the desired view or the Figure 10 picture.
     #[error("rendering {what}: {detail}")]
     Render {
@@ -746,20 +756,57 @@ fn check_binaries(o: &DemoOptions) -> Result<(), DemoError> {
             })
         }
     };
-    need(
-        &o.sim_bin,
-        "cargo build --release -p crossvs-sim --features ipc",
-    )?;
+    const SIM: &str = "cargo build --release -p crossvs-sim --features ipc";
+    const EMU: &str = "cargo build --release -p crossvs-bebop --features iceoryx2";
+    need(&o.sim_bin, SIM)?;
+    // The subcommands this run starts from `sim_bin` (another build of it may lack them).
+    let mut subcommands = vec![if o.visual.is_some() {
+        "frames"
+    } else {
+        "keypoints"
+    }];
+    if o.vehicle_process && o.bebop_emulator.is_none() {
+        subcommands.push("vehicle");
+    } else if o.bebop_emulator.is_none() {
+        subcommands.push("servo");
+    }
+    for sub in subcommands {
+        if help_lacks_feature(&o.sim_bin, &[sub, "--help"])? {
+            return Err(DemoError::BinaryLacks {
+                path: o.sim_bin.clone(),
+                what: format!("has no `{sub}`"),
+                build: SIM,
+            });
+        }
+    }
     if o.vehicle_process || o.bebop_emulator.is_some() {
         need(&o.servo_bin, "cargo build --release -p crossvs-servo")?;
     }
     if let Some(emulator) = &o.bebop_emulator {
-        need(
-            emulator,
-            "cargo build --release -p crossvs-bebop --features iceoryx2",
-        )?;
+        need(emulator, EMU)?;
+        if help_lacks_feature(emulator, &["--help"])? {
+            return Err(DemoError::BinaryLacks {
+                path: emulator.clone(),
+                what: "cannot publish its true pose on iceoryx2".into(),
+                build: EMU,
+            });
+        }
     }
     Ok(())
+}
+
+/// Whether `binary args` (a `--help`) says this build lacks a feature.
+fn help_lacks_feature(binary: &Path, args: &[&str]) -> Result<bool, DemoError> {
+    let out = Command::new(binary)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|source| DemoError::Process {
+            what: format!("{} {}", binary.display(), args.join(" ")),
+            source,
+        })?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    Ok(text.contains("lacks feature"))
 }
 
 /// Runs the demo.
@@ -1070,6 +1117,60 @@ mod tests {
         assert!(text.starts_with("probe exited early with"), "{text}");
         assert!(text.contains("no such feature: ipc"), "{text}");
         assert!(text.contains(&log.display().to_string()), "{text}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_sim_binary_without_the_ipc_feature_is_named_before_anything_starts() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("crossvs-demo-bins-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // What `crossvs-sim keypoints --help` prints when built without `ipc`.
+        let fake = dir.join("crossvs-sim");
+        std::fs::write(
+            &fake,
+            "#!/bin/sh\necho 'Publish synthetic KeypointFrames (this build lacks feature `ipc`)'\n",
+        )
+        .unwrap();
+        std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let options = |sim_bin: PathBuf| DemoOptions {
+            scenario: dir.join("none.toml"),
+            out: dir.join("out"),
+            prefix: "crossvs/test-bins".into(),
+            servo_bin: dir.join("crossvs-servo"),
+            sim_bin,
+            rate_hz: None,
+            duration_s: None,
+            plots: false,
+            kill_perception_at_s: None,
+            restart_after_s: 2.0,
+            perception_args: Vec::new(),
+            realtime: RealtimeOptions::default(),
+            vehicle_process: false,
+            bebop_emulator: None,
+            pcmd_on_new_setpoint: false,
+            visual: None,
+        };
+        let e = check_binaries(&options(fake.clone()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("has no `keypoints`"), "{e}");
+        assert!(e.contains("--features ipc"), "{e}");
+        let e = check_binaries(&options(dir.join("missing")))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("does not exist"), "{e}");
+        // A build with the subcommands passes; the vehicle process needs crossvs-servo.
+        std::fs::write(
+            &fake,
+            "#!/bin/sh\necho 'Publish synthetic KeypointFrames'\n",
+        )
+        .unwrap();
+        assert!(check_binaries(&options(fake.clone())).is_ok());
+        let mut o = options(fake);
+        o.vehicle_process = true;
+        let e = check_binaries(&o).unwrap_err().to_string();
+        assert!(e.contains("crossvs-servo does not exist"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
