@@ -216,3 +216,66 @@ impl DesiredKeypoints {
         Ok(frame)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A file as `crossvs-perception desired` writes it (every optional field present).
+    const WRITTEN: &str = r#"{
+      "format": "crossvs.desired_keypoints.v1", "image": "desired.png",
+      "image_width_px": 856, "image_height_px": 480, "model": "hourglass.onnx",
+      "confidence_threshold": 0.3,
+      "bbox": {"x_min_px": 1.0, "y_min_px": 2.0, "x_max_px": 30.0, "y_max_px": 40.0, "score": 0.9},
+      "crop_box": {"source": "tracking", "x_min_px": 250.1, "y_min_px": 180.0,
+                   "x_max_px": 610.7, "y_max_px": 330.2},
+      "keypoints": [
+        {"index": 1, "name": "R_F_WheelCenter", "u_px": 5.0, "v_px": 6.0,
+         "confidence": 0.8, "detected": true, "flags": 1},
+        {"index": 0, "name": "L_F_WheelCenter", "u_px": 312.4, "v_px": 301.9,
+         "confidence": 0.87, "detected": false, "flags": 0}
+      ]
+    }"#;
+
+    #[test]
+    fn the_perception_format_and_a_hand_written_file_read_alike() {
+        let d = DesiredKeypoints::from_json_str(WRITTEN, "w").unwrap();
+        assert_eq!(d.crop_box.as_ref().unwrap().source, "tracking");
+        assert_eq!(d.bbox.as_ref().unwrap().score, 0.9);
+        let f = d.to_frame().unwrap();
+        // Placed by `index`, not by position; undetected ones stay empty.
+        assert!(f.keypoints[1].is_usable());
+        assert_eq!((f.keypoints[1].u_px, f.keypoints[1].v_px), (5.0, 6.0));
+        assert!(!f.keypoints[0].is_usable());
+        assert_eq!((f.image_width_px, f.keypoint_count), (856, 2));
+        // Written back, it reads the same.
+        let again =
+            DesiredKeypoints::from_json_str(&serde_json::to_string(&d).unwrap(), "again").unwrap();
+        assert_eq!(again, d);
+        // The minimal hand-written form: positions give the order.
+        let minimal = r#"{"image_width_px": 640, "image_height_px": 368, "keypoints": [
+            {"u_px": 1.0, "v_px": 2.0, "confidence": 1.0, "detected": true}]}"#;
+        let m = DesiredKeypoints::from_json_str(minimal, "m").unwrap();
+        assert!(m.to_frame().unwrap().keypoints[0].is_usable());
+    }
+
+    #[test]
+    fn bad_files_are_refused_naming_the_field() {
+        let field = |text: &str| {
+            DesiredKeypoints::from_json_str(text, "t")
+                .unwrap_err()
+                .field_name()
+                .map(str::to_string)
+        };
+        let repeated = WRITTEN.replace("\"index\": 0", "\"index\": 1");
+        assert_eq!(field(&repeated).as_deref(), Some(FIELD));
+        let out_of_range = WRITTEN.replace("\"index\": 0", "\"index\": 2");
+        assert_eq!(field(&out_of_range).as_deref(), Some(FIELD));
+        let other_format = WRITTEN.replace("keypoints.v1", "keypoints.v9");
+        assert_eq!(field(&other_format).as_deref(), Some(FIELD));
+        // Unknown keys are the parser's, which names them.
+        let unknown = WRITTEN.replace("\"model\"", "\"modle\"");
+        let e = DesiredKeypoints::from_json_str(&unknown, "t").unwrap_err();
+        assert!(e.to_string().contains("modle"), "{e}");
+    }
+}
