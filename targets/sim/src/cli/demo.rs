@@ -79,6 +79,7 @@ pub struct Args {
 
 /// Runs `crossvs-sim demo`; the exit code is 3 when the run did not converge.
 pub fn main(args: Args) -> anyhow::Result<ExitCode> {
+    super::host::init_logging();
     let Args {
         scenario,
         out,

@@ -45,6 +45,19 @@ pub struct VehicleArgs {
     node_name: String,
 }
 
+/// What every process that hosts servo code sets up: its log lines on stderr (`RUST_LOG`,
+/// default info) and iceoryx2's logger quietened.
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    crossvs_servo::ipc::quiet_iceoryx2();
+}
+
 fn load(config: &Path, prefix: Option<String>) -> anyhow::Result<(ConfigFile, PathBuf)> {
     let (mut file, _) = ConfigFile::load(config)?;
     if let Some(p) = prefix {
@@ -58,6 +71,7 @@ fn load(config: &Path, prefix: Option<String>) -> anyhow::Result<(ConfigFile, Pa
 
 /// Runs `crossvs-sim servo`.
 pub fn servo(a: ServoArgs) -> anyhow::Result<()> {
+    init_logging();
     crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     let (mut file, base) = load(&a.config, a.prefix)?;
     if let Some(d) = a.duration_s {
@@ -90,6 +104,7 @@ pub fn servo(a: ServoArgs) -> anyhow::Result<()> {
 
 /// Runs `crossvs-sim vehicle`.
 pub fn vehicle(a: VehicleArgs) -> anyhow::Result<()> {
+    init_logging();
     crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     let (file, base) = load(&a.config, a.prefix)?;
     let resolved = file.resolve(&base)?;
