@@ -17,6 +17,7 @@ use crossvs_bebop::handshake::{
 };
 use crossvs_bebop::message::Message;
 use crossvs_bebop::session::{Role, Session, SessionEvent};
+use crossvs_clock::monotonic_ns;
 use tracing::{debug, info, warn};
 
 /// Errors of `main`, boxed (the binary needs no error enum of its own).
@@ -221,8 +222,6 @@ mod truth {
         }
     }
 }
-
-use crossvs_clock::monotonic_ns;
 
 fn main() -> Result<()> {
     let args = Args::parse();
