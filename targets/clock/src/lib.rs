@@ -8,6 +8,49 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub trait Clock: Send + Sync {
     /// Now, ns.
     fn now_ns(&self) -> u64;
+
+    /// Returns once the clock reads at least `deadline_ns` (at once when it already does).
+    /// The default spins on [`Clock::now_ns`].
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        self.spin_until_ns(deadline_ns);
+    }
+
+    /// Busy-waits until the clock reads at least `deadline_ns`; returns the last reading.
+    fn spin_until_ns(&self, deadline_ns: u64) -> u64 {
+        loop {
+            let now = self.now_ns();
+            if now >= deadline_ns {
+                return now;
+            }
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute, `clock_nanosleep` with
+/// `TIMER_ABSTIME`), resuming after signals; returns at once when it has passed.
+pub fn sleep_until_monotonic_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with
+        // TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        // The error number itself; EINTR: a signal arrived, the deadline is absolute so
+        // sleeping again is exact.
+        if rc != libc::EINTR {
+            return;
+        }
+    }
 }
 
 /// CLOCK_MONOTONIC now, nanoseconds: one clock with one zero for every process on the
@@ -34,6 +77,10 @@ pub struct Monotonic;
 impl Clock for Monotonic {
     fn now_ns(&self) -> u64 {
         monotonic_ns()
+    }
+
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        sleep_until_monotonic_ns(deadline_ns);
     }
 }
 
@@ -74,17 +121,39 @@ impl Clock for ManualClock {
     fn now_ns(&self) -> u64 {
         self.0.load(Ordering::SeqCst)
     }
+
+    /// Simulated time: waiting moves the clock to the deadline (never back).
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        self.0.fetch_max(deadline_ns, Ordering::SeqCst);
+    }
+
+    fn spin_until_ns(&self, deadline_ns: u64) -> u64 {
+        self.sleep_until_ns(deadline_ns);
+        self.now_ns()
+    }
 }
 
 impl<C: Clock + ?Sized> Clock for &C {
     fn now_ns(&self) -> u64 {
         (**self).now_ns()
     }
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        (**self).sleep_until_ns(deadline_ns)
+    }
+    fn spin_until_ns(&self, deadline_ns: u64) -> u64 {
+        (**self).spin_until_ns(deadline_ns)
+    }
 }
 
 impl<C: Clock + ?Sized> Clock for std::sync::Arc<C> {
     fn now_ns(&self) -> u64 {
         (**self).now_ns()
+    }
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        (**self).sleep_until_ns(deadline_ns)
+    }
+    fn spin_until_ns(&self, deadline_ns: u64) -> u64 {
+        (**self).spin_until_ns(deadline_ns)
     }
 }
 
@@ -104,6 +173,15 @@ mod tests {
         assert!(inner >= 20_000_000);
         assert!(b - a >= inner, "outer {} ns < inner {inner} ns", b - a);
         assert!(b - a < inner + 1_000_000_000);
+    }
+
+    #[test]
+    fn monotonic_sleeps_to_an_absolute_deadline() {
+        let deadline = Monotonic.now_ns() + 5_000_000;
+        Monotonic.sleep_until_ns(deadline);
+        assert!(Monotonic.now_ns() >= deadline);
+        // A passed deadline returns at once.
+        Monotonic.sleep_until_ns(0);
     }
 
     #[test]
@@ -135,5 +213,10 @@ mod tests {
         assert_eq!(c.advance(u64::MAX), u64::MAX);
         let shared: std::sync::Arc<dyn Clock> = std::sync::Arc::new(ManualClock::new(7));
         assert_eq!(shared.now_ns(), 7);
+        // Waiting is simulated: the clock jumps to the deadline, never back.
+        shared.sleep_until_ns(50);
+        assert_eq!(shared.now_ns(), 50);
+        shared.sleep_until_ns(20);
+        assert_eq!(shared.spin_until_ns(60), 60);
     }
 }

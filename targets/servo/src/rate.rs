@@ -1,6 +1,7 @@
 //! Fixed-rate loop timing on absolute deadlines, and real-time process settings.
 //!
-//! [`RateLoop`] sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` until the next
+//! [`RateLoop`] sleeps on a [`Clock`] (`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` for
+//! [`Monotonic`]; simulated time for `crossvs_clock::ManualClock`) until the next
 //! deadline and advances it by exactly one period (`next += period`), so the loop keeps its
 //! phase whatever the work or the wake-up latency; a deadline that passes while the work
 //! still runs is an overrun, and whole periods that pass are skipped and counted as misses
@@ -26,42 +27,17 @@ pub const NS_PER_S: u64 = 1_000_000_000;
 /// The CLOCK_MONOTONIC time in nanoseconds: the clock of every timestamp in crossvs
 /// (`crossvs_clock`, the one definition).
 pub use crossvs_clock::monotonic_ns;
+use crossvs_clock::{Clock, Monotonic};
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute), resuming after signals.
 /// Returns at once when the deadline has passed.
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / NS_PER_S) as libc::time_t,
-        tv_nsec: (deadline_ns % NS_PER_S) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with
-        // TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        // clock_nanosleep returns the error number itself; EINTR: a signal arrived, the
-        // deadline is absolute so sleeping again is exact.
-        if rc != libc::EINTR {
-            return;
-        }
-    }
+    crossvs_clock::sleep_until_monotonic_ns(deadline_ns);
 }
 
 /// Spins on CLOCK_MONOTONIC until it reaches `deadline_ns`; returns the time read last.
 pub fn spin_until_ns(deadline_ns: u64) -> u64 {
-    loop {
-        let now = monotonic_ns();
-        if now >= deadline_ns {
-            return now;
-        }
-        std::hint::spin_loop();
-    }
+    Monotonic.spin_until_ns(deadline_ns)
 }
 
 /// Sets the calling thread's timer slack (`PR_SET_TIMERSLACK`), ns; 0 restores the
@@ -205,11 +181,16 @@ impl RateLoop {
         self.skipped
     }
 
-    /// Sleeps until the next deadline and schedules the one after (`next += period`).
-    /// When the caller is already late, it returns at once; when whole periods passed, they
-    /// are skipped (counted) so the loop keeps its phase.
+    /// [`RateLoop::wait_on`] CLOCK_MONOTONIC.
     pub fn wait(&mut self) -> Wake {
-        let now = monotonic_ns();
+        self.wait_on(&Monotonic)
+    }
+
+    /// Sleeps on `clock` until the next deadline and schedules the one after
+    /// (`next += period`). When the caller is already late, it returns at once; when whole
+    /// periods passed, they are skipped (counted) so the loop keeps its phase.
+    pub fn wait_on(&mut self, clock: &dyn Clock) -> Wake {
+        let now = clock.now_ns();
         let mut overrun = false;
         let mut skipped = 0;
         if now > self.next_ns {
@@ -222,11 +203,11 @@ impl RateLoop {
             }
         }
         let woke_ns = if self.spin_margin_ns == 0 {
-            sleep_until_ns(self.next_ns);
-            monotonic_ns()
+            clock.sleep_until_ns(self.next_ns);
+            clock.now_ns()
         } else {
-            sleep_until_ns(self.next_ns.saturating_sub(self.spin_margin_ns));
-            spin_until_ns(self.next_ns)
+            clock.sleep_until_ns(self.next_ns.saturating_sub(self.spin_margin_ns));
+            clock.spin_until_ns(self.next_ns)
         };
         let deadline_ns = self.next_ns;
         self.next_ns += self.period_ns;
@@ -336,6 +317,39 @@ pub fn apply_realtime(options: &RealtimeOptions) -> RealtimeReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn on_a_manual_clock_deadlines_overruns_and_skips_are_exact() {
+        let clock = crossvs_clock::ManualClock::new(0);
+        let mut rate = RateLoop::new(10, 10);
+        let w = rate.wait_on(&clock);
+        assert_eq!(
+            (w.deadline_ns, w.woke_ns, w.skipped, w.overrun),
+            (10, 10, 0, false)
+        );
+        // Work of 5 ns: on time for 20.
+        clock.advance(5);
+        let w = rate.wait_on(&clock);
+        assert_eq!(
+            (w.deadline_ns, w.woke_ns, w.skipped, w.overrun),
+            (20, 20, 0, false)
+        );
+        // Work of 25 ns ends at 45: 30 and 40 have passed, 40 is skipped, 30 is late.
+        clock.advance(25);
+        let w = rate.wait_on(&clock);
+        assert_eq!(
+            (w.deadline_ns, w.woke_ns, w.skipped, w.overrun),
+            (40, 45, 1, true)
+        );
+        assert_eq!(w.latency_ns(), 5);
+        let w = rate.wait_on(&clock);
+        assert_eq!((w.deadline_ns, w.woke_ns), (50, 50));
+        assert_eq!((rate.ticks(), rate.overruns(), rate.skipped()), (4, 1, 1));
+        // With a spin margin the wake-up is the deadline too.
+        let mut spin = RateLoop::new(10, 60).with_spin_margin_ns(3);
+        let w = spin.wait_on(&clock);
+        assert_eq!((w.deadline_ns, w.woke_ns), (60, 60));
+    }
 
     #[test]
     fn period_of_rates() {

@@ -148,9 +148,8 @@ pub fn run_with_link<L: VehicleLink + ?Sized>(
     run_with_ports(config, options, &mut ports, link, clock)
 }
 
-/// Runs the servo loop on opened ports with a given vehicle link. Tick times, link times and
-/// the loop's work time are read from `clock`; the loop sleeps to CLOCK_MONOTONIC deadlines
-/// ([`RateLoop`]), so a clock other than [`crossvs_clock::Monotonic`] only restamps them.
+/// Runs the servo loop on opened ports with a given vehicle link, on `clock`: the loop's
+/// deadlines ([`RateLoop::wait_on`]), tick times, link times and work times.
 pub fn run_with_ports<L: VehicleLink + ?Sized>(
     config: &Resolved,
     options: &RunOptions,
@@ -202,7 +201,7 @@ pub fn run_with_ports<L: VehicleLink + ?Sized>(
     let mut final_state = 0;
     let mut now = start;
     while !signals::stop_requested() && end.is_none_or(|e| now < e) {
-        let wake = rate.wait();
+        let wake = rate.wait_on(clock);
         ports.drain_keypoints(|f| host.offer_frame(f));
         now = clock.now_ns();
         let timing = TickTiming {

@@ -53,7 +53,7 @@ pub fn run_vehicle(
     })?;
     let mut refused = 0u64;
     while !signals::stop_requested() {
-        rate.wait();
+        rate.wait_on(clock);
         let mut latest = None;
         while let Ok(Some(c)) = commands.receive() {
             latest = Some(*c.payload());
