@@ -196,13 +196,9 @@ pub fn write_scenario(dir: &Path, top_level: &str) -> PathBuf {
 }
 
 /// Demo options for a test: the scenario, a unique prefix, the built binaries, no plots.
-pub fn demo_options(
-    test: &str,
-    scenario: PathBuf,
-    out: PathBuf,
-) -> crossvs_servo::demo::DemoOptions {
+pub fn demo_options(test: &str, scenario: PathBuf, out: PathBuf) -> crossvs_sim::demo::DemoOptions {
     let b = binaries();
-    crossvs_servo::demo::DemoOptions {
+    crossvs_sim::demo::DemoOptions {
         scenario,
         out,
         prefix: unique_prefix(test),
@@ -354,7 +350,7 @@ pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::Con
     let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
     let dir = scenario.parent().unwrap_or(Path::new("."));
     let resolved = file.resolve(dir).expect("resolving the scenario");
-    crossvs_servo::demo::config_from_scenario(&file, &resolved, dir, prefix, None)
+    crossvs_sim::servo_config::config_from_scenario(&file, &resolved, dir, prefix, None)
 }
 
 /// `[link]` of `targets/servo/config/demo_bebop_emu.toml` pointed at an emulator on

@@ -93,8 +93,8 @@ fn a_config_with_each_kind_of_error_is_refused_naming_the_field_and_nothing_flie
         case("out of range", |c| c.rate_hz = 0.0, &["rate_hz"]),
         case(
             "out of range, nested",
-            |c| c.control.gain = Some(-1.0),
-            &["control.gain"],
+            |c| c.servo.gain = Some(-1.0),
+            &["servo.gain"],
         ),
         case(
             "not a number",

@@ -18,6 +18,7 @@ use crossvs_bebop::handshake::{
 };
 use crossvs_bebop::message::Message;
 use crossvs_bebop::session::{Role, Session, SessionEvent};
+use crossvs_clock::monotonic_ns;
 use tracing::{debug, info, warn};
 
 /// Errors of `main`, boxed (the binary needs no error enum of its own).
@@ -66,6 +67,10 @@ struct Args {
     #[arg(long)]
     truth_log: Option<PathBuf>,
     /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
+    #[cfg_attr(
+        not(feature = "iceoryx2"),
+        doc = "This build lacks feature `iceoryx2`."
+    )]
     #[arg(long)]
     iceoryx2: bool,
     /// iceoryx2 service of the true pose (a run's `<prefix>/sim/ground_truth`).
@@ -232,23 +237,6 @@ mod truth {
             Ok(())
         }
     }
-}
-
-/// CLOCK_MONOTONIC in nanoseconds: the clock every crossvs process stamps messages with, so
-/// a synthetic perception that follows this pose stamps frames the servo can age.
-fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
 }
 
 fn main() -> Result<()> {
