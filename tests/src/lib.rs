@@ -344,7 +344,7 @@ impl Drop for Proc {
     }
 }
 
-/// The servo config of a scenario (as `crossvs-servo config-from-scenario` writes it) on
+/// The servo config of a scenario (as `crossvs-sim config-from-scenario` writes it) on
 /// the iceoryx2 prefix `prefix`, with the simulated vehicle in the servo process.
 pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::ConfigFile {
     let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");

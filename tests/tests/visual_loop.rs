@@ -91,11 +91,53 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
         "perception.log",
         "desired.log",
         "servo.log",
+        "frames.mcap",
+        "visual.avi",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     assert_eq!(outcome.figure10, Some(out.join("figure10.png")));
     foxglove_channels_match_the_ticks(&outcome.flight_log);
+    what_perception_saw_holds_every_frame_the_servo_used(&outcome.flight_log, &out);
+}
+
+/// Perception's frame log (`--log-frames`) beside the flight log: every message validates
+/// against its Foxglove schema (the independent reader), one image per keypoint set, and
+/// every frame the servo used is in it with the same capture time.
+fn what_perception_saw_holds_every_frame_the_servo_used(
+    flight_log: &std::path::Path,
+    out: &std::path::Path,
+) {
+    use perception_proc::frame_log::{IMAGE_TOPIC, KEYPOINTS_TOPIC};
+    let frames_log = out.join("frames.mcap");
+    let venv = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("foxglove-venv");
+    let report = crossvs_foxglove::check::check_logs(&venv, &[&frames_log])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let topics = &report[frames_log.to_str().unwrap()];
+    let stamps = |topic: &str| -> Vec<u64> {
+        topics[topic]["timestamps"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{topic} in {topics}"))
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .collect()
+    };
+    let images = stamps(IMAGE_TOPIC);
+    assert!(images.len() > 50, "{} images", images.len());
+    assert_eq!(images.len(), stamps(KEYPOINTS_TOPIC).len());
+    let log = crossvs_servo::flightlog::read_log(flight_log).unwrap();
+    let used: std::collections::BTreeSet<u64> = log
+        .records
+        .iter()
+        .filter(|r| r.has_frame == 1)
+        .map(|r| r.frame.capture_time_ns)
+        .collect();
+    let logged: std::collections::BTreeSet<u64> = images.into_iter().collect();
+    assert!(
+        used.is_subset(&logged),
+        "{} frames the servo used are not in the perception log",
+        used.difference(&logged).count()
+    );
 }
 
 /// The visual run's flight log opens in Foxglove: an independent reader (the `mcap` and

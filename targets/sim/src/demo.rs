@@ -556,7 +556,14 @@ fn perception_command(o: &DemoOptions, scenario_path: &Path) -> (&'static str, C
             .arg(format!("iceoryx2:{}/frames", o.prefix))
             .arg("--service")
             .arg(format!("{}/keypoints", o.prefix))
-            .arg("--no-spin");
+            .arg("--no-spin")
+            // what the drone saw: the frames and keypoints in Foxglove's schemas beside the
+            // flight log, and a video with the keypoints drawn (a restarted perception
+            // takes the next free names)
+            .arg("--log-frames")
+            .arg(free_path(&o.out, "frames", "mcap"))
+            .arg("--video-out")
+            .arg(free_path(&o.out, "visual", "avi"));
         return ("crossvs-perception run", c);
     }
     let mut c = Command::new(&o.sim_bin);
@@ -569,6 +576,18 @@ fn perception_command(o: &DemoOptions, scenario_path: &Path) -> (&'static str, C
         .arg(format!("crossvs-sim-keypoints-{}", std::process::id()))
         .args(&o.perception_args);
     ("crossvs-sim keypoints", c)
+}
+
+/// `DIR/STEM.EXT`, or the first of `DIR/STEM-1.EXT`, `DIR/STEM-2.EXT`, ... that does not exist.
+fn free_path(dir: &Path, stem: &str, ext: &str) -> PathBuf {
+    let first = dir.join(format!("{stem}.{ext}"));
+    if !first.exists() {
+        return first;
+    }
+    (1u32..)
+        .map(|k| dir.join(format!("{stem}-{k}.{ext}")))
+        .find(|p| !p.exists())
+        .unwrap_or(first)
 }
 
 /// `crossvs-sim frames`: the scenario's target car rendered from the true pose.
