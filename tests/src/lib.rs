@@ -376,22 +376,28 @@ pub fn write_config(dir: &Path, name: &str, config: &crossvs_servo::config::Conf
     p
 }
 
-/// `crossvs-servo run --config CONFIG --log LOG` (output in `dir/servo-TAG.log`).
+/// The servo on a config file: `crossvs-servo run --config CONFIG --log LOG`, or for a
+/// config whose vehicle lives in the servo's process (`link.kind = "sim"`) the simulator
+/// hosting the same servo, `crossvs-sim servo` with the same arguments (output in
+/// `dir/servo-TAG.log`). A config that does not parse goes to `crossvs-servo run`, whose
+/// error the caller reads.
 pub fn spawn_servo_run(config: &Path, log: &Path, tag: &str, dir: &Path) -> Proc {
-    let mut c = Command::new(&binaries().servo);
-    c.args(["run", "--config"])
-        .arg(config)
-        .arg("--log")
-        .arg(log)
-        .args([
-            "--node-name",
-            &format!("servo-{tag}-{}", std::process::id()),
-        ]);
-    Proc::spawn(
-        "crossvs-servo run",
-        c,
-        &dir.join(format!("servo-{tag}.log")),
-    )
+    let hosted = crossvs_servo::config::ConfigFile::load(config)
+        .is_ok_and(|(file, _)| file.link.kind == crossvs_servo::config::LinkKind::Sim);
+    let (what, mut c) = if hosted {
+        let mut c = Command::new(&binaries().sim);
+        c.arg("servo");
+        ("crossvs-sim servo", c)
+    } else {
+        let mut c = Command::new(&binaries().servo);
+        c.arg("run");
+        ("crossvs-servo run", c)
+    };
+    c.arg("--config").arg(config).arg("--log").arg(log).args([
+        "--node-name",
+        &format!("servo-{tag}-{}", std::process::id()),
+    ]);
+    Proc::spawn(what, c, &dir.join(format!("servo-{tag}.log")))
 }
 
 /// The synthetic perception, `crossvs-sim keypoints --scenario SCENARIO --prefix PREFIX`,

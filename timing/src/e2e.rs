@@ -34,7 +34,7 @@ use std::path::{Path, PathBuf};
 
 use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
 use crossvs_servo::rate::RealtimeOptions;
-use crossvs_sim::demo::{run_demo, DemoError, DemoOptions};
+use crossvs_sim::demo::{run_demo, DemoError, DemoOptions, VisualOptions};
 use serde::Serialize;
 
 use crate::report::{Section, Table};
@@ -42,6 +42,9 @@ use crate::stats::{format_ns, LatencyHistogram, Summary};
 
 /// The scenario of the run (written next to the results).
 pub const SCENARIO: &str = include_str!("../scenarios/e2e_4dof.toml");
+/// The scenario of the runs from pixels: the visual demo's (a desired view that shows the
+/// network enough keypoints of the source car).
+pub const VISUAL_SCENARIO: &str = include_str!("../../targets/sim/scenarios/demo_visual.toml");
 
 /// Settings of the `e2e` benchmark.
 #[derive(Clone, Debug, Serialize)]
@@ -56,6 +59,19 @@ pub struct E2eConfig {
     pub sim_bin: PathBuf,
     /// The vehicle flown.
     pub vehicle: E2eVehicle,
+    /// Also fly every rate from pixels: `crossvs-sim frames` renders the camera,
+    /// `crossvs-perception run` detects the keypoints with this model (real inference in
+    /// the loop), after the synthetic-perception runs of the same rate.
+    pub visual: Option<E2eVisual>,
+}
+
+/// The perception of the runs from pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct E2eVisual {
+    /// The `crossvs-perception` binary.
+    pub perception_bin: PathBuf,
+    /// The keypoint model (ONNX).
+    pub model: PathBuf,
 }
 
 /// The vehicle of the `e2e` demo.
@@ -82,6 +98,12 @@ pub enum E2eError {
          --emulator-bin"
     )]
     MissingBinary(PathBuf),
+    /// The keypoint model of `--visual` is missing.
+    #[error(
+        "keypoint model {0:?} not found: the shipped one is \
+         perception_proc/models/car_keypoints.onnx (run from the repository root), or pass --model"
+    )]
+    MissingModel(PathBuf),
     /// The sim binary lacks the synthetic perception.
     #[error(
         "{0:?} has no `keypoints` subcommand: rebuild it with `cargo build --release -p \
@@ -116,6 +138,8 @@ pub struct E2eRun {
     pub rate_hz: f64,
     /// The Bebop link also sent a PCMD on each new set-point.
     pub pcmd_on_new_setpoint: bool,
+    /// Keypoints from rendered frames through the network (else the synthetic perception).
+    pub visual: bool,
     /// Ticks in the log.
     pub ticks: u64,
     /// Frames that reached the core.
@@ -208,9 +232,11 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         E2eVehicle::BebopEmulator(p) => Some(p),
         _ => None,
     };
+    let perception = config.visual.as_ref().map(|v| &v.perception_bin);
     for bin in [&config.servo_bin, &config.sim_bin]
         .into_iter()
         .chain(emulator)
+        .chain(perception)
     {
         if !bin.is_file() {
             return Err(E2eError::MissingBinary(bin.clone()));
@@ -247,8 +273,26 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         }
         None => None,
     };
+    let visual = match &config.visual {
+        Some(v) => {
+            if !v.model.is_file() {
+                return Err(E2eError::MissingModel(v.model.clone()));
+            }
+            let copy = bin_dir.join("crossvs-perception");
+            std::fs::copy(&v.perception_bin, &copy).map_err(io(&copy))?;
+            Some(VisualOptions {
+                perception_bin: copy,
+                model: v.model.clone(),
+            })
+        }
+        None => None,
+    };
     let scenario = out.join("e2e_scenario.toml");
     std::fs::write(&scenario, SCENARIO).map_err(io(&scenario))?;
+    let visual_scenario = out.join("e2e_visual_scenario.toml");
+    if visual.is_some() {
+        std::fs::write(&visual_scenario, VISUAL_SCENARIO).map_err(io(&visual_scenario))?;
+    }
     let mut runs = Vec::new();
     // The emulator flies each rate with periodic PCMDs, then with early ones.
     let variants: &[bool] = if emulator_bin.is_some() {
@@ -256,56 +300,74 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     } else {
         &[false]
     };
+    // From pixels: periodic PCMDs only, after the synthetic runs of the rate.
+    let mut plan: Vec<(f64, bool, bool)> = Vec::new();
     for &rate_hz in &config.rates_hz {
-        for &early in variants {
-            let dir = out.join(run_folder(rate_hz, early));
-            let options = DemoOptions {
-                scenario: scenario.clone(),
-                out: dir,
-                prefix: format!(
-                    "crossvs-timing/e2e/{}-{}",
-                    std::process::id(),
-                    crate::clock::monotonic_ns()
-                ),
-                servo_bin: servo_bin.clone(),
-                sim_bin: sim_bin.clone(),
-                rate_hz: Some(rate_hz),
-                duration_s: Some(config.duration_s),
-                plots: false,
-                kill_perception_at_s: None,
-                restart_after_s: 2.0,
-                perception_args: Vec::new(),
-                realtime: RealtimeOptions::default(),
-                vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
-                bebop_emulator: emulator_bin.clone(),
-                pcmd_on_new_setpoint: early,
-                visual: None,
-            };
-            let outcome =
-                run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
-            let log = read_log(&outcome.flight_log)?;
-            let mut run = components(rate_hz, &log.records);
-            run.pcmd_on_new_setpoint = early;
-            runs.push(run);
+        plan.extend(variants.iter().map(|&early| (rate_hz, early, false)));
+        if visual.is_some() {
+            plan.push((rate_hz, false, true));
         }
+    }
+    for (rate_hz, early, from_pixels) in plan {
+        let mut dir = out.join(run_folder(rate_hz, early));
+        if from_pixels {
+            dir = out.join(format!("{}-visual", run_folder(rate_hz, early)));
+        }
+        let options = DemoOptions {
+            scenario: if from_pixels {
+                visual_scenario.clone()
+            } else {
+                scenario.clone()
+            },
+            out: dir,
+            prefix: format!(
+                "crossvs-timing/e2e/{}-{}",
+                std::process::id(),
+                crate::clock::monotonic_ns()
+            ),
+            servo_bin: servo_bin.clone(),
+            sim_bin: sim_bin.clone(),
+            rate_hz: Some(rate_hz),
+            duration_s: Some(config.duration_s),
+            plots: false,
+            kill_perception_at_s: None,
+            restart_after_s: 2.0,
+            perception_args: Vec::new(),
+            realtime: RealtimeOptions::default(),
+            vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
+            bebop_emulator: emulator_bin.clone(),
+            pcmd_on_new_setpoint: early,
+            visual: if from_pixels { visual.clone() } else { None },
+        };
+        let outcome = run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
+        let log = read_log(&outcome.flight_log)?;
+        let mut run = components(rate_hz, &log.records);
+        run.pcmd_on_new_setpoint = early;
+        run.visual = from_pixels;
+        runs.push(run);
     }
     let _ = std::fs::remove_dir_all(&bin_dir);
     Ok(runs)
 }
 
-/// "50 Hz", or "50 Hz, early PCMD" for the `pcmd_on_new_setpoint` variant.
+/// "50 Hz", "50 Hz, early PCMD" for the `pcmd_on_new_setpoint` variant, "50 Hz, pixels"
+/// for a run from rendered frames.
 pub fn run_label(r: &E2eRun) -> String {
+    let mut label = format!("{} Hz", r.rate_hz);
     if r.pcmd_on_new_setpoint {
-        format!("{} Hz, early PCMD", r.rate_hz)
-    } else {
-        format!("{} Hz", r.rate_hz)
+        label.push_str(", early PCMD");
     }
+    if r.visual {
+        label.push_str(", pixels");
+    }
+    label
 }
 
 #[derive(Serialize)]
 struct RunJson {
     rate_hz: f64,
     pcmd_on_new_setpoint: bool,
+    visual: bool,
     ticks: u64,
     frames: u64,
     converged: bool,
@@ -361,7 +423,11 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
     for r in runs {
         let mut rows = vec![
             (
-                "capture -> publish (perception)",
+                if r.visual {
+                    "capture -> publish (render, frame transport, network)"
+                } else {
+                    "capture -> publish (perception)"
+                },
                 r.frames,
                 &r.capture_to_publish,
             ),
@@ -400,6 +466,7 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         json.push(RunJson {
             rate_hz: r.rate_hz,
             pcmd_on_new_setpoint: r.pcmd_on_new_setpoint,
+            visual: r.visual,
             ticks: r.ticks,
             frames: r.frames,
             converged: r.converged,
@@ -431,10 +498,10 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
                 "p99 ratio",
             ],
         );
-        for base in runs.iter().filter(|r| !r.pcmd_on_new_setpoint) {
+        for base in runs.iter().filter(|r| !r.pcmd_on_new_setpoint && !r.visual) {
             let Some(early) = runs
                 .iter()
-                .find(|r| r.pcmd_on_new_setpoint && r.rate_hz == base.rate_hz)
+                .find(|r| r.pcmd_on_new_setpoint && !r.visual && r.rate_hz == base.rate_hz)
             else {
                 continue;
             };

@@ -186,6 +186,16 @@ struct E2eArgs {
     /// this one).
     #[arg(long)]
     emulator_bin: Option<PathBuf>,
+    /// Also fly every rate from pixels (rendered frames, `crossvs-perception run` with the
+    /// keypoint network), beside the synthetic-perception runs of the same invocation.
+    #[arg(long)]
+    visual: bool,
+    /// The crossvs-perception binary for `--visual` (default: next to this one).
+    #[arg(long)]
+    perception_bin: Option<PathBuf>,
+    /// The keypoint model for `--visual`.
+    #[arg(long, default_value = "perception_proc/models/car_keypoints.onnx")]
+    model: PathBuf,
 }
 
 /// `e2e --vehicle`.
@@ -439,6 +449,13 @@ fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
                     .unwrap_or_else(|| dir.join("crossvs-bebop-emu")),
             ),
         },
+        visual: args.visual.then(|| e2e::E2eVisual {
+            perception_bin: args
+                .perception_bin
+                .clone()
+                .unwrap_or_else(|| dir.join("crossvs-perception")),
+            model: args.model.clone(),
+        }),
     };
     let runs = e2e::measure(&config, out)?;
     let mut section = e2e::section(&config, &runs);
@@ -493,6 +510,9 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         sim_bin: args.sim_bin.clone(),
         vehicle: E2eVehicleArg::BebopEmulator,
         emulator_bin: args.emulator_bin.clone(),
+        visual: false,
+        perception_bin: None,
+        model: PathBuf::from("perception_proc/models/car_keypoints.onnx"),
     };
     let e2e = run_e2e(&e2e_args, out);
     let mut logs: Vec<PathBuf> = e2e_rates

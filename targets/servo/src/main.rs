@@ -112,37 +112,8 @@ impl Command {
                     },
                     std::sync::Arc::new(crossvs_clock::Monotonic),
                 )?;
-                let log_line = match (&summary.log, &summary.log_path) {
-                    (Some(l), Some(p)) => format!(
-                        "; flight log {}: {} records, {} dropped{}",
-                        p.display(),
-                        l.records,
-                        l.dropped,
-                        if summary.log_error.is_some() {
-                            " (the writer failed)"
-                        } else {
-                            ""
-                        }
-                    ),
-                    _ => String::new(),
-                };
-                eprintln!(
-                    "crossvs-servo: stopped after {} ticks ({} overruns, {} skipped deadlines, {} frames received, {} rejected, state {}){}",
-                    summary.ticks,
-                    summary.overruns,
-                    summary.skipped,
-                    summary.frames_received,
-                    summary.frames_rejected_host,
-                    crossvs_servo::flightlog::state_name(summary.final_state),
-                    log_line
-                );
-                if let Some(e) = summary.log_error {
-                    // The flight went on; the record of it did not: not a success.
-                    anyhow::bail!(
-                        "{e}; the log holds the records before the failure (crossvs-servo \
-                         log-stats reads it)"
-                    );
-                }
+                eprintln!("crossvs-servo: {}", summary.report_line());
+                summary.log_result().map_err(anyhow::Error::msg)?;
                 Ok(ExitCode::SUCCESS)
             }
             Command::Check { config } => {

@@ -97,6 +97,49 @@ pub struct RunSummary {
     pub stop_signal: i32,
 }
 
+impl RunSummary {
+    /// The line a host prints when the loop stopped: ticks, overruns, skipped deadlines,
+    /// frames, the final state and the flight log's record count.
+    pub fn report_line(&self) -> String {
+        let log_line = match (&self.log, &self.log_path) {
+            (Some(l), Some(p)) => format!(
+                "; flight log {}: {} records, {} dropped{}",
+                p.display(),
+                l.records,
+                l.dropped,
+                if self.log_error.is_some() {
+                    " (the writer failed)"
+                } else {
+                    ""
+                }
+            ),
+            _ => String::new(),
+        };
+        format!(
+            "stopped after {} ticks ({} overruns, {} skipped deadlines, {} frames received, {} rejected, state {}){}",
+            self.ticks,
+            self.overruns,
+            self.skipped,
+            self.frames_received,
+            self.frames_rejected_host,
+            crate::flightlog::state_name(self.final_state),
+            log_line
+        )
+    }
+
+    /// An error when the flight went on but its record did not (the log's writer failed):
+    /// not a success for the host's exit status.
+    pub fn log_result(&self) -> Result<(), String> {
+        match &self.log_error {
+            Some(e) => Err(format!(
+                "{e}; the log holds the records before the failure (crossvs-servo log-stats \
+                 reads it)"
+            )),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Runs the servo process until a signal or the configured duration, with the vehicle
 /// link of the config, on `clock`.
 pub fn run(

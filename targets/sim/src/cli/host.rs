@@ -88,17 +88,8 @@ pub fn servo(a: ServoArgs) -> anyhow::Result<()> {
         },
         &Monotonic,
     )?;
-    eprintln!(
-        "crossvs-sim servo: stopped after {} ticks ({} overruns, {} frames received, state {}){}",
-        summary.ticks,
-        summary.overruns,
-        summary.frames_received,
-        crossvs_servo::flightlog::state_name(summary.final_state),
-        summary
-            .log_path
-            .map(|p| format!("; flight log {}", p.display()))
-            .unwrap_or_default()
-    );
+    eprintln!("crossvs-sim servo: {}", summary.report_line());
+    summary.log_result().map_err(anyhow::Error::msg)?;
     Ok(())
 }
 
