@@ -240,12 +240,21 @@ pub fn run<C: Camera>(
         let sleep = wake
             .saturating_sub(monotonic_ns())
             .clamp(100_000, 2_000_000);
+        // iceoryx2 reports SIGINT/SIGTERM once (reading the signal consumes it): a
+        // termination request stops at once. A signal that cut the sleep short is a
+        // termination request when the check right after says so; any other (SIGSTOP then
+        // SIGCONT: a stalled process) goes on.
         match node.wait(Duration::from_nanos(sleep)) {
             Ok(()) => {}
-            // A signal cut the sleep short: SIGINT/SIGTERM stop (the check without a sleep
-            // fails for them alone); any other (SIGSTOP then SIGCONT: a stalled process) goes on.
-            Err(_) if node.wait(Duration::ZERO).is_err() => break,
-            Err(_) => {}
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => break,
+            Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {
+                if matches!(
+                    node.wait(Duration::ZERO),
+                    Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+                ) {
+                    break;
+                }
+            }
         }
     }
     Ok(published)
