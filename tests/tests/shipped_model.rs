@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use crossvs_sim::dataset::sample::ViewRanges;
-use crossvs_sim::dataset::{image_seed, render_image, split_cars, split_seed, Split, SplitCars};
+use crossvs_sim::dataset::{render_split_images, Split};
 use crossvs_sim::render::output::Visibility;
 use crossvs_sim::render::{Renderer, SUPERSAMPLING};
 use crossvs_tests::{binaries, temp_dir, workspace_root};
@@ -48,23 +48,20 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
     let model = model();
     assert!(model.is_file(), "{} missing", model.display());
     let dir = temp_dir("shipped-model");
-    let cars = split_cars(DATASET_SEED).expect("the data set's cars");
-    let test_cars = SplitCars::of(Split::Test, &cars);
     let ranges = ViewRanges {
         distance_m: [4.0, 10.0],
         occluder_probability: 0.0,
         ..ViewRanges::default()
     };
     let mut renderer = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
-    let s_seed = split_seed(DATASET_SEED, Split::Test);
+    let images = render_split_images(&mut renderer, DATASET_SEED, Split::Test, &ranges, VIEWS)
+        .expect("rendering the desired views");
 
     let mut errors = Vec::new();
     let (mut visible, mut visible_detected) = (0usize, 0usize);
     let (mut hidden, mut hidden_detected) = (0usize, 0usize);
     let mut cars_seen = std::collections::BTreeSet::new();
-    for k in 0..VIEWS {
-        let image = render_image(&mut renderer, &test_cars, image_seed(s_seed, k), &ranges)
-            .expect("rendering a desired view");
+    for (k, image) in images.iter().enumerate() {
         cars_seen.insert(image.car.clone());
         let png = dir.join(format!("desired_{k:02}.png"));
         image.frame.image.write_png(&png).unwrap();

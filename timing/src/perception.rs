@@ -15,7 +15,7 @@
 use std::path::{Path, PathBuf};
 
 use crossvs_sim::dataset::sample::ViewRanges;
-use crossvs_sim::dataset::{image_seed, render_image, split_cars, split_seed, Split, SplitCars};
+use crossvs_sim::dataset::{render_split_images, Split};
 use crossvs_sim::render::{Renderer, SUPERSAMPLING};
 use firmware_core::camera::CameraIntrinsics;
 use perception_proc::bench::{self, BenchOptions, STAGES};
@@ -153,19 +153,17 @@ pub struct PerceptionResults {
 pub fn render_views(dir: &Path, count: usize) -> Result<(), PerceptionBenchError> {
     let err = |e: &dyn std::fmt::Display| PerceptionBenchError::Render(e.to_string());
     std::fs::create_dir_all(dir).map_err(|e| err(&e))?;
-    let cars = split_cars(DATASET_SEED).map_err(|e| err(&e))?;
-    let test_cars = SplitCars::of(Split::Test, &cars);
     let mut renderer =
         Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).map_err(|e| err(&e))?;
-    let s_seed = split_seed(DATASET_SEED, Split::Test);
-    for k in 0..count {
-        let image = render_image(
-            &mut renderer,
-            &test_cars,
-            image_seed(s_seed, k),
-            &ViewRanges::default(),
-        )
-        .map_err(|e| err(&e))?;
+    let images = render_split_images(
+        &mut renderer,
+        DATASET_SEED,
+        Split::Test,
+        &ViewRanges::default(),
+        count,
+    )
+    .map_err(|e| err(&e))?;
+    for (k, image) in images.iter().enumerate() {
         image
             .frame
             .image

@@ -135,27 +135,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
     };
     let o = crossvs_sim::demo::run_demo(&options)?;
     let r = &o.result;
-    println!(
-        "{} ({:?}, {} -> {}): {} after {} ticks ({:.1} s), final state {}",
-        r.scenario,
-        r.mode,
-        r.source_car,
-        r.target_car,
-        if r.converged {
-            "converged"
-        } else {
-            "NOT converged"
-        },
-        r.iterations,
-        r.duration_s,
-        r.final_state
-    );
-    println!(
-        "  final error vs ground truth: position {:.4} m ({:.3} % of {:.2} m), rotation {:.3} deg, yaw {:.3} deg, keypoints {:.2} px",
-        r.final_position_error_m, 100.0 * r.final_relative_position_error,
-        r.camera_target_distance_m, r.final_rotation_error_deg, r.final_yaw_error_deg,
-        r.final_keypoint_error_px
-    );
+    super::run::print_headline(r);
     println!("  result: {}", o.written.result_json.display());
     println!("  flight log: {}", o.flight_log.display());
     if let Some(f) = &o.figure10 {

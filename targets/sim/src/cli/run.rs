@@ -74,8 +74,8 @@ fn short(v: f64) -> String {
     }
 }
 
-/// Prints a result's headline figures and where the files are.
-pub fn print_summary(r: &RunResult, w: &WrittenRun) {
+/// Prints a result's headline: cars, convergence, the final errors against ground truth.
+pub fn print_headline(r: &RunResult) {
     println!(
         "{} ({:?}, {} -> {}): {} after {} ticks ({:.1} s), final state {}",
         r.scenario,
@@ -100,6 +100,11 @@ pub fn print_summary(r: &RunResult, w: &WrittenRun) {
         short(r.final_yaw_error_deg),
         short(r.final_keypoint_error_px)
     );
+}
+
+/// Prints a result's headline figures and where the files are.
+pub fn print_summary(r: &RunResult, w: &WrittenRun) {
+    print_headline(r);
     println!(
         "  view of the target: initial az {:.1} el {:.1} d {:.2} m -> achieved az {:.1} el {:.1} d {:.2} m (desired az {:.1} el {:.1} d {:.2} m)",
         r.initial_view.azimuth_deg,

@@ -339,6 +339,25 @@ pub fn render_image(
     }
 }
 
+/// Images `0..count` of `split` of the data set with seed `seed`, as
+/// `crossvs-sim dataset` draws them but with `ranges` for the views (e.g. desired views:
+/// nearer, nothing in between), rendered by `renderer`. The held-out cars and paints of a
+/// trained model, for measuring it on the command it is used through.
+pub fn render_split_images(
+    renderer: &mut Renderer,
+    seed: u64,
+    split: Split,
+    ranges: &ViewRanges,
+    count: usize,
+) -> Result<Vec<DatasetImage>, DatasetError> {
+    let cars = split_cars(seed)?;
+    let split_cars = SplitCars::of(split, &cars);
+    let s_seed = split_seed(seed, split);
+    (0..count)
+        .map(|k| render_image(renderer, &split_cars, image_seed(s_seed, k), ranges))
+        .collect()
+}
+
 /// The COCO records of one image (`k` zero-based).
 pub fn coco_records(
     k: usize,
