@@ -9,11 +9,10 @@ cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
 source .cache/env.sh
 out=${OUT:-out/demo-bebop}
-cargo build --release -p crossvs-servo -p crossvs-sim -p crossvs-bebop \
-    --features crossvs-sim/ipc,crossvs-bebop/iceoryx2 --bins
+./scripts/build.sh
 # The demo prints its flight log's name (flight-N.mcap when an earlier flight's is there).
-log=$(target/release/crossvs-sim demo --bebop-emulator \
+log=$(target/debug/crossvs-sim demo --bebop-emulator \
     --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out" |
     tee /dev/stderr | sed -n 's/^  flight log: //p')
-target/release/crossvs-servo log-stats "$log"
+target/debug/crossvs-servo log-stats "$log"
 echo "emulator ground truth: $out/emulator_pose.csv; flight log: $log"

@@ -11,6 +11,8 @@ cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
 source .cache/env.sh
 out=${OUT:-out/demo}
-cargo build --release -p crossvs-servo -p crossvs-sim --features crossvs-sim/ipc --bins
-exec target/release/crossvs-sim demo --vehicle-process \
+# The build the tests use too (scripts/build.sh), so ./scripts/test.sh afterwards builds
+# only the tests.
+./scripts/build.sh
+exec target/debug/crossvs-sim demo --vehicle-process \
     --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out"

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The whole test suite, from a fresh machine: set-up, every crate's tests (unit, workspace
-# integration, pyparrot interop, iceoryx2 multi-process), doc tests, the no_std proof and a
-# short run of every fuzz target on its seeds (CROSSVS_SKIP_FUZZ=1 leaves that out).
+# The whole test suite, from a fresh machine: set-up, the shared build (scripts/build.sh),
+# the READMEs' deterministic tables, every crate's tests (unit, workspace integration,
+# pyparrot interop, iceoryx2 multi-process), doc tests and the no_std proof. CI runs the
+# fuzz targets and the cross-machine replays after it (.ci/run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -9,21 +10,26 @@ cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
 source .cache/env.sh
 
+started=$(date +%s)
+step() { echo "test.sh: [$(($(date +%s) - started)) s] $*"; }
+
 # Tests that cross processes start the project's binaries from target/debug: build them
-# here, with the features they need (crossvs-sim's iceoryx2 perception, the emulator's
-# iceoryx2 ground truth), and tell the tests not to run cargo themselves.
-cargo build --workspace --bins --features crossvs-sim/ipc,crossvs-bebop/iceoryx2
+# here, with the features they need (the build the demo scripts share, scripts/build.sh),
+# and tell the tests not to run cargo themselves.
+step "building the binaries (scripts/build.sh)"
+./scripts/build.sh
 export CROSSVS_TESTS_NO_BUILD=1
 # The READMEs' deterministic tables must be what the code makes now (a stale one fails).
+step "checking the READMEs' deterministic tables (scripts/figures.sh --check)"
 CROSSVS_FIGURES_BIN_DIR=target/debug ./scripts/figures.sh --check
+step "running the tests"
 if cargo nextest --version >/dev/null 2>&1; then
     cargo nextest run --workspace --no-fail-fast
 else
     cargo test --workspace --no-fail-fast
 fi
+step "doc tests"
 cargo test --workspace --doc
+step "no_std proof (scripts/check-nostd.sh)"
 ./scripts/check-nostd.sh
-# Installs the nightly toolchain and cargo-fuzz when missing (scripts/setup-fuzz.sh).
-if [ "${CROSSVS_SKIP_FUZZ:-0}" != 1 ]; then
-    ./scripts/fuzz.sh ci
-fi
+step "done"

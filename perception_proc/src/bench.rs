@@ -288,6 +288,8 @@ fn run_on_source(
             PipelineConfig {
                 // a first frame boxes its own keypoints for the second pass
                 tracking: options.still,
+                // what a first frame of `run` does: the crop finder, one crop
+                still_crops: false,
                 ..PipelineConfig::default()
             },
         )

@@ -12,7 +12,7 @@
 //!   "image_width_px": 856,
 //!   "image_height_px": 480,
 //!   "model": "hourglass.onnx",
-//!   "confidence_threshold": 0.3,
+//!   "confidence_threshold": 0.2,
 //!   "bbox": null,
 //!   "crop_box": { "source": "tracking", "x_min_px": 250.1, "y_min_px": 180.0,
 //!                 "x_max_px": 610.7, "y_max_px": 330.2 },

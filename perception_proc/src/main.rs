@@ -64,8 +64,9 @@ struct ModelArgs {
     /// Idle ONNX Runtime threads sleep instead of spinning (frees cores for other processes).
     #[arg(long)]
     no_spin: bool,
-    /// Keypoints below this confidence are flagged LOW_CONFIDENCE.
-    #[arg(long, default_value_t = 0.3)]
+    /// Keypoints below this confidence are flagged LOW_CONFIDENCE (the default is
+    /// calibrated for the shipped model, `pipeline::DEFAULT_CONFIDENCE_THRESHOLD`).
+    #[arg(long, default_value_t = perception_proc::pipeline::DEFAULT_CONFIDENCE_THRESHOLD)]
     threshold: f32,
     /// Do not use the previous frame's keypoints as the next box.
     #[arg(long)]
@@ -120,6 +121,10 @@ struct DesiredArgs {
     /// Where to write the desired keypoints (JSON).
     #[arg(long)]
     out: PathBuf,
+    /// One crop of the car's box instead of the median over shifted and scaled crops
+    /// (`PipelineConfig::still_crops`).
+    #[arg(long)]
+    single_crop: bool,
 }
 
 #[derive(Args)]
@@ -171,7 +176,11 @@ struct InfoArgs {
     ort_lib: Option<PathBuf>,
 }
 
-fn load_pipeline(args: &ModelArgs, camera_id: u32) -> anyhow::Result<(Runtime, Perception)> {
+fn load_pipeline(
+    args: &ModelArgs,
+    camera_id: u32,
+    still_crops: bool,
+) -> anyhow::Result<(Runtime, Perception)> {
     let runtime = Runtime::load(args.ort_lib.as_deref())?;
     tracing::info!(path = ?runtime.path(), version = runtime.version(), "ONNX Runtime loaded");
     let options = SessionOptions {
@@ -200,6 +209,7 @@ fn load_pipeline(args: &ModelArgs, camera_id: u32) -> anyhow::Result<(Runtime, P
             confidence_threshold: args.threshold,
             tracking: !args.no_tracking,
             camera_id,
+            still_crops,
             ..PipelineConfig::default()
         },
     )?;
@@ -216,7 +226,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         &spec,
         std::time::Duration::from_secs_f64(args.open_timeout_s),
     )?;
-    let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id)?;
+    let (_runtime, mut perception) = load_pipeline(&args.models, args.camera_id, false)?;
     let mut publisher = KeypointPublisher::new(&args.service)?;
     let mut frame_log = args
         .log_frames
@@ -379,7 +389,7 @@ fn install_stop_handler(stop: Arc<AtomicBool>) {
 
 fn desired(args: DesiredArgs) -> anyhow::Result<()> {
     let mut source = FrameSource::open(&SourceSpec::Image(args.image.clone()))?;
-    let (_runtime, mut perception) = load_pipeline(&args.models, 0)?;
+    let (_runtime, mut perception) = load_pipeline(&args.models, 0, !args.single_crop)?;
     let Some(frame) = source.next_frame()? else {
         bail!("could not read {:?}", args.image);
     };

@@ -7,7 +7,9 @@
 //! full frame. The frame's `bbox` field is set (valid = 1) only for a detector box.
 
 use opencv::prelude::*;
-use shm_schemas::{BoundingBox, Keypoint, KeypointFrame, MAX_KEYPOINTS, SCHEMA_VERSION};
+use shm_schemas::{
+    keypoint_flags, BoundingBox, Keypoint, KeypointFrame, MAX_KEYPOINTS, SCHEMA_VERSION,
+};
 
 use crate::clock::monotonic_ns;
 use crate::detector::Detector;
@@ -15,6 +17,11 @@ use crate::geometry::{BoxPx, CropTransform};
 use crate::keypoint::{Heatmaps, KeypointModel};
 use crate::model::ModelError;
 use crate::source::Frame;
+
+/// The default confidence threshold. Calibrated for the shipped model on its data set's
+/// validation split (400 images, 4-15 m): at 0.2, 95.1 % of the visible keypoints are at or
+/// over it and 96.0 % of the occluded ones under it (0.3: 93.5 % and 97.5 %).
+pub const DEFAULT_CONFIDENCE_THRESHOLD: f32 = 0.2;
 
 /// Pipeline settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -29,16 +36,38 @@ pub struct PipelineConfig {
     pub track_expand: f64,
     /// Written into every frame's `camera_id` (unless the frame's source reports its own).
     pub camera_id: u32,
+    /// A still image's keypoints are the median over crops of its box shifted by fractions
+    /// of a heatmap cell and scaled ([`STILL_CROPS`]): one image is all a desired view
+    /// has, and a single crop's sub-cell error is partly a function of where the cell grid
+    /// falls.
+    pub still_crops: bool,
 }
+
+/// The crops of a still image with [`PipelineConfig::still_crops`]: box shift in heatmap
+/// cells (x, y) and box scale; the first is the box itself.
+pub const STILL_CROPS: [(f64, f64, f64); 11] = [
+    (0.0, 0.0, 1.0),
+    (-1.0 / 3.0, -1.0 / 3.0, 1.0),
+    (0.0, -1.0 / 3.0, 1.0),
+    (1.0 / 3.0, -1.0 / 3.0, 1.0),
+    (-1.0 / 3.0, 0.0, 1.0),
+    (1.0 / 3.0, 0.0, 1.0),
+    (-1.0 / 3.0, 1.0 / 3.0, 1.0),
+    (0.0, 1.0 / 3.0, 1.0),
+    (1.0 / 3.0, 1.0 / 3.0, 1.0),
+    (0.0, 0.0, 0.93),
+    (0.0, 0.0, 1.07),
+];
 
 impl Default for PipelineConfig {
     fn default() -> Self {
         Self {
-            confidence_threshold: 0.3,
+            confidence_threshold: DEFAULT_CONFIDENCE_THRESHOLD,
             tracking: true,
             min_track_keypoints: 4,
             track_expand: 1.1,
             camera_id: 0,
+            still_crops: true,
         }
     }
 }
@@ -113,11 +142,27 @@ pub struct FrameResult {
     pub crop: CropTransform,
     /// Stage timings (of every pass: [`Perception::process_still`] adds both).
     pub times: StageTimes,
-    /// Keypoint-model passes over the frame: 1, or 2 when a still needed a second pass on
-    /// the crop of the first pass's keypoints.
+    /// Keypoint-model passes over the frame: 1 for a tracked frame; for a still, 2 when it
+    /// needed a second pass on the crop of the first pass's keypoints, plus the
+    /// [`STILL_CROPS`] after the first when they are on.
     pub passes: u32,
     /// The raw heatmaps (for inspection and tests).
     pub heatmaps: Heatmaps,
+}
+
+/// Median of finite values (NaN when there are none).
+fn median(values: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
 }
 
 /// The perception pipeline.
@@ -215,7 +260,7 @@ impl Perception {
     pub fn process_still(&mut self, frame: &Frame) -> Result<FrameResult, PipelineError> {
         self.reset_tracking();
         let first = self.process(frame)?;
-        let result = if first.box_source == BoxSource::FullFrame && self.config.tracking {
+        let mut result = if first.box_source == BoxSource::FullFrame && self.config.tracking {
             let second = self.process(frame)?;
             let times = first.times.plus(&second.times);
             let mut kept = if second.box_source == BoxSource::Tracking {
@@ -229,8 +274,58 @@ impl Perception {
         } else {
             first
         };
+        if self.config.still_crops && result.box_source != BoxSource::FullFrame {
+            result = self.median_over_crops(frame, result)?;
+        }
         self.reset_tracking();
         Ok(result)
+    }
+
+    /// `centre` (a still's pass on its box) with its keypoints replaced by the per-keypoint
+    /// median over the [`STILL_CROPS`]. A keypoint is usable when it is usable in more
+    /// than half of the crops; its position is the median over those, its confidence the
+    /// median over all.
+    fn median_over_crops(
+        &mut self,
+        frame: &Frame,
+        mut centre: FrameResult,
+    ) -> Result<FrameResult, PipelineError> {
+        let n = (centre.frame.keypoint_count as usize).min(MAX_KEYPOINTS);
+        let cell_x = centre.crop.region().width() / centre.heatmaps.width.max(1) as f64;
+        let cell_y = centre.crop.region().height() / centre.heatmaps.height.max(1) as f64;
+        let (cx, cy) = centre.bbox.centre();
+        let (w, h) = (centre.bbox.width(), centre.bbox.height());
+        let mut passes = vec![centre.frame.keypoints[..n].to_vec()];
+        for &(dx, dy, scale) in &STILL_CROPS[1..] {
+            let (x, y) = (cx + dx * cell_x, cy + dy * cell_y);
+            let bbox = BoxPx {
+                x_min: x - 0.5 * scale * w,
+                y_min: y - 0.5 * scale * h,
+                x_max: x + 0.5 * scale * w,
+                y_max: y + 0.5 * scale * h,
+            };
+            let pass = self.run_crop(frame, bbox, centre.box_source, None)?;
+            centre.times = centre.times.plus(&pass.times);
+            centre.passes += 1;
+            let count = (pass.frame.keypoint_count as usize).min(n);
+            passes.push(pass.frame.keypoints[..count].to_vec());
+        }
+        for (k, slot) in centre.frame.keypoints[..n].iter_mut().enumerate() {
+            let seen: Vec<&Keypoint> = passes.iter().filter_map(|p| p.get(k)).collect();
+            let usable: Vec<&&Keypoint> = seen.iter().filter(|kp| kp.is_usable()).collect();
+            let confidence = median(seen.iter().map(|kp| kp.confidence as f64)) as f32;
+            if 2 * usable.len() > seen.len() {
+                *slot = Keypoint::detected(
+                    median(usable.iter().map(|kp| kp.u_px)),
+                    median(usable.iter().map(|kp| kp.v_px)),
+                    confidence,
+                );
+            } else {
+                slot.confidence = confidence;
+                slot.flags |= keypoint_flags::LOW_CONFIDENCE;
+            }
+        }
+        Ok(centre)
     }
 
     /// Runs one frame.
@@ -267,6 +362,22 @@ impl Perception {
         } else {
             (BoxPx::full_image(width, height), BoxSource::FullFrame)
         };
+        let mut result = self.run_crop(frame, bbox, box_source, detection.as_ref())?;
+        result.times.detect_ns = times.detect_ns;
+        Ok(result)
+    }
+
+    /// One keypoint-model pass over `frame` on the crop of `bbox`, which came from
+    /// `box_source` (the full frame is letterboxed); remembered for tracking.
+    fn run_crop(
+        &mut self,
+        frame: &Frame,
+        bbox: BoxPx,
+        box_source: BoxSource,
+        detection: Option<&crate::detector::Detection>,
+    ) -> Result<FrameResult, PipelineError> {
+        let (width, height) = (frame.width(), frame.height());
+        let mut times = StageTimes::default();
         let spec = self.keypoints.spec();
         let letterbox =
             CropTransform::letterbox(width, height, spec.input_width, spec.input_height);
@@ -311,7 +422,7 @@ impl Perception {
         for (slot, k) in msg.keypoints.iter_mut().zip(&kps) {
             *slot = *k;
         }
-        if let Some(d) = &detection {
+        if let Some(d) = detection {
             let c = d.bbox.clipped(width, height);
             msg.bbox = BoundingBox {
                 x_min_px: c.x_min as f32,

@@ -13,6 +13,7 @@ use opencv::prelude::*;
 use opencv::{imgcodecs, videoio};
 use perception_proc::desired::DesiredKeypoints;
 use perception_proc::geometry::BoxPx;
+use perception_proc::pipeline::STILL_CROPS;
 use perception_proc::{
     BoxSource, CropTransform, Detector, DetectorConfig, Frame, FrameSource, KeypointModel,
     ModelError, Perception, PipelineConfig, Runtime, RuntimeError, SessionOptions, SourceError,
@@ -48,6 +49,8 @@ fn pipeline(rt: &Runtime, kp: &str, detector: Option<&str>, tracking: bool) -> P
         detector,
         PipelineConfig {
             tracking,
+            // the test models' peaks are drawn around 0.3
+            confidence_threshold: 0.3,
             ..PipelineConfig::default()
         },
     )
@@ -422,6 +425,42 @@ fn tracking_boxes_the_previous_keypoints() {
         .process_still(&frame_of(blank(640, 480, [0.0, 0.0, 0.0])))
         .unwrap();
     assert_eq!(single.box_source, BoxSource::FullFrame);
+}
+
+#[test]
+fn a_still_is_the_median_over_shifted_and_scaled_crops_of_its_box() {
+    let rt = runtime();
+    let one_crop = |still_crops| {
+        let keypoints =
+            KeypointModel::load(&rt, &model("kp_constant"), SessionOptions::default()).unwrap();
+        Perception::new(
+            keypoints,
+            None,
+            PipelineConfig {
+                confidence_threshold: 0.3,
+                still_crops,
+                ..PipelineConfig::default()
+            },
+        )
+        .unwrap()
+    };
+    let img = blank(640, 480, [0.0, 0.0, 0.0]);
+    let single = one_crop(false)
+        .process_still(&frame_of(img.clone()))
+        .unwrap();
+    let crops = one_crop(true).process_still(&frame_of(img)).unwrap();
+    assert_eq!(single.passes, 2);
+    assert_eq!(crops.passes as usize, 1 + STILL_CROPS.len());
+    assert_eq!(crops.bbox, single.bbox);
+    // The constant model puts each keypoint at one point of the crop, so a shifted crop
+    // moves it by the shift: the shifts are symmetric and the scales straddle 1, so the
+    // median is the box's own crop.
+    for (a, b) in crops.frame.keypoints().iter().zip(single.frame.keypoints()) {
+        assert_eq!(a.is_usable(), b.is_usable());
+        if b.is_usable() {
+            assert!((a.u_px - b.u_px).abs() < 1e-6 && (a.v_px - b.v_px).abs() < 1e-6);
+        }
+    }
 }
 
 /// Blob positions of frame `i` of the test video: frame 0's positions shifted by 1.7 px per frame.
@@ -1364,6 +1403,8 @@ fn dynamic_model_takes_its_sizes_from_the_sidecar() {
     );
     let config = PipelineConfig {
         tracking: false,
+        // the test models' peaks are drawn around 0.3
+        confidence_threshold: 0.3,
         ..PipelineConfig::default()
     };
     let mut p = Perception::new(keypoints, None, config.clone()).unwrap();
@@ -1474,7 +1515,15 @@ fn benchmark_model_scripts_fit_the_contracts() {
         .detect(&blank(96, 64, [0.0, 0.0, 0.0]))
         .unwrap()
         .is_empty());
-    let mut p = Perception::new(kp, Some(d), PipelineConfig::default()).unwrap();
+    let mut p = Perception::new(
+        kp,
+        Some(d),
+        PipelineConfig {
+            confidence_threshold: 0.3,
+            ..PipelineConfig::default()
+        },
+    )
+    .unwrap();
     let r = p
         .process(&frame_of(blank(96, 64, [50.0, 50.0, 50.0])))
         .unwrap();

@@ -46,6 +46,8 @@ fn annotated_video_holds_every_frame_with_the_keypoints_drawn() {
         None,
         PipelineConfig {
             tracking: false,
+            // the test models' peaks are drawn around 0.3
+            confidence_threshold: 0.3,
             ..PipelineConfig::default()
         },
     )

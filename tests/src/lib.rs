@@ -210,6 +210,7 @@ pub fn demo_options(test: &str, scenario: PathBuf, out: PathBuf) -> crossvs_sim:
         kill_perception_at_s: None,
         restart_after_s: 2.0,
         perception_args: Vec::new(),
+        progress: false,
         realtime: crossvs_servo::rate::RealtimeOptions::default(),
         vehicle_process: false,
         bebop_emulator: None,

@@ -43,26 +43,30 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i]
 }
 
-#[test]
-fn desired_views_of_held_out_cars_match_the_projected_truth() {
-    let model = model();
-    assert!(model.is_file(), "{} missing", model.display());
-    let dir = temp_dir("shipped-model");
-    let ranges = ViewRanges {
-        distance_m: [4.0, 10.0],
-        occluder_probability: 0.0,
-        ..ViewRanges::default()
-    };
-    let mut renderer = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
-    let images = render_split_images(&mut renderer, DATASET_SEED, Split::Test, &ranges, VIEWS)
-        .expect("rendering the desired views");
+/// The figures of one way of running `desired` over the views.
+struct Figures {
+    median: f64,
+    p90: f64,
+    visible_share: f64,
+    hidden_share: f64,
+    detected: usize,
+    visible: usize,
+    hidden_rejected: usize,
+    hidden: usize,
+}
 
+/// Runs `crossvs-perception desired` (with `extra` arguments) on every view and scores
+/// the visible keypoints against the projected truth.
+fn measure(
+    images: &[crossvs_sim::dataset::DatasetImage],
+    dir: &std::path::Path,
+    model: &std::path::Path,
+    extra: &[&str],
+) -> Figures {
     let mut errors = Vec::new();
     let (mut visible, mut visible_detected) = (0usize, 0usize);
     let (mut hidden, mut hidden_detected) = (0usize, 0usize);
-    let mut cars_seen = std::collections::BTreeSet::new();
     for (k, image) in images.iter().enumerate() {
-        cars_seen.insert(image.car.clone());
         let png = dir.join(format!("desired_{k:02}.png"));
         image.frame.image.write_png(&png).unwrap();
         let out = dir.join(format!("desired_{k:02}.json"));
@@ -72,7 +76,8 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
             .arg("--out")
             .arg(&out)
             .arg("--model")
-            .arg(&model)
+            .arg(model)
+            .args(extra)
             .output()
             .expect("running crossvs-perception desired");
         assert!(
@@ -105,27 +110,76 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         }
     }
     errors.sort_by(f64::total_cmp);
-    assert!(errors.len() > VIEWS * 4, "too few detected keypoints");
-    let median = quantile(&errors, 0.5);
-    let p90 = quantile(&errors, 0.9);
-    let visible_share = visible_detected as f64 / visible as f64;
-    let hidden_share = 1.0 - hidden_detected as f64 / hidden.max(1) as f64;
-    println!(
-        "{} desired views of {} held-out cars at 4-10 m, {}: visible keypoints' image error \
-         median {median:.2} px, p90 {p90:.2} px (target median <= 1 px); visible detected \
-         {:.1} % ({visible_detected}/{visible}); occluded or outside not detected {:.1} % \
-         ({}/{hidden})",
-        VIEWS,
-        cars_seen.len(),
-        model.display(),
-        100.0 * visible_share,
-        100.0 * hidden_share,
-        hidden - hidden_detected,
-    );
-    assert!(median <= MAX_MEDIAN_PX, "median {median:.2} px");
-    assert!(p90 <= MAX_P90_PX, "p90 {p90:.2} px");
     assert!(
-        visible_share >= MIN_VISIBLE_DETECTED,
-        "visible detected {visible_share:.3}"
+        errors.len() > images.len() * 4,
+        "too few detected keypoints"
+    );
+    Figures {
+        median: quantile(&errors, 0.5),
+        p90: quantile(&errors, 0.9),
+        visible_share: visible_detected as f64 / visible as f64,
+        hidden_share: 1.0 - hidden_detected as f64 / hidden.max(1) as f64,
+        detected: visible_detected,
+        visible,
+        hidden_rejected: hidden - hidden_detected,
+        hidden,
+    }
+}
+
+#[test]
+fn desired_views_of_held_out_cars_match_the_projected_truth() {
+    let model = model();
+    assert!(model.is_file(), "{} missing", model.display());
+    let dir = temp_dir("shipped-model");
+    let ranges = ViewRanges {
+        distance_m: [4.0, 10.0],
+        occluder_probability: 0.0,
+        ..ViewRanges::default()
+    };
+    let mut renderer = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
+    let images = render_split_images(&mut renderer, DATASET_SEED, Split::Test, &ranges, VIEWS)
+        .expect("rendering the desired views");
+
+    let cars_seen: std::collections::BTreeSet<_> = images.iter().map(|i| &i.car).collect();
+    // The default (the median over shifted and scaled crops of the box) beside one crop of
+    // the box, on the same views.
+    let single = measure(&images, &dir, &model, &["--single-crop"]);
+    let f = measure(&images, &dir, &model, &[]);
+    for (name, x) in [("one crop", &single), ("median over crops (default)", &f)] {
+        println!(
+            "{} desired views of {} held-out cars at 4-10 m, {}, {name}: visible keypoints' \
+             image error median {:.2} px, p90 {:.2} px (target median <= 1 px); visible \
+             detected {:.1} % ({}/{}); occluded or outside not detected {:.1} % ({}/{})",
+            VIEWS,
+            cars_seen.len(),
+            model.display(),
+            x.median,
+            x.p90,
+            100.0 * x.visible_share,
+            x.detected,
+            x.visible,
+            100.0 * x.hidden_share,
+            x.hidden_rejected,
+            x.hidden,
+        );
+    }
+    println!(
+        "median over crops / one crop: median error {:.2}, p90 {:.2}",
+        f.median / single.median,
+        f.p90 / single.p90
+    );
+    assert!(f.median <= MAX_MEDIAN_PX, "median {:.2} px", f.median);
+    assert!(f.p90 <= MAX_P90_PX, "p90 {:.2} px", f.p90);
+    assert!(
+        f.visible_share >= MIN_VISIBLE_DETECTED,
+        "visible detected {:.3}",
+        f.visible_share
+    );
+    // The default is there because it is more accurate than one crop.
+    assert!(
+        f.median <= single.median,
+        "median over crops {:.3} px, one crop {:.3} px",
+        f.median,
+        single.median
     );
 }

@@ -333,6 +333,7 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
             kill_perception_at_s: None,
             restart_after_s: 2.0,
             perception_args: Vec::new(),
+            progress: false,
             realtime: RealtimeOptions::default(),
             vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
             bebop_emulator: emulator_bin.clone(),

@@ -193,6 +193,9 @@ pub struct DemoOptions {
     /// run` turns them into keypoints, and the desired keypoints come from the source car's
     /// rendered desired view through `crossvs-perception desired`.
     pub visual: Option<VisualOptions>,
+    /// Print a live status line to stderr (time, servo state, keypoints, the servo's own
+    /// error estimate) while the run flies.
+    pub progress: bool,
 }
 
 /// The shipped keypoint model, in the repository.
@@ -761,6 +764,72 @@ fn write_figure10(
     Ok(path)
 }
 
+/// The demo's live status: rewritten in place on a terminal, a line every few seconds in a
+/// log file.
+#[derive(Default)]
+struct StatusLine {
+    shown_at_s: Option<f64>,
+    on_terminal: Option<bool>,
+}
+
+impl StatusLine {
+    fn show(&mut self, elapsed_s: f64, duration_s: f64, t: Option<&Telemetry>) {
+        use std::io::{IsTerminal as _, Write as _};
+        let terminal = *self
+            .on_terminal
+            .get_or_insert_with(|| std::io::stderr().is_terminal());
+        let every = if terminal { 0.5 } else { 5.0 };
+        if self.shown_at_s.is_some_and(|s| elapsed_s - s < every) {
+            return;
+        }
+        self.shown_at_s = Some(elapsed_s);
+        let what = match t {
+            None => "waiting for the servo's telemetry".to_string(),
+            Some(t) => {
+                let mut s = format!(
+                    "{}, {} keypoints",
+                    crossvs_servo::flightlog::state_name(t.state),
+                    t.keypoints_used
+                );
+                if t.hold_reason != 0 {
+                    s += &format!(
+                        ", holding: {}",
+                        crossvs_servo::flightlog::hold_reason_name(t.hold_reason)
+                    );
+                }
+                if t.position_error_m.is_finite() {
+                    s += &format!(
+                        ", servo's error {:.2} m {:.1} deg yaw",
+                        t.position_error_m,
+                        t.yaw_error_rad.to_degrees()
+                    );
+                }
+                if t.frames_rejected > 0 {
+                    s += &format!(", {} frames rejected", t.frames_rejected);
+                }
+                s
+            }
+        };
+        let line = format!(
+            "[{elapsed_s:5.1} s of at most {duration_s:.0} s, {:.0} s left] {what}",
+            (duration_s - elapsed_s).max(0.0)
+        );
+        let mut err = std::io::stderr().lock();
+        let _ = if terminal {
+            write!(err, "\r{line:<110}")
+        } else {
+            writeln!(err, "{line}")
+        };
+        let _ = err.flush();
+    }
+
+    fn finish(&self) {
+        if self.on_terminal == Some(true) {
+            eprintln!();
+        }
+    }
+}
+
 /// Checks, before anything starts, that every binary the demo will start is there. The
 /// simulator's own subcommands (`servo`, `vehicle`, `keypoints`, `frames`) are in
 /// `sim_bin`, built with the same features as the demo itself.
@@ -951,7 +1020,11 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let mut restarted = false;
     let mut last_gt: Option<GroundTruthPose> = None;
     let mut track: Vec<GroundTruthPose> = Vec::new();
-    let mut converged = false;
+    // When the servo first reported Converged (a scenario that stops on it settles for
+    // `settle_after_converged_s` first, as the in-process run does).
+    let mut converged_at: Option<Instant> = None;
+    let mut last_telemetry: Option<Telemetry> = None;
+    let mut status = StatusLine::default();
     let mut failure: Option<DemoError> = None;
     let mut perception_logs = 1;
     loop {
@@ -960,9 +1033,17 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             break;
         }
         while let Ok(Some(s)) = telemetry.receive() {
-            if s.payload().state == ServoState::Converged as u32 {
-                converged = true;
+            if s.payload().state == ServoState::Converged as u32 && converged_at.is_none() {
+                converged_at = Some(Instant::now());
             }
+            last_telemetry = Some(*s.payload());
+        }
+        if o.progress {
+            status.show(
+                start.elapsed().as_secs_f64(),
+                duration,
+                last_telemetry.as_ref(),
+            );
         }
         while let Ok(Some(s)) = gt.receive() {
             last_gt = Some(*s.payload());
@@ -970,7 +1051,10 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
                 track.push(*s.payload());
             }
         }
-        if converged && file.stop_on_converged {
+        if file.stop_on_converged
+            && converged_at
+                .is_some_and(|t| t.elapsed().as_secs_f64() >= file.settle_after_converged_s)
+        {
             break;
         }
         if start.elapsed().as_secs_f64() >= duration {
@@ -1041,6 +1125,9 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    if o.progress {
+        status.finish();
+    }
     // Perception first (no new frames), then the servo: it holds, flushes its log, exits.
     if let Some(f) = frames.as_mut() {
         f.stop(Duration::from_secs(3));
@@ -1088,10 +1175,13 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let truth_track = (!track.is_empty()).then_some(track.as_slice());
     let (output, _) = judge(&scenario, &log, last_gt.as_ref(), truth_track)?;
     let written = write_run(&o.out, &output, o.plots)?;
-    let figure10 = match &desired_json {
-        Some(json) => Some(write_figure10(&scenario, json, last_gt.as_ref(), &o.out)?),
-        None => None,
-    };
+    // The run's result stands whatever the picture does (a camera flown into the ground
+    // cannot be rendered); the reason is printed.
+    let figure10 = desired_json.as_ref().and_then(|json| {
+        write_figure10(&scenario, json, last_gt.as_ref(), &o.out)
+            .map_err(|e| eprintln!("figure 10 skipped: {e}"))
+            .ok()
+    });
     Ok(DemoOutcome {
         result: output.result,
         written,
@@ -1169,6 +1259,7 @@ mod tests {
             bebop_emulator: None,
             pcmd_on_new_setpoint: false,
             visual: None,
+            progress: false,
         };
         let e = check_binaries(&options(fake.clone()))
             .unwrap_err()

@@ -16,7 +16,8 @@
 //! - [`servo_config`]: the servo config equivalent to a scenario;
 //! - with the `ipc` feature, the simulator hosting the servo: [`link`] (the simulated
 //!   vehicle as the servo's vehicle link), [`host`] (`crossvs-sim servo` and `crossvs-sim
-//!   vehicle`), [`demo`] (the multi-process closed loop).
+//!   vehicle`), [`demo`] (the multi-process closed loop), [`visual_sweep`] (the paper's
+//!   cases flown from projected keypoints and from pixels).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
@@ -38,4 +39,6 @@ pub mod scenario;
 pub mod servo_config;
 pub mod sweep;
 pub mod vehicle;
+#[cfg(feature = "ipc")]
+pub mod visual_sweep;
 pub mod world;

@@ -128,6 +128,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
                 crossvs_sim::demo::in_repository(crossvs_sim::demo::MODEL, &dir)
             }),
         }),
+        progress: true,
         realtime: crossvs_servo::rate::RealtimeOptions {
             fifo_priority,
             ..Default::default()

@@ -16,6 +16,8 @@ mod keypoints;
 mod render;
 mod run;
 mod sweep;
+#[cfg(feature = "ipc")]
+mod visual_sweep;
 
 use clap::{Parser, Subcommand};
 
@@ -69,6 +71,13 @@ enum Command {
     /// The simulated vehicle process (this build lacks feature `ipc`).
     #[cfg(not(feature = "ipc"))]
     Vehicle(MissingFeature),
+    /// The paper's cases flown from projected keypoints and from pixels on the same
+    /// scenarios and seeds, one table (feature `ipc`).
+    #[cfg(feature = "ipc")]
+    VisualSweep(visual_sweep::Args),
+    /// The visual sweep (this build lacks feature `ipc`).
+    #[cfg(not(feature = "ipc"))]
+    VisualSweep(MissingFeature),
     /// Write the servo config equivalent to a scenario (camera, mount, `[servo]`, source,
     /// desired view, the simulated vehicle's initial state).
     ConfigFromScenario(config_from_scenario::Args),
@@ -123,6 +132,10 @@ impl Cli {
             Command::Vehicle(a) => ok(host::vehicle(a)),
             #[cfg(not(feature = "ipc"))]
             Command::Vehicle(_) => Err(missing_ipc("vehicle")),
+            #[cfg(feature = "ipc")]
+            Command::VisualSweep(a) => ok(visual_sweep::main(a)),
+            #[cfg(not(feature = "ipc"))]
+            Command::VisualSweep(_) => Err(missing_ipc("visual-sweep")),
             Command::ConfigFromScenario(a) => ok(config_from_scenario::main(a)),
             Command::Run(a) => ok(run::main(a)),
             Command::Sweep(a) => ok(sweep::main(a)),

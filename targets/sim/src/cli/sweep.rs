@@ -73,7 +73,8 @@ fn parse_mode(s: &str) -> Result<Mode, String> {
     }
 }
 
-fn parse_case(s: &str) -> Result<Transformation, String> {
+/// Parses a `--cases` entry.
+pub(super) fn parse_case(s: &str) -> Result<Transformation, String> {
     Transformation::parse(s).ok_or_else(|| {
         format!("unknown case `{s}` (small, large, side-front, side-back, quarter, front-back)")
     })

@@ -1,0 +1,137 @@
+//! `crossvs-sim visual-sweep`: the paper's cases flown from projected keypoints and from
+//! pixels on the same scenarios and seeds, one table.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use crossvs_sim::cars::builtin_cars;
+use crossvs_sim::demo::{in_repository, DemoOptions, VisualOptions, MODEL};
+use crossvs_sim::sweep::{SweepConfig, Transformation};
+use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep};
+
+/// Arguments of `crossvs-sim visual-sweep`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Output folder: table.md, visual_sweep.json, trials/<name>/ (scenario.toml, and
+    /// visual/ with the run's flight log, video and Figure 10).
+    #[arg(long)]
+    out: PathBuf,
+    /// Trials per case (10: each built-in car the target once).
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Cases, comma separated (side-front, side-back, large, small, quarter, front-back).
+    #[arg(long, value_delimiter = ',', default_value = "side-front,side-back,large",
+          value_parser = super::sweep::parse_case)]
+    cases: Vec<Transformation>,
+    /// Seed of every draw.
+    #[arg(long, default_value_t = 8)]
+    seed: u64,
+    /// Longest run, seconds (the visual runs are real time).
+    #[arg(long, default_value_t = 60.0)]
+    duration: f64,
+    /// Servoing on after the first Converged before the errors are taken, seconds.
+    #[arg(long, default_value_t = 3.0)]
+    settle: f64,
+    /// Keypoint noise of the projected runs, pixels.
+    #[arg(long, default_value_t = 1.0)]
+    sigma: f64,
+    /// The keypoint model (default: perception_proc/models/car_keypoints.onnx in the
+    /// repository).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The crossvs-perception binary (default: next to this one).
+    #[arg(long)]
+    perception_bin: Option<PathBuf>,
+    /// The crossvs-servo binary (default: next to this one).
+    #[arg(long)]
+    servo_bin: Option<PathBuf>,
+    /// Draw each visual run's PNG plots.
+    #[arg(long)]
+    plots: bool,
+}
+
+/// Runs `crossvs-sim visual-sweep`.
+pub fn main(args: Args) -> anyhow::Result<()> {
+    if args.trials == 0 {
+        anyhow::bail!("--trials must be at least 1");
+    }
+    if !(args.sigma.is_finite() && args.sigma >= 0.0) {
+        anyhow::bail!("--sigma: give a non-negative noise level in pixels");
+    }
+    crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    let me = std::env::current_exe().context("locating this binary")?;
+    let dir = me.parent().map(PathBuf::from).unwrap_or_default();
+    let config = SweepConfig {
+        sigmas_px: vec![args.sigma],
+        transformations: args.cases,
+        trials: args.trials,
+        seed: args.seed,
+        duration_s: args.duration,
+        settle_s: args.settle,
+        threads: 1,
+        self_occlusion: true,
+        outlier_probability: 0.02,
+        dropout_probability: 0.02,
+        ..SweepConfig::default()
+    };
+    let template = DemoOptions {
+        scenario: PathBuf::new(),
+        out: PathBuf::new(),
+        prefix: String::new(),
+        servo_bin: args.servo_bin.unwrap_or_else(|| dir.join("crossvs-servo")),
+        sim_bin: me.clone(),
+        rate_hz: None,
+        duration_s: None,
+        plots: args.plots,
+        kill_perception_at_s: None,
+        restart_after_s: 0.0,
+        perception_args: Vec::new(),
+        // each visual run's live status, between the trials' lines
+        progress: true,
+        realtime: Default::default(),
+        vehicle_process: false,
+        bebop_emulator: None,
+        pcmd_on_new_setpoint: false,
+        visual: Some(VisualOptions {
+            perception_bin: args
+                .perception_bin
+                .unwrap_or_else(|| dir.join("crossvs-perception")),
+            model: args.model.unwrap_or_else(|| in_repository(MODEL, &dir)),
+        }),
+    };
+    let cars = builtin_cars()?;
+    let started = std::time::Instant::now();
+    let report = run_visual_sweep(&config, &cars, &args.out, &template, &|done, total, t| {
+        let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
+            Ok(r) => format!(
+                "{:.2} % {:.2} deg{}",
+                100.0 * r.final_relative_position_error,
+                r.final_yaw_error_deg.abs(),
+                if r.converged { "" } else { " (not converged)" }
+            ),
+            Err(e) => format!("failed: {}", e.lines().next().unwrap_or_default()),
+        };
+        let elapsed = started.elapsed().as_secs_f64();
+        let left = elapsed / done as f64 * (total - done) as f64;
+        eprintln!(
+            "{done}/{total} {}: projected {}, pixels {} ({:.0} s); {elapsed:.0} s, about {left:.0} s left",
+            t.name,
+            show(&t.projected),
+            show(&t.visual),
+            t.visual_wall_s
+        );
+        let _ = std::io::stderr().flush();
+    });
+    let table = paired_markdown(&config, &report.rows);
+    println!("{table}");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let md = args.out.join("table.md");
+    std::fs::write(&md, &table).with_context(|| format!("writing {}", md.display()))?;
+    let json = args.out.join("visual_sweep.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("table: {}\nall trials: {}", md.display(), json.display());
+    Ok(())
+}
