@@ -31,3 +31,9 @@ pub mod symmetry;
 pub mod triangulation;
 
 pub use nalgebra;
+
+/// Identifies this core's code: a hash of `firmware_core`'s own sources (its `src/` and
+/// `Cargo.toml`, computed by its build script). A flight log stores it in its header, so a
+/// replay names the core that recorded a log; two builds with the same id run the same
+/// code, whatever the machine.
+pub const CORE_ID: &str = env!("CROSSVS_CORE_ID");

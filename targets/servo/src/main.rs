@@ -184,6 +184,13 @@ impl Command {
                         crossvs_servo::flightlog::BUILD_ID
                     );
                 }
+                if let Some(core) = &report.other_core {
+                    eprintln!(
+                        "note: the log was recorded by core `{core}`, this build's core is `{}`: \
+                         firmware_core's code differs, so its outputs may too",
+                        firmware_core::CORE_ID
+                    );
+                }
                 match report.divergence {
                     None => {
                         println!(
@@ -195,6 +202,13 @@ impl Command {
                     }
                     Some(d) => {
                         println!("{}: DIVERGED at {d}", log.display());
+                        if let Some(core) = &report.other_core {
+                            println!(
+                                "{}: recorded by another core (`{core}`, this is `{}`)",
+                                log.display(),
+                                firmware_core::CORE_ID
+                            );
+                        }
                         Ok(ExitCode::from(2))
                     }
                 }

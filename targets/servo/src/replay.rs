@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::config::{ConfigError, ConfigFile};
+use crate::config::{ConfigError, ConfigFile, Resolved};
 use crate::flightlog::{read_log, CoreOutputs, LogContents, LogEnd, LogError};
 use crate::host::{build_servo, replay_tick};
 
@@ -61,6 +61,9 @@ pub struct ReplayReport {
     pub divergence: Option<Divergence>,
     /// The log's build id differs from this build's.
     pub other_build: Option<String>,
+    /// The log was recorded by another core (its `core_id`, `"unknown"` when it has none):
+    /// the core's code differs from this build's, so its outputs may differ too.
+    pub other_core: Option<String>,
     /// Whether the log was finished or where it was cut (the ticks before the cut are
     /// replayed).
     pub log_end: LogEnd,
@@ -138,17 +141,21 @@ pub fn first_difference(
         })
 }
 
-/// A fresh core configured as the log's servo was: its config text, source model and
-/// desired view from the header (no other file is read).
-pub fn servo_for_log(log: &LogContents) -> Result<Box<firmware_core::servo::Servo>, ReplayError> {
+/// The configuration of the log's servo: its config text, source model and desired view
+/// from the header (no other file is read).
+pub fn resolved_for_log(log: &LogContents) -> Result<Resolved, ReplayError> {
     let file = ConfigFile::from_toml_str(&log.header.config_toml, "the log's config_toml")?;
-    let resolved = file.resolve_with(
+    Ok(file.resolve_with(
         log.header.source_model,
         firmware_core::servo::DesiredView {
             source_from_camera: log.header.desired_source_from_camera,
         },
-    )?;
-    build_servo(&resolved).map_err(ReplayError::Servo)
+    )?)
+}
+
+/// A fresh core configured as the log's servo was ([`resolved_for_log`]).
+pub fn servo_for_log(log: &LogContents) -> Result<Box<firmware_core::servo::Servo>, ReplayError> {
+    build_servo(&resolved_for_log(log)?).map_err(ReplayError::Servo)
 }
 
 /// Replays log contents already read.
@@ -190,6 +197,7 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
                 ticks: index as u64 + 1,
                 divergence: Some(d),
                 other_build: other_build(log),
+                other_core: other_core(log),
                 log_end: log.end,
             });
         }
@@ -198,6 +206,7 @@ pub fn replay_contents(log: &LogContents, path: &Path) -> Result<ReplayReport, R
         ticks: log.records.len() as u64,
         divergence: None,
         other_build: other_build(log),
+        other_core: other_core(log),
         log_end: log.end,
     })
 }
@@ -215,6 +224,10 @@ pub fn replay_outputs(log: &LogContents) -> Result<Vec<CoreOutputs>, ReplayError
 
 fn other_build(log: &LogContents) -> Option<String> {
     (log.header.build_id != crate::flightlog::BUILD_ID).then(|| log.header.build_id.clone())
+}
+
+fn other_core(log: &LogContents) -> Option<String> {
+    log.header.other_core().map(str::to_string)
 }
 
 /// Reads and replays a flight log.

@@ -1,4 +1,5 @@
-//! The log's header (a Metadata record, first in the data section) and the build id.
+//! The log's header (a Metadata record, first in the data section), the build id and the
+//! core id.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -34,6 +35,9 @@ pub struct LogHeader {
     pub record_size: u32,
     /// [`BUILD_ID`] of the writer.
     pub build_id: String,
+    /// `firmware_core::CORE_ID` of the writer: which core's code computed the outputs
+    /// (empty in a log written before logs carried it).
+    pub core_id: String,
     /// The config file's text.
     pub config_toml: String,
     /// Where the config file was.
@@ -57,6 +61,7 @@ impl LogHeader {
             schema_version: SCHEMA_VERSION,
             record_size: RECORD_SIZE as u32,
             build_id: BUILD_ID.to_string(),
+            core_id: firmware_core::CORE_ID.to_string(),
             config_toml,
             config_path,
             source_model,
@@ -89,6 +94,7 @@ impl LogHeader {
         m.insert("schema_version".into(), self.schema_version.to_string());
         m.insert("record_size".into(), self.record_size.to_string());
         m.insert("build_id".into(), self.build_id.clone());
+        m.insert("core_id".into(), self.core_id.clone());
         m.insert("config_toml".into(), self.config_toml.clone());
         m.insert("config_path".into(), self.config_path.clone());
         m.insert(
@@ -161,6 +167,8 @@ impl LogHeader {
             schema_version: num("schema_version")?,
             record_size: num("record_size")?,
             build_id: get("build_id")?.clone(),
+            // Optional: logs written before the key existed replay as from an unknown core.
+            core_id: m.get("core_id").cloned().unwrap_or_default(),
             config_toml: get("config_toml")?.clone(),
             config_path: get("config_path")?.clone(),
             source_model,
@@ -169,8 +177,8 @@ impl LogHeader {
     }
 
     /// Rejects a header this build cannot replay exactly: another format version, message
-    /// schema version or record size. A different build id is only reported (it may still
-    /// replay exactly).
+    /// schema version or record size. A different build or core id is only reported (it may
+    /// still replay exactly).
     pub fn check_compatible(&self, path: &Path) -> Result<(), LogError> {
         let bad = |message: String| LogError::Format {
             path: path.to_path_buf(),
@@ -195,5 +203,15 @@ impl LogHeader {
             )));
         }
         Ok(())
+    }
+
+    /// The log's core id when it is not this build's core (`firmware_core::CORE_ID`):
+    /// `"unknown"` for a log without one.
+    pub fn other_core(&self) -> Option<&str> {
+        match self.core_id.as_str() {
+            id if id == firmware_core::CORE_ID => None,
+            "" => Some("unknown"),
+            id => Some(id),
+        }
     }
 }

@@ -4,7 +4,8 @@
 //!
 //! # File layout (format version [`FORMAT_VERSION`])
 //! - A Metadata record `crossvs.header`, first in the data section: `format_version`,
-//!   `schema_version` (shm_schemas), `record_size`, `build_id`, `config_toml` (the config
+//!   `schema_version` (shm_schemas), `record_size`, `build_id`, `core_id` (the hash of
+//!   firmware_core's sources, `firmware_core::CORE_ID`), `config_toml` (the config
 //!   file's text), `config_path`, `source_model_bits` and `desired_pose_bits` (the resolved
 //!   source model and desired view as IEEE-754 bit patterns, so replay needs no other file
 //!   and is bit-exact), plus readable copies.
