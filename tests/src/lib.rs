@@ -9,6 +9,8 @@
 //! found from this crate's `CARGO_MANIFEST_DIR`; `CARGO_TARGET_DIR` is honoured). Set
 //! `CROSSVS_TESTS_NO_BUILD=1` to use binaries built beforehand.
 
+pub mod vectors;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
