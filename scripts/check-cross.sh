@@ -11,9 +11,15 @@
 # std and core are built from source with -Z build-std), lld, the aarch64 cross gcc and
 # qemu; qemu-system-arm is unpacked into .cache/ (installing it conflicts with newer
 # qemu-utils). rustup's toolchain stays the default for everything else.
+#
+#   scripts/check-cross.sh            both
+#   scripts/check-cross.sh m7         the Cortex-M7 replay and its negative control only
+#   scripts/check-cross.sh aarch64    the aarch64 replay only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
+checks=${*:-aarch64 m7}
+wants() { [[ " $checks " == *" $1 "* ]]; }
 
 APT_PACKAGES=(rustc-web cargo-web rust-web-src lld-22 gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user-static)
 missing=()
@@ -64,6 +70,8 @@ export RUSTC_BOOTSTRAP=1 RUSTC=/usr/bin/rustc RUSTDOC=/usr/bin/rustdoc
 cargo=/usr/bin/cargo
 log=tests/data/reference.mcap
 
+a64=""
+if wants aarch64; then
 echo "== cross check 1: aarch64 crossvs-servo replay under qemu-user"
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
@@ -82,6 +90,8 @@ echo "$out"
 a64=$(sed -n 's/.*: \([0-9]*\) ticks replayed, outputs bit-identical$/\1/p' <<<"$out")
 [ -n "$a64" ] && [ "$a64" -gt 0 ] || { echo "FAIL: the aarch64 replay did not report bit-identical ticks" >&2; exit 1; }
 echo "ok: aarch64: $a64 ticks bit-identical"
+fi
+wants m7 || exit 0
 
 echo "== cross check 2: Cortex-M7 firmware_core under qemu-system-arm (mps2-an500)"
 # Builds the image (FEATURES: its cargo features) and runs it; sets `out` and `rc`.
@@ -99,8 +109,9 @@ m7_run() {
 }
 m7_run ""
 [ $rc -eq 0 ] || { echo "FAIL: the Cortex-M7 replay exited with $rc" >&2; exit 1; }
-m7=$(sed -n 's/^m7-replay: \([0-9]*\) of \([0-9]*\) ticks replayed, outputs bit-identical$/\1/p' <<<"$out")
-[ "$m7" = "$a64" ] || { echo "FAIL: the Cortex-M7 replayed ${m7:-no} ticks, aarch64 $a64" >&2; exit 1; }
+m7=$(sed -n 's/^m7-replay: \([0-9]*\) of \1 ticks replayed, outputs bit-identical$/\1/p' <<<"$out")
+[ -n "$m7" ] && [ "$m7" -gt 0 ] || { echo "FAIL: the Cortex-M7 replay did not report every tick bit-identical" >&2; exit 1; }
+[ -z "$a64" ] || [ "$m7" = "$a64" ] || { echo "FAIL: the Cortex-M7 replayed $m7 ticks, aarch64 $a64" >&2; exit 1; }
 echo "ok: Cortex-M7: $m7 ticks bit-identical"
 
 echo "== cross check 3 (negative control): a flipped bit in the last tick's logged command must be found"
