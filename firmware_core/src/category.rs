@@ -133,6 +133,25 @@ impl CategoryModel {
     }
 }
 
+/// The public mean car shape: the 14 keypoints of [`CAR_KEYPOINT_NAMES`] in that order,
+/// arbitrary units (about 2.5 per metre), +x to the car's left, -y to its front, +z up.
+pub const CAR_MEAN_SHAPE: [[f64; 3]; 14] = [
+    [2.5447, -3.7577, -1.5125],
+    [-3.0188, -3.8300, -1.5128],
+    [2.2950, 3.4357, -1.2746],
+    [-2.8187, 3.3599, -1.2430],
+    [1.8002, -5.7926, -0.2371],
+    [-2.2685, -5.8769, -0.2381],
+    [1.5809, 5.3567, 0.2227],
+    [-2.1554, 5.3089, 0.2352],
+    [2.6917, -1.6341, 0.8413],
+    [-3.1261, -1.7055, 0.8464],
+    [1.6331, -0.9118, 1.9708],
+    [-2.0508, -0.9471, 1.9701],
+    [1.4829, 2.6154, 2.0137],
+    [-1.9433, 2.6160, 2.0160],
+];
+
 /// The 14 part-aware car keypoints, in the order of the paper's authors' public code.
 pub const CAR_KEYPOINT_NAMES: [&str; 14] = [
     "L_F_WheelCenter",

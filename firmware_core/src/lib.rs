@@ -14,6 +14,10 @@
 // `!(x > limit)` is how this crate rejects NaN together with small values: keep it.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+// The test scenes shared with the integration tests name the crate by its public path.
+#[cfg(test)]
+extern crate self as firmware_core;
+
 pub mod alignment;
 pub mod bundle;
 pub mod camera;

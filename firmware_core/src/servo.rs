@@ -256,6 +256,7 @@ impl Servo {
             standoff_distance_m: f64::NAN,
             standoff_radius_m: f64::NAN,
             guidance: Guidance::None,
+            altitude_floor: false,
         };
 
         let wanted = self.step(input, &mut status);
@@ -289,6 +290,8 @@ impl Servo {
         } else {
             Twist::default()
         };
+        let (limited, floored) = self.above_the_floor(&limited, input.vehicle);
+        status.altitude_floor = floored;
         self.last_command = limited;
 
         status.state = self.state;
@@ -313,6 +316,33 @@ impl Servo {
             VelocityCommand::hold(now, frame)
         };
         TickOutput { command, status }
+    }
+
+    /// `twist` without its descent when the vehicle is below the altitude floor (and
+    /// whether it had one). Only a downward world component is removed, so the command
+    /// stays within its limits; without a valid odometry pose nothing changes.
+    fn above_the_floor(&self, twist: &Twist, vehicle: &VehicleState) -> (Twist, bool) {
+        let Some(world_from_body) = vehicle_pose(vehicle) else {
+            return (*twist, false);
+        };
+        if !(world_from_body.translation.vector.z < self.config.min_altitude_m) {
+            return (*twist, false);
+        }
+        // The command's frame in the odometry frame: the level body (4-DOF) or the camera.
+        let world_from_command = match self.config.mode {
+            ControlMode::Quadcopter4Dof => nalgebra::UnitQuaternion::identity(),
+            ControlMode::FreeCamera6Dof => {
+                world_from_body.rotation * self.config.body_from_camera.rotation
+            }
+        };
+        let mut up = world_from_command * twist.linear;
+        if !(up.z < 0.0) {
+            return (*twist, false);
+        }
+        up.z = 0.0;
+        let mut out = *twist;
+        out.linear = world_from_command.inverse() * up;
+        (out, true)
     }
 
     /// Takes the latest frame if it is new and valid; `Ok(None)` when there is nothing new.

@@ -4,7 +4,7 @@
 /// The log's build id.
 pub const LOG_BUILD_ID: &str = "crossvs-servo 0.1.0 debug";
 /// The log's core id (`firmware_core::CORE_ID` of the core that recorded it).
-pub const LOG_CORE_ID: &str = "fnv1a64:91cc93afd676922e";
+pub const LOG_CORE_ID: &str = "fnv1a64:17b0832c992a35f9";
 /// Bytes of one tick record in `reference.ticks`.
 pub const RECORD_SIZE: usize = 944;
 
@@ -69,6 +69,7 @@ pub fn config() -> ServoConfig {
         search_max_turn_rad: f64::from_bits(0x400921fb54442d18) /* 3.141592653589793e0 */,
         standoff_margin_m: f64::from_bits(0x3ff0000000000000) /* 1e0 */,
         pose_filter_ns: 1000000000,
+        min_altitude_m: f64::from_bits(0x3fe0000000000000) /* 5e-1 */,
     }
 }
 

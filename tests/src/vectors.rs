@@ -92,6 +92,7 @@ fn config_expr(c: &ServoConfig) -> String {
         search_max_turn_rad,
         standoff_margin_m,
         pose_filter_ns,
+        min_altitude_m,
     } = *c;
     let firmware_core::camera::CameraIntrinsics {
         fx,
@@ -232,6 +233,7 @@ fn config_expr(c: &ServoConfig) -> String {
         search_max_turn_rad: {},
         standoff_margin_m: {},
         pose_filter_ns: {pose_filter_ns},
+        min_altitude_m: {},
     }}",
         f(fx),
         f(fy),
@@ -275,6 +277,7 @@ fn config_expr(c: &ServoConfig) -> String {
         f(converged_relative_position),
         f(search_max_turn_rad),
         f(standoff_margin_m),
+        f(min_altitude_m),
     )
 }
 

@@ -11,6 +11,7 @@
 use std::path::PathBuf;
 
 use crossvs_sim::demo::{run_demo, DemoError, VisualOptions, MODEL, VISUAL_SCENARIO};
+use crossvs_sim::lockstep::{run_lockstep, LockstepOptions};
 use crossvs_tests::{binaries, demo_options, temp_dir, workspace_root};
 
 fn model() -> PathBuf {
@@ -99,6 +100,82 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
     assert_eq!(outcome.figure10, Some(out.join("figure10.png")));
     foxglove_channels_match_the_ticks(&outcome.flight_log);
     what_perception_saw_holds_every_frame_the_servo_used(&outcome.flight_log, &out);
+}
+
+/// In simulated time the visual loop flies to the end: the visual demo's scenario with a
+/// 10 Hz camera and 100 ms latency, every frame rendered and detected by the perception
+/// process before the clock moves on, converges within the bounds against the
+/// ground truth, and a second run flies exactly the same flight (the time series are equal
+/// byte for byte), whatever else the machine is doing.
+#[test]
+fn in_simulated_time_the_visual_loop_converges_and_flies_the_same_flight_twice() {
+    let model = model();
+    assert!(model.is_file(), "{} missing", model.display());
+    let dir = temp_dir("visual-lockstep");
+    let text = std::fs::read_to_string(workspace_root().join(VISUAL_SCENARIO)).unwrap();
+    let text = text.replacen(
+        "[camera]\n",
+        "[camera]\nframe_rate_hz = 10\nlatency_ms = 100\n",
+        1,
+    );
+    assert!(text.contains("latency_ms = 100"), "{text}");
+    let scenario = dir.join("scenario.toml");
+    std::fs::write(&scenario, text).unwrap();
+    let fly = |name: &str| {
+        run_lockstep(&LockstepOptions {
+            scenario: scenario.clone(),
+            out: dir.join(name),
+            prefix: crossvs_tests::unique_prefix(name),
+            visual: VisualOptions {
+                perception_bin: binaries().perception.clone(),
+                model: model.clone(),
+            },
+            plots: false,
+            frame_timeout: std::time::Duration::from_secs(30),
+        })
+        .expect("the lock-step visual run")
+    };
+    let first = fly("first");
+    let r = &first.result;
+    assert!(r.converged, "{:?}", r.final_state);
+    assert!(r.initial_errors.position_m > 4.0, "{:?}", r.initial_errors);
+    assert!(
+        r.final_relative_position_error <= 0.02,
+        "final {} % of the distance",
+        100.0 * r.final_relative_position_error
+    );
+    assert!(
+        r.final_yaw_error_deg.abs() <= 2.0,
+        "yaw {}",
+        r.final_yaw_error_deg
+    );
+    // One frame every third tick, each answered.
+    assert_eq!(first.counts.unanswered, 0);
+    assert_eq!(first.counts.not_rendered, 0);
+    assert_eq!(first.counts.frames, r.frames_published);
+    assert!(
+        first.counts.frames.abs_diff(r.ticks.div_ceil(3)) <= 1,
+        "{} frames in {} ticks",
+        first.counts.frames,
+        r.ticks
+    );
+    for f in [
+        "desired.json",
+        "figure10.png",
+        "frames.mcap",
+        "visual.avi",
+        "timeseries.csv",
+    ] {
+        assert!(dir.join("first").join(f).is_file(), "{f} missing");
+    }
+    let second = fly("second");
+    let series = |name: &str| std::fs::read(dir.join(name).join("timeseries.csv")).unwrap();
+    assert!(
+        series("first") == series("second"),
+        "the second flight differs: {:?} vs {:?}",
+        first.result.final_position_error_m,
+        second.result.final_position_error_m
+    );
 }
 
 /// Perception's frame log (`--log-frames`) beside the flight log: every message validates

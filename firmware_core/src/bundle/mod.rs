@@ -24,8 +24,6 @@ use nalgebra::{Matrix3, Point3, SMatrix, SVector, UnitQuaternion, Vector2, Vecto
 use crate::geometry::{perturb_left, point_is_finite, pose_is_finite, Pose};
 
 mod solve;
-#[cfg(test)]
-pub(crate) mod tests;
 
 use solve::{evaluate_cost, linearize, solve_step, Layout, Linearization, Solver};
 

@@ -31,8 +31,6 @@ use crate::pnp::{refine_pnp, solve_pnp, PnpConfig, PnpError, PnpSolution, MIN_PN
 use crate::triangulation::{camera_centre, triangulate, TriangulationConfig, TriangulationError};
 
 mod map;
-#[cfg(test)]
-mod tests;
 
 use map::{gate, moved_enough, push_pending, ray_direction, seed_rays};
 

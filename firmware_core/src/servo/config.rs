@@ -78,6 +78,11 @@ pub struct ServoConfig {
     /// PnP corrects the odometry's drift, odometry smooths PnP's noise. Nanoseconds,
     /// default 1 s; 0 takes each PnP pose as it is.
     pub pose_filter_ns: u64,
+    /// Lowest body altitude in the odometry frame (metres above the take-off point, +z
+    /// up): below it the command never descends, whatever the estimates say (a floor
+    /// against flying into the ground on wrong keypoints). Default 0.5; -infinity turns it
+    /// off.
+    pub min_altitude_m: f64,
 }
 
 impl Default for ServoConfig {
@@ -108,6 +113,7 @@ impl Default for ServoConfig {
             search_max_turn_rad: core::f64::consts::PI,
             standoff_margin_m: 1.0,
             pose_filter_ns: 1_000_000_000,
+            min_altitude_m: 0.5,
         }
     }
 }
@@ -186,6 +192,10 @@ impl ServoConfig {
             "converged_rotation_rad",
         )?;
         check(self.max_tracking_failures > 0, "max_tracking_failures")?;
+        check(
+            !self.min_altitude_m.is_nan() && self.min_altitude_m < f64::INFINITY,
+            "min_altitude_m",
+        )?;
         check(
             self.converged_relative_position.is_finite()
                 && (0.0..1.0).contains(&self.converged_relative_position),

@@ -105,6 +105,9 @@ pub struct ServoStatus {
     pub standoff_radius_m: f64,
     /// What the command is steering by.
     pub guidance: Guidance,
+    /// The command's descent was taken out: the vehicle is below
+    /// [`ServoConfig::min_altitude_m`].
+    pub altitude_floor: bool,
 }
 
 /// What the servo's command is steering by.

@@ -4,22 +4,7 @@ use nalgebra::Translation3;
 use proptest::prelude::*;
 use shm_schemas::{vehicle_flags, Keypoint};
 
-const MEAN_CAR: [[f64; 3]; 14] = [
-    [2.5447, -3.7577, -1.5125],
-    [-3.0188, -3.8300, -1.5128],
-    [2.2950, 3.4357, -1.2746],
-    [-2.8187, 3.3599, -1.2430],
-    [1.8002, -5.7926, -0.2371],
-    [-2.2685, -5.8769, -0.2381],
-    [1.5809, 5.3567, 0.2227],
-    [-2.1554, 5.3089, 0.2352],
-    [2.6917, -1.6341, 0.8413],
-    [-3.1261, -1.7055, 0.8464],
-    [1.6331, -0.9118, 1.9708],
-    [-2.0508, -0.9471, 1.9701],
-    [1.4829, 2.6154, 2.0137],
-    [-1.9433, 2.6160, 2.0160],
-];
+use crate::category::CAR_MEAN_SHAPE as MEAN_CAR;
 
 fn car() -> KeypointSet {
     let mut s = EMPTY_KEYPOINT_SET;
@@ -323,8 +308,129 @@ proptest! {
             prop_assert!(lin.iter().chain(ang.iter()).all(|v| v.is_finite()));
             prop_assert!(lin.norm() <= limits.max_linear_m_s * (1.0 + 1e-12));
             prop_assert!(ang.norm() <= limits.max_angular_rad_s * (1.0 + 1e-12));
+            // Below the altitude floor, never down (the free camera's mount is identity).
+            if let Some(pose) = vehicle_pose(vehicle) {
+                if pose.translation.vector.z < servo.config().min_altitude_m {
+                    prop_assert!((pose.rotation * lin).z >= -1e-9 * (1.0 + lin.norm()));
+                }
+            }
         }
     }
+}
+
+#[test]
+fn below_the_altitude_floor_the_command_never_descends() {
+    let desired = DesiredView {
+        source_from_camera: side_camera(),
+    };
+    let quad = Servo::new(ServoConfig::default(), &CAR, &car(), &desired).unwrap();
+    let down = Twist {
+        linear: Vector3::new(0.4, -0.2, -0.6),
+        angular: Vector3::new(0.0, 0.0, 0.1),
+    };
+    let at = |z: f64| {
+        vehicle_at(
+            &Pose::from_parts(
+                Translation3::new(1.0, 2.0, z),
+                nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0),
+            ),
+            1,
+        )
+    };
+    // 4-DOF, level body frame (+z up): the descent goes, the rest stays.
+    let (out, floored) = quad.above_the_floor(&down, &at(0.3));
+    assert!(floored);
+    assert_eq!(out.linear, Vector3::new(0.4, -0.2, 0.0));
+    assert_eq!(out.angular, down.angular);
+    // Above the floor, climbing below it, or without odometry: unchanged.
+    assert_eq!(quad.above_the_floor(&down, &at(0.6)), (down, false));
+    let up = Twist {
+        linear: Vector3::new(0.0, 0.0, 0.3),
+        ..down
+    };
+    assert_eq!(quad.above_the_floor(&up, &at(0.1)), (up, false));
+    let no_pose = VehicleState {
+        flags: 0,
+        ..at(0.1)
+    };
+    assert_eq!(quad.above_the_floor(&down, &no_pose), (down, false));
+    // Turned off.
+    let off = Servo::new(
+        ServoConfig {
+            min_altitude_m: f64::NEG_INFINITY,
+            ..ServoConfig::default()
+        },
+        &CAR,
+        &car(),
+        &desired,
+    )
+    .unwrap();
+    assert_eq!(off.above_the_floor(&down, &at(-5.0)), (down, false));
+    // 6-DOF, camera frame: the side camera looks level, its +y is world down; only the
+    // world-vertical part of the command goes.
+    let free = free_camera_servo();
+    let camera = side_camera();
+    assert!(camera.translation.vector.z < 0.5);
+    let twist = Twist {
+        linear: Vector3::new(0.1, 0.5, 0.2),
+        angular: Vector3::zeros(),
+    };
+    let (out, floored) = free.above_the_floor(&twist, &vehicle_at(&camera, 1));
+    assert!(floored);
+    let before = camera.rotation * twist.linear;
+    let after = camera.rotation * out.linear;
+    assert!(before.z < -0.4);
+    assert!(after.z.abs() < 1e-12, "{after}");
+    assert!((after.xy() - before.xy()).norm() < 1e-12);
+    assert!(out.linear.norm() <= twist.linear.norm());
+}
+
+#[test]
+fn a_servo_low_over_the_ground_reports_the_floor() {
+    // The free camera's side view is 0.3 m up and the desired view 1 m lower: the descent
+    // the servo wants is taken out.
+    let camera = side_camera();
+    let desired = DesiredView {
+        source_from_camera: Pose::from_parts(Translation3::new(8.0, 0.0, -0.7), camera.rotation),
+    };
+    let config = ServoConfig {
+        mode: ControlMode::FreeCamera6Dof,
+        ..ServoConfig::default()
+    };
+    let mut servo = Servo::new(config, &CAR, &car(), &desired).unwrap();
+    // The camera flies its commands (integrated each tick), seeing the car all along.
+    let mut camera = camera;
+    let mut floored = 0;
+    let dt = 0.033;
+    for k in 0..900u64 {
+        let t = k * 33_000_000;
+        let frame = frame_from(&camera, &car(), k, t);
+        let out = servo.tick(&TickInput {
+            now_ns: t,
+            frame: Some(&frame),
+            vehicle: &vehicle_at(&camera, t),
+        });
+        let world = camera.rotation * Vector3::from(out.command.linear_m_s);
+        if camera.translation.vector.z < 0.5 {
+            assert!(world.z >= -1e-12, "tick {k}: {world}");
+        }
+        floored += u32::from(out.status.altitude_floor);
+        camera = Pose::from_parts(
+            Translation3::from(camera.translation.vector + world * dt),
+            camera.rotation
+                * crate::geometry::exp_so3(&(Vector3::from(out.command.angular_rad_s) * dt)),
+        );
+    }
+    // It never went lower than it started.
+    assert!(
+        camera.translation.vector.z > 0.3 - 1e-9,
+        "{}",
+        camera.translation.vector
+    );
+    assert!(
+        floored > 0,
+        "the stereo manoeuvre or the servo never wanted to descend"
+    );
 }
 
 /// The state machine one transition at a time, and the property test on plausible sequences.

@@ -76,6 +76,9 @@ pub struct ServoToml {
     pub max_tracking_failures: Option<u32>,
     /// The camera keeps this far outside the reconstructed car's footprint, metres.
     pub standoff_margin_m: Option<f64>,
+    /// Below this body altitude above the take-off point the command never descends,
+    /// metres (default 0.5; a large negative value turns the floor off).
+    pub min_altitude_m: Option<f64>,
     /// Converged also below this fraction of the camera-car distance.
     pub converged_relative_position: Option<f64>,
     /// Longest flight on odometry alone without seeing the car, seconds.
@@ -206,6 +209,9 @@ impl ServoToml {
                 ));
             }
             servo.max_tracking_failures = v;
+        }
+        if let Some(v) = self.min_altitude_m {
+            servo.min_altitude_m = finite_in(&f("min_altitude_m"), v, -1.0e6, 1000.0, "m")?;
         }
         if let Some(v) = self.standoff_margin_m {
             servo.standoff_margin_m = finite_in(&f("standoff_margin_m"), v, 0.0, 100.0, "m")?;

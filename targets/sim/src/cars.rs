@@ -12,22 +12,7 @@ pub use crossvs_config::cars::*;
 
 /// The public mean car shape (`car-keypoints.md`), arbitrary units, axes: +x to the car's
 /// left, -y to the front, +z up.
-pub const MEAN_SHAPE: [[f64; 3]; CAR_KEYPOINTS] = [
-    [2.5447, -3.7577, -1.5125],
-    [-3.0188, -3.8300, -1.5128],
-    [2.2950, 3.4357, -1.2746],
-    [-2.8187, 3.3599, -1.2430],
-    [1.8002, -5.7926, -0.2371],
-    [-2.2685, -5.8769, -0.2381],
-    [1.5809, 5.3567, 0.2227],
-    [-2.1554, 5.3089, 0.2352],
-    [2.6917, -1.6341, 0.8413],
-    [-3.1261, -1.7055, 0.8464],
-    [1.6331, -0.9118, 1.9708],
-    [-2.0508, -0.9471, 1.9701],
-    [1.4829, 2.6154, 2.0137],
-    [-1.9433, 2.6160, 2.0160],
-];
+pub use firmware_core::category::CAR_MEAN_SHAPE as MEAN_SHAPE;
 
 /// How far the lights sit inside the bumper's extent, metres.
 pub const LIGHT_INSET_M: f64 = 0.08;

@@ -551,23 +551,10 @@ fn nearest_truth(track: &[GroundTruthPose], time_ns: u64) -> Option<&GroundTruth
 /// [`DemoOptions::visual`] `crossvs-perception run` on the rendered frames).
 fn perception_command(o: &DemoOptions, scenario_path: &Path) -> (&'static str, Command) {
     if let Some(v) = &o.visual {
-        let mut c = Command::new(&v.perception_bin);
-        c.arg("run")
-            .arg("--model")
-            .arg(&v.model)
-            .arg("--source")
-            .arg(format!("iceoryx2:{}/frames", o.prefix))
-            .arg("--service")
-            .arg(format!("{}/keypoints", o.prefix))
-            .arg("--no-spin")
-            // what the drone saw: the frames and keypoints in Foxglove's schemas beside the
-            // flight log, and a video with the keypoints drawn (a restarted perception
-            // takes the next free names)
-            .arg("--log-frames")
-            .arg(free_path(&o.out, "frames", "mcap"))
-            .arg("--video-out")
-            .arg(free_path(&o.out, "visual", "avi"));
-        return ("crossvs-perception run", c);
+        return (
+            "crossvs-perception run",
+            visual_perception_command(v, &o.prefix, &o.out),
+        );
     }
     let mut c = Command::new(&o.sim_bin);
     c.arg("keypoints")
@@ -579,6 +566,27 @@ fn perception_command(o: &DemoOptions, scenario_path: &Path) -> (&'static str, C
         .arg(format!("crossvs-sim-keypoints-{}", std::process::id()))
         .args(&o.perception_args);
     ("crossvs-sim keypoints", c)
+}
+
+/// `crossvs-perception run` on the frames of `<prefix>/frames`, publishing on
+/// `<prefix>/keypoints`, and recording in `out` what the drone saw: the frames and
+/// keypoints in Foxglove's schemas beside the flight log, and a video with the keypoints
+/// drawn (a restarted perception takes the next free names).
+pub(crate) fn visual_perception_command(v: &VisualOptions, prefix: &str, out: &Path) -> Command {
+    let mut c = Command::new(&v.perception_bin);
+    c.arg("run")
+        .arg("--model")
+        .arg(&v.model)
+        .arg("--source")
+        .arg(format!("iceoryx2:{prefix}/frames"))
+        .arg("--service")
+        .arg(format!("{prefix}/keypoints"))
+        .arg("--no-spin")
+        .arg("--log-frames")
+        .arg(free_path(out, "frames", "mcap"))
+        .arg("--video-out")
+        .arg(free_path(out, "visual", "avi"));
+    c
 }
 
 /// `DIR/STEM.EXT`, or the first of `DIR/STEM-1.EXT`, `DIR/STEM-2.EXT`, ... that does not exist.
@@ -642,7 +650,7 @@ fn render_desired_view(scenario: &Scenario) -> Result<RgbImage, DemoError> {
 
 /// The desired view of a visual run: `desired.png` rendered, `desired.json` detected on it
 /// by `crossvs-perception desired` (log `desired.log`).
-fn desired_keypoints(
+pub(crate) fn desired_keypoints(
     v: &VisualOptions,
     scenario: &Scenario,
     out: &Path,
@@ -692,10 +700,10 @@ fn mark(img: &mut RgbImage, x: f64, y: f64, colour: [u8; 3]) {
 /// The paper's Figure 10: the desired view of the source (its detected keypoints in
 /// yellow), the start view and the final view of the target (true keypoints green where
 /// visible; the desired keypoints in yellow on the final view), side by side.
-fn write_figure10(
+pub(crate) fn write_figure10(
     scenario: &Scenario,
     desired_json: &Path,
-    final_gt: Option<&GroundTruthPose>,
+    final_world_from_body: Option<Pose>,
     out: &Path,
 ) -> Result<PathBuf, DemoError> {
     let what = "figure10.png";
@@ -720,9 +728,7 @@ fn write_figure10(
         })?;
     let initial = scenario.vehicle.state(0);
     let start_pose = body_pose(&initial.position_m, &initial.orientation_wxyz);
-    let final_pose = final_gt.map_or(start_pose, |g| {
-        body_pose(&g.position_m, &g.orientation_wxyz)
-    });
+    let final_pose = final_world_from_body.unwrap_or(start_pose);
     let mut views = vec![left];
     for (i, pose) in [start_pose, final_pose].iter().enumerate() {
         let r = scene.render(pose, 0).map_err(render_error(what))?;
@@ -1178,7 +1184,10 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     // The run's result stands whatever the picture does (a camera flown into the ground
     // cannot be rendered); the reason is printed.
     let figure10 = desired_json.as_ref().and_then(|json| {
-        write_figure10(&scenario, json, last_gt.as_ref(), &o.out)
+        let final_pose = last_gt
+            .as_ref()
+            .map(|g| body_pose(&g.position_m, &g.orientation_wxyz));
+        write_figure10(&scenario, json, final_pose, &o.out)
             .map_err(|e| eprintln!("figure 10 skipped: {e}"))
             .ok()
     });

@@ -45,6 +45,9 @@ pub enum ExperimentError {
         /// The alignment error.
         source: AlignmentError,
     },
+    /// The keypoint source failed (e.g. the perception process of a run from pixels).
+    #[error("keypoints: {0}")]
+    Keypoints(String),
     /// Writing the outputs failed.
     #[error("writing {path}: {source}")]
     Io {
@@ -505,25 +508,87 @@ pub fn summarize(
     }
 }
 
+/// Where a run's keypoint frames come from: the frame seen from the true camera pose at a
+/// capture time, to be published at a later time (the capture-to-publish latency).
+pub trait KeypointSource {
+    /// The frame captured from `world_from_camera` at `capture_time_ns` and published at
+    /// `publish_time_ns`, numbered `sequence`; `None` when there is none (a camera the
+    /// renderer refuses, a detector that said nothing).
+    fn observe(
+        &mut self,
+        world_from_camera: &Pose,
+        sequence: u64,
+        capture_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<Option<KeypointFrame>, ExperimentError>;
+}
+
+/// The scenario's synthetic detector ([`KeypointCamera`]): the target's keypoints projected
+/// with the scenario's noise, outliers and dropouts, drawn from the scenario's seed.
+pub struct ProjectedKeypoints<'a> {
+    scenario: &'a Scenario,
+    rng: ChaCha8Rng,
+}
+
+impl<'a> ProjectedKeypoints<'a> {
+    /// The detector of `scenario`, its random numbers seeded with the scenario's seed.
+    pub fn new(scenario: &'a Scenario) -> Self {
+        Self {
+            scenario,
+            rng: ChaCha8Rng::seed_from_u64(scenario.seed),
+        }
+    }
+}
+
+impl KeypointSource for ProjectedKeypoints<'_> {
+    fn observe(
+        &mut self,
+        world_from_camera: &Pose,
+        sequence: u64,
+        capture_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<Option<KeypointFrame>, ExperimentError> {
+        Ok(Some(self.scenario.camera.observe(
+            world_from_camera,
+            &self.scenario.target,
+            &mut self.rng,
+            sequence,
+            capture_time_ns,
+            publish_time_ns,
+        )))
+    }
+}
+
 /// Runs a scenario to its end: `duration_s`, or the first Converged when
-/// `stop_on_converged`.
+/// `stop_on_converged`. The keypoints are projected ([`ProjectedKeypoints`]) and the
+/// desired view is the scenario's exact one.
 pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
+    let desired = DesiredView {
+        source_from_camera: scenario.source_from_desired_camera,
+    };
+    run_with(scenario, &desired, &mut ProjectedKeypoints::new(scenario))
+}
+
+/// [`run`] with the desired view and the keypoints given: e.g. a desired view detected on
+/// a rendered image and keypoints detected on rendered frames, in lock step with the
+/// simulated clock. The run is judged against the scenario's exact desired view.
+pub fn run_with(
+    scenario: &Scenario,
+    desired: &DesiredView,
+    keypoints: &mut dyn KeypointSource,
+) -> Result<RunOutput, ExperimentError> {
     let truth = ground_truth(
         &scenario.source,
         &scenario.source_from_desired_camera,
         &scenario.target,
     )?;
-    let desired = DesiredView {
-        source_from_camera: scenario.source_from_desired_camera,
-    };
     let mut servo = Servo::new(
         scenario.servo,
         &CAR,
         &scenario.source.keypoint_set(),
-        &desired,
+        desired,
     )
     .map_err(ExperimentError::Servo)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(scenario.seed);
     let mut vehicle = scenario.vehicle;
     let mount = vehicle.body_from_camera();
     let dt_s = scenario.tick_period_ns as f64 * 1e-9;
@@ -542,16 +607,12 @@ pub fn run(scenario: &Scenario) -> Result<RunOutput, ExperimentError> {
         }
         let camera_pose = vehicle.world_from_camera();
         if tick % scenario.frame_every_ticks == 0 {
-            let f = scenario.camera.observe(
-                &camera_pose,
-                &scenario.target,
-                &mut rng,
-                sequence,
-                now,
-                now + scenario.latency_ns,
-            );
-            sequence += 1;
-            pending.push_back(f);
+            if let Some(f) =
+                keypoints.observe(&camera_pose, sequence, now, now + scenario.latency_ns)?
+            {
+                sequence += 1;
+                pending.push_back(f);
+            }
         }
         while pending.front().is_some_and(|f| f.publish_time_ns <= now) {
             latest = pending.pop_front();

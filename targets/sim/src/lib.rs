@@ -32,6 +32,8 @@ pub mod frames;
 pub mod host;
 #[cfg(feature = "ipc")]
 pub mod link;
+#[cfg(feature = "ipc")]
+pub mod lockstep;
 pub mod plots;
 pub mod procedural;
 pub mod render;

@@ -121,6 +121,15 @@ pub struct SweepConfig {
     /// Probability that a visible keypoint is not reported.
     #[serde(default)]
     pub dropout_probability: f64,
+    /// Camera frames per second (None: one per servo tick).
+    #[serde(default)]
+    pub frame_rate_hz: Option<f64>,
+    /// Capture-to-publish latency of the keypoints, milliseconds.
+    #[serde(default)]
+    pub latency_ms: f64,
+    /// The servo ignores keypoints below this confidence (None: the servo's default).
+    #[serde(default)]
+    pub min_confidence: Option<f32>,
 }
 
 impl Default for SweepConfig {
@@ -143,6 +152,9 @@ impl Default for SweepConfig {
             self_occlusion: false,
             outlier_probability: 0.0,
             dropout_probability: 0.0,
+            frame_rate_hz: None,
+            latency_ms: 0.0,
+            min_confidence: None,
         }
     }
 }
@@ -271,6 +283,8 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
             self_occlusion: config.self_occlusion,
             outlier_probability: config.outlier_probability,
             dropout_probability: config.dropout_probability,
+            frame_rate_hz: config.frame_rate_hz,
+            latency_ms: config.latency_ms,
             ..CameraToml::default()
         },
         servo: ServoToml {
@@ -278,6 +292,7 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
             max_linear_m_s: Some(config.max_linear_m_s),
             max_angular_rad_s: Some(config.max_angular_rad_s),
             stereo_baseline_m: config.stereo_baseline_m,
+            min_confidence: config.min_confidence,
             ..ServoToml::default()
         },
         vehicle: VehicleToml {
@@ -319,6 +334,24 @@ pub fn resolve_trial(
             _ => return (spec, file, resolved),
         }
     }
+}
+
+/// Writes a trial's scenario to `dir/scenario.toml` (creating `dir`), the file that
+/// `crossvs-sim run` flies again; returns its path.
+pub fn write_scenario(
+    dir: &std::path::Path,
+    file: &ScenarioFile,
+) -> Result<std::path::PathBuf, ExperimentError> {
+    let path = dir.join("scenario.toml");
+    let io = |source| ExperimentError::Io {
+        path: path.clone(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let text = toml::to_string(file)
+        .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
+    std::fs::write(&path, text).map_err(io)?;
+    Ok(path)
 }
 
 /// Why a trial produced no result.
@@ -370,13 +403,7 @@ pub fn run_trials(
                         if let Some(dir) = keep_runs {
                             let dir = dir.join(&file.name);
                             crate::experiment::write_run(&dir, &o, false)?;
-                            let text = toml::to_string(&file).unwrap_or_default();
-                            std::fs::write(dir.join("scenario.toml"), text).map_err(|source| {
-                                ExperimentError::Io {
-                                    path: dir.join("scenario.toml"),
-                                    source,
-                                }
-                            })?;
+                            write_scenario(&dir, &file)?;
                         }
                         Ok(o.result)
                     })
@@ -470,6 +497,59 @@ pub struct SweepRow {
     pub standoff_clearance_m: f64,
 }
 
+/// Counts and spreads over the results of a group of trials.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResultStats {
+    /// Results that reported Converged.
+    pub converged: usize,
+    /// Results that ended within 2 % of the camera-target distance.
+    pub within_2_percent: usize,
+    /// Of those, the ones that reported Converged.
+    pub converged_within_2_percent: usize,
+    /// Final mean keypoint error, pixels.
+    pub keypoint_px: Spread,
+    /// Final position error, metres.
+    pub position_m: Spread,
+    /// Final position error / camera-target distance, percent.
+    pub position_percent: Spread,
+    /// |final yaw error|, degrees.
+    pub yaw_deg: Spread,
+    /// Final rotation error, degrees.
+    pub rotation_deg: Spread,
+    /// Smallest closest approach of the camera to the car's centre, metres.
+    pub closest_approach_m: f64,
+    /// Smallest closest approach minus the servo's standoff radius, metres.
+    pub standoff_clearance_m: f64,
+}
+
+impl ResultStats {
+    /// The statistics of `results`.
+    pub fn of(results: &[&RunResult]) -> Self {
+        let col = |f: &dyn Fn(&RunResult) -> f64| {
+            spread(&results.iter().map(|r| f(r)).collect::<Vec<_>>())
+        };
+        let within = |r: &&&RunResult| r.final_relative_position_error <= 0.02;
+        Self {
+            converged: results.iter().filter(|r| r.converged).count(),
+            within_2_percent: results.iter().filter(within).count(),
+            converged_within_2_percent: results.iter().filter(|r| within(r) && r.converged).count(),
+            keypoint_px: col(&|r| r.final_keypoint_error_px),
+            position_m: col(&|r| r.final_position_error_m),
+            position_percent: col(&|r| 100.0 * r.final_relative_position_error),
+            yaw_deg: col(&|r| r.final_yaw_error_deg.abs()),
+            rotation_deg: col(&|r| r.final_rotation_error_deg),
+            closest_approach_m: results
+                .iter()
+                .map(|r| r.closest_approach_m)
+                .fold(f64::INFINITY, f64::min),
+            standoff_clearance_m: results
+                .iter()
+                .filter_map(|r| r.standoff_radius_m.map(|s| r.closest_approach_m - s))
+                .fold(f64::INFINITY, f64::min),
+        }
+    }
+}
+
 /// The table: one row per (class, noise level), over every trial with a result (converged
 /// or not).
 pub fn summarize(config: &SweepConfig, outcomes: &[TrialOutcome]) -> Vec<SweepRow> {
@@ -484,36 +564,22 @@ pub fn summarize(config: &SweepConfig, outcomes: &[TrialOutcome]) -> Vec<SweepRo
                 .iter()
                 .filter_map(|o| o.result.as_ref().ok())
                 .collect();
-            let col = |f: &dyn Fn(&RunResult) -> f64| {
-                spread(&ok.iter().map(|r| f(r)).collect::<Vec<_>>())
-            };
+            let stats = ResultStats::of(&ok);
             rows.push(SweepRow {
                 transformation: t,
                 sigma_px: sigma,
                 trials: group.len(),
-                converged: ok.iter().filter(|r| r.converged).count(),
+                converged: stats.converged,
                 failed: group.len() - ok.len(),
-                keypoint_px: col(&|r| r.final_keypoint_error_px),
-                position_m: col(&|r| r.final_position_error_m),
-                position_percent: col(&|r| 100.0 * r.final_relative_position_error),
-                yaw_deg: col(&|r| r.final_yaw_error_deg.abs()),
-                rotation_deg: col(&|r| r.final_rotation_error_deg),
-                within_2_percent: ok
-                    .iter()
-                    .filter(|r| r.final_relative_position_error <= 0.02)
-                    .count(),
-                converged_within_2_percent: ok
-                    .iter()
-                    .filter(|r| r.final_relative_position_error <= 0.02 && r.converged)
-                    .count(),
-                closest_approach_m: ok
-                    .iter()
-                    .map(|r| r.closest_approach_m)
-                    .fold(f64::INFINITY, f64::min),
-                standoff_clearance_m: ok
-                    .iter()
-                    .filter_map(|r| r.standoff_radius_m.map(|s| r.closest_approach_m - s))
-                    .fold(f64::INFINITY, f64::min),
+                keypoint_px: stats.keypoint_px,
+                position_m: stats.position_m,
+                position_percent: stats.position_percent,
+                yaw_deg: stats.yaw_deg,
+                rotation_deg: stats.rotation_deg,
+                within_2_percent: stats.within_2_percent,
+                converged_within_2_percent: stats.converged_within_2_percent,
+                closest_approach_m: stats.closest_approach_m,
+                standoff_clearance_m: stats.standoff_clearance_m,
             });
         }
     }

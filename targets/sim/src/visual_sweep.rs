@@ -3,7 +3,10 @@
 //! conditions) and once from pixels (the multi-process visual loop: rendered frames,
 //! `crossvs-perception` with the shipped model, the servo, the simulated vehicle).
 //!
-//! The visual runs are real time and use both cores, so trials run one after another.
+//! The runs from pixels fly in simulated time by default ([`crate::lockstep`]: every frame
+//! rendered and detected before the clock moves on, so the result does not depend on the
+//! machine's speed), or in real time through the multi-process demo
+//! ([`PixelRun::Realtime`]). Either uses both cores, so trials run one after another.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -12,12 +15,31 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::cars::CarModel;
-use crate::demo::{run_demo, DemoOptions};
+use crate::demo::{run_demo, DemoOptions, VisualOptions};
 use crate::experiment::{run, RunResult};
+use crate::lockstep::{run_lockstep, LockstepOptions};
 use crate::scenario::Mode;
 use crate::sweep::{
-    resolve_trial, spread, trial_specs, Spread, SweepConfig, Transformation, TrialSpec,
+    resolve_trial, trial_specs, write_scenario, ResultStats, Spread, SweepConfig, Transformation,
+    TrialSpec,
 };
+
+/// How the runs from pixels are flown.
+#[derive(Clone, Debug)]
+pub enum PixelRun {
+    /// In simulated time, one frame rendered and detected at a time ([`run_lockstep`]).
+    Lockstep {
+        /// The perception binary and the model.
+        visual: VisualOptions,
+        /// Draw each run's PNG plots.
+        plots: bool,
+        /// Longest wait for one frame's keypoints.
+        frame_timeout: std::time::Duration,
+    },
+    /// In real time through the multi-process demo ([`run_demo`]); the options' scenario,
+    /// folder and prefix are replaced per trial.
+    Realtime(Box<DemoOptions>),
+}
 
 /// One trial flown both ways.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -92,45 +114,55 @@ pub fn visual_trial_specs(config: &SweepConfig, car_count: usize) -> Vec<TrialSp
         .collect()
 }
 
-/// Flies one trial from projected keypoints and from pixels; the visual run's files go to
-/// `dir/visual/`, the scenario both flew to `dir/scenario.toml`. `template` gives the
-/// binaries, the model and the output settings; its scenario, folder and prefix are
-/// replaced.
+/// Flies one trial from projected keypoints and from pixels; the run from pixels writes
+/// its files to `dir/<trial>/visual/`, the scenario both flew to `dir/<trial>/scenario.toml`.
 pub fn run_paired_trial(
     config: &SweepConfig,
     spec: &TrialSpec,
     cars: &[CarModel],
     dir: &Path,
-    template: &DemoOptions,
+    pixels: &PixelRun,
 ) -> PairedTrial {
     let (spec, file, resolved) = resolve_trial(config, spec, cars);
     let name = file.name.clone();
     let dir = dir.join(&name);
     let fail = |e: &dyn std::fmt::Display| Err::<RunResult, String>(e.to_string());
-    let scenario_path = dir.join("scenario.toml");
-    let written = std::fs::create_dir_all(&dir)
-        .map_err(|e| format!("creating {}: {e}", dir.display()))
-        .and_then(|()| toml::to_string(&file).map_err(|e| format!("writing the scenario: {e}")))
-        .and_then(|text| {
-            std::fs::write(&scenario_path, text)
-                .map_err(|e| format!("writing {}: {e}", scenario_path.display()))
-        });
+    let written = write_scenario(&dir, &file);
     let (projected, visual, visual_wall_s) = match (resolved, written) {
         (Err(e), _) => (fail(&e), fail(&e), 0.0),
         (_, Err(e)) => (fail(&e), fail(&e), 0.0),
-        (Ok(scenario), Ok(())) => {
+        (Ok(scenario), Ok(scenario_path)) => {
             let projected = run(&scenario).map(|o| o.result).map_err(|e| e.to_string());
-            let options = DemoOptions {
-                scenario: scenario_path.clone(),
-                out: dir.join("visual"),
-                prefix: format!("crossvs/vsweep-{}-{name}", std::process::id()),
-                ..template.clone()
-            };
+            let out = dir.join("visual");
+            let prefix = format!("crossvs/vsweep-{}-{name}", std::process::id());
             let started = Instant::now();
-            let visual = run_demo(&options)
-                .map(|o| o.result)
-                .map_err(|e| e.to_string());
-            (projected, visual, started.elapsed().as_secs_f64())
+            let visual = match pixels {
+                PixelRun::Lockstep {
+                    visual,
+                    plots,
+                    frame_timeout,
+                } => run_lockstep(&LockstepOptions {
+                    scenario: scenario_path,
+                    out,
+                    prefix,
+                    visual: visual.clone(),
+                    plots: *plots,
+                    frame_timeout: *frame_timeout,
+                })
+                .map(|o| o.result),
+                PixelRun::Realtime(template) => run_demo(&DemoOptions {
+                    scenario: scenario_path,
+                    out,
+                    prefix,
+                    ..(**template).clone()
+                })
+                .map(|o| o.result),
+            };
+            (
+                projected,
+                visual.map_err(|e| e.to_string()),
+                started.elapsed().as_secs_f64(),
+            )
         }
     };
     PairedTrial {
@@ -150,17 +182,14 @@ fn column(
         .iter()
         .filter_map(|t| pick(t).as_ref().ok())
         .collect();
-    let col = |f: &dyn Fn(&RunResult) -> f64| spread(&ok.iter().map(|r| f(r)).collect::<Vec<_>>());
+    let stats = ResultStats::of(&ok);
     ColumnSummary {
         results: ok.len(),
-        converged: ok.iter().filter(|r| r.converged).count(),
-        within_2_percent: ok
-            .iter()
-            .filter(|r| r.final_relative_position_error <= 0.02)
-            .count(),
-        position_percent: col(&|r| 100.0 * r.final_relative_position_error),
-        yaw_deg: col(&|r| r.final_yaw_error_deg.abs()),
-        keypoint_px: col(&|r| r.final_keypoint_error_px),
+        converged: stats.converged,
+        within_2_percent: stats.within_2_percent,
+        position_percent: stats.position_percent,
+        yaw_deg: stats.yaw_deg,
+        keypoint_px: stats.keypoint_px,
     }
 }
 
@@ -186,21 +215,34 @@ pub fn summarize_paired(cases: &[Transformation], trials: &[PairedTrial]) -> Vec
 }
 
 /// The table as Markdown.
-pub fn paired_markdown(config: &SweepConfig, rows: &[PairedRow]) -> String {
+pub fn paired_markdown(config: &SweepConfig, pixels: &PixelRun, rows: &[PairedRow]) -> String {
     let mut s = String::new();
+    let camera = match config.frame_rate_hz {
+        Some(hz) => format!("{hz} Hz camera"),
+        None => format!("{} Hz camera", config.tick_rate_hz),
+    };
+    let confidence = config.min_confidence.map_or_else(String::new, |c| {
+        format!(", keypoints under confidence {c} ignored")
+    });
+    let how = match pixels {
+        PixelRun::Lockstep { .. } => "in simulated time, every frame rendered and detected",
+        PixelRun::Realtime(_) => "in real time, through the multi-process loop",
+    };
     let _ = writeln!(
         s,
         "Each trial flown twice on the same scenario and seed ({} mode, seed {}, {} trials per \
-         case, each built-in car the target in turn): from projected keypoints (self-occlusion, \
-         {} px noise, {:.0} % outliers, {:.0} % dropouts) and from pixels (rendered frames \
-         through the shipped keypoint model). Final errors against the ground-truth induced \
-         pose, median / p90 over the runs with a result; \"within 2 %\" counts every trial.\n",
+         case, each built-in car the target in turn, {camera}, {} ms latency{confidence}): from projected \
+         keypoints (self-occlusion, {} px noise, {:.0} % outliers, {:.0} % dropouts) and from \
+         pixels (rendered frames through the shipped keypoint model, {how}). Final errors \
+         against the ground-truth induced pose, median / p90 over the runs with a result; \
+         \"within 2 %\" counts every trial.\n",
         match config.mode {
             Mode::SixDof => "6dof",
             Mode::FourDof => "4dof",
         },
         config.seed,
         config.trials,
+        config.latency_ms,
         config.sigmas_px.first().copied().unwrap_or(0.0),
         100.0 * config.outlier_probability,
         100.0 * config.dropout_probability,
@@ -238,14 +280,14 @@ pub fn run_visual_sweep(
     config: &SweepConfig,
     cars: &[CarModel],
     out: &Path,
-    template: &DemoOptions,
+    pixels: &PixelRun,
     progress: &dyn Fn(usize, usize, &PairedTrial),
 ) -> VisualSweepReport {
     let specs = visual_trial_specs(config, cars.len());
     let dir: PathBuf = out.join("trials");
     let mut trials = Vec::with_capacity(specs.len());
     for spec in &specs {
-        let t = run_paired_trial(config, spec, cars, &dir, template);
+        let t = run_paired_trial(config, spec, cars, &dir, pixels);
         progress(trials.len() + 1, specs.len(), &t);
         trials.push(t);
     }
@@ -313,7 +355,16 @@ mod tests {
         assert_eq!(rows[0].trials, 1);
         assert_eq!(rows[0].visual.results, 0);
         assert_eq!(rows[0].visual.within_2_percent, 0);
-        assert!(paired_markdown(&SweepConfig::default(), &rows)
-            .contains("| Small | pixels | 0/1 (0 %)"));
+        let pixels = PixelRun::Lockstep {
+            visual: VisualOptions {
+                perception_bin: "p".into(),
+                model: "m".into(),
+            },
+            plots: false,
+            frame_timeout: std::time::Duration::from_secs(1),
+        };
+        let table = paired_markdown(&SweepConfig::default(), &pixels, &rows);
+        assert!(table.contains("| Small | pixels | 0/1 (0 %)"), "{table}");
+        assert!(table.contains("in simulated time"), "{table}");
     }
 }

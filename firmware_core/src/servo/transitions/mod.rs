@@ -346,6 +346,12 @@ fn free_config() -> ServoConfig {
 }
 
 fn servo_with(config: ServoConfig, desired: &DesiredView) -> Servo {
+    // The test car is centred on the origin, not standing on z = 0: no ground to keep off
+    // (the floor has tests of its own).
+    let config = ServoConfig {
+        min_altitude_m: f64::NEG_INFINITY,
+        ..config
+    };
     Servo::new(config, &CAR, &car(), desired).unwrap()
 }
 

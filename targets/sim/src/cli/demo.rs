@@ -75,6 +75,11 @@ pub struct Args {
     /// With --visual: the crossvs-perception binary (default: next to this one).
     #[arg(long, requires = "visual")]
     perception_bin: Option<PathBuf>,
+    /// With --visual: fly in simulated time, every frame rendered and detected by
+    /// `crossvs-perception run` before the clock moves on (the servo and the vehicle in this
+    /// process), so the flight does not depend on this machine's speed.
+    #[arg(long, requires = "visual", conflicts_with_all = ["vehicle_process", "bebop_emulator"])]
+    lockstep: bool,
 }
 
 /// Runs `crossvs-sim demo`; the exit code is 3 when the run did not converge.
@@ -99,6 +104,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
         model,
         perception_bin,
         servo_bin,
+        lockstep,
     } = args;
     crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     let me = std::env::current_exe().context("locating this binary")?;
@@ -134,6 +140,41 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
             ..Default::default()
         },
     };
+    if let (true, Some(visual)) = (lockstep, &options.visual) {
+        let o = crossvs_sim::lockstep::run_lockstep(&crossvs_sim::lockstep::LockstepOptions {
+            scenario: options.scenario.clone(),
+            out: options.out.clone(),
+            prefix: options.prefix.clone(),
+            visual: visual.clone(),
+            plots: options.plots,
+            frame_timeout: std::time::Duration::from_secs(10),
+        })?;
+        let r = &o.result;
+        super::run::print_headline(r);
+        let c = &o.counts;
+        println!(
+            "  {} frames in {:.0} s: render {:.1} ms, perception {:.1} ms a frame; {} not \
+             rendered, {} unanswered",
+            c.frames,
+            o.wall_s,
+            1e3 * c.render_s / c.frames.max(1) as f64,
+            1e3 * c.perception_s / c.frames.max(1) as f64,
+            c.not_rendered,
+            c.unanswered
+        );
+        println!("  result: {}", o.written.result_json.display());
+        if let Some(f) = &o.figure10 {
+            println!("  figure 10: {}", f.display());
+        }
+        for p in &o.written.plots {
+            println!("  plot: {}", p.display());
+        }
+        return Ok(if r.converged {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(3)
+        });
+    }
     let o = crossvs_sim::demo::run_demo(&options)?;
     let r = &o.result;
     super::run::print_headline(r);

@@ -15,7 +15,7 @@ use firmware_core::geometry::Pose;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
-use shm_schemas::{frames_service, CameraFrame};
+use shm_schemas::CameraFrame;
 
 use super::camera_loop::{self, monotonic_ns, CameraArgs};
 
@@ -70,19 +70,12 @@ impl camera_loop::Camera for FrameCamera {
         capture_time_ns: u64,
     ) -> anyhow::Result<Option<Self::Pending>> {
         let started = monotonic_ns();
-        let mut sample = self.publisher.loan_uninit().map_err(|e| {
+        let mut sample = crossvs_sim::lockstep::loan_zeroed(&self.publisher).map_err(|e| {
             anyhow::anyhow!(
-                "loan on `{}` (frames waiting for their publish time hold a loan each): {e:?}",
+                "`{}`: {e} (frames waiting for their publish time hold a loan each)",
                 self.service
             )
         })?;
-        // SAFETY: `CameraFrame` is `Pod` (checked by bytemuck's derive): every bit pattern,
-        // all zeros included, is a valid value, so the zero-filled payload is initialised.
-        // Filling it in place keeps the 1.2 MB frame off the stack.
-        let mut sample = unsafe {
-            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
-            sample.assume_init()
-        };
         if let Err(e) = self.scene.render_into(
             world_from_body,
             self.sequence,
@@ -142,16 +135,8 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     let node = camera_loop::node(&args.node_name)?;
     let (gt_name, ground_truth) = camera_loop::ground_truth_subscriber(&node, &args.camera)?;
     let frames_name = args.camera.service_name("frames");
-    let service = node
-        .service_builder(&camera_loop::service_name(&frames_name)?)
-        .publish_subscribe::<CameraFrame>()
-        .enable_safe_overflow(frames_service::SAFE_OVERFLOW)
-        .subscriber_max_buffer_size(frames_service::SUBSCRIBER_BUFFER)
-        .history_size(frames_service::HISTORY)
-        .max_subscribers(frames_service::MAX_SUBSCRIBERS)
-        .max_publishers(frames_service::MAX_PUBLISHERS)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 service `{frames_name}`: {e:?}"))?;
+    let service = crossvs_sim::lockstep::open_frames_service(&node, &frames_name)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     // One loan per frame waiting for its publish time, one being rendered, one spare.
     let waiting = timing.latency_ns.div_ceil(timing.period_ns.max(1)) as usize;
     let publisher = service

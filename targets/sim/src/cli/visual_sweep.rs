@@ -8,7 +8,7 @@ use anyhow::Context;
 use crossvs_sim::cars::builtin_cars;
 use crossvs_sim::demo::{in_repository, DemoOptions, VisualOptions, MODEL};
 use crossvs_sim::sweep::{SweepConfig, Transformation};
-use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep};
+use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep, PixelRun};
 
 /// Arguments of `crossvs-sim visual-sweep`.
 #[derive(clap::Args, Debug)]
@@ -27,9 +27,28 @@ pub struct Args {
     /// Seed of every draw.
     #[arg(long, default_value_t = 8)]
     seed: u64,
-    /// Longest run, seconds (the visual runs are real time).
+    /// Longest run, seconds (simulated, or wall-clock with --realtime).
     #[arg(long, default_value_t = 60.0)]
     duration: f64,
+    /// Camera frames per second, both ways of flying.
+    #[arg(long, default_value_t = 15.0)]
+    frame_rate_hz: f64,
+    /// Capture-to-publish latency of the keypoints, milliseconds, both ways of flying
+    /// (with --realtime, perception's own time comes on top).
+    #[arg(long, default_value_t = 100.0)]
+    latency_ms: f64,
+    /// The servo ignores keypoints below this confidence, both ways of flying (default:
+    /// the keypoint network's calibrated threshold, `crossvs-perception`'s default).
+    #[arg(long, default_value_t = 0.2)]
+    min_confidence: f32,
+    /// Fly the runs from pixels in real time through the multi-process demo (frames,
+    /// perception and servo as processes on the wall clock: the result then depends on
+    /// this machine's speed) instead of in simulated time.
+    #[arg(long)]
+    realtime: bool,
+    /// Longest wait for one frame's keypoints in simulated time, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    frame_timeout_s: f64,
     /// Servoing on after the first Converged before the errors are taken, seconds.
     #[arg(long, default_value_t = 3.0)]
     settle: f64,
@@ -59,6 +78,18 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     if !(args.sigma.is_finite() && args.sigma >= 0.0) {
         anyhow::bail!("--sigma: give a non-negative noise level in pixels");
     }
+    if !(args.frame_rate_hz.is_finite() && args.frame_rate_hz > 0.0) {
+        anyhow::bail!("--frame-rate-hz: give a positive rate");
+    }
+    if !(args.latency_ms.is_finite() && args.latency_ms >= 0.0) {
+        anyhow::bail!("--latency-ms: give a non-negative latency");
+    }
+    if !(0.0..=1.0).contains(&args.min_confidence) {
+        anyhow::bail!("--min-confidence: give a confidence in [0, 1]");
+    }
+    if !(args.frame_timeout_s.is_finite() && args.frame_timeout_s > 0.0) {
+        anyhow::bail!("--frame-timeout-s: give a positive time");
+    }
     crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
     let me = std::env::current_exe().context("locating this binary")?;
     let dir = me.parent().map(PathBuf::from).unwrap_or_default();
@@ -73,7 +104,16 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         self_occlusion: true,
         outlier_probability: 0.02,
         dropout_probability: 0.02,
+        frame_rate_hz: Some(args.frame_rate_hz),
+        latency_ms: args.latency_ms,
+        min_confidence: Some(args.min_confidence),
         ..SweepConfig::default()
+    };
+    let visual = VisualOptions {
+        perception_bin: args
+            .perception_bin
+            .unwrap_or_else(|| dir.join("crossvs-perception")),
+        model: args.model.unwrap_or_else(|| in_repository(MODEL, &dir)),
     };
     let template = DemoOptions {
         scenario: PathBuf::new(),
@@ -93,16 +133,20 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         vehicle_process: false,
         bebop_emulator: None,
         pcmd_on_new_setpoint: false,
-        visual: Some(VisualOptions {
-            perception_bin: args
-                .perception_bin
-                .unwrap_or_else(|| dir.join("crossvs-perception")),
-            model: args.model.unwrap_or_else(|| in_repository(MODEL, &dir)),
-        }),
+        visual: Some(visual.clone()),
+    };
+    let pixels = if args.realtime {
+        PixelRun::Realtime(Box::new(template))
+    } else {
+        PixelRun::Lockstep {
+            visual,
+            plots: args.plots,
+            frame_timeout: std::time::Duration::from_secs_f64(args.frame_timeout_s),
+        }
     };
     let cars = builtin_cars()?;
     let started = std::time::Instant::now();
-    let report = run_visual_sweep(&config, &cars, &args.out, &template, &|done, total, t| {
+    let report = run_visual_sweep(&config, &cars, &args.out, &pixels, &|done, total, t| {
         let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
             Ok(r) => format!(
                 "{:.2} % {:.2} deg{}",
@@ -123,7 +167,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         );
         let _ = std::io::stderr().flush();
     });
-    let table = paired_markdown(&config, &report.rows);
+    let table = paired_markdown(&config, &pixels, &report.rows);
     println!("{table}");
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

@@ -1,23 +1,24 @@
-use super::*;
-use crate::geometry::{exp_so3, theta_u};
-use crate::triangulation::tests::{look_at, project};
+//! Bundle adjustment through the public API: an exact solution stays and a perturbed one
+//! is recovered; from perturbed starts with 1 px and 0.1 px of noise the cost never
+//! increases, reaches the chi-square level of the least-squares minimum, and the
+//! ground-truth errors drop and scale with the noise; Huber loss, fixed points, bounded
+//! iterations, validated edits and extreme finite problems.
+
+mod common;
+
+use common::{car, look_at};
+use firmware_core::bundle::*;
+use firmware_core::geometry::{
+    exp_so3, perturb_left, point_is_finite, pose_is_finite, theta_u, Pose,
+};
+use firmware_core::nalgebra::{self as nalgebra, Point3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-/// The 14-keypoint mean car shape, scaled to metres.
-pub(crate) fn car() -> [Point3<f64>; 14] {
-    #[rustfmt::skip]
-    let raw = [
-        [2.5447, -3.7577, -1.5125], [-3.0188, -3.8300, -1.5128],
-        [2.2950, 3.4357, -1.2746], [-2.8187, 3.3599, -1.2430],
-        [1.8002, -5.7926, -0.2371], [-2.2685, -5.8769, -0.2381],
-        [1.5809, 5.3567, 0.2227], [-2.1554, 5.3089, 0.2352],
-        [2.6917, -1.6341, 0.8413], [-3.1261, -1.7055, 0.8464],
-        [1.6331, -0.9118, 1.9708], [-2.0508, -0.9471, 1.9701],
-        [1.4829, 2.6154, 2.0137], [-1.9433, 2.6160, 2.0160],
-    ];
-    raw.map(|[x, y, z]| Point3::new(0.4 * x, 0.4 * y, 0.4 * z + 0.6))
+fn project(pose: &Pose, p: &Point3<f64>) -> Vector2<f64> {
+    let pc = pose * p;
+    Vector2::new(pc.x / pc.z, pc.y / pc.z)
 }
 
 struct Scene {
@@ -108,6 +109,55 @@ fn errors(s: &Scene) -> (f64, f64, f64) {
         libm::sqrt(rot_sq / 10.0),
         libm::sqrt(pos_sq / 10.0),
     )
+}
+
+/// Runs 40 single-iteration calls from a perturbed start, checking after every call
+/// that the cost did not increase; returns the ground-truth errors before and after.
+fn run_from_perturbed(seed: u64, noise_px: f64) -> ((f64, f64, f64), (f64, f64, f64)) {
+    let mut s = scene(seed, noise_px, (0.05, 0.5), 0.5);
+    let fixed: [Pose; 2] = [s.problem.view(0).unwrap(), s.problem.view(1).unwrap()];
+    let before = errors(&s);
+    let cfg = BundleConfig {
+        max_iterations: 1,
+        ..BundleConfig::default()
+    };
+    let mut last = s.problem.cost(&cfg);
+    for _ in 0..40 {
+        let report = bundle_adjust(&mut s.problem, &cfg);
+        assert_eq!(report.initial_cost, last);
+        assert!(report.final_cost <= report.initial_cost, "{report:?}");
+        last = report.final_cost;
+    }
+    // The fixed views are bit-identical.
+    assert_eq!(s.problem.view(0).unwrap(), fixed[0]);
+    assert_eq!(s.problem.view(1).unwrap(), fixed[1]);
+    // At the least-squares minimum the cost is chi-square: sigma^2 (2 N - unknowns) with
+    // N = 140 observations, 8 free views and 14 points.
+    let sigma = noise_px / 530.0;
+    let expected = sigma * sigma * (280.0 - 48.0 - 42.0);
+    assert!(
+        last > 0.6 * expected && last < 1.4 * expected,
+        "cost {last} vs chi-square mean {expected}"
+    );
+    (before, errors(&s))
+}
+
+#[test]
+fn noisy_cost_never_increases_and_error_drops() {
+    for seed in 0..4 {
+        let ((p0, r0, c0), (p1, r1, c1)) = run_from_perturbed(10 + seed, 1.0);
+        assert!(
+            p1 < 0.5 * p0 && r1 < 0.5 * r0 && c1 < 0.5 * c0,
+            "{p0} {r0} {c0} -> {p1} {r1} {c1}"
+        );
+        // Only the 0.3 m stereo pair fixes the scale: with 1 px of noise the car's depth
+        // from the pair is known to ~0.2 m per point, ~6 cm over 14 points, so the
+        // world-frame errors are centimetres to a decimetre.
+        assert!(p1 < 0.15 && c1 < 0.2 && r1 < 0.02, "{p1} {r1} {c1}");
+        // Ten times less noise, ten times smaller errors.
+        let (_, (p2, r2, c2)) = run_from_perturbed(10 + seed, 0.1);
+        assert!(p2 < 0.015 && c2 < 0.02 && r2 < 0.002, "{p2} {r2} {c2}");
+    }
 }
 
 #[test]
