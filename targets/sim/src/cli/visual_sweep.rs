@@ -38,9 +38,10 @@ pub struct Args {
     #[arg(long, default_value_t = 100.0)]
     latency_ms: f64,
     /// The servo ignores keypoints below this confidence, both ways of flying (default:
-    /// the keypoint network's calibrated threshold, `crossvs-perception`'s default).
-    #[arg(long, default_value_t = 0.2)]
-    min_confidence: f32,
+    /// the servo's 0.3; the network's calibrated visibility threshold, 0.2, lets in more
+    /// keypoints, and less accurate ones: 5 of the first 11 trials within 2 % against 7).
+    #[arg(long)]
+    min_confidence: Option<f32>,
     /// Fly the runs from pixels in real time through the multi-process demo (frames,
     /// perception and servo as processes on the wall clock: the result then depends on
     /// this machine's speed) instead of in simulated time.
@@ -84,7 +85,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     if !(args.latency_ms.is_finite() && args.latency_ms >= 0.0) {
         anyhow::bail!("--latency-ms: give a non-negative latency");
     }
-    if !(0.0..=1.0).contains(&args.min_confidence) {
+    if args.min_confidence.is_some_and(|c| !(0.0..=1.0).contains(&c)) {
         anyhow::bail!("--min-confidence: give a confidence in [0, 1]");
     }
     if !(args.frame_timeout_s.is_finite() && args.frame_timeout_s > 0.0) {
@@ -106,7 +107,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         dropout_probability: 0.02,
         frame_rate_hz: Some(args.frame_rate_hz),
         latency_ms: args.latency_ms,
-        min_confidence: Some(args.min_confidence),
+        min_confidence: args.min_confidence,
         ..SweepConfig::default()
     };
     let visual = VisualOptions {
