@@ -93,6 +93,12 @@ pub enum DemoError {
     /// The core refused the logged config.
     #[error("the flight log's config: {0}")]
     Servo(String),
+    /// The desired keypoints give no desired view (PnP on the source model refused them).
+    #[error("the desired view: {0}")]
+    DesiredView(String),
+    /// The shared-memory ports of a lock-step run could not be set up.
+    #[error("iceoryx2: {0}")]
+    Ports(String),
     /// The servo produced no tick.
     #[error("the flight log has no tick")]
     EmptyLog,

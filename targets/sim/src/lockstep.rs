@@ -227,7 +227,7 @@ fn desired_view(scenario: &Scenario, json: &Path) -> Result<DesiredView, DemoErr
         scenario.servo.min_confidence,
         &PnpConfig::default(),
     )
-    .map_err(|e| DemoError::Servo(format!("desired keypoints {}: {e}", json.display())))
+    .map_err(|e| DemoError::DesiredView(format!("{}: {e}", json.display())))
 }
 
 /// How long the perception process may take to load its model and connect.
@@ -262,7 +262,7 @@ pub fn run_lockstep(o: &LockstepOptions) -> Result<LockstepOutcome, DemoError> {
     let json = desired_keypoints(&o.visual, &scenario, &o.out)?;
     let desired = desired_view(&scenario, &json)?;
 
-    let ipc = |e: String| DemoError::Servo(e);
+    let ipc = DemoError::Ports;
     let node =
         crossvs_servo::ipc::create_node(&format!("crossvs-lockstep-{}", std::process::id()))?;
     let frames_name = format!("{}/frames", o.prefix);
@@ -303,7 +303,7 @@ pub fn run_lockstep(o: &LockstepOptions) -> Result<LockstepOutcome, DemoError> {
             return Err(DemoError::Interrupted);
         }
         if waiting.elapsed() > STARTUP {
-            return Err(DemoError::Servo(format!(
+            return Err(DemoError::Ports(format!(
                 "crossvs-perception run did not connect to `{frames_name}` and \
                  `{keypoints_name}` within {STARTUP:?} (log: {})",
                 o.out.join("perception.log").display()

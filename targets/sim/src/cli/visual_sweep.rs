@@ -85,7 +85,10 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     if !(args.latency_ms.is_finite() && args.latency_ms >= 0.0) {
         anyhow::bail!("--latency-ms: give a non-negative latency");
     }
-    if args.min_confidence.is_some_and(|c| !(0.0..=1.0).contains(&c)) {
+    if args
+        .min_confidence
+        .is_some_and(|c| !(0.0..=1.0).contains(&c))
+    {
         anyhow::bail!("--min-confidence: give a confidence in [0, 1]");
     }
     if !(args.frame_timeout_s.is_finite() && args.frame_timeout_s > 0.0) {
