@@ -17,13 +17,11 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use firmware_core::camera::CameraIntrinsics;
 use firmware_core::geometry::{perturb_left, Pose};
-use firmware_core::nalgebra::{
-    Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3,
-};
+use firmware_core::nalgebra::{Point2, Point3, Vector2, Vector3};
 use firmware_core::pnp::{refine_pnp, solve_pnp, PnpConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal, UnitSphere};
+use rand_distr::{Distribution, Normal};
 use std::hint::black_box;
 
 use firmware_core::category::CAR_MEAN_SHAPE as CAR;
@@ -34,21 +32,10 @@ struct Scene {
     truth: Pose,
 }
 
-fn look_at(rng: &mut ChaCha8Rng, target: &Point3<f64>, distance: f64) -> Pose {
-    let dir: [f64; 3] = UnitSphere.sample(rng);
-    let centre = target + Vector3::from(dir) * distance;
-    let z = (target - centre).normalize();
-    let helper: [f64; 3] = UnitSphere.sample(rng);
-    let x = z.cross(&Vector3::from(helper)).normalize();
-    let y = z.cross(&x);
-    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-        x.transpose(),
-        y.transpose(),
-        z.transpose(),
-    ]));
-    let rotation = UnitQuaternion::from_rotation_matrix(&rot);
-    Pose::from_parts(Translation3::from(-(rotation * centre.coords)), rotation)
-}
+// The tests' scene helpers: `look_at_pose` is the views' camera.
+#[path = "../tests/common/pnp_scenes.rs"]
+mod pnp_scenes;
+use pnp_scenes::look_at_pose as look_at;
 
 /// Views with every keypoint in the image; `outliers` keypoints moved to random pixels.
 fn scenes(count: usize, world: &[Point3<f64>], sigma_px: f64, outliers: usize) -> Vec<Scene> {

@@ -233,19 +233,21 @@ fn tracking_before_initialisation_and_bad_poses_fail_cleanly() {
     assert_eq!(rec.point_count(), 0);
 }
 
-#[test]
-fn losing_the_target_then_recovering() {
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
+/// A map initialised noise-free from the stereo pair 5 m off the car's side (the second
+/// view 0.3 m sideways of the first), and the second view.
+fn stereo_map(rng: &mut ChaCha8Rng) -> (Reconstruction, Pose) {
     let a = orbit(-1.6, 5.0, 2.0);
     let b = sideways(&a, 0.3);
     let mut rec = Reconstruction::new(ReconstructionConfig::default());
-    rec.initialize(
-        &observe(&a, 0.0, &mut rng),
-        &a,
-        &observe(&b, 0.0, &mut rng),
-        &b,
-    )
-    .unwrap();
+    rec.initialize(&observe(&a, 0.0, rng), &a, &observe(&b, 0.0, rng), &b)
+        .unwrap();
+    (rec, b)
+}
+
+#[test]
+fn losing_the_target_then_recovering() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (mut rec, b) = stereo_map(&mut rng);
     let points = rec.points();
     // Nothing seen: a typed error and an unchanged map.
     let r = rec.track(&ViewObservation::default(), Some(&b));
@@ -271,16 +273,7 @@ fn losing_the_target_then_recovering() {
 #[test]
 fn outlier_keypoint_does_not_corrupt_the_pose() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let a = orbit(-1.6, 5.0, 2.0);
-    let b = sideways(&a, 0.3);
-    let mut rec = Reconstruction::new(ReconstructionConfig::default());
-    rec.initialize(
-        &observe(&a, 0.0, &mut rng),
-        &a,
-        &observe(&b, 0.0, &mut rng),
-        &b,
-    )
-    .unwrap();
+    let (mut rec, b) = stereo_map(&mut rng);
     let c = orbit(-1.4, 5.0, 2.0);
     let mut obs = observe(&c, 0.0, &mut rng);
     let i = (0..MAX_KEYPOINTS)
@@ -351,11 +344,7 @@ proptest! {
         let mut rec = Reconstruction::new(ReconstructionConfig::default());
         let _ = rec.initialize(&a, &pa, &b, &pb);
         // Also from a good map, so that tracking and bundle adjustment see the garbage.
-        let mut good = Reconstruction::new(ReconstructionConfig::default());
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let ca = orbit(-1.6, 5.0, 2.0);
-        let cb = sideways(&ca, 0.3);
-        good.initialize(&observe(&ca, 0.0, &mut rng), &ca, &observe(&cb, 0.0, &mut rng), &cb).unwrap();
+        let (mut good, _) = stereo_map(&mut ChaCha8Rng::seed_from_u64(0));
         for (view, prior) in &frames {
             for r in [&mut rec, &mut good] {
                 if let Ok(report) = r.track(view, prior.as_ref()) {
