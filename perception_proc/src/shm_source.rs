@@ -111,23 +111,14 @@ impl FrameSubscriber {
             .create::<ipc::Service>()
             .map_err(|e| ipc_error(name, "node creation", &e))?;
         let _ = node.try_cleanup_dead_nodes();
-        let service = node
-            .service_builder(&service_name)
-            .publish_subscribe::<CameraFrame>()
-            .enable_safe_overflow(frames_service::SAFE_OVERFLOW)
-            .subscriber_max_buffer_size(frames_service::SUBSCRIBER_BUFFER)
-            .history_size(frames_service::HISTORY)
-            .max_subscribers(frames_service::MAX_SUBSCRIBERS)
-            .max_publishers(frames_service::MAX_PUBLISHERS)
-            .open_or_create()
-            .map_err(|e| {
-                ipc_error(
-                    name,
-                    "opening the service (a stale binary with another CameraFrame layout \
+        let service = frames_service::open_or_create(&node, &service_name).map_err(|e| {
+            ipc_error(
+                name,
+                "opening the service (a stale binary with another CameraFrame layout \
                      shows here as incompatible types)",
-                    &e,
-                )
-            })?;
+                &e,
+            )
+        })?;
         let subscriber = service
             .subscriber_builder()
             .create()

@@ -645,6 +645,30 @@ pub mod frames_service {
     pub const MAX_PUBLISHERS: usize = 1;
     /// A full subscriber buffer drops its oldest frame; the publisher never blocks.
     pub const SAFE_OVERFLOW: bool = true;
+
+    /// The frame service `name` with these settings, opened as it exists or created: the
+    /// one way the renderer and perception reach it.
+    #[cfg(feature = "iceoryx2")]
+    pub fn open_or_create(
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        name: &iceoryx2::prelude::ServiceName,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            iceoryx2::prelude::ipc::Service,
+            super::CameraFrame,
+            (),
+        >,
+        iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+    > {
+        node.service_builder(name)
+            .publish_subscribe::<super::CameraFrame>()
+            .enable_safe_overflow(SAFE_OVERFLOW)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .history_size(HISTORY)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_publishers(MAX_PUBLISHERS)
+            .open_or_create()
+    }
 }
 
 /// One camera image with its capture time: an 856 x 480 RGB8 frame of the Bebop 2 (or a

@@ -97,14 +97,7 @@ pub fn open_frames_service(
     let service_name: ServiceName = name
         .try_into()
         .map_err(|e| format!("service name `{name}`: {e:?}"))?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<CameraFrame>()
-        .enable_safe_overflow(frames_service::SAFE_OVERFLOW)
-        .subscriber_max_buffer_size(frames_service::SUBSCRIBER_BUFFER)
-        .history_size(frames_service::HISTORY)
-        .max_subscribers(frames_service::MAX_SUBSCRIBERS)
-        .max_publishers(frames_service::MAX_PUBLISHERS)
-        .open_or_create()
+    frames_service::open_or_create(node, &service_name)
         .map_err(|e| format!("iceoryx2 service `{name}`: {e:?}"))
 }
 
