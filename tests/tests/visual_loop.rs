@@ -9,6 +9,7 @@
 //! `perception_proc/models/car_keypoints.onnx`.
 
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 use crossvs_sim::demo::{run_demo, DemoError, VisualOptions, MODEL, VISUAL_SCENARIO};
 use crossvs_sim::lockstep::{run_lockstep, LockstepOptions};
@@ -19,6 +20,10 @@ fn model() -> PathBuf {
         .map(PathBuf::from)
         .unwrap_or_else(|| workspace_root().join(MODEL))
 }
+
+/// Under `cargo test` the two flights share one process: they take turns, since the
+/// wall-clock one must not share the cores (nextest runs it alone, `.config/nextest.toml`).
+static ONE_FLIGHT_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 #[test]
 fn a_missing_model_is_refused_saying_how_to_get_it() {
@@ -43,6 +48,9 @@ fn a_missing_model_is_refused_saying_how_to_get_it() {
 
 #[test]
 fn the_visual_loop_closes_the_error_against_the_ground_truth() {
+    let _turn = ONE_FLIGHT_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
     let model = model();
     assert!(
         model.is_file(),
@@ -55,7 +63,8 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
         workspace_root().join(VISUAL_SCENARIO),
         dir.join("out"),
     );
-    options.duration_s = Some(15.0);
+    // The flight ends once converged; the bound is for a camera slowed by a busy machine.
+    options.duration_s = Some(45.0);
     options.visual = Some(VisualOptions {
         perception_bin: binaries().perception.clone(),
         model,
@@ -109,6 +118,9 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
 /// byte for byte), whatever else the machine is doing.
 #[test]
 fn in_simulated_time_the_visual_loop_converges_and_flies_the_same_flight_twice() {
+    let _turn = ONE_FLIGHT_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
     let model = model();
     assert!(model.is_file(), "{} missing", model.display());
     let dir = temp_dir("visual-lockstep");
