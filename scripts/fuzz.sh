@@ -5,7 +5,9 @@
 #   scripts/fuzz.sh long [SECONDS]   each target SECONDS (default 600), corpus kept in fuzz/corpus
 #   scripts/fuzz.sh build            build the targets only
 #
-# FUZZ_TARGETS="a b" limits the run to those targets. Installs what is missing
+# FUZZ_TARGETS="a b" limits the run to those targets; FUZZ_RUNS=N also stops each target
+# after N executions (whichever comes first: `FUZZ_RUNS=10000000 scripts/fuzz.sh long 36000`
+# runs each to 10^7). Installs what is missing
 # (scripts/setup-fuzz.sh: the nightly toolchain, minimal profile, and cargo-fuzz).
 # Targets run one at a time; the script fails when a target finds a crash, a leak or a
 # timeout (the input is left in fuzz/artifacts/<target>/).
@@ -38,11 +40,12 @@ for t in $targets; do
     # ci starts from the committed seeds alone, so a run is reproducible from a fresh clone.
     [ "$mode" = ci ] && rm -rf "${corpus:?}"/*
     log="target/logs/$t.log"
-    echo "fuzz: $t for ${seconds} s"
+    echo "fuzz: $t for ${seconds} s${FUZZ_RUNS:+ or $FUZZ_RUNS executions}"
+    t0=$(date +%s)
     # New inputs go to the first folder (scratch); the seeds folder is only read.
     if cargo +nightly fuzz run "$t" "$corpus" "seeds/$t" -- \
         -max_total_time="$seconds" -rss_limit_mb=2048 -malloc_limit_mb=512 \
-        -timeout=10 -print_final_stats=1 >"$log" 2>&1; then
+        -timeout=10 -print_final_stats=1 ${FUZZ_RUNS:+-runs="$FUZZ_RUNS"} >"$log" 2>&1; then
         status=ok
     else
         status=FAILED
@@ -51,7 +54,7 @@ for t in $targets; do
     fi
     runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)
     cov=$(grep -Eo 'cov: [0-9]+ ft: [0-9]+ corp: [0-9]+/[0-9]+[a-zA-Z]*' "$log" | tail -n 1 || true)
-    summary+=("$(printf '%-24s %-6s %12s runs  %s' "$t" "$status" "${runs:-?}" "${cov:-}")")
+    summary+=("$(printf '%-24s %-6s %12s runs %6s s  %s' "$t" "$status" "${runs:-?}" "$(($(date +%s) - t0))" "${cov:-}")")
 done
 
 printf '%s\n' "fuzz: summary (logs in fuzz/target/logs/)" "${summary[@]}"

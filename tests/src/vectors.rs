@@ -5,9 +5,9 @@
 //! - [`setup_source`]: Rust source (`tests/data/reference_setup.rs`) with the servo's
 //!   configuration as the log's header resolves it, the source model and the desired view,
 //!   every float as its IEEE-754 bit pattern.
-//! - [`ticks_bytes`]: `tests/data/reference.ticks`, the magic [`TICKS_MAGIC`], the record
-//!   count and the record size (u32 little-endian each), then every tick record exactly as
-//!   the log's `crossvs/tick` channel holds it (`crossvs_servo::flightlog::TICK_LAYOUT`).
+//! - [`ticks_bytes`]: `tests/data/reference.ticks`, the ticks file of `crossvs-tick-record`
+//!   (its header, then every tick record exactly as the log's `crossvs/tick` channel holds
+//!   it).
 //!
 //! Both are derived from the log only; the workspace test `reference_log` checks that the
 //! committed files are what the committed log gives.
@@ -16,20 +16,16 @@ use std::fmt::Write as _;
 
 use crossvs_servo::flightlog::{LogContents, RECORD_SIZE};
 use crossvs_servo::replay::{resolved_for_log, ReplayError};
+use crossvs_tick_record::{ticks_header, TICKS_HEADER_SIZE};
 use firmware_core::geometry::Pose;
 use firmware_core::pbvs::GainSchedule;
 use firmware_core::pnp::RobustLoss;
 use firmware_core::servo::{ControlMode, ServoConfig};
 
-/// First bytes of a ticks file.
-pub const TICKS_MAGIC: &[u8; 8] = b"CVSTICK1";
-
 /// The log's tick records as a ticks file (see the module docs).
 pub fn ticks_bytes(log: &LogContents) -> Vec<u8> {
-    let mut out = Vec::with_capacity(16 + log.records.len() * RECORD_SIZE);
-    out.extend_from_slice(TICKS_MAGIC);
-    out.extend_from_slice(&(log.records.len() as u32).to_le_bytes());
-    out.extend_from_slice(&(RECORD_SIZE as u32).to_le_bytes());
+    let mut out = Vec::with_capacity(TICKS_HEADER_SIZE + log.records.len() * RECORD_SIZE);
+    out.extend_from_slice(&ticks_header(log.records.len() as u32));
     let mut buf = [0u8; RECORD_SIZE];
     for r in &log.records {
         r.encode(&mut buf);

@@ -6,13 +6,11 @@
 #![no_std]
 #![no_main]
 
-mod compare;
-mod ticks;
-
 use core::panic::PanicInfo;
 
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
+use crossvs_tick_record::{first_difference, CoreOutputs, Ticks, RECORD_SIZE};
 use firmware_core::category::{KeypointSet, CAR};
 use firmware_core::servo::{Servo, TickInput};
 
@@ -65,15 +63,15 @@ fn main() -> ! {
             firmware_core::CORE_ID
         );
     }
-    if setup::RECORD_SIZE != ticks::RECORD_SIZE {
+    if setup::RECORD_SIZE != RECORD_SIZE {
         hprintln!(
             "m7-replay: the vectors' records are {} bytes, this decoder reads {}",
             setup::RECORD_SIZE,
-            ticks::RECORD_SIZE
+            RECORD_SIZE
         );
         fail()
     }
-    let ticks = match ticks::Ticks::new(TICKS) {
+    let ticks = match Ticks::new(TICKS) {
         Ok(t) => t,
         Err(e) => {
             hprintln!("m7-replay: bad ticks file: {:?}", e);
@@ -92,7 +90,7 @@ fn main() -> ! {
     let last = (ticks.len() as u64).saturating_sub(1);
     for mut t in ticks.iter() {
         if cfg!(feature = "negative-control") && t.tick == last {
-            let v = &mut t.logged.command.linear_m_s[0];
+            let v = &mut t.outputs.command.linear_m_s[0];
             *v = f64::from_bits(v.to_bits() ^ 1);
         }
         if t.tick != n {
@@ -101,15 +99,14 @@ fn main() -> ! {
         }
         let out = servo.tick(&TickInput {
             now_ns: t.now_ns,
-            frame: t.has_frame.then_some(&t.frame),
+            frame: (t.has_frame == 1).then_some(&t.frame),
             vehicle: &t.vehicle,
         });
-        if let Some(d) = compare::first_difference(&t.logged, &compare::flatten(&out)) {
+        if let Some(d) = first_difference(&t.outputs, &CoreOutputs::from_tick_output(&out)) {
             hprintln!(
-                "m7-replay: DIVERGED at tick {}: {}[{}] logged bits {:016x} replayed {:016x}",
+                "m7-replay: DIVERGED at tick {}: {} logged {} replayed {}",
                 t.tick,
-                d.field,
-                d.index,
+                d.name,
                 d.logged,
                 d.replayed
             );

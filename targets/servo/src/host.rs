@@ -7,7 +7,7 @@ use firmware_core::servo::{Servo, ServoConfigError, TickInput, TickOutput};
 use shm_schemas::{KeypointFrame, Telemetry, VehicleState};
 
 use crate::config::Resolved;
-use crate::flightlog::{pose_to_array, CoreOutputs, TickRecord};
+use crate::flightlog::{CoreOutputs, TickRecord};
 use crate::link::VehicleLink;
 use crate::rate::monotonic_ns;
 
@@ -15,40 +15,6 @@ use crate::rate::monotonic_ns;
 pub const LINK_STATE_FAILED: u32 = 1 << 0;
 /// `TickRecord::link_flags`: sending the command failed.
 pub const LINK_SEND_FAILED: u32 = 1 << 1;
-
-/// The core's outputs, flattened for the log and the replay comparison. Replay calls the
-/// same function, so what is compared is computed the same way.
-pub fn core_outputs(out: &TickOutput) -> CoreOutputs {
-    let s = &out.status;
-    let mut pose_flags = 0;
-    let world_from_camera = s.world_from_camera.map_or([0.0; 7], |p| {
-        pose_flags |= 1;
-        pose_to_array(&p)
-    });
-    let world_from_desired = s.world_from_desired_camera.map_or([0.0; 7], |p| {
-        pose_flags |= 2;
-        pose_to_array(&p)
-    });
-    CoreOutputs {
-        command: out.command,
-        state: s.state as u32,
-        hold_reason: s.hold_reason as u32,
-        processed_frame: s.processed_frame.unwrap_or(u64::MAX),
-        keypoints_used: s.keypoints_used,
-        map_points: s.map_points,
-        alignment: s.alignment.map_or(0, |a| a as u32),
-        pose_flags,
-        world_from_camera,
-        world_from_desired,
-        position_error_m: s.position_error_m,
-        rotation_error_rad: s.rotation_error_rad,
-        yaw_error_rad: s.yaw_error_rad,
-        reprojection_rms_px: s.reprojection_rms_px,
-        frames_rejected: s.frames_rejected,
-        stale_ticks: s.stale_ticks,
-        tracking_failures: s.tracking_failures,
-    }
-}
 
 /// Runs the core on a logged tick's inputs; the whole output (command and status).
 pub fn tick_on_record(servo: &mut Servo, record: &TickRecord) -> TickOutput {
@@ -61,7 +27,7 @@ pub fn tick_on_record(servo: &mut Servo, record: &TickRecord) -> TickOutput {
 
 /// Runs the core on a logged tick's inputs (replay): the outputs as logged.
 pub fn replay_tick(servo: &mut Servo, record: &TickRecord) -> CoreOutputs {
-    core_outputs(&tick_on_record(servo, record))
+    CoreOutputs::from_tick_output(&tick_on_record(servo, record))
 }
 
 /// Builds the core for a resolved configuration (boxed: the servo is large).
@@ -201,7 +167,7 @@ impl ServoHost {
             skipped: timing.skipped,
             frame: self.latest.unwrap_or_default(),
             vehicle,
-            outputs: core_outputs(&out),
+            outputs: CoreOutputs::from_tick_output(&out),
             delivery: link.last_delivery().unwrap_or_default(),
         };
         self.tick += 1;

@@ -38,17 +38,9 @@ pub enum LinkError {
     Down,
 }
 
-/// A transmission to the vehicle that carried a set-point new to it: the first datagram
-/// with a command after that command replaced the previous one. Links that send on their
-/// own schedule (the Bebop's 25 ms PCMD) report them, so that the flight log holds the
-/// time a frame's command actually left for the vehicle. All zeros: none.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Delivery {
-    /// `VelocityCommand::time_ns` of the command carried (its tick), monotonic ns.
-    pub command_time_ns: u64,
-    /// When the datagram had been handed to the OS (after `send_to`), monotonic ns.
-    pub sent_ns: u64,
-}
+/// A transmission to the vehicle that carried a set-point new to it (the flight log's
+/// record holds the latest).
+pub use crossvs_tick_record::Delivery;
 
 /// A vehicle the servo drives. Calls never block for long: the loop calls `state` and
 /// `send` once per tick.

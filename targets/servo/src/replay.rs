@@ -69,76 +69,18 @@ pub struct ReplayReport {
     pub log_end: LogEnd,
 }
 
-enum V {
-    U(u64),
-    F(f64),
-}
-
-fn fields(o: &CoreOutputs) -> Vec<(String, V)> {
-    let mut v = vec![
-        ("command.time_ns".to_string(), V::U(o.command.time_ns)),
-        (
-            "command.frame".to_string(),
-            V::U(u64::from(o.command.frame)),
-        ),
-        ("command.hold".to_string(), V::U(u64::from(o.command.hold))),
-    ];
-    for (i, x) in o.command.linear_m_s.iter().enumerate() {
-        v.push((format!("command.linear_m_s[{i}]"), V::F(*x)));
-    }
-    for (i, x) in o.command.angular_rad_s.iter().enumerate() {
-        v.push((format!("command.angular_rad_s[{i}]"), V::F(*x)));
-    }
-    v.push(("state".into(), V::U(u64::from(o.state))));
-    v.push(("hold_reason".into(), V::U(u64::from(o.hold_reason))));
-    v.push(("processed_frame".into(), V::U(o.processed_frame)));
-    v.push(("keypoints_used".into(), V::U(u64::from(o.keypoints_used))));
-    v.push(("map_points".into(), V::U(u64::from(o.map_points))));
-    v.push(("alignment".into(), V::U(u64::from(o.alignment))));
-    v.push(("pose_flags".into(), V::U(u64::from(o.pose_flags))));
-    for (i, x) in o.world_from_camera.iter().enumerate() {
-        v.push((format!("world_from_camera[{i}]"), V::F(*x)));
-    }
-    for (i, x) in o.world_from_desired.iter().enumerate() {
-        v.push((format!("world_from_desired[{i}]"), V::F(*x)));
-    }
-    v.push(("position_error_m".into(), V::F(o.position_error_m)));
-    v.push(("rotation_error_rad".into(), V::F(o.rotation_error_rad)));
-    v.push(("yaw_error_rad".into(), V::F(o.yaw_error_rad)));
-    v.push(("reprojection_rms_px".into(), V::F(o.reprojection_rms_px)));
-    v.push(("frames_rejected".into(), V::U(o.frames_rejected)));
-    v.push(("stale_ticks".into(), V::U(o.stale_ticks)));
-    v.push(("tracking_failures".into(), V::U(o.tracking_failures)));
-    v
-}
-
-fn show(v: &V) -> String {
-    match v {
-        V::U(u) => u.to_string(),
-        V::F(f) => format!("{f:e} (bits {:016x})", f.to_bits()),
-    }
-}
-
-/// The first field where two outputs differ bit for bit.
+/// The first field where two outputs differ bit for bit (the record's field order).
 pub fn first_difference(
     tick: u64,
     logged: &CoreOutputs,
     replayed: &CoreOutputs,
 ) -> Option<Divergence> {
-    fields(logged)
-        .into_iter()
-        .zip(fields(replayed))
-        .find(|((_, a), (_, b))| match (a, b) {
-            (V::U(x), V::U(y)) => x != y,
-            (V::F(x), V::F(y)) => x.to_bits() != y.to_bits(),
-            _ => true,
-        })
-        .map(|((name, a), (_, b))| Divergence {
-            tick,
-            field: name,
-            logged: show(&a),
-            replayed: show(&b),
-        })
+    crossvs_tick_record::first_difference(logged, replayed).map(|d| Divergence {
+        tick,
+        field: d.name.to_string(),
+        logged: d.logged.to_string(),
+        replayed: d.replayed.to_string(),
+    })
 }
 
 /// The configuration of the log's servo: its config text, source model and desired view

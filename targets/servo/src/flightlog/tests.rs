@@ -1,4 +1,5 @@
-//! The flight log's tests: the codec, and files written, cut and read back.
+//! The flight log's tests: files written, cut and read back (the record codec is tested in
+//! crossvs-tick-record).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -39,37 +40,6 @@ fn same_bits(a: &TickRecord, b: &TickRecord) -> bool {
     a.encode(&mut x);
     b.encode(&mut y);
     x == y
-}
-
-#[test]
-fn record_round_trips_bit_exactly_including_nan() {
-    let r = sample(3);
-    let mut bytes = [0u8; RECORD_SIZE];
-    r.encode(&mut bytes);
-    let back = TickRecord::decode(&bytes).unwrap();
-    assert!(same_bits(&r, &back));
-    assert!(back.outputs.position_error_m.is_nan());
-    assert_eq!(back.frame.keypoints[3], r.frame.keypoints[3]);
-    assert!(TickRecord::decode(&bytes[1..]).is_none());
-}
-
-#[test]
-fn layout_table_matches_the_record_size() {
-    let size = |t: &str| -> usize {
-        match t {
-            "u32" | "f32" => 4,
-            "u64" | "f64" => 8,
-            "BoundingBox" => 24,
-            "[Keypoint; 16]" => 24 * 16,
-            "[f64; 3]" => 24,
-            "[f64; 4]" => 32,
-            "[f64; 7]" => 56,
-            t if t.starts_with("u32 ") => 4,
-            other => panic!("unknown type {other}"),
-        }
-    };
-    let total: usize = TICK_LAYOUT.iter().map(|(_, t)| size(t)).sum();
-    assert_eq!(total, RECORD_SIZE);
 }
 
 /// A folder of its own for one test.
