@@ -440,33 +440,13 @@ pub fn spawn_emulator(scenario: &Path, prefix: &str, dir: &Path) -> Emulator {
     let resolved = file
         .resolve(scenario.parent().unwrap_or(Path::new(".")))
         .expect("resolving the scenario");
-    let s = resolved.vehicle.state(0);
-    let [w, x, y, z] = s.orientation_wxyz;
-    let yaw_deg = (2.0 * (w * z + x * y))
-        .atan2(1.0 - 2.0 * (y * y + z * z))
-        .to_degrees();
     let truth_log = dir.join("emulator-truth.jsonl");
-    let mut c = Command::new(&binaries().emulator);
-    c.args([
-        "--bind",
-        "127.0.0.1",
-        "--tcp-port",
-        "0",
-        "--c2d-port",
-        "0",
-        "--start",
-    ])
-    .arg(s.position_m[0].to_string())
-    .arg(s.position_m[1].to_string())
-    .arg("0")
-    .arg("--start-yaw-deg")
-    .arg(yaw_deg.to_string())
-    .arg("--iceoryx2")
-    .arg("--ground-truth-service")
-    .arg(format!("{prefix}/sim/ground_truth"))
-    .arg("--truth-log")
-    .arg(&truth_log)
-    .env("RUST_LOG", "info");
+    let mut c = crossvs_sim::demo::emulator_command(
+        &binaries().emulator,
+        &resolved,
+        &format!("{prefix}/sim/ground_truth"),
+    );
+    c.arg("--truth-log").arg(&truth_log).env("RUST_LOG", "info");
     let proc = Proc::spawn("crossvs-bebop-emu", c, &dir.join("emulator.log"));
     let t0 = std::time::Instant::now();
     loop {

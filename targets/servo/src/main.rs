@@ -9,7 +9,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 use crossvs_servo::config::load_config;
-use crossvs_servo::run::{run, RunOptions};
+use crossvs_servo::run::{run, RunArgs};
 use crossvs_servo::{ipc, replay, signals};
 
 /// The crossvs servo process.
@@ -23,24 +23,7 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run the servo loop until SIGINT/SIGTERM (or the config's duration).
-    Run {
-        /// The TOML config.
-        #[arg(long)]
-        config: PathBuf,
-        /// Flight log (MCAP); overrides `log.path`. Refused if the file exists (a log is never
-        /// overwritten); `log.path` is a default name: a free one beside it is taken.
-        #[arg(long)]
-        log: Option<PathBuf>,
-        /// iceoryx2 service prefix; overrides `ipc.prefix`.
-        #[arg(long)]
-        prefix: Option<String>,
-        /// Stop after this many seconds; overrides `duration_s`.
-        #[arg(long)]
-        duration_s: Option<f64>,
-        /// iceoryx2 node name.
-        #[arg(long, default_value = "crossvs-servo")]
-        node_name: String,
-    },
+    Run(RunArgs),
     /// Check a config without flying: parse, every range, the source car and the desired
     /// view (a keypoints file is solved by PnP); prints what it resolves to.
     Check {
@@ -84,32 +67,12 @@ fn main() -> ExitCode {
 impl Command {
     fn execute(self) -> anyhow::Result<ExitCode> {
         match self {
-            Command::Run {
-                config,
-                log,
-                prefix,
-                duration_s,
-                node_name,
-            } => {
+            Command::Run(args) => {
                 signals::install().context("installing the SIGINT/SIGTERM handler")?;
-                let (file, _text) = crossvs_servo::config::ConfigFile::load(&config)?;
-                let mut file = file;
-                if let Some(p) = prefix {
-                    file.ipc.prefix = p;
-                }
-                if let Some(d) = duration_s {
-                    file.duration_s = d;
-                }
-                let base = config.parent().unwrap_or(std::path::Path::new("."));
-                let resolved = file.resolve(base)?;
+                let (resolved, options) = args.load()?;
                 let summary = run(
                     &resolved,
-                    &RunOptions {
-                        log_path: log,
-                        config_text: file.to_toml()?,
-                        config_path: config.display().to_string(),
-                        node_name,
-                    },
+                    &options,
                     std::sync::Arc::new(crossvs_clock::Monotonic),
                 )?;
                 eprintln!("crossvs-servo: {}", summary.report_line());

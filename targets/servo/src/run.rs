@@ -6,11 +6,11 @@
 //! into the flight log's ring. Nothing in the loop allocates; on SIGINT/SIGTERM or at the
 //! end of the configured duration the vehicle is told to hold, and the log is finished.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::bebop_link::{BebopVehicle, BebopVehicleError};
-use crate::config::{LinkKind, Resolved};
+use crate::config::{ConfigFile, LinkKind, Resolved};
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::host::{build_servo, telemetry, ServoHost, TickTiming};
 use crate::ipc::{IpcError, IpcLink, ServoPorts};
@@ -50,6 +50,48 @@ pub enum RunError {
     /// The Bebop could not start (connect, take off) or finish (land).
     #[error(transparent)]
     Bebop(#[from] BebopVehicleError),
+}
+
+/// The command line of a servo run, shared by `crossvs-servo run` and `crossvs-sim servo`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RunArgs {
+    /// The TOML config.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Flight log (MCAP); overrides `log.path`. Refused if the file exists (a log is never
+    /// overwritten); `log.path` is a default name: a free one beside it is taken.
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// iceoryx2 service prefix; overrides `ipc.prefix`.
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Stop after this many seconds; overrides `duration_s`.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// iceoryx2 node name.
+    #[arg(long, default_value = "crossvs-servo")]
+    pub node_name: String,
+}
+
+impl RunArgs {
+    /// The config with the command line's overrides, resolved, and the run's options.
+    pub fn load(self) -> anyhow::Result<(Resolved, RunOptions)> {
+        let (mut file, _) = ConfigFile::load(&self.config)?;
+        if let Some(p) = self.prefix {
+            file.ipc.prefix = p;
+        }
+        if let Some(d) = self.duration_s {
+            file.duration_s = d;
+        }
+        let resolved = file.resolve(self.config.parent().unwrap_or(Path::new(".")))?;
+        let options = RunOptions {
+            log_path: self.log,
+            config_text: file.to_toml()?,
+            config_path: self.config.display().to_string(),
+            node_name: self.node_name,
+        };
+        Ok((resolved, options))
+    }
 }
 
 /// Options of one run besides the config.

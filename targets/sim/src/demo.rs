@@ -486,15 +486,10 @@ fn emulator_link(tcp_port: u16, pcmd_on_new_setpoint: bool) -> Result<LinkToml, 
     Ok(link)
 }
 
-/// Starts the emulator where the scenario's vehicle starts (on the ground below it, same
-/// heading), publishing its true pose on the run's ground-truth service; returns it with
-/// its TCP handshake port (read from its ready line, `tcp=<port>`, in its log).
-fn start_emulator(
-    binary: &Path,
-    scenario: &Scenario,
-    ground_truth_service: &str,
-    out: &Path,
-) -> Result<(ManagedChild, u16), DemoError> {
+/// The command line of `crossvs-bebop-emu` for a scenario: on free ports on 127.0.0.1,
+/// on the ground below the scenario vehicle's start with its heading, on iceoryx2,
+/// publishing its true pose on `ground_truth_service`. Callers add their logs.
+pub fn emulator_command(binary: &Path, scenario: &Scenario, ground_truth_service: &str) -> Command {
     let start = scenario.vehicle.state(0);
     let body = body_pose(&start.position_m, &start.orientation_wxyz);
     let yaw_deg = firmware_core::geometry::yaw_of_x_axis(&body.rotation).to_degrees();
@@ -515,9 +510,21 @@ fn start_emulator(
     .arg(yaw_deg.to_string())
     .arg("--iceoryx2")
     .arg("--ground-truth-service")
-    .arg(ground_truth_service)
-    .arg("--pose-log")
-    .arg(out.join("emulator_pose.csv"));
+    .arg(ground_truth_service);
+    c
+}
+
+/// Starts the emulator where the scenario's vehicle starts (on the ground below it, same
+/// heading), publishing its true pose on the run's ground-truth service; returns it with
+/// its TCP handshake port (read from its ready line, `tcp=<port>`, in its log).
+fn start_emulator(
+    binary: &Path,
+    scenario: &Scenario,
+    ground_truth_service: &str,
+    out: &Path,
+) -> Result<(ManagedChild, u16), DemoError> {
+    let mut c = emulator_command(binary, scenario, ground_truth_service);
+    c.arg("--pose-log").arg(out.join("emulator_pose.csv"));
     let log = out.join("emulator.log");
     let mut child = ManagedChild::spawn("crossvs-bebop-emu", c, &log)?;
     let t0 = Instant::now();

@@ -6,27 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use crossvs_clock::Monotonic;
 use crossvs_servo::config::ConfigFile;
-use crossvs_servo::run::RunOptions;
-
-/// Arguments of `crossvs-sim servo`.
-#[derive(clap::Args, Debug)]
-pub struct ServoArgs {
-    /// The servo config (`link.kind = "sim"`: its `[link.sim]` is the vehicle).
-    #[arg(long)]
-    config: PathBuf,
-    /// Flight log (MCAP); overrides `log.path`, refused if the file exists.
-    #[arg(long)]
-    log: Option<PathBuf>,
-    /// iceoryx2 service prefix; overrides `ipc.prefix`.
-    #[arg(long)]
-    prefix: Option<String>,
-    /// Stop after this many seconds; overrides `duration_s`.
-    #[arg(long)]
-    duration_s: Option<f64>,
-    /// iceoryx2 node name.
-    #[arg(long, default_value = "crossvs-servo")]
-    node_name: String,
-}
+use crossvs_servo::run::RunArgs;
 
 /// Arguments of `crossvs-sim vehicle`.
 #[derive(clap::Args, Debug)]
@@ -70,24 +50,11 @@ fn load(config: &Path, prefix: Option<String>) -> anyhow::Result<(ConfigFile, Pa
 }
 
 /// Runs `crossvs-sim servo`.
-pub fn servo(a: ServoArgs) -> anyhow::Result<()> {
+pub fn servo(a: RunArgs) -> anyhow::Result<()> {
     init_logging();
     crossvs_servo::signals::install().context("installing the SIGINT/SIGTERM handler")?;
-    let (mut file, base) = load(&a.config, a.prefix)?;
-    if let Some(d) = a.duration_s {
-        file.duration_s = d;
-    }
-    let resolved = file.resolve(&base)?;
-    let summary = crossvs_sim::host::run_servo(
-        &resolved,
-        &RunOptions {
-            log_path: a.log,
-            config_text: file.to_toml()?,
-            config_path: a.config.display().to_string(),
-            node_name: a.node_name,
-        },
-        &Monotonic,
-    )?;
+    let (resolved, options) = a.load()?;
+    let summary = crossvs_sim::host::run_servo(&resolved, &options, &Monotonic)?;
     eprintln!("crossvs-sim servo: {}", summary.report_line());
     summary.log_result().map_err(anyhow::Error::msg)?;
     Ok(())

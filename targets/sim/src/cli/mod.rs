@@ -60,7 +60,7 @@ enum Command {
     /// The servo loop of a `link.kind = "sim"` config with its simulated vehicle in this
     /// process (feature `ipc`).
     #[cfg(feature = "ipc")]
-    Servo(host::ServoArgs),
+    Servo(crossvs_servo::run::RunArgs),
     /// The servo hosted with its simulated vehicle (this build lacks feature `ipc`).
     #[cfg(not(feature = "ipc"))]
     Servo(MissingFeature),
