@@ -459,6 +459,34 @@ impl From<UnknownCommandFrame> for VelocityCommandError {
     }
 }
 
+/// Why a vehicle refuses a command ([`VelocityCommand::check_for`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CommandRefusal {
+    /// The command is in a frame this vehicle does not take.
+    WrongFrame {
+        /// The frame this vehicle takes.
+        expected: CommandFrame,
+        /// The command's `frame` value, which may name no frame.
+        found: u32,
+    },
+    /// A component is NaN or infinite.
+    NonFinite,
+}
+
+impl fmt::Display for CommandRefusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::WrongFrame { expected, found } => write!(
+                f,
+                "this vehicle takes {expected:?}-frame commands, got frame {found}"
+            ),
+            Self::NonFinite => f.write_str("the command is not finite"),
+        }
+    }
+}
+
+impl core::error::Error for CommandRefusal {}
+
 /// A velocity set-point for the vehicle.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default, Pod, Zeroable)]
@@ -528,6 +556,26 @@ impl VelocityCommand {
             .all(|v| v.is_finite())
         {
             return Err(VelocityCommandError::NonFinite);
+        }
+        Ok(())
+    }
+
+    /// What every vehicle checks before it moves: the command is in the one frame it takes
+    /// (`expected`) and finite.
+    pub fn check_for(&self, expected: CommandFrame) -> Result<(), CommandRefusal> {
+        if self.frame != expected.code() {
+            return Err(CommandRefusal::WrongFrame {
+                expected,
+                found: self.frame,
+            });
+        }
+        if !self
+            .linear_m_s
+            .iter()
+            .chain(self.angular_rad_s.iter())
+            .all(|v| v.is_finite())
+        {
+            return Err(CommandRefusal::NonFinite);
         }
         Ok(())
     }
@@ -1112,6 +1160,40 @@ mod tests {
         assert!(CommandFrame::Camera == c.frame);
         assert!(7u32 != CommandFrame::Body && 7u32 != CommandFrame::Camera);
         assert_eq!(VelocityCommand::default().frame(), Ok(CommandFrame::Body));
+    }
+
+    #[test]
+    fn a_vehicle_refuses_another_frame_and_non_finite_values() {
+        let ok = VelocityCommand::new(5, CommandFrame::Body, [0.1, 0.0, -0.2], [0.0, 0.0, 0.3]);
+        assert_eq!(ok.check_for(CommandFrame::Body), Ok(()));
+        assert_eq!(
+            ok.check_for(CommandFrame::Camera),
+            Err(CommandRefusal::WrongFrame {
+                expected: CommandFrame::Camera,
+                found: 0
+            })
+        );
+        let unknown = VelocityCommand { frame: 7, ..ok };
+        assert_eq!(
+            unknown.check_for(CommandFrame::Body),
+            Err(CommandRefusal::WrongFrame {
+                expected: CommandFrame::Body,
+                found: 7
+            })
+        );
+        for i in 0..6 {
+            let mut c = ok;
+            let v = if i < 3 {
+                &mut c.linear_m_s[i]
+            } else {
+                &mut c.angular_rad_s[i - 3]
+            };
+            *v = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][i % 3];
+            assert_eq!(
+                c.check_for(CommandFrame::Body),
+                Err(CommandRefusal::NonFinite)
+            );
+        }
     }
 
     #[test]

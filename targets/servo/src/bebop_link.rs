@@ -16,25 +16,12 @@ use crossvs_clock::Clock;
 use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
 
 use crate::config::{BebopLinkConfig, ExitAction};
-use crate::link::{Delivery, LinkError, Refusal, VehicleLink};
+use crate::link::{CommandRefusal, Delivery, LinkError, VehicleLink};
 use crate::signals;
 
 /// Refuses what the Bebop cannot fly: a frame other than the body frame, non-finite values.
 fn check_command(command: &VelocityCommand) -> Result<(), LinkError> {
-    if command.frame != CommandFrame::Body {
-        return Err(LinkError::Refused(Refusal::WrongFrame {
-            expected: CommandFrame::Body,
-            found: command.frame,
-        }));
-    }
-    if !command
-        .linear_m_s
-        .iter()
-        .chain(command.angular_rad_s.iter())
-        .all(|v| v.is_finite())
-    {
-        return Err(LinkError::Refused(Refusal::NonFinite));
-    }
+    command.check_for(CommandFrame::Body)?;
     Ok(())
 }
 
@@ -64,7 +51,7 @@ impl VehicleLink for BebopLink {
             return Err(LinkError::Down);
         }
         BebopLink::send(self, command).map_err(|e| match e {
-            BebopError::UnsupportedFrame(found) => LinkError::Refused(Refusal::WrongFrame {
+            BebopError::UnsupportedFrame(found) => LinkError::Refused(CommandRefusal::WrongFrame {
                 expected: CommandFrame::Body,
                 found,
             }),
@@ -304,7 +291,7 @@ mod tests {
         c.frame = CommandFrame::Camera.code();
         assert_eq!(
             check_command(&c),
-            Err(LinkError::Refused(Refusal::WrongFrame {
+            Err(LinkError::Refused(CommandRefusal::WrongFrame {
                 expected: CommandFrame::Body,
                 found: CommandFrame::Camera.code()
             }))
@@ -313,7 +300,7 @@ mod tests {
         c.linear_m_s[1] = f64::NAN;
         assert_eq!(
             check_command(&c),
-            Err(LinkError::Refused(Refusal::NonFinite))
+            Err(LinkError::Refused(CommandRefusal::NonFinite))
         );
     }
 }

@@ -369,7 +369,7 @@ impl crate::link::VehicleLink for IpcLink {
     fn send(&mut self, c: &VelocityCommand) -> Result<(), crate::link::LinkError> {
         if c.frame != self.frame {
             return Err(crate::link::LinkError::Refused(
-                crate::link::Refusal::WrongFrame {
+                crate::link::CommandRefusal::WrongFrame {
                     expected: self.frame,
                     found: c.frame,
                 },

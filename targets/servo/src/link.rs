@@ -3,30 +3,18 @@
 //! iceoryx2 ([`crate::ipc::IpcLink`]) and the simulator's in-process vehicle
 //! (`crossvs_sim::link::SimLink`) implement it.
 
-use shm_schemas::{CommandFrame, GroundTruthPose, VehicleState, VelocityCommand};
+use shm_schemas::{GroundTruthPose, VehicleState, VelocityCommand};
 
-/// Why a vehicle refused a command.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-pub enum Refusal {
-    /// The command is in a frame this vehicle does not take.
-    #[error("this vehicle takes {expected:?}-frame commands, got frame {found}")]
-    WrongFrame {
-        /// The frame this vehicle takes.
-        expected: CommandFrame,
-        /// The command's `frame` value, which may name no frame.
-        found: u32,
-    },
-    /// A component is NaN or infinite.
-    #[error("the command is not finite")]
-    NonFinite,
-}
+/// Why a vehicle refused a command (the check every vehicle makes:
+/// `VelocityCommand::check_for`).
+pub use shm_schemas::CommandRefusal;
 
 /// Why a link call failed.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum LinkError {
     /// The vehicle refused the command (wrong frame, not finite).
     #[error("command refused: {0}")]
-    Refused(#[from] Refusal),
+    Refused(#[from] CommandRefusal),
     /// No odometry for too long.
     #[error("no vehicle state for {age_ns} ns")]
     StateTimeout {

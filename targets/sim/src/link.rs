@@ -3,22 +3,18 @@
 //! process that hosts the servo loop (`crossvs-sim servo`, `crossvs-sim vehicle`).
 
 use crossvs_servo::config::SimLinkConfig;
-use crossvs_servo::link::{LinkError, Refusal, VehicleLink};
+use crossvs_servo::link::{LinkError, VehicleLink};
 use firmware_core::geometry::yaw_of_x_axis;
 use firmware_core::servo::ControlMode;
-use shm_schemas::{CommandFrame, GroundTruthPose, VehicleState, VelocityCommand};
+use shm_schemas::{CommandFrame, CommandRefusal, GroundTruthPose, VehicleState, VelocityCommand};
 
 use crate::vehicle::{FreeCamera, Quadcopter, Vehicle, VehicleError};
 
 /// The vehicle's refusal in the link's terms.
 fn refusal(e: VehicleError) -> LinkError {
     match e {
-        VehicleError::WrongFrame { expected, found } => {
-            LinkError::Refused(Refusal::WrongFrame { expected, found })
-        }
-        VehicleError::NonFinite | VehicleError::BadTimeStep => {
-            LinkError::Refused(Refusal::NonFinite)
-        }
+        VehicleError::Refused(r) => LinkError::Refused(r),
+        VehicleError::BadTimeStep => LinkError::Refused(CommandRefusal::NonFinite),
     }
 }
 
@@ -110,20 +106,7 @@ impl VehicleLink for SimLink {
     }
 
     fn send(&mut self, command: &VelocityCommand) -> Result<(), LinkError> {
-        if command.frame != self.frame {
-            return Err(LinkError::Refused(Refusal::WrongFrame {
-                expected: self.frame,
-                found: command.frame,
-            }));
-        }
-        if !command
-            .linear_m_s
-            .iter()
-            .chain(command.angular_rad_s.iter())
-            .all(|v| v.is_finite())
-        {
-            return Err(LinkError::Refused(Refusal::NonFinite));
-        }
+        command.check_for(self.frame)?;
         self.command = *command;
         self.last_command_ns = Some(command.time_ns);
         Ok(())

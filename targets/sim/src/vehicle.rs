@@ -3,22 +3,14 @@
 
 use firmware_core::geometry::{exp_so3, yaw_of_x_axis, Pose};
 use firmware_core::nalgebra::{Matrix3, Translation3, UnitQuaternion, Vector3};
-use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
+use shm_schemas::{vehicle_flags, CommandFrame, CommandRefusal, VehicleState, VelocityCommand};
 
 /// Why a command was not applied.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum VehicleError {
-    /// The command is in a frame this vehicle does not take.
-    #[error("this vehicle takes {expected:?}-frame commands, got frame {found}")]
-    WrongFrame {
-        /// The frame this vehicle takes.
-        expected: CommandFrame,
-        /// The command's `frame` value, which may name no frame.
-        found: u32,
-    },
-    /// A component is NaN or infinite.
-    #[error("the command is not finite")]
-    NonFinite,
+    /// The command is in another frame or not finite.
+    #[error(transparent)]
+    Refused(#[from] CommandRefusal),
     /// The step is negative or not finite.
     #[error("the time step is not finite and non-negative")]
     BadTimeStep,
@@ -53,21 +45,7 @@ fn check_command(
     if !(dt_s.is_finite() && dt_s >= 0.0) {
         return Err(VehicleError::BadTimeStep);
     }
-    if cmd.frame != expected {
-        return Err(VehicleError::WrongFrame {
-            expected,
-            found: cmd.frame,
-        });
-    }
-    if !cmd
-        .linear_m_s
-        .iter()
-        .chain(cmd.angular_rad_s.iter())
-        .all(|v| v.is_finite())
-    {
-        return Err(VehicleError::NonFinite);
-    }
-    Ok(())
+    Ok(cmd.check_for(expected)?)
 }
 
 fn pose_state(
@@ -370,17 +348,17 @@ mod tests {
         );
         assert_eq!(
             cam.apply(&cmd(CommandFrame::Body, [0.0; 3], [0.0; 3]), 0.1),
-            Err(VehicleError::WrongFrame {
+            Err(VehicleError::Refused(CommandRefusal::WrongFrame {
                 expected: CommandFrame::Camera,
                 found: CommandFrame::Body.code()
-            })
+            }))
         );
         assert_eq!(
             cam.apply(
                 &cmd(CommandFrame::Camera, [f64::NAN, 0.0, 0.0], [0.0; 3]),
                 0.1
             ),
-            Err(VehicleError::NonFinite)
+            Err(VehicleError::Refused(CommandRefusal::NonFinite))
         );
     }
 
