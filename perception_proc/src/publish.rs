@@ -1,10 +1,9 @@
 //! Publishing [`KeypointFrame`]s on iceoryx2 (`crossvs/keypoints`), latest wins.
 //!
-//! The service is opened as it exists (whoever created it chose its settings) or, if it
-//! does not exist yet, created with [`KEYPOINTS_SERVICE_SETTINGS`]: safe overflow on (a full
-//! subscriber buffer drops its *oldest* frame, the publisher never blocks), a subscriber
-//! buffer of [`KeypointServiceSettings::subscriber_buffer`] frames, and a history of one
-//! frame so a late subscriber starts from the newest frame. The publisher itself never
+//! The service is opened or created with `shm_schemas::keypoints_service`'s settings, the
+//! ones every process uses: safe overflow on (a full subscriber buffer drops its *oldest*
+//! frame, the publisher never blocks), a subscriber buffer of one frame, and a history of
+//! one frame so a late subscriber starts from the newest frame. The publisher itself never
 //! waits: when a subscriber's buffer is full and the service does not overflow, the frame is
 //! discarded for that subscriber.
 
@@ -14,27 +13,6 @@ use iceoryx2::prelude::*;
 use shm_schemas::KeypointFrame;
 
 use crate::clock::monotonic_ns;
-
-/// Settings used when this process creates the keypoint service.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct KeypointServiceSettings {
-    /// Frames each subscriber can hold unread before the oldest is overwritten.
-    pub subscriber_buffer: usize,
-    /// Frames a newly connected subscriber receives from the past.
-    pub history: usize,
-    /// Subscribers the service admits.
-    pub max_subscribers: usize,
-    /// Publishers the service admits.
-    pub max_publishers: usize,
-}
-
-/// What [`KeypointPublisher::new`] creates the service with.
-pub const KEYPOINTS_SERVICE_SETTINGS: KeypointServiceSettings = KeypointServiceSettings {
-    subscriber_buffer: 1,
-    history: 1,
-    max_subscribers: 8,
-    max_publishers: 2,
-};
 
 /// Why publishing failed.
 #[derive(Debug, thiserror::Error)]
@@ -115,7 +93,8 @@ impl KeypointPublisher {
             .map_err(|e| ipc_err("node creation")(&e))?;
         // A perception process killed earlier leaves its publisher behind; free its slot.
         let _ = node.try_cleanup_dead_nodes();
-        let service = open_or_create(&node, &name)?;
+        let service = shm_schemas::keypoints_service::open_or_create(&node, &name)
+            .map_err(|e| ipc_err("service open")(&e))?;
         let publisher = service
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
@@ -183,52 +162,4 @@ impl KeypointPublisher {
     pub fn stats(&self) -> PublishStats {
         self.stats
     }
-}
-
-/// Opens the service as it is, or creates it with [`KEYPOINTS_SERVICE_SETTINGS`]; a
-/// creation race with another process falls back to opening.
-fn open_or_create(
-    node: &Node<ipc::Service>,
-    name: &ServiceName,
-) -> Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc::Service,
-        KeypointFrame,
-        (),
-    >,
-    PublishError,
-> {
-    use iceoryx2::service::builder::publish_subscribe::{
-        PublishSubscribeCreateError, PublishSubscribeOpenError,
-    };
-    let s = KEYPOINTS_SERVICE_SETTINGS;
-    for _ in 0..3 {
-        match node
-            .service_builder(name)
-            .publish_subscribe::<KeypointFrame>()
-            .open()
-        {
-            Ok(service) => return Ok(service),
-            Err(PublishSubscribeOpenError::DoesNotExist) => {}
-            Err(e) => return Err(ipc_err("service open")(&e)),
-        }
-        match node
-            .service_builder(name)
-            .publish_subscribe::<KeypointFrame>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(s.subscriber_buffer)
-            .history_size(s.history)
-            .max_subscribers(s.max_subscribers)
-            .max_publishers(s.max_publishers)
-            .create()
-        {
-            Ok(service) => return Ok(service),
-            Err(PublishSubscribeCreateError::AlreadyExists) => continue,
-            Err(e) => return Err(ipc_err("service creation")(&e)),
-        }
-    }
-    Err(PublishError::Iceoryx2 {
-        stage: "service open",
-        reason: "the service kept appearing and disappearing".into(),
-    })
 }

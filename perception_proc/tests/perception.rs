@@ -965,17 +965,7 @@ fn publisher_process_to_subscriber_over_iceoryx2() {
     set_log_level(LogLevel::Error);
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let name: ServiceName = service.as_str().try_into().unwrap();
-    let s = perception_proc::publish::KEYPOINTS_SERVICE_SETTINGS;
-    let svc = node
-        .service_builder(&name)
-        .publish_subscribe::<KeypointFrame>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(s.subscriber_buffer)
-        .history_size(s.history)
-        .max_subscribers(s.max_subscribers)
-        .max_publishers(s.max_publishers)
-        .open_or_create()
-        .unwrap();
+    let svc = shm_schemas::keypoints_service::open_or_create(&node, &name).unwrap();
     let subscriber = svc.subscriber_builder().create().unwrap();
 
     let lib = common::ort_lib();

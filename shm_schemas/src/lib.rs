@@ -719,6 +719,47 @@ pub mod frames_service {
     }
 }
 
+/// The keypoint service (`<prefix>/keypoints`, [`KeypointFrame`]): one set of settings
+/// whichever process creates it (perception's publisher, the servo's subscriber, the
+/// synthetic camera, a test), so its behaviour does not depend on which starts first.
+pub mod keypoints_service {
+    /// Frames a subscriber holds unread; the service overflows safely, so a slow reader
+    /// gets the newest frame (latest wins).
+    pub const SUBSCRIBER_BUFFER: usize = 1;
+    /// Frames a newly connected subscriber receives from the past (the newest).
+    pub const HISTORY: usize = 1;
+    /// Subscribers the service admits (the servo, monitors, recorders).
+    pub const MAX_SUBSCRIBERS: usize = 8;
+    /// Publishers the service admits (a perception process and its restart).
+    pub const MAX_PUBLISHERS: usize = 2;
+    /// A full subscriber buffer drops its oldest frame; the publisher never blocks.
+    pub const SAFE_OVERFLOW: bool = true;
+
+    /// The keypoint service `name` with these settings, opened as it exists or created:
+    /// the one way every process reaches it.
+    #[cfg(feature = "iceoryx2")]
+    pub fn open_or_create(
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        name: &iceoryx2::prelude::ServiceName,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            iceoryx2::prelude::ipc::Service,
+            super::KeypointFrame,
+            (),
+        >,
+        iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+    > {
+        node.service_builder(name)
+            .publish_subscribe::<super::KeypointFrame>()
+            .enable_safe_overflow(SAFE_OVERFLOW)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .history_size(HISTORY)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_publishers(MAX_PUBLISHERS)
+            .open_or_create()
+    }
+}
+
 /// One camera image with its capture time: an 856 x 480 RGB8 frame of the Bebop 2 (or a
 /// smaller image in the first `stride_bytes * height_px` bytes of `pixels`).
 ///

@@ -341,8 +341,7 @@ fn perception_publishing_garbage_at_full_rate_is_rejected_and_the_loop_keeps_its
     f.perception.kill();
     let node = crossvs_servo::ipc::create_node(&format!("garbage-{}", std::process::id())).unwrap();
     let publisher =
-        crossvs_servo::ipc::publisher::<KeypointFrame>(&node, &format!("{}/keypoints", f.prefix))
-            .unwrap();
+        crossvs_servo::ipc::keypoint_publisher(&node, &format!("{}/keypoints", f.prefix)).unwrap();
     let before = f.telemetry.latest.expect("telemetry before the garbage");
     let t_start = monotonic_ns();
     let mut sent = 0u64;

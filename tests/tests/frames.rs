@@ -221,16 +221,7 @@ fn rendered_frames_reach_perception_bit_identical_with_their_capture_times() {
     let keypoints_service = format!("{prefix}/keypoints");
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
     let name: ServiceName = keypoints_service.as_str().try_into().unwrap();
-    let s = perception_proc::publish::KEYPOINTS_SERVICE_SETTINGS;
-    let keypoints = node
-        .service_builder(&name)
-        .publish_subscribe::<KeypointFrame>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(s.subscriber_buffer)
-        .history_size(s.history)
-        .max_subscribers(s.max_subscribers)
-        .max_publishers(s.max_publishers)
-        .open_or_create()
+    let keypoints = shm_schemas::keypoints_service::open_or_create(&node, &name)
         .unwrap()
         .subscriber_builder()
         .create()

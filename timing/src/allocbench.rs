@@ -22,7 +22,7 @@ use crossvs_sim::scenario::Scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use shm_schemas::{KeypointFrame, Telemetry};
+use shm_schemas::Telemetry;
 
 use crate::alloc_count::{count_allocations, AllocCounts};
 use crate::coretick::{self, LoopError};
@@ -149,7 +149,7 @@ pub fn host_loop(
     let mut ports = ServoPorts::open("crossvs-timing-alloc", &names, true, false)?;
     // Perception's side and the telemetry consumer, on a node of their own.
     let peer = crossvs_servo::ipc::create_node("crossvs-timing-alloc-peer")?;
-    let keypoints_out = crossvs_servo::ipc::publisher::<KeypointFrame>(&peer, &names.keypoints)?;
+    let keypoints_out = crossvs_servo::ipc::keypoint_publisher(&peer, &names.keypoints)?;
     let telemetry_in = crossvs_servo::ipc::subscriber::<Telemetry>(&peer, &names.telemetry)?;
 
     let servo = coretick::build_servo(scenario)?;

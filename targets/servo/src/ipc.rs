@@ -1,6 +1,8 @@
 //! iceoryx2 ports of the servo process: KeypointFrames in, Telemetry and (in simulation)
-//! GroundTruthPose out. Services use iceoryx2's default QoS so that any process opening
-//! them (perception, monitors, the synthetic camera) agrees.
+//! GroundTruthPose out. The keypoint service has its settings in
+//! `shm_schemas::keypoints_service` ([`keypoint_subscriber`], [`keypoint_publisher`]); the
+//! others use iceoryx2's default QoS, so that any process opening them (monitors, the
+//! simulator) agrees.
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -70,6 +72,32 @@ pub fn publisher<T: ShmMessage + ZeroCopySend + 'static>(
         .open_or_create()
         .map_err(|e| setup(format!("service `{name}`"), e))?;
     service
+        .publisher_builder()
+        .create()
+        .map_err(|e| setup(format!("publisher on `{name}`"), e))
+}
+
+/// Subscribes to the keypoint service `name` (`shm_schemas::keypoints_service`'s
+/// settings, whoever creates it).
+pub fn keypoint_subscriber(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<Subscriber<ipc::Service, KeypointFrame, ()>, IpcError> {
+    shm_schemas::keypoints_service::open_or_create(node, &service_name(name)?)
+        .map_err(|e| setup(format!("service `{name}`"), e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| setup(format!("subscriber on `{name}`"), e))
+}
+
+/// A publisher on the keypoint service `name` (`shm_schemas::keypoints_service`'s
+/// settings): what a perception process, or a test standing in for one, sends on.
+pub fn keypoint_publisher(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<Publisher<ipc::Service, KeypointFrame, ()>, IpcError> {
+    shm_schemas::keypoints_service::open_or_create(node, &service_name(name)?)
+        .map_err(|e| setup(format!("service `{name}`"), e))?
         .publisher_builder()
         .create()
         .map_err(|e| setup(format!("publisher on `{name}`"), e))
@@ -280,7 +308,7 @@ impl ServoPorts {
         commands: bool,
     ) -> Result<Self, IpcError> {
         let node = create_node(node_name)?;
-        let keypoints = subscriber::<KeypointFrame>(&node, &names.keypoints)?;
+        let keypoints = keypoint_subscriber(&node, &names.keypoints)?;
         let out = OutputThread::start(node_name, names, ground_truth, commands)?;
         Ok(Self {
             node,

@@ -265,16 +265,14 @@ pub fn run_lockstep(o: &LockstepOptions) -> Result<LockstepOutcome, DemoError> {
         .create()
         .map_err(|e| ipc(format!("publisher on `{frames_name}`: {e:?}")))?;
     let keypoints_name = format!("{}/keypoints", o.prefix);
-    let keypoint_service = node
-        .service_builder(
-            &keypoints_name
-                .as_str()
-                .try_into()
-                .map_err(|e| ipc(format!("service name `{keypoints_name}`: {e:?}")))?,
-        )
-        .publish_subscribe::<KeypointFrame>()
-        .open_or_create()
-        .map_err(|e| ipc(format!("iceoryx2 service `{keypoints_name}`: {e:?}")))?;
+    let keypoint_service = shm_schemas::keypoints_service::open_or_create(
+        &node,
+        &keypoints_name
+            .as_str()
+            .try_into()
+            .map_err(|e| ipc(format!("service name `{keypoints_name}`: {e:?}")))?,
+    )
+    .map_err(|e| ipc(format!("iceoryx2 service `{keypoints_name}`: {e:?}")))?;
     let keypoints = keypoint_service
         .subscriber_builder()
         .create()

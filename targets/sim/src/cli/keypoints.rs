@@ -98,10 +98,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     let node = camera_loop::node(&args.node_name)?;
     let (gt_name, ground_truth) = camera_loop::ground_truth_subscriber(&node, &args.camera)?;
     let kp_name = args.camera.service_name("keypoints");
-    let publisher = camera_loop::service::<KeypointFrame>(&node, &kp_name)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("publisher on `{kp_name}`: {e:?}"))?;
+    let publisher = crossvs_servo::ipc::keypoint_publisher(&node, &kp_name)?;
     eprintln!(
         "crossvs-sim keypoints: {} at {:.1} Hz, latency {:.1} ms, `{gt_name}` -> `{kp_name}`",
         scenario.target.model.name,
