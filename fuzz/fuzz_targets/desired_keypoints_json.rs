@@ -1,7 +1,8 @@
 //! The desired-keypoints JSON (`desired.keypoints` in a servo config, written by
 //! `crossvs-perception desired`): parsed, checked and solved by PnP on the source car with
 //! the fixed configuration's camera (`ConfigFile::desired_from_json`, the path
-//! `load_inputs` takes). Round trip: a parsed file serialised again parses to the same JSON.
+//! `load_inputs` takes). Round trip: a file the loader accepts (`from_json_str`), written
+//! again, is accepted again with the same JSON.
 #![no_main]
 
 use crossvs_fuzz::fixed_config;
@@ -33,10 +34,10 @@ fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
-    if let Ok(json) = serde_json::from_str::<DesiredKeypointsJson>(text) {
+    if let Ok(json) = DesiredKeypointsJson::from_json_str(text, "fuzz.json") {
         let written = serde_json::to_value(&json).expect("serialises");
-        let again: DesiredKeypointsJson =
-            serde_json::from_str(&written.to_string()).expect("parses again");
+        let again = DesiredKeypointsJson::from_json_str(&written.to_string(), "written")
+            .expect("what was accepted, written again, is accepted again");
         let again = serde_json::to_value(&again).expect("serialises");
         assert!(close(&again, &written), "{again} / {written}");
     }

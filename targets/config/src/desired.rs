@@ -186,6 +186,28 @@ impl DesiredKeypoints {
                 format!("{n} keypoints, at most {MAX_KEYPOINTS}"),
             ));
         }
+        // A number too large for its f32 reads as infinity and would be written back as
+        // `null`, a file that no longer loads: every float must be finite, the
+        // confidences in [0, 1].
+        let unit = |v: f32| (0.0..=1.0).contains(&v);
+        if let Some(t) = self.confidence_threshold.filter(|t| !unit(*t)) {
+            return Err(ConfigError::field(
+                FIELD,
+                format!("confidence_threshold {t} is not in [0, 1]"),
+            ));
+        }
+        if let Some(b) = &self.bbox {
+            let v = [b.x_min_px, b.y_min_px, b.x_max_px, b.y_max_px, b.score];
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(ConfigError::field(FIELD, "bbox is not finite"));
+            }
+        }
+        if let Some(b) = &self.crop_box {
+            let v = [b.x_min_px, b.y_min_px, b.x_max_px, b.y_max_px];
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(ConfigError::field(FIELD, "crop_box is not finite"));
+            }
+        }
         let mut frame = KeypointFrame {
             schema_version: SCHEMA_VERSION,
             image_width_px: self.image_width_px,
@@ -203,6 +225,15 @@ impl DesiredKeypoints {
                 ));
             }
             seen[index] = true;
+            if !unit(k.confidence) {
+                return Err(ConfigError::field(
+                    FIELD,
+                    format!(
+                        "keypoint {index}: confidence {} is not in [0, 1]",
+                        k.confidence
+                    ),
+                ));
+            }
             if k.detected {
                 if !(k.u_px.is_finite() && k.v_px.is_finite()) {
                     return Err(ConfigError::field(
@@ -277,5 +308,38 @@ mod tests {
         let unknown = WRITTEN.replace("\"model\"", "\"modle\"");
         let e = DesiredKeypoints::from_json_str(&unknown, "t").unwrap_err();
         assert!(e.to_string().contains("modle"), "{e}");
+        // Out-of-range and overflowing numbers.
+        for (from, to) in [
+            ("\"confidence\": 0.8", "\"confidence\": 1.5"),
+            ("\"confidence\": 0.87", "\"confidence\": -0.1"),
+            (
+                "\"confidence_threshold\": 0.3",
+                "\"confidence_threshold\": 2.0",
+            ),
+            ("\"score\": 0.9", "\"score\": 1e39"),
+        ] {
+            assert!(WRITTEN.contains(from), "{from}");
+            let bad = WRITTEN.replace(from, to);
+            assert_eq!(field(&bad).as_deref(), Some(FIELD), "{to}");
+        }
+    }
+
+    /// Fuzzing regression (target `desired_keypoints_json`, the input kept in
+    /// `tests/fuzz_regressions/`): a confidence of 1.3e39 read as an f32 is infinity, which
+    /// the file was accepted with and written back as `null`, a file that no longer loads.
+    #[test]
+    fn a_confidence_too_large_for_an_f32_is_refused() {
+        let input = include_str!("../tests/fuzz_regressions/desired_keypoints_json-f32-overflow");
+        assert!(input.contains("1333333333333333333333333333333333333333.0"));
+        let e = DesiredKeypoints::from_json_str(input, "t").unwrap_err();
+        assert_eq!(e.field_name(), Some(FIELD));
+        assert!(
+            e.to_string().contains("confidence inf is not in [0, 1]"),
+            "{e}"
+        );
+        // Every file that loads is written as one that loads again, the same.
+        let good = DesiredKeypoints::from_json_str(WRITTEN, "t").unwrap();
+        let text = serde_json::to_string_pretty(&good).unwrap();
+        assert_eq!(DesiredKeypoints::from_json_str(&text, "t").unwrap(), good);
     }
 }
