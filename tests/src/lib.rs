@@ -643,9 +643,7 @@ pub fn servo_summary(output: &str) -> Option<(u64, u64, u64)> {
 }
 
 /// CLOCK_MONOTONIC, ns: the clock every crossvs process stamps with.
-pub fn monotonic_ns() -> u64 {
-    crossvs_servo::rate::monotonic_ns()
-}
+pub use crossvs_clock::monotonic_ns;
 
 /// A flight of [`FAST_4DOF_SCENARIO`] as separate processes: `crossvs-servo run` (the
 /// simulated vehicle in the servo, or the Bebop link to `crossvs-bebop-emu`) and the
