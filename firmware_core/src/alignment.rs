@@ -52,9 +52,9 @@ pub struct Alignment {
     /// Keypoints that took part.
     pub keypoints_used: u32,
     /// How far the alignment can be off, canonical units (1 = the mean wheel distance
-    /// from the centre): 0 for the protocol on a complete set, the symmetry plane's residual
-    /// for a completed one, the fit's weighted RMS residual plus the category's shape spread
-    /// for a template fit.
+    /// from the centre): the symmetry plane's residual for the protocol (0 where no plane
+    /// fits, as on a lone protocol set) and for a completed set, the fit's weighted RMS
+    /// residual plus the category's shape spread for a template fit.
     pub uncertainty: f64,
 }
 
@@ -397,14 +397,21 @@ pub fn align(
     up: Option<&Vector3<f64>>,
 ) -> Result<Alignment, AlignmentError> {
     let protocol = &category.canonical;
+    let plane = fit_symmetry_plane(set, category.symmetry_pairs, category.lengthwise_pairs, up);
     if protocol.is_satisfied_by(set) {
         match canonical_alignment(set, protocol) {
-            Ok(a) => return Ok(a),
+            // Exact on these points; a map with one point misplaced is no longer
+            // mirror-symmetric, and the plane's residual says by how much.
+            Ok(mut a) => {
+                if let Some(plane) = &plane {
+                    a.uncertainty = plane.residual_rms * a.canonical_from_object.scaling();
+                }
+                return Ok(a);
+            }
             Err(AlignmentError::Degenerate) => {}
             Err(e) => return Err(e),
         }
     }
-    let plane = fit_symmetry_plane(set, category.symmetry_pairs, category.lengthwise_pairs, up);
     let completed = match &plane {
         Some(plane) => complete_by_symmetry(set, category.symmetry_pairs, plane).0,
         None => *set,
@@ -645,7 +652,17 @@ mod tests {
             let full = symmetric_car(yaw, at);
             let whole = align(&full, &CAR, &EMPTY_KEYPOINT_SET, Some(&up)).unwrap();
             assert_eq!(whole.method, AlignmentMethod::Protocol);
-            assert_eq!(whole.uncertainty, 0.0);
+            assert!(whole.uncertainty < 1e-12, "{whole:?}");
+            // One wheel of the map 30 cm off: still the protocol, no longer symmetric.
+            let mut bent = full;
+            bent[0] = bent[0].map(|p| p + Vector3::new(0.0, 0.3, 0.0));
+            let a = align(&bent, &CAR, &EMPTY_KEYPOINT_SET, Some(&up)).unwrap();
+            assert_eq!(a.method, AlignmentMethod::Protocol);
+            let moved_canonical = 0.3 * a.canonical_from_object.scaling();
+            assert!(
+                a.uncertainty > 0.2 * moved_canonical && a.uncertainty < moved_canonical,
+                "{a:?}"
+            );
             // The template: this car's own canonical shape, so a fit to it is exact too.
             let template = transform_set(&whole.canonical_from_object, &full);
             let keep = |ids: &[usize]| {

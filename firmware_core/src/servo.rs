@@ -35,6 +35,10 @@ use crate::reconstruction::{
 };
 use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane};
 
+/// A firm alignment is at most this uncertain (canonical units, 1 = the mean wheel
+/// distance from the centre: about 1.6 m of a car, so 0.15 is some 25 cm). A less firm
+/// one does not replace a firmer one, and the servo does not call a goal it places reached.
+const MAX_FIRM_ALIGNMENT_UNCERTAINTY: f64 = 0.15;
 /// A search ends when the optical axis is this close to the last sighting's heading.
 const SEARCH_DONE_RAD: f64 = 0.05;
 /// How far round the standoff disc one detour waypoint leads (radians).
@@ -644,16 +648,14 @@ impl Servo {
         } else {
             None
         };
-        match (by_all, by_confident) {
-            (Some(a), _) => {
-                self.last_alignment = Some(a);
-                self.aligned_on_confident = false;
-            }
-            (None, Some(a)) => {
-                self.last_alignment = Some(a);
-                self.aligned_on_confident = true;
-            }
-            (None, None) => {}
+        let (candidate, on_confident) = match (by_all, by_confident) {
+            (Some(a), _) => (a, false),
+            (None, Some(a)) => (a, true),
+            (None, None) => return,
+        };
+        if replaces(self.last_alignment.as_ref(), &candidate) {
+            self.last_alignment = Some(candidate);
+            self.aligned_on_confident = on_confident;
         }
     }
 
@@ -688,7 +690,8 @@ impl Servo {
             self.error_filter.position_m(),
             self.error_filter.angle_rad(),
         );
-        if position < threshold && angle < self.config.converged_rotation_rad {
+        let firm = alignment.uncertainty <= MAX_FIRM_ALIGNMENT_UNCERTAINTY;
+        if firm && position < threshold && angle < self.config.converged_rotation_rad {
             let since = *self.converged_since_ns.get_or_insert(now_ns);
             if now_ns.saturating_sub(since) >= self.config.converged_dwell_ns {
                 self.state = ServoState::Converged;
@@ -712,6 +715,21 @@ impl Servo {
             Some(p)
         } else {
             None
+        }
+    }
+}
+
+/// Whether `candidate` takes the place of the `current` alignment. A misplaced keypoint
+/// in the map (a detection on the wrong wheel, triangulated) can make the map's alignment
+/// jump by metres; such a map is no longer mirror-symmetric, so its alignment says it is
+/// uncertain. One that uncertain replaces only a more uncertain one: the servo keeps
+/// flying on the firmer frame it had.
+fn replaces(current: Option<&Alignment>, candidate: &Alignment) -> bool {
+    match current {
+        None => true,
+        Some(current) => {
+            candidate.uncertainty <= MAX_FIRM_ALIGNMENT_UNCERTAINTY
+                || candidate.uncertainty <= current.uncertainty
         }
     }
 }

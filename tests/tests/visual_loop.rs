@@ -80,9 +80,17 @@ fn the_visual_loop_closes_the_error_against_the_ground_truth() {
     );
     assert!(
         r.final_position_error_m < 0.6 * r.initial_errors.position_m,
-        "final {} m of initial {} m",
+        "final {} m of initial {} m (state {:?}, the servo's estimate {:?} m, alignment {:?}, \
+         {} map points, {} frames in {} s; the run is in {})",
         r.final_position_error_m,
-        r.initial_errors.position_m
+        r.initial_errors.position_m,
+        r.final_state,
+        r.estimated_final_position_error_m,
+        r.final_alignment,
+        r.final_map_points,
+        r.frames_published,
+        r.duration_s,
+        dir.display()
     );
     assert!(
         r.final_yaw_error_deg.abs() < 0.6 * r.initial_errors.yaw_deg.abs(),
@@ -143,6 +151,7 @@ fn in_simulated_time_the_visual_loop_converges_and_flies_the_same_flight_twice()
                 model: model.clone(),
             },
             plots: false,
+            duration_s: None,
             frame_timeout: std::time::Duration::from_secs(30),
         })
         .expect("the lock-step visual run")

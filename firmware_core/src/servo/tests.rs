@@ -436,3 +436,29 @@ fn a_servo_low_over_the_ground_reports_the_floor() {
 /// The state machine one transition at a time, and the property test on plausible sequences.
 #[path = "transitions/mod.rs"]
 mod transitions;
+
+#[test]
+fn a_map_bent_by_a_misplaced_point_does_not_replace_a_firm_alignment() {
+    let up = Vector3::z();
+    let whole = car();
+    let firm = align(&whole, &CAR, &EMPTY_KEYPOINT_SET, Some(&up)).unwrap();
+    // The left front wheel triangulated a metre back (a detection on the wrong part of the
+    // car): the protocol still applies, exactly on the wrong point, and the map is no
+    // longer mirror-symmetric.
+    let mut bent = whole;
+    bent[0] = bent[0].map(|p| p + Vector3::new(0.0, 1.0, 0.0));
+    let wrong = align(&bent, &CAR, &EMPTY_KEYPOINT_SET, Some(&up)).unwrap();
+    assert_eq!(wrong.method, AlignmentMethod::Protocol);
+    // The mean car is mirror-symmetric to a few centimetres.
+    assert!(firm.uncertainty < 0.05, "{firm:?}");
+    assert!(
+        wrong.uncertainty > MAX_FIRM_ALIGNMENT_UNCERTAINTY,
+        "{wrong:?}"
+    );
+    assert!(!replaces(Some(&firm), &wrong));
+    assert!(replaces(Some(&wrong), &firm));
+    // With nothing firmer, the servo flies on what it has.
+    assert!(replaces(None, &wrong));
+    // A firm alignment takes the place of another firm one: the map firms up.
+    assert!(replaces(Some(&firm), &firm));
+}

@@ -52,6 +52,8 @@ pub struct LockstepOptions {
     pub visual: VisualOptions,
     /// Draw the PNG plots.
     pub plots: bool,
+    /// Longest flight, simulated seconds (default: the scenario's `duration_s`).
+    pub duration_s: Option<f64>,
     /// Longest wait for perception's keypoints of one frame; a frame not answered in
     /// time is counted and the servo gets no keypoints from it.
     pub frame_timeout: Duration,
@@ -246,7 +248,10 @@ pub fn run_lockstep(o: &LockstepOptions) -> Result<LockstepOutcome, DemoError> {
             o.visual.perception_bin.clone(),
         ));
     }
-    let file = ScenarioFile::load(&o.scenario)?;
+    let mut file = ScenarioFile::load(&o.scenario)?;
+    if let Some(d) = o.duration_s {
+        file.duration_s = d;
+    }
     let scenario = file.resolve(o.scenario.parent().unwrap_or(Path::new(".")))?;
     let scenario_copy = o.out.join("scenario.toml");
     if scenario_copy != o.scenario {

@@ -147,6 +147,7 @@ pub fn run_paired_trial(
                     prefix,
                     visual: visual.clone(),
                     plots: *plots,
+                    duration_s: None,
                     frame_timeout: *frame_timeout,
                 })
                 .map(|o| o.result),

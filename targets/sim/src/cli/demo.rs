@@ -24,7 +24,7 @@ pub struct Args {
     /// Servo loop rate, Hz (default: the scenario's tick rate).
     #[arg(long)]
     rate_hz: Option<f64>,
-    /// Longest run, seconds (default: the scenario's duration).
+    /// Longest run, seconds (simulated with --lockstep; default: the scenario's duration).
     #[arg(long)]
     duration_s: Option<f64>,
     /// Skip the PNG plots.
@@ -147,6 +147,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
             prefix: options.prefix.clone(),
             visual: visual.clone(),
             plots: options.plots,
+            duration_s: options.duration_s,
             frame_timeout: std::time::Duration::from_secs(10),
         })?;
         let r = &o.result;
