@@ -453,13 +453,7 @@ fn bench_cmd(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    crossvs_log::init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(a) => run(a),

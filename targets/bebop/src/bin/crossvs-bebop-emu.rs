@@ -241,13 +241,7 @@ mod truth {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    crossvs_log::init();
     if !(args.navdata_hz > 0.0 && args.navdata_hz <= 100.0) {
         return Err("--navdata-hz must be in (0, 100]".into());
     }

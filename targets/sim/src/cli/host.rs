@@ -28,13 +28,7 @@ pub struct VehicleArgs {
 /// What every process that hosts servo code sets up: its log lines on stderr (`RUST_LOG`,
 /// default info) and iceoryx2's logger quietened.
 pub fn init_logging() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .try_init();
+    crossvs_log::init();
     crossvs_servo::ipc::quiet_iceoryx2();
 }
 
