@@ -21,7 +21,7 @@ use nalgebra::{Matrix3, Point3, Similarity3, Translation3, UnitQuaternion, Vecto
 
 use crate::category::{AxisRule, CanonicalProtocol, CategoryModel, KeypointSet, ScaleRule};
 use crate::geometry::rotation_from_matrix;
-use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane, one_side_plane};
+use crate::symmetry::{complete_by_symmetry, fit_symmetry_plane, one_side_plane, SymmetryPlane};
 
 /// Iteration cap of the 3x3 SVD: it converges in a handful on any finite input, and must
 /// not spin on extreme ones.
@@ -404,7 +404,7 @@ pub fn align(
             // mirror-symmetric, and the plane's residual says by how much.
             Ok(mut a) => {
                 if let Some(plane) = &plane {
-                    a.uncertainty = plane.residual_rms * a.canonical_from_object.scaling();
+                    a.uncertainty = asymmetry(plane, &a);
                 }
                 return Ok(a);
             }
@@ -420,7 +420,7 @@ pub fn align(
         if protocol.is_satisfied_by(&completed) {
             if let Ok(mut a) = canonical_alignment(&completed, protocol) {
                 a.method = AlignmentMethod::Symmetry;
-                a.uncertainty = plane.residual_rms * a.canonical_from_object.scaling();
+                a.uncertainty = asymmetry(&plane, &a);
                 return Ok(a);
             }
         }
@@ -469,6 +469,12 @@ pub fn align(
         fit.uncertainty = libm::sqrt(fit.uncertainty * fit.uncertainty + spread / total);
     }
     Ok(fit)
+}
+
+/// How far the set the plane was fitted to is from mirror-symmetric, in the canonical
+/// units of `a`.
+fn asymmetry(plane: &SymmetryPlane, a: &Alignment) -> f64 {
+    plane.residual_rms * a.canonical_from_object.scaling()
 }
 
 /// Half the distance between the template's left and right lengthwise pairs over their

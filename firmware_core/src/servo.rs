@@ -690,8 +690,8 @@ impl Servo {
             self.error_filter.position_m(),
             self.error_filter.angle_rad(),
         );
-        let firm = alignment.uncertainty <= MAX_FIRM_ALIGNMENT_UNCERTAINTY;
-        if firm && position < threshold && angle < self.config.converged_rotation_rad {
+        if is_firm(alignment) && position < threshold && angle < self.config.converged_rotation_rad
+        {
             let since = *self.converged_since_ns.get_or_insert(now_ns);
             if now_ns.saturating_sub(since) >= self.config.converged_dwell_ns {
                 self.state = ServoState::Converged;
@@ -727,11 +727,13 @@ impl Servo {
 fn replaces(current: Option<&Alignment>, candidate: &Alignment) -> bool {
     match current {
         None => true,
-        Some(current) => {
-            candidate.uncertainty <= MAX_FIRM_ALIGNMENT_UNCERTAINTY
-                || candidate.uncertainty <= current.uncertainty
-        }
+        Some(current) => is_firm(candidate) || candidate.uncertainty <= current.uncertainty,
     }
+}
+
+/// Whether an alignment is firm enough to replace any other and to call a goal reached.
+fn is_firm(a: &Alignment) -> bool {
+    a.uncertainty <= MAX_FIRM_ALIGNMENT_UNCERTAINTY
 }
 
 /// The empty keypoint set, re-exported for hosts building models.
