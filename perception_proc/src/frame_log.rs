@@ -13,7 +13,7 @@
 //! capture-to-publish latency; the JPEG encoding takes the loop's time between frames.
 
 use std::collections::BTreeMap;
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
@@ -34,11 +34,14 @@ pub const JPEG_QUALITY: i32 = 85;
 /// Why the frame log failed.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameLogError {
-    /// A file is already at the path.
-    #[error("frame log {path} already exists: a log is never overwritten; give another path")]
-    Exists {
+    /// The file could not be created (one is already at the path: a log is never
+    /// overwritten; or the file system refused).
+    #[error("frame log {path}: {source}")]
+    Create {
         /// The file.
         path: PathBuf,
+        /// Why.
+        source: crossvs_log::file::NewFileError,
     },
     /// File I/O.
     #[error("frame log {path}: {source}")]
@@ -80,19 +83,10 @@ pub struct FrameLog {
 impl FrameLog {
     /// Creates the file (refusing one that exists) and its channels.
     pub fn create(path: &Path) -> Result<Self, FrameLogError> {
-        let file = OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(|source| match source.kind() {
-                std::io::ErrorKind::AlreadyExists => FrameLogError::Exists {
-                    path: path.to_path_buf(),
-                },
-                _ => FrameLogError::Io {
-                    path: path.to_path_buf(),
-                    source,
-                },
-            })?;
+        let file = crossvs_log::file::create_new(path).map_err(|source| FrameLogError::Create {
+            path: path.to_path_buf(),
+            source,
+        })?;
         let m = |source| FrameLogError::Mcap {
             path: path.to_path_buf(),
             source,

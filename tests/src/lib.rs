@@ -200,25 +200,13 @@ pub fn write_scenario(dir: &Path, top_level: &str) -> PathBuf {
 /// Demo options for a test: the scenario, a unique prefix, the built binaries, no plots.
 pub fn demo_options(test: &str, scenario: PathBuf, out: PathBuf) -> crossvs_sim::demo::DemoOptions {
     let b = binaries();
-    crossvs_sim::demo::DemoOptions {
+    crossvs_sim::demo::DemoOptions::new(
         scenario,
         out,
-        prefix: unique_prefix(test),
-        servo_bin: b.servo.clone(),
-        sim_bin: b.sim.clone(),
-        rate_hz: None,
-        duration_s: None,
-        plots: false,
-        kill_perception_at_s: None,
-        restart_after_s: 2.0,
-        perception_args: Vec::new(),
-        progress: false,
-        realtime: crossvs_servo::rate::RealtimeOptions::default(),
-        vehicle_process: false,
-        bebop_emulator: None,
-        pcmd_on_new_setpoint: false,
-        visual: None,
-    }
+        unique_prefix(test),
+        b.servo.clone(),
+        b.sim.clone(),
+    )
 }
 
 /// What `crossvs-servo replay LOG` said.

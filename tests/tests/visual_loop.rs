@@ -152,6 +152,7 @@ fn in_simulated_time_the_visual_loop_converges_and_flies_the_same_flight_twice()
             },
             plots: false,
             duration_s: None,
+            rate_hz: None,
             frame_timeout: std::time::Duration::from_secs(30),
         })
         .expect("the lock-step visual run")

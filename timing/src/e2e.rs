@@ -33,7 +33,6 @@
 use std::path::{Path, PathBuf};
 
 use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
-use crossvs_servo::rate::RealtimeOptions;
 use crossvs_sim::demo::{run_demo, DemoError, DemoOptions, VisualOptions};
 use serde::Serialize;
 
@@ -313,32 +312,24 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         if from_pixels {
             dir = out.join(format!("{}-visual", run_folder(rate_hz, early)));
         }
+        let scenario = if from_pixels {
+            visual_scenario.clone()
+        } else {
+            scenario.clone()
+        };
+        let prefix = format!(
+            "crossvs-timing/e2e/{}-{}",
+            std::process::id(),
+            crate::clock::monotonic_ns()
+        );
         let options = DemoOptions {
-            scenario: if from_pixels {
-                visual_scenario.clone()
-            } else {
-                scenario.clone()
-            },
-            out: dir,
-            prefix: format!(
-                "crossvs-timing/e2e/{}-{}",
-                std::process::id(),
-                crate::clock::monotonic_ns()
-            ),
-            servo_bin: servo_bin.clone(),
-            sim_bin: sim_bin.clone(),
             rate_hz: Some(rate_hz),
             duration_s: Some(config.duration_s),
-            plots: false,
-            kill_perception_at_s: None,
-            restart_after_s: 2.0,
-            perception_args: Vec::new(),
-            progress: false,
-            realtime: RealtimeOptions::default(),
             vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
             bebop_emulator: emulator_bin.clone(),
             pcmd_on_new_setpoint: early,
             visual: if from_pixels { visual.clone() } else { None },
+            ..DemoOptions::new(scenario, dir, prefix, servo_bin.clone(), sim_bin.clone())
         };
         let outcome = run_demo(&options).map_err(|source| E2eError::Demo { rate_hz, source })?;
         let log = read_log(&outcome.flight_log)?;

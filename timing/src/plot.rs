@@ -67,6 +67,20 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(23, 190, 207),
 ];
 
+/// Draws the series' legend in the chart's corner and writes the picture.
+fn legend_and_write<'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    root: &DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>,
+) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'a> as DrawingBackend>::ErrorType>> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    root.present()
+}
+
 /// A histogram bin: (low ns, high ns, count).
 type Bin = (f64, f64, u64);
 
@@ -135,15 +149,7 @@ pub fn plot_distributions(
             .label(name.as_str())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|e| draw_err(&e))?;
-    root.present().map_err(|e| draw_err(&e))?;
-    Ok(())
+    legend_and_write(&mut chart, &root).map_err(|e| draw_err(&e))
 }
 
 /// Plots `(x, y)` series as lines with points (linear axes), for scaling tables.
@@ -193,13 +199,5 @@ pub fn plot_lines(
             .draw_series(pts.iter().map(|p| Circle::new(*p, 4, color.filled())))
             .map_err(|e| draw_err(&e))?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(|e| draw_err(&e))?;
-    root.present().map_err(|e| draw_err(&e))?;
-    Ok(())
+    legend_and_write(&mut chart, &root).map_err(|e| draw_err(&e))
 }

@@ -1,5 +1,8 @@
 //! How every crossvs process logs: `tracing`'s lines on stderr (stdout stays for results
-//! and tables), filtered by `RUST_LOG`, `info` when it is unset or unreadable.
+//! and tables), filtered by `RUST_LOG`, `info` when it is unset or unreadable; and how a
+//! process creates the files that record a run, never over another one ([`file`]).
+
+pub mod file;
 
 /// Installs the process's log subscriber; a second call, or one after another subscriber
 /// was installed (a test harness), changes nothing.

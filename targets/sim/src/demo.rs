@@ -204,6 +204,39 @@ pub struct DemoOptions {
     pub progress: bool,
 }
 
+impl DemoOptions {
+    /// A demo of `scenario` into `out` on iceoryx2 services under `prefix`, with the given
+    /// binaries: the simulated vehicle in the servo's process, projected keypoints, the
+    /// scenario's rate and duration, no plots, no faults, no status line.
+    pub fn new(
+        scenario: PathBuf,
+        out: PathBuf,
+        prefix: String,
+        servo_bin: PathBuf,
+        sim_bin: PathBuf,
+    ) -> Self {
+        Self {
+            scenario,
+            out,
+            prefix,
+            servo_bin,
+            sim_bin,
+            rate_hz: None,
+            duration_s: None,
+            plots: false,
+            kill_perception_at_s: None,
+            restart_after_s: 2.0,
+            perception_args: Vec::new(),
+            realtime: RealtimeOptions::default(),
+            vehicle_process: false,
+            bebop_emulator: None,
+            pcmd_on_new_setpoint: false,
+            visual: None,
+            progress: false,
+        }
+    }
+}
+
 /// The shipped keypoint model, in the repository.
 pub const MODEL: &str = "perception_proc/models/car_keypoints.onnx";
 
@@ -1264,24 +1297,14 @@ mod tests {
         )
         .unwrap();
         std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-        let options = |sim_bin: PathBuf| DemoOptions {
-            scenario: dir.join("none.toml"),
-            out: dir.join("out"),
-            prefix: "crossvs/test-bins".into(),
-            servo_bin: dir.join("crossvs-servo"),
-            sim_bin,
-            rate_hz: None,
-            duration_s: None,
-            plots: false,
-            kill_perception_at_s: None,
-            restart_after_s: 2.0,
-            perception_args: Vec::new(),
-            realtime: RealtimeOptions::default(),
-            vehicle_process: false,
-            bebop_emulator: None,
-            pcmd_on_new_setpoint: false,
-            visual: None,
-            progress: false,
+        let options = |sim_bin: PathBuf| {
+            DemoOptions::new(
+                dir.join("none.toml"),
+                dir.join("out"),
+                "crossvs/test-bins".into(),
+                dir.join("crossvs-servo"),
+                sim_bin,
+            )
         };
         let e = check_binaries(&options(fake.clone()))
             .unwrap_err()

@@ -54,6 +54,8 @@ pub struct LockstepOptions {
     pub plots: bool,
     /// Longest flight, simulated seconds (default: the scenario's `duration_s`).
     pub duration_s: Option<f64>,
+    /// Servo and vehicle tick rate, Hz (default: the scenario's `tick_rate_hz`).
+    pub rate_hz: Option<f64>,
     /// Longest wait for perception's keypoints of one frame; a frame not answered in
     /// time is counted and the servo gets no keypoints from it.
     pub frame_timeout: Duration,
@@ -251,6 +253,9 @@ pub fn run_lockstep(o: &LockstepOptions) -> Result<LockstepOutcome, DemoError> {
     let mut file = ScenarioFile::load(&o.scenario)?;
     if let Some(d) = o.duration_s {
         file.duration_s = d;
+    }
+    if let Some(r) = o.rate_hz {
+        file.tick_rate_hz = r;
     }
     let scenario = file.resolve(o.scenario.parent().unwrap_or(Path::new(".")))?;
     let scenario_copy = o.out.join("scenario.toml");

@@ -148,6 +148,7 @@ pub fn run_paired_trial(
                     visual: visual.clone(),
                     plots: *plots,
                     duration_s: None,
+                    rate_hz: None,
                     frame_timeout: *frame_timeout,
                 })
                 .map(|o| o.result),

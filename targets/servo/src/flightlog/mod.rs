@@ -71,22 +71,15 @@ pub use writer::{
 /// Why the flight log failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
-    /// A file is already at the path: logs are never overwritten or shared.
-    #[error(
-        "flight log {path} already exists: a flight log is never overwritten; \
-         give another path or move that file away"
-    )]
-    Exists {
+    /// The file could not be created: one is already at the path (logs are never
+    /// overwritten or shared), no free name was left next to the default one, or the file
+    /// system refused.
+    #[error("flight log {path}: {source}")]
+    Create {
         /// The file.
         path: PathBuf,
-    },
-    /// No free name was found next to the default one.
-    #[error("flight log {path}: no free name from it to {last}")]
-    NoFreeName {
-        /// The default name.
-        path: PathBuf,
-        /// The last name tried.
-        last: PathBuf,
+        /// Why.
+        source: crossvs_log::file::NewFileError,
     },
     /// File I/O.
     #[error("flight log {path}: {source}")]

@@ -14,6 +14,7 @@ use shm_schemas::{CommandFrame, Keypoint};
 use super::reader::{chunk_records, read_log_from};
 use super::*;
 use crate::link::Delivery;
+use crossvs_log::file::NewFileError;
 
 fn sample(tick: u64) -> TickRecord {
     let mut r = TickRecord {
@@ -340,7 +341,7 @@ fn a_second_writer_on_the_same_path_is_refused_and_the_first_log_stays_intact() 
 
     let e = FlightLog::start(&path, &header(), 64).err().unwrap();
     assert!(
-        matches!(&e, LogError::Exists { path: p } if *p == path),
+        matches!(&e, LogError::Create { path: p, source: NewFileError::Exists } if *p == path),
         "{e}"
     );
     let text = e.to_string();
@@ -350,7 +351,10 @@ fn a_second_writer_on_the_same_path_is_refused_and_the_first_log_stays_intact() 
     );
     assert!(matches!(
         write_log(&path, &header(), &[sample(0)]),
-        Err(LogError::Exists { .. })
+        Err(LogError::Create {
+            source: NewFileError::Exists,
+            ..
+        })
     ));
 
     // A default name instead: the next free one.

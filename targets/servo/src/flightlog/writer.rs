@@ -2,7 +2,7 @@
 //! loop's non-blocking end of it ([`FlightLog`]) with its writer thread.
 
 use std::collections::BTreeMap;
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crossvs_log::file::{self, NewFileError};
 use firmware_core::category::KeypointSet;
 
 use crate::ring::{ring, Consumer, Producer};
@@ -35,69 +36,29 @@ pub struct LogSummary {
 /// How often the writer thread `fdatasync`s the file (besides at the end).
 pub const SYNC_EVERY: Duration = Duration::from_secs(1);
 
-/// Creates a new file at `path`; a file already there is never opened ([`LogError::Exists`]).
-pub fn create_new(path: &Path) -> Result<File, LogError> {
-    OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(path)
-        .map_err(|source| match source.kind() {
-            std::io::ErrorKind::AlreadyExists => LogError::Exists {
-                path: path.to_path_buf(),
-            },
-            _ => LogError::Io {
-                path: path.to_path_buf(),
-                source,
-            },
-        })
-}
-
-/// Highest `-N` suffix [`free_name`] and [`create_at_free_name`] try.
-const MAX_SUFFIX: u32 = 9_999;
-
-/// `path` itself, then `NAME-2.EXT`, `NAME-3.EXT`, ... (`NAME-2` without an extension).
-fn candidates(path: &Path) -> impl Iterator<Item = PathBuf> + '_ {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let ext = path.extension().map(|e| e.to_string_lossy().into_owned());
-    std::iter::once(path.to_path_buf()).chain((2..=MAX_SUFFIX).map(move |n| {
-        let name = match &ext {
-            Some(e) => format!("{stem}-{n}.{e}"),
-            None => format!("{stem}-{n}"),
-        };
-        path.with_file_name(name)
-    }))
-}
-
-/// The first of `path`, `NAME-2.EXT`, `NAME-3.EXT`, ... that does not exist now, for a
-/// launcher that hands the name to the process that writes it (which still refuses it if
-/// another run took it meanwhile).
-pub fn free_name(path: &Path) -> Result<PathBuf, LogError> {
-    candidates(path)
-        .find(|p| std::fs::symlink_metadata(p).is_err())
-        .ok_or_else(|| no_free_name(path))
-}
-
-fn no_free_name(path: &Path) -> LogError {
-    LogError::NoFreeName {
+/// A flight log's [`crossvs_log::file`] error, naming the file.
+fn create_error(path: &Path) -> impl FnOnce(NewFileError) -> LogError + '_ {
+    move |source| LogError::Create {
         path: path.to_path_buf(),
-        last: candidates(path).last().unwrap_or_default(),
+        source,
     }
 }
 
-/// Creates the first free file of `path`, `NAME-2.EXT`, `NAME-3.EXT`, ... (each with
-/// `O_EXCL`, so two runs never get the same) and returns it with its path.
+/// Creates a new file at `path`; a file already there is never opened
+/// ([`NewFileError::Exists`]).
+pub fn create_new(path: &Path) -> Result<File, LogError> {
+    file::create_new(path).map_err(create_error(path))
+}
+
+/// [`file::free_name`] for a flight log: the first of `path`, `NAME-2.EXT`, ... free now.
+pub fn free_name(path: &Path) -> Result<PathBuf, LogError> {
+    file::free_name(path).map_err(create_error(path))
+}
+
+/// [`file::create_at_free_name`] for a flight log: the first free file of `path`,
+/// `NAME-2.EXT`, ..., created with `O_EXCL`, and its path.
 pub fn create_at_free_name(path: &Path) -> Result<(File, PathBuf), LogError> {
-    for p in candidates(path) {
-        match create_new(&p) {
-            Ok(f) => return Ok((f, p)),
-            Err(LogError::Exists { .. }) => continue,
-            Err(e) => return Err(e),
-        }
-    }
-    Err(no_free_name(path))
+    file::create_at_free_name(path).map_err(create_error(path))
 }
 
 /// Writes an MCAP flight log: the header, then records as they come, unchunked (each

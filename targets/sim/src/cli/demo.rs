@@ -113,17 +113,11 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
         crossvs_sim::demo::in_repository(crossvs_sim::demo::VISUAL_SCENARIO, &dir)
     });
     let options = crossvs_sim::demo::DemoOptions {
-        scenario,
-        out,
-        prefix: prefix.unwrap_or_else(|| format!("crossvs/demo-{}", std::process::id())),
-        servo_bin: servo_bin.unwrap_or_else(|| dir.join("crossvs-servo")),
-        sim_bin: sim_bin.unwrap_or_else(|| me.clone()),
         rate_hz,
         duration_s,
         plots: !no_plots,
         kill_perception_at_s,
         restart_after_s,
-        perception_args: Vec::new(),
         vehicle_process,
         bebop_emulator: bebop_emulator
             .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
@@ -139,6 +133,13 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
             fifo_priority,
             ..Default::default()
         },
+        ..crossvs_sim::demo::DemoOptions::new(
+            scenario,
+            out,
+            prefix.unwrap_or_else(|| format!("crossvs/demo-{}", std::process::id())),
+            servo_bin.unwrap_or_else(|| dir.join("crossvs-servo")),
+            sim_bin.unwrap_or_else(|| me.clone()),
+        )
     };
     if let (true, Some(visual)) = (lockstep, &options.visual) {
         let o = crossvs_sim::lockstep::run_lockstep(&crossvs_sim::lockstep::LockstepOptions {
@@ -148,6 +149,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
             visual: visual.clone(),
             plots: options.plots,
             duration_s: options.duration_s,
+            rate_hz: options.rate_hz,
             frame_timeout: std::time::Duration::from_secs(10),
         })?;
         let r = &o.result;

@@ -120,24 +120,18 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         model: args.model.unwrap_or_else(|| in_repository(MODEL, &dir)),
     };
     let template = DemoOptions {
-        scenario: PathBuf::new(),
-        out: PathBuf::new(),
-        prefix: String::new(),
-        servo_bin: args.servo_bin.unwrap_or_else(|| dir.join("crossvs-servo")),
-        sim_bin: me.clone(),
-        rate_hz: None,
-        duration_s: None,
         plots: args.plots,
-        kill_perception_at_s: None,
         restart_after_s: 0.0,
-        perception_args: Vec::new(),
         // each visual run's live status, between the trials' lines
         progress: true,
-        realtime: Default::default(),
-        vehicle_process: false,
-        bebop_emulator: None,
-        pcmd_on_new_setpoint: false,
         visual: Some(visual.clone()),
+        ..DemoOptions::new(
+            PathBuf::new(),
+            PathBuf::new(),
+            String::new(),
+            args.servo_bin.unwrap_or_else(|| dir.join("crossvs-servo")),
+            me.clone(),
+        )
     };
     let pixels = if args.realtime {
         PixelRun::Realtime(Box::new(template))
