@@ -91,10 +91,7 @@ impl FrameLog {
             path: path.to_path_buf(),
             source,
         };
-        let mut writer = mcap::WriteOptions::new()
-            .compression(None)
-            .use_chunks(false)
-            .profile("crossvs")
+        let mut writer = crossvs_foxglove::log_write_options()
             .create(BufWriter::new(file))
             .map_err(m)?;
         let mut channel = |schema: schemas::Schema, topic: &str| {

@@ -11,6 +11,17 @@ pub mod check;
 pub mod messages;
 pub mod schemas;
 
+/// How every crossvs log is written: unchunked and uncompressed, profile `crossvs`. A
+/// chunk reaches the file only when it is closed, so a crash would lose the whole open
+/// chunk (hundreds of ticks or frames) and a reader would see none of it; unchunked, each
+/// record is on disk once the writer flushes.
+pub fn log_write_options() -> mcap::WriteOptions {
+    mcap::WriteOptions::new()
+        .compression(None)
+        .use_chunks(false)
+        .profile("crossvs")
+}
+
 /// MCAP message encoding of the Foxglove channels.
 pub const MESSAGE_ENCODING: &str = "json";
 /// MCAP schema encoding of the Foxglove channels.

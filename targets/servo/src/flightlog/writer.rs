@@ -81,12 +81,7 @@ impl<W: Write + Seek> McapLogWriter<W> {
             path: path.to_path_buf(),
             source,
         };
-        // Unchunked: a chunk reaches the file only when it is closed, so a crash would lose
-        // the whole open chunk (hundreds of ticks) and the reader would see none of it.
-        let mut writer = mcap::WriteOptions::new()
-            .compression(None)
-            .use_chunks(false)
-            .profile("crossvs")
+        let mut writer = crossvs_foxglove::log_write_options()
             .create(out)
             .map_err(m)?;
         writer
