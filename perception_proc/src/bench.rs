@@ -51,6 +51,8 @@ pub struct BenchOptions {
     pub service: String,
     /// ONNX Runtime intra-op spinning.
     pub spinning: bool,
+    /// The keypoint model runs the flip test (twice per crop), as `run` does by default.
+    pub flip_test: bool,
     /// Frames to run on (`None`: the synthetic video, at `width` x `height`).
     pub source: Option<SourceSpec>,
     /// Every frame as a first frame: the letterbox pass, then the crop of its keypoints.
@@ -274,7 +276,9 @@ fn run_on_source(
             intra_threads: threads,
             intra_spinning: options.spinning,
         };
-        let keypoints = KeypointModel::load(runtime, &options.model, session).map_err(stage_err)?;
+        let mut keypoints =
+            KeypointModel::load(runtime, &options.model, session).map_err(stage_err)?;
+        keypoints.set_flip_test(options.flip_test);
         let detector = match &options.detector {
             Some(p) => Some(
                 Detector::load(runtime, p, session, DetectorConfig::default())

@@ -60,6 +60,15 @@ pub struct KeypointModel {
     output_index: usize,
     input: Vec<f32>,
     crop: Mat,
+    /// With the flip test: the input mirrored left to right, and each keypoint's mirror
+    /// keypoint (`L_x` <-> `R_x`, others themselves).
+    flip: Option<Flip>,
+}
+
+/// The flip test's buffers.
+struct Flip {
+    input: Vec<f32>,
+    mirror: Vec<usize>,
 }
 
 impl std::fmt::Debug for KeypointModel {
@@ -133,7 +142,25 @@ impl KeypointModel {
             output_index,
             input,
             crop: Mat::default(),
+            flip: None,
         })
+    }
+
+    /// Turns the flip test on or off (off when loaded): each inference also runs on the
+    /// crop mirrored left to right, and its heatmaps, mirrored back and given to each
+    /// keypoint's mirror keypoint, are averaged in ([`average_mirrored`]). Twice the
+    /// inference time, for a smaller error (a network trained with flipped crops errs
+    /// differently on the two).
+    pub fn set_flip_test(&mut self, on: bool) {
+        self.flip = on.then(|| Flip {
+            input: vec![0.0; self.input.len()],
+            mirror: mirror_keypoints(&self.spec.names),
+        });
+    }
+
+    /// Whether inferences run the flip test.
+    pub fn flip_test(&self) -> bool {
+        self.flip.is_some()
     }
 
     /// What the model expects and produces.
@@ -184,8 +211,27 @@ impl KeypointModel {
         &self.input
     }
 
-    /// Runs the model on the preprocessed input.
+    /// Runs the model on the preprocessed input (and its mirror image, with the flip test).
     pub fn infer(&mut self) -> Result<Heatmaps, ModelError> {
+        let mut heatmaps = self.run(None)?;
+        if let Some(mut flip) = self.flip.take() {
+            let (w, h) = (
+                self.spec.input_width as usize,
+                self.spec.input_height as usize,
+            );
+            mirror_rows(&self.input, w, 3 * h, &mut flip.input);
+            let mirrored = self.run(Some(&flip.input));
+            if let Ok(m) = &mirrored {
+                average_mirrored(&mut heatmaps, m, &flip.mirror);
+            }
+            self.flip = Some(flip);
+            mirrored?;
+        }
+        Ok(heatmaps)
+    }
+
+    /// One inference on `input` (default: the preprocessed input).
+    fn run(&mut self, input: Option<&[f32]>) -> Result<Heatmaps, ModelError> {
         let path = self.model.path.clone();
         let run_err = |reason: String| ModelError::Run {
             path: path.clone(),
@@ -197,8 +243,9 @@ impl KeypointModel {
             self.spec.input_height as usize,
             self.spec.input_width as usize,
         ];
-        let tensor = TensorRef::from_array_view((shape, self.input.as_slice()))
-            .map_err(|e| run_err(e.to_string()))?;
+        let input = input.unwrap_or(&self.input);
+        let tensor =
+            TensorRef::from_array_view((shape, input)).map_err(|e| run_err(e.to_string()))?;
         let outputs = self
             .model
             .session
@@ -244,6 +291,64 @@ impl KeypointModel {
             image_height,
             confidence_threshold,
         )
+    }
+}
+
+/// Each keypoint's mirror keypoint by name: `L_name` <-> `R_name`; a keypoint without
+/// one (or on the symmetry plane) is its own.
+pub fn mirror_keypoints(names: &[String]) -> Vec<usize> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            let other = if let Some(rest) = n.strip_prefix("L_") {
+                format!("R_{rest}")
+            } else if let Some(rest) = n.strip_prefix("R_") {
+                format!("L_{rest}")
+            } else {
+                return i;
+            };
+            names.iter().position(|m| *m == other).unwrap_or(i)
+        })
+        .collect()
+}
+
+/// `rows` rows of `width` values, each reversed, into `out` (a planar image mirrored left
+/// to right: all channels' rows one after the other).
+fn mirror_rows(input: &[f32], width: usize, rows: usize, out: &mut [f32]) {
+    for (src, dst) in input
+        .chunks_exact(width)
+        .zip(out.chunks_exact_mut(width))
+        .take(rows)
+    {
+        for (d, s) in dst.iter_mut().zip(src.iter().rev()) {
+            *d = *s;
+        }
+    }
+}
+
+/// The flip test's average: `heatmaps` (of the crop) and `mirrored` (of the crop mirrored
+/// left to right), whose channel `mirror[k]` mirrored back is keypoint `k`'s. Heatmap cell
+/// `x` of the mirrored crop is cell `width - 1 - x` of the crop exactly: the cell
+/// convention (cell `x` centred on input pixel `s * (x + 0.5) - 0.5`) is symmetric.
+pub fn average_mirrored(heatmaps: &mut Heatmaps, mirrored: &Heatmaps, mirror: &[usize]) {
+    let (w, h) = (heatmaps.width, heatmaps.height);
+    let plane = w * h;
+    if mirrored.width != w
+        || mirrored.height != h
+        || mirrored.channels != heatmaps.channels
+        || mirror.len() != heatmaps.channels
+    {
+        return;
+    }
+    for (k, out) in heatmaps.data.chunks_exact_mut(plane).enumerate() {
+        let m = mirror[k].min(heatmaps.channels - 1);
+        let other = &mirrored.data[m * plane..(m + 1) * plane];
+        for (row, other_row) in out.chunks_exact_mut(w).zip(other.chunks_exact(w)) {
+            for (v, o) in row.iter_mut().zip(other_row.iter().rev()) {
+                *v = 0.5 * (*v + *o);
+            }
+        }
     }
 }
 
@@ -363,5 +468,92 @@ mod tests {
         };
         let k = decode_keypoints(&empty, &crop(), 256, 256, 0.3);
         assert!(k.iter().all(|k| k.flags & keypoint_flags::DETECTED == 0));
+    }
+
+    #[test]
+    fn car_keypoints_mirror_left_and_right() {
+        let names: Vec<String> = firmware_core::category::CAR_KEYPOINT_NAMES
+            .iter()
+            .map(|n| n.to_string())
+            .collect();
+        let mirror = mirror_keypoints(&names);
+        for (k, &m) in mirror.iter().enumerate() {
+            assert_eq!(mirror[m], k, "mirror of the mirror");
+            let (a, b) = (&names[k], &names[m]);
+            assert_ne!(a, b, "every car keypoint has a mirror keypoint");
+            assert_eq!(a[2..], b[2..]);
+        }
+        let odd: Vec<String> = ["L_a", "centre", "R_a", "L_lonely"]
+            .iter()
+            .map(|n| n.to_string())
+            .collect();
+        assert_eq!(mirror_keypoints(&odd), vec![2, 1, 0, 3]);
+    }
+
+    /// Heatmaps of one keypoint per channel at input pixel columns `u` (row 100), in a
+    /// 256-pixel crop with 64 cells (stride 4).
+    fn heatmaps_at(u: &[f64]) -> Heatmaps {
+        let cell = |px: f64| (px + 0.5) / 4.0 - 0.5;
+        Heatmaps {
+            channels: u.len(),
+            width: 64,
+            height: 64,
+            data: u
+                .iter()
+                .flat_map(|&u| gaussian_heatmap(64, 64, cell(u), cell(100.0), 1.0, 0.8))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_flip_average_lands_between_the_two_estimates() {
+        // Keypoint 0 (left) at u = 41.5, keypoint 1 (right) at u = 180.0. The mirrored
+        // crop sees keypoint 0's mirror image (channel 1) at 255 - u.
+        let mirror = [1usize, 0];
+        let truth = [41.5, 180.0];
+        let mut h = heatmaps_at(&truth);
+        let m = heatmaps_at(&[255.0 - truth[1], 255.0 - truth[0]]);
+        average_mirrored(&mut h, &m, &mirror);
+        let k = decode_keypoints(&h, &crop(), 256, 256, 0.3);
+        // Two estimates that agree: the same keypoints, as confident as either.
+        let alone = decode_keypoints(&heatmaps_at(&truth), &crop(), 256, 256, 0.3);
+        for ((k, t), a) in k.iter().zip(truth).zip(&alone) {
+            assert!((k.u_px - t).abs() < 1e-3, "{} vs {t}", k.u_px);
+            assert!((k.v_px - 100.0).abs() < 1e-3);
+            assert!((k.confidence - a.confidence).abs() < 1e-6 && k.is_usable());
+        }
+        // The crop errs by +1.2 px, the mirror by -0.8 px: the average is off by +0.2.
+        let mut h = heatmaps_at(&[truth[0] + 1.2, truth[1] + 1.2]);
+        let m = heatmaps_at(&[255.0 - (truth[1] - 0.8), 255.0 - (truth[0] - 0.8)]);
+        average_mirrored(&mut h, &m, &mirror);
+        let k = decode_keypoints(&h, &crop(), 256, 256, 0.3);
+        for (k, t) in k.iter().zip(truth) {
+            assert!(
+                (k.u_px - (t + 0.2)).abs() < 0.1,
+                "{} vs {}",
+                k.u_px,
+                t + 0.2
+            );
+        }
+        // Heatmaps of another size are left as they are.
+        let before = heatmaps_at(&truth);
+        let mut h = before.clone();
+        let small = Heatmaps {
+            width: 32,
+            ..heatmaps_at(&truth)
+        };
+        average_mirrored(&mut h, &small, &mirror);
+        assert_eq!(h, before);
+    }
+
+    #[test]
+    fn mirrored_rows_reverse_every_channel_row() {
+        let input: Vec<f32> = (0..2 * 3 * 4).map(|v| v as f32).collect();
+        let mut out = vec![0.0; input.len()];
+        mirror_rows(&input, 4, 6, &mut out);
+        assert_eq!(&out[..8], &[3.0, 2.0, 1.0, 0.0, 7.0, 6.0, 5.0, 4.0]);
+        let mut twice = vec![0.0; input.len()];
+        mirror_rows(&out, 4, 6, &mut twice);
+        assert_eq!(twice, input);
     }
 }

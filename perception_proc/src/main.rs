@@ -64,6 +64,10 @@ struct ModelArgs {
     /// Idle ONNX Runtime threads sleep instead of spinning (frees cores for other processes).
     #[arg(long)]
     no_spin: bool,
+    /// Run the keypoint model once per crop, without the flip test (the crop and its
+    /// mirror image averaged: half the inference time, a larger keypoint error).
+    #[arg(long)]
+    no_flip_test: bool,
     /// Keypoints below this confidence are flagged LOW_CONFIDENCE (the default is
     /// calibrated for the shipped model, `pipeline::DEFAULT_CONFIDENCE_THRESHOLD`).
     #[arg(long, default_value_t = perception_proc::pipeline::DEFAULT_CONFIDENCE_THRESHOLD)]
@@ -153,6 +157,9 @@ struct BenchArgs {
     /// Idle ONNX Runtime threads sleep instead of spinning.
     #[arg(long)]
     no_spin: bool,
+    /// Time the keypoint model without the flip test (one inference per crop).
+    #[arg(long)]
+    no_flip_test: bool,
     /// iceoryx2 service the benchmark publishes on (not the live one by default).
     #[arg(long, default_value = "crossvs/bench/keypoints")]
     service: String,
@@ -187,7 +194,8 @@ fn load_pipeline(
         intra_threads: args.threads,
         intra_spinning: !args.no_spin,
     };
-    let keypoints = KeypointModel::load(&runtime, &args.model, options)?;
+    let mut keypoints = KeypointModel::load(&runtime, &args.model, options)?;
+    keypoints.set_flip_test(!args.no_flip_test);
     let detector = match &args.detector {
         Some(p) => Some(Detector::load(
             &runtime,
@@ -444,6 +452,7 @@ fn bench_cmd(args: BenchArgs) -> anyhow::Result<()> {
         height: h,
         service: args.service,
         spinning: !args.no_spin,
+        flip_test: !args.no_flip_test,
         source: args.source.as_deref().map(SourceSpec::parse).transpose()?,
         still: args.still,
     };

@@ -866,6 +866,8 @@ fn desired_subcommand_writes_the_documented_json() {
             model("kp_constant").to_str().unwrap(),
             "--ort-lib",
             lib.to_str().unwrap(),
+            // The test models' heatmaps do not mirror with the image: no flip test.
+            "--no-flip-test",
         ],
         &[],
     );
@@ -978,6 +980,8 @@ fn publisher_process_to_subscriber_over_iceoryx2() {
             "--service",
             &service,
             "--no-tracking",
+            // The test model's heatmaps do not mirror with the image: no flip test.
+            "--no-flip-test",
         ])
         .args(["--wait-subscriber-s", "30", "--camera-id", "7"])
         .env("RUST_LOG", "warn")
@@ -1052,6 +1056,7 @@ fn run_logs_every_frame_and_its_keypoints_in_foxglove_schemas() {
             .args(["run", "--source", video.to_str().unwrap(), "--model"])
             .arg(model("kp_blobs"))
             .args(["--ort-lib", lib.to_str().unwrap(), "--no-tracking"])
+            .arg("--no-flip-test")
             .args([
                 "--service",
                 &format!("crossvs/test/frame-log-{}", std::process::id()),

@@ -144,8 +144,13 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
     // The default (the median over shifted and scaled crops of the box) beside one crop of
     // the box, on the same views.
     let single = measure(&images, &dir, &model, &["--single-crop"]);
+    let no_flip = measure(&images, &dir, &model, &["--no-flip-test"]);
     let f = measure(&images, &dir, &model, &[]);
-    for (name, x) in [("one crop", &single), ("median over crops (default)", &f)] {
+    for (name, x) in [
+        ("one crop", &single),
+        ("median over crops without the flip test", &no_flip),
+        ("median over crops, flip test (default)", &f),
+    ] {
         println!(
             "{} desired views of {} held-out cars at 4-10 m, {}, {name}: visible keypoints' \
              image error median {:.2} px, p90 {:.2} px (target median <= 1 px); visible \
@@ -164,9 +169,12 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         );
     }
     println!(
-        "median over crops / one crop: median error {:.2}, p90 {:.2}",
+        "default / one crop: median error {:.2}, p90 {:.2}; default / without the flip test: \
+         median error {:.2}, p90 {:.2}",
         f.median / single.median,
-        f.p90 / single.p90
+        f.p90 / single.p90,
+        f.median / no_flip.median,
+        f.p90 / no_flip.p90
     );
     assert!(f.median <= MAX_MEDIAN_PX, "median {:.2} px", f.median);
     assert!(f.p90 <= MAX_P90_PX, "p90 {:.2} px", f.p90);
@@ -175,7 +183,14 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         "visible detected {:.3}",
         f.visible_share
     );
-    // The default is there because it is more accurate than one crop.
+    // The default is there because it is more accurate than one crop, and than the same
+    // crops without the flip test.
+    assert!(
+        f.median <= no_flip.median,
+        "flip test {:.3} px, without {:.3} px",
+        f.median,
+        no_flip.median
+    );
     assert!(
         f.median <= single.median,
         "median over crops {:.3} px, one crop {:.3} px",

@@ -159,6 +159,9 @@ struct PerceptionArgs {
     /// Turn ONNX Runtime's intra-op spinning off.
     #[arg(long)]
     no_spin: bool,
+    /// One inference per crop, without the flip test that flights run.
+    #[arg(long)]
+    no_flip_test: bool,
     /// ONNX Runtime library (default: perception_proc's search: ORT_DYLIB_PATH, .venv, ...).
     #[arg(long)]
     ort_lib: Option<PathBuf>,
@@ -392,6 +395,7 @@ fn run_perception(args: &PerceptionArgs, out: &Path) -> anyhow::Result<Section> 
         frames: args.frames,
         rounds: args.rounds,
         spinning: !args.no_spin,
+        flip_test: !args.no_flip_test,
         ort_lib: args.ort_lib.clone(),
         ..perception::PerceptionConfig::default()
     };
@@ -543,6 +547,7 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         frames: args.perception_frames,
         rounds: 2,
         no_spin: false,
+        no_flip_test: false,
         ort_lib: None,
     };
     sections.push(("perception", run_perception(&perception_args, out)));

@@ -51,6 +51,8 @@ pub struct PerceptionConfig {
     pub rounds: u32,
     /// ONNX Runtime intra-op spinning.
     pub spinning: bool,
+    /// The keypoint models run the flip test (two inferences per crop), as in flight.
+    pub flip_test: bool,
     /// ONNX Runtime library (default: perception_proc's search).
     pub ort_lib: Option<PathBuf>,
 }
@@ -65,6 +67,7 @@ impl Default for PerceptionConfig {
             warmup: 2,
             rounds: 2,
             spinning: true,
+            flip_test: true,
             ort_lib: None,
         }
     }
@@ -228,6 +231,7 @@ fn measure_on(
                     crate::clock::monotonic_ns()
                 ),
                 spinning: config.spinning,
+                flip_test: config.flip_test,
                 source: Some(SourceSpec::Folder(views.to_path_buf())),
                 still: row.mode == Mode::FirstFrame,
             };
@@ -273,7 +277,7 @@ pub fn section(config: &PerceptionConfig, r: &PerceptionResults) -> Section {
     let mut t = Table::new(
         format!(
             "perception pipeline per frame ({} rendered 856x480 views of held-out cars at \
-             4-15 m{}, ONNX Runtime {} CPU, spinning {}), {} timed frames per row in {} \
+             4-15 m{}, ONNX Runtime {} CPU, spinning {}, flip test {}), {} timed frames per row in {} \
              interleaved rounds",
             VIEWS,
             config
@@ -283,6 +287,7 @@ pub fn section(config: &PerceptionConfig, r: &PerceptionResults) -> Section {
                 .unwrap_or_default(),
             r.runtime_version,
             if config.spinning { "on" } else { "off" },
+            if config.flip_test { "on" } else { "off" },
             config.frames,
             config.rounds
         ),

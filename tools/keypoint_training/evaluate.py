@@ -5,6 +5,7 @@ decode.py decoding).
 
     python evaluate.py --model kp.onnx --data DATA [--split test] [--box gt|letterbox|track]
                        [--distance MIN MAX] [--count N] [--json OUT.json] [--negative-control]
+                       [--flip]
 
 Prints (and writes with --json): PCK@2px at heatmap scale of visible keypoints; their
 image-pixel error (median, p90) at the dataset's resolution; the share of visible keypoints
@@ -20,6 +21,10 @@ gave a box is reported.
 
 --distance keeps the samples whose camera-to-car distance is in [MIN, MAX] m (the issue's
 accuracy targets hold at 4-10 m; the first-frame crop at 4-15 m).
+
+--flip runs the flip test as crossvs-perception does by default (KeypointModel::
+set_flip_test): each crop and its mirror image, the mirror's heatmaps mirrored back and
+given to the mirror keypoints (L_ <-> R_), averaged; the time is both inferences.
 
 --negative-control also evaluates the same architecture (read from the model's
 `crossvs_recipe`) with random weights, exported the same way: it must fail the targets.
@@ -88,7 +93,7 @@ def tracking_box(kps, usable):
     return (cx - 0.5 * w, cy - 0.5 * h, cx + 0.5 * w, cy + 0.5 * h)
 
 
-def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=True):
+def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=True, flip=False):
     import onnxruntime as ort
 
     c = read_contract(model_path)
@@ -103,12 +108,19 @@ def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=T
     second_passes = 0
     t0 = time.time()
 
+    mirror = ds.flip_permutation()
+
     def infer(img, cr):
         x = cropmod.normalise(cropmod.crop_image(img, cr), c["mean"], c["std"])[None]
         t = time.perf_counter()
-        out = sess.run(None, {c["input_name"]: x})[c["output"]]
+        out = sess.run(None, {c["input_name"]: x})[c["output"]][0]
+        if flip:
+            # The mirrored crop's heatmaps, mirrored back (the cell convention is symmetric
+            # under the flip) and each channel given to its mirror keypoint, averaged in.
+            back = sess.run(None, {c["input_name"]: np.ascontiguousarray(x[..., ::-1])})[c["output"]][0]
+            out = 0.5 * (out + back[mirror, :, ::-1])
         times.append(time.perf_counter() - t)
-        return out[0]
+        return out
 
     for i, s in enumerate(samples):
         img = ds.load_image(s.image_path)
@@ -190,6 +202,8 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.3)
     ap.add_argument("--json", default=None)
     ap.add_argument("--negative-control", action="store_true")
+    ap.add_argument("--flip", action="store_true",
+                    help="average each crop's heatmaps with its mirror image's (flip test)")
     a = ap.parse_args()
 
     samples = ds.read_split(a.data, a.split)
@@ -201,7 +215,7 @@ def main():
         samples = [samples[i] for i in sorted(set(idx.tolist()))]
     result = {"model": os.path.abspath(a.model), "data": ds.dataset_version(a.data), "split": a.split,
               "samples": len(samples), "distance_m": a.distance}
-    summary, rows = evaluate(a.model, samples, a.box, a.threads, a.threshold)
+    summary, rows = evaluate(a.model, samples, a.box, a.threads, a.threshold, flip=a.flip)
     result.update(summary=summary, per_keypoint=rows, targets=verdict(summary))
     dist = f", {a.distance[0]:g}-{a.distance[1]:g} m" if a.distance else ""
     report(f"{os.path.basename(a.model)} on {a.split} ({len(samples)} frames{dist}, box {a.box})", summary, rows)
