@@ -94,9 +94,16 @@ pub struct BebopLinkToml {
     /// waits for the drone to be airborne (holding until then).
     #[serde(default = "default_true")]
     pub take_off: bool,
-    /// Longest wait for hovering after take-off, seconds, 1..=60 (default 10).
+    /// Longest wait for hovering after take-off, and for the climb to `climb_to_m`,
+    /// seconds, 1..=60 (default 10).
     #[serde(default = "default_take_off_timeout")]
     pub take_off_timeout_s: f64,
+    /// After take-off, climb to this altitude above the take-off point before the servo
+    /// starts, m: where the target is in view (a Bebop hovers at about 1 m after
+    /// take-off). 0.5 up to under `arsdk.safety.max_altitude_m`; default none (the servo
+    /// starts at the take-off height).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub climb_to_m: Option<f64>,
     /// `"land"` (default) or `"hover"` when the servo stops (SIGINT/SIGTERM, duration).
     #[serde(default)]
     pub on_exit: ExitAction,
@@ -113,6 +120,7 @@ impl Default for BebopLinkToml {
         Self {
             take_off: true,
             take_off_timeout_s: default_take_off_timeout(),
+            climb_to_m: None,
             on_exit: ExitAction::Land,
             land_timeout_s: default_land_timeout(),
             arsdk: crossvs_bebop::config::BebopConfig::default(),
@@ -312,6 +320,8 @@ pub struct BebopLinkConfig {
     pub take_off: bool,
     /// Longest wait for hovering, nanoseconds.
     pub take_off_timeout_ns: u64,
+    /// Altitude above take-off to climb to before the servo starts, m.
+    pub climb_to_m: Option<f64>,
     /// What happens when the servo stops.
     pub on_exit: ExitAction,
     /// Longest wait for the landing, nanoseconds.
@@ -630,6 +640,26 @@ impl ConfigFile {
                 60.0,
                 "s",
             )?),
+            climb_to_m: b
+                .climb_to_m
+                .map(|m| {
+                    // Below the link's own ceiling, where it stops commanding climbs.
+                    let ceiling = b.arsdk.safety.max_altitude_m;
+                    finite_in("link.bebop.climb_to_m", m, 0.5, ceiling, "m").and_then(|m| {
+                        if m < ceiling {
+                            Ok(m)
+                        } else {
+                            Err(ConfigError::field(
+                                "link.bebop.climb_to_m",
+                                format!(
+                                    "{m} m is at the link's ceiling \
+                                     (link.bebop.arsdk.safety.max_altitude_m = {ceiling} m)"
+                                ),
+                            ))
+                        }
+                    })
+                })
+                .transpose()?,
             on_exit: b.on_exit,
             land_timeout_ns: seconds_to_ns(finite_in(
                 "link.bebop.land_timeout_s",

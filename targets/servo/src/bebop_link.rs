@@ -96,6 +96,23 @@ pub enum BebopVehicleError {
         /// `link.bebop.arsdk.safety.battery_floor_pct`.
         floor_pct: f64,
     },
+    /// The climb to `link.bebop.climb_to_m` did not arrive in time (the drone was told to
+    /// land).
+    #[error(
+        "climbing to {target_m} m above take-off: at {reached_m:.2} m after {timeout_s} s \
+         (link.bebop.take_off_timeout_s)"
+    )]
+    Climb {
+        /// `link.bebop.climb_to_m`.
+        target_m: f64,
+        /// The altitude reported last.
+        reached_m: f64,
+        /// The wait, seconds.
+        timeout_s: f64,
+    },
+    /// The link refused the climb's set-point.
+    #[error("climbing: {0}")]
+    ClimbCommand(BebopError),
     /// SIGINT/SIGTERM during start-up (the drone was told to land).
     #[error("stopped by a signal during start-up")]
     Interrupted,
@@ -133,10 +150,52 @@ fn wait_flying_state(
     }
 }
 
+/// Within this of the start altitude the climb is done, m.
+const CLIMB_TOLERANCE_M: f64 = 0.05;
+/// Climb rate per metre still to climb, 1/s (arrives slowly: no overshoot to speak of).
+const CLIMB_GAIN_PER_S: f64 = 1.0;
+/// Slowest and fastest climb commanded, m/s (the link's safety limits clamp it again).
+const CLIMB_SPEED_M_S: (f64, f64) = (0.1, 0.5);
+
+/// Climbs straight up (nothing else commanded) to `target_m` above take-off, by the
+/// reported altitude, then hovers; returns the altitude reached. Ends the wait on
+/// SIGINT/SIGTERM.
+fn climb(link: &BebopLink, target_m: f64, timeout: Duration) -> Result<f64, BebopVehicleError> {
+    let t0 = std::time::Instant::now();
+    let result = loop {
+        let altitude = link.status().altitude_m;
+        let left = target_m - altitude;
+        if left <= CLIMB_TOLERANCE_M {
+            break Ok(altitude);
+        }
+        if t0.elapsed() >= timeout {
+            break Err(BebopVehicleError::Climb {
+                target_m,
+                reached_m: altitude,
+                timeout_s: timeout.as_secs_f64(),
+            });
+        }
+        if signals::stop_requested() {
+            break Err(BebopVehicleError::Interrupted);
+        }
+        let vz = (CLIMB_GAIN_PER_S * left).clamp(CLIMB_SPEED_M_S.0, CLIMB_SPEED_M_S.1);
+        let now = link.state().time_ns;
+        let up = VelocityCommand::new(now, CommandFrame::Body, [0.0, 0.0, vz], [0.0; 3]);
+        if let Err(e) = link.send(&up) {
+            break Err(BebopVehicleError::ClimbCommand(e));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    link.hold();
+    result
+}
+
 impl BebopVehicle {
     /// Connects on the servo's clock (its state times are then the loop's), then (with
-    /// `take_off`) checks the battery, takes off and waits until hovering. SIGINT/SIGTERM
-    /// during the take-off lands the drone and returns [`BebopVehicleError::Interrupted`].
+    /// `take_off`) checks the battery, takes off and waits until hovering, then (with
+    /// `climb_to_m`) climbs to the start altitude and hovers there. SIGINT/SIGTERM during
+    /// the take-off or the climb lands the drone and returns
+    /// [`BebopVehicleError::Interrupted`].
     pub fn start(
         config: &BebopLinkConfig,
         clock: Arc<dyn Clock>,
@@ -171,6 +230,16 @@ impl BebopVehicle {
                         return Err(e.map_or(BebopVehicleError::Interrupted, |e| {
                             BebopVehicleError::TakeOff(e)
                         }));
+                    }
+                }
+            }
+            if let Some(target_m) = config.climb_to_m {
+                let timeout = Duration::from_nanos(config.take_off_timeout_ns);
+                match climb(&link, target_m, timeout) {
+                    Ok(m) => tracing::info!(altitude_m = m, "at the start altitude"),
+                    Err(e) => {
+                        let _ = link.land();
+                        return Err(e);
                     }
                 }
             }

@@ -223,6 +223,64 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
 }
 
 #[test]
+fn the_link_climbs_to_the_start_altitude_before_the_servo_starts() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("servo-bebop-climb");
+    std::fs::create_dir_all(&dir).unwrap();
+    let pose_log = dir.join(format!("pose-{}.csv", std::process::id()));
+    let emu = Emu::start(&pose_log, 0.0);
+    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
+    let b = file.link.bebop.as_mut().unwrap();
+    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
+    b.arsdk.d2c_port = 0;
+    let target_m = 2.5;
+    b.climb_to_m = Some(target_m);
+    let resolved = file.resolve(&config_dir).unwrap();
+    let bebop = resolved.bebop_link.as_ref().unwrap();
+    assert_eq!(bebop.climb_to_m, Some(target_m));
+
+    let t0 = Instant::now();
+    let mut vehicle = BebopVehicle::start(bebop, std::sync::Arc::new(crossvs_clock::Monotonic))
+        .expect("connect, take off and climb");
+    let climbed_s = t0.elapsed().as_secs_f64();
+    let odometry = vehicle.state(monotonic_ns()).unwrap();
+    // Hovering there: the truth half a second later is where the start left it.
+    std::thread::sleep(Duration::from_millis(500));
+    let rows = read_pose_log(&pose_log);
+    let at_start = rows.last().expect("pose rows").0;
+    vehicle.finish().expect("land");
+    wait_for_landed_row(&pose_log);
+    drop(emu);
+    eprintln!(
+        "climbed to {:.3} m (true) / {:.3} m (odometry) in {climbed_s:.1} s, drift {:.3} m",
+        at_start[2],
+        odometry.position_m[2],
+        at_start[0].hypot(at_start[1])
+    );
+    assert!(
+        (at_start[2] - target_m).abs() < 0.15,
+        "true altitude {}",
+        at_start[2]
+    );
+    assert!(
+        (odometry.position_m[2] - target_m).abs() < 0.15,
+        "{odometry:?}"
+    );
+    assert!(
+        at_start[0].hypot(at_start[1]) < 0.1,
+        "straight up: {at_start:?}"
+    );
+
+    // A start altitude at the link's own ceiling could never be reached: refused.
+    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
+    let b = file.link.bebop.as_mut().unwrap();
+    b.climb_to_m = Some(b.arsdk.safety.max_altitude_m);
+    let e = file.resolve(&config_dir).unwrap_err().to_string();
+    assert!(e.contains("link.bebop.climb_to_m"), "{e}");
+    std::fs::remove_file(&pose_log).ok();
+}
+
+#[test]
 fn servo_run_takes_off_holds_and_lands_on_sigint() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("servo-bebop-emu");
     std::fs::create_dir_all(&dir).unwrap();

@@ -507,14 +507,21 @@ const EMULATOR_CONFIG: &str = include_str!("../../servo/config/demo_bebop_emu.to
 const EMULATOR_READY_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// `[link]` of [`EMULATOR_CONFIG`] pointed at an emulator on `127.0.0.1:tcp_port`,
-/// hovering on exit, PCMDs also on new set-points when asked.
-fn emulator_link(tcp_port: u16, pcmd_on_new_setpoint: bool) -> Result<LinkToml, DemoError> {
+/// climbing after take-off to the scenario's start altitude (`start_altitude_m` above the
+/// ground, where the scenario's first view of the car is; none below 0.5 m), hovering on
+/// exit, PCMDs also on new set-points when asked.
+fn emulator_link(
+    tcp_port: u16,
+    pcmd_on_new_setpoint: bool,
+    start_altitude_m: f64,
+) -> Result<LinkToml, DemoError> {
     let mut link = ConfigFile::from_toml_str(EMULATOR_CONFIG, "the built-in emulator config")?.link;
     if let Some(b) = link.bebop.as_mut() {
         b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
         b.arsdk.d2c_port = 0;
         b.arsdk.pcmd_on_new_setpoint = pcmd_on_new_setpoint;
         b.on_exit = crossvs_servo::config::ExitAction::Hover;
+        b.climb_to_m = (start_altitude_m >= 0.5).then_some(start_altitude_m);
     }
     Ok(link)
 }
@@ -629,22 +636,16 @@ pub(crate) fn visual_perception_command(v: &VisualOptions, prefix: &str, out: &P
         .arg(format!("{prefix}/keypoints"))
         .arg("--no-spin")
         .arg("--log-frames")
-        .arg(free_path(out, "frames", "mcap"))
+        .arg(free_path(&out.join("frames.mcap")))
         .arg("--video-out")
-        .arg(free_path(out, "visual", "avi"));
+        .arg(free_path(&out.join("visual.avi")));
     c
 }
 
-/// `DIR/STEM.EXT`, or the first of `DIR/STEM-1.EXT`, `DIR/STEM-2.EXT`, ... that does not exist.
-fn free_path(dir: &Path, stem: &str, ext: &str) -> PathBuf {
-    let first = dir.join(format!("{stem}.{ext}"));
-    if !first.exists() {
-        return first;
-    }
-    (1u32..)
-        .map(|k| dir.join(format!("{stem}-{k}.{ext}")))
-        .find(|p| !p.exists())
-        .unwrap_or(first)
+/// `path`, or the first free `NAME-2.EXT`, `NAME-3.EXT`, ... (`path` itself when none is
+/// left: the process that writes it then refuses it and says so).
+fn free_path(path: &Path) -> PathBuf {
+    crossvs_log::file::free_name(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
 /// `crossvs-sim frames`: the scenario's target car rendered from the true pose.
@@ -967,7 +968,8 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let mut emulator = match &o.bebop_emulator {
         Some(binary) => {
             let (child, port) = start_emulator(binary, &scenario, &names.ground_truth, &o.out)?;
-            config.link = emulator_link(port, o.pcmd_on_new_setpoint)?;
+            let start_altitude_m = scenario.vehicle.state(0).position_m[2];
+            config.link = emulator_link(port, o.pcmd_on_new_setpoint, start_altitude_m)?;
             // A Bebop's odometry is dead-reckoned from 5 Hz navdata: the map's keyframes
             // take their poses from PnP and bundle adjustment instead (measured on this
             // demo: 7-12 cm final error on odometry keyframes, 1-2 cm on PnP keyframes).
@@ -1343,9 +1345,13 @@ mod tests {
 
     #[test]
     fn the_emulator_link_is_the_built_in_bebop_config_pointed_at_the_emulator() {
-        let link = emulator_link(47_555, true).unwrap();
+        let link = emulator_link(47_555, true, 2.0).unwrap();
         assert_eq!(link.kind, LinkKind::Bebop);
         let b = link.bebop.unwrap();
+        // Up to where the scenario's first view is before the servo starts.
+        assert_eq!(b.climb_to_m, Some(2.0));
+        let low = emulator_link(47_555, true, 0.2).unwrap().bebop.unwrap();
+        assert_eq!(low.climb_to_m, None);
         assert_eq!(b.arsdk.drone, ([127, 0, 0, 1], 47_555).into());
         assert_eq!(b.arsdk.d2c_port, 0);
         assert!(b.arsdk.pcmd_on_new_setpoint);
