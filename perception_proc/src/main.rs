@@ -68,13 +68,23 @@ struct ModelArgs {
     /// mirror image averaged: half the inference time, a larger keypoint error).
     #[arg(long)]
     no_flip_test: bool,
-    /// Keypoints below this confidence are flagged LOW_CONFIDENCE (the default is
-    /// calibrated for the shipped model, `pipeline::DEFAULT_CONFIDENCE_THRESHOLD`).
-    #[arg(long, default_value_t = perception_proc::pipeline::DEFAULT_CONFIDENCE_THRESHOLD)]
-    threshold: f32,
+    /// Keypoints below this confidence are flagged LOW_CONFIDENCE (default: calibrated for
+    /// the shipped model, 0.15 with the flip test, 0.2 without:
+    /// `pipeline::default_confidence_threshold`).
+    #[arg(long)]
+    threshold: Option<f32>,
     /// Do not use the previous frame's keypoints as the next box.
     #[arg(long)]
     no_tracking: bool,
+}
+
+impl ModelArgs {
+    /// `--threshold`, else the calibrated default for the flip test's setting.
+    fn confidence_threshold(&self) -> f32 {
+        self.threshold.unwrap_or_else(|| {
+            perception_proc::pipeline::default_confidence_threshold(!self.no_flip_test)
+        })
+    }
 }
 
 #[derive(Args)]
@@ -214,7 +224,7 @@ fn load_pipeline(
         keypoints,
         detector,
         PipelineConfig {
-            confidence_threshold: args.threshold,
+            confidence_threshold: args.confidence_threshold(),
             tracking: !args.no_tracking,
             camera_id,
             still_crops,
@@ -408,7 +418,7 @@ fn desired(args: DesiredArgs) -> anyhow::Result<()> {
         &names,
         &args.image.to_string_lossy(),
         &args.models.model.to_string_lossy(),
-        args.models.threshold,
+        args.models.confidence_threshold(),
     );
     d.save(&args.out)?;
     let usable = d.keypoints.iter().filter(|k| k.detected).count();

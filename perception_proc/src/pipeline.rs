@@ -18,10 +18,26 @@ use crate::keypoint::{Heatmaps, KeypointModel};
 use crate::model::ModelError;
 use crate::source::Frame;
 
-/// The default confidence threshold. Calibrated for the shipped model on its data set's
-/// validation split (400 images, 4-15 m): at 0.2, 95.1 % of the visible keypoints are at or
-/// over it and 96.0 % of the occluded ones under it (0.3: 93.5 % and 97.5 %).
+/// The default confidence threshold for one inference per crop. Calibrated for the
+/// shipped model on its data set's validation split (400 images, 4-15 m): at 0.2, 95.1 % of
+/// the visible keypoints are at or over it and 96.0 % of the occluded ones under it (0.3:
+/// 93.5 % and 97.5 %).
 pub const DEFAULT_CONFIDENCE_THRESHOLD: f32 = 0.2;
+
+/// The default confidence threshold with the flip test (its averaged heatmaps peak lower
+/// where the two inferences disagree). Calibrated the same way: at 0.15, 96.0 % of the
+/// visible keypoints are at or over it and 95.7 % of the occluded ones under it (0.2: 95.0 %
+/// and 96.8 %; 0.1: 97.0 % and 93.4 %).
+pub const FLIP_TEST_CONFIDENCE_THRESHOLD: f32 = 0.15;
+
+/// The calibrated default threshold with or without the flip test.
+pub fn default_confidence_threshold(flip_test: bool) -> f32 {
+    if flip_test {
+        FLIP_TEST_CONFIDENCE_THRESHOLD
+    } else {
+        DEFAULT_CONFIDENCE_THRESHOLD
+    }
+}
 
 /// Pipeline settings.
 #[derive(Clone, Debug, PartialEq)]
