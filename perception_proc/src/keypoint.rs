@@ -24,6 +24,7 @@
 
 use std::path::{Path, PathBuf};
 
+use firmware_core::category::{CAR_KEYPOINT_NAMES, CAR_SYMMETRY_PAIRS};
 use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::{TensorElementType, TensorRef};
@@ -60,15 +61,8 @@ pub struct KeypointModel {
     output_index: usize,
     input: Vec<f32>,
     crop: Mat,
-    /// With the flip test: the input mirrored left to right, and each keypoint's mirror
-    /// keypoint (`L_x` <-> `R_x`, others themselves).
-    flip: Option<Flip>,
-}
-
-/// The flip test's buffers.
-struct Flip {
-    input: Vec<f32>,
-    mirror: Vec<usize>,
+    /// With the flip test: the input mirrored left to right.
+    flip_input: Option<Vec<f32>>,
 }
 
 impl std::fmt::Debug for KeypointModel {
@@ -142,7 +136,7 @@ impl KeypointModel {
             output_index,
             input,
             crop: Mat::default(),
-            flip: None,
+            flip_input: None,
         })
     }
 
@@ -152,15 +146,7 @@ impl KeypointModel {
     /// inference time, for a smaller error (a network trained with flipped crops errs
     /// differently on the two).
     pub fn set_flip_test(&mut self, on: bool) {
-        self.flip = on.then(|| Flip {
-            input: vec![0.0; self.input.len()],
-            mirror: mirror_keypoints(&self.spec.names),
-        });
-    }
-
-    /// Whether inferences run the flip test.
-    pub fn flip_test(&self) -> bool {
-        self.flip.is_some()
+        self.flip_input = on.then(|| vec![0.0; self.input.len()]);
     }
 
     /// What the model expects and produces.
@@ -214,18 +200,15 @@ impl KeypointModel {
     /// Runs the model on the preprocessed input (and its mirror image, with the flip test).
     pub fn infer(&mut self) -> Result<Heatmaps, ModelError> {
         let mut heatmaps = self.run(None)?;
-        if let Some(mut flip) = self.flip.take() {
+        if let Some(mut mirrored_input) = self.flip_input.take() {
             let (w, h) = (
                 self.spec.input_width as usize,
                 self.spec.input_height as usize,
             );
-            mirror_rows(&self.input, w, 3 * h, &mut flip.input);
-            let mirrored = self.run(Some(&flip.input));
-            if let Ok(m) = &mirrored {
-                average_mirrored(&mut heatmaps, m, &flip.mirror);
-            }
-            self.flip = Some(flip);
-            mirrored?;
+            mirror_rows(&self.input, w, 3 * h, &mut mirrored_input);
+            let mirrored = self.run(Some(&mirrored_input));
+            self.flip_input = Some(mirrored_input);
+            average_mirrored(&mut heatmaps, &mirrored?, &CAR_MIRROR);
         }
         Ok(heatmaps)
     }
@@ -294,24 +277,24 @@ impl KeypointModel {
     }
 }
 
-/// Each keypoint's mirror keypoint by name: `L_name` <-> `R_name`; a keypoint without
-/// one (or on the symmetry plane) is its own.
-pub fn mirror_keypoints(names: &[String]) -> Vec<usize> {
-    names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| {
-            let other = if let Some(rest) = n.strip_prefix("L_") {
-                format!("R_{rest}")
-            } else if let Some(rest) = n.strip_prefix("R_") {
-                format!("L_{rest}")
-            } else {
-                return i;
-            };
-            names.iter().position(|m| *m == other).unwrap_or(i)
-        })
-        .collect()
-}
+/// Each car keypoint's mirror keypoint, from the category's left/right pairs (every
+/// keypoint model loaded has the car category's keypoints, in its order).
+const CAR_MIRROR: [usize; CAR_KEYPOINT_NAMES.len()] = {
+    let mut m = [0; CAR_KEYPOINT_NAMES.len()];
+    let mut i = 0;
+    while i < m.len() {
+        m[i] = i;
+        i += 1;
+    }
+    let mut p = 0;
+    while p < CAR_SYMMETRY_PAIRS.len() {
+        let (l, r) = CAR_SYMMETRY_PAIRS[p];
+        m[l as usize] = r as usize;
+        m[r as usize] = l as usize;
+        p += 1;
+    }
+    m
+};
 
 /// `rows` rows of `width` values, each reversed, into `out` (a planar image mirrored left
 /// to right: all channels' rows one after the other).
@@ -472,22 +455,14 @@ mod tests {
 
     #[test]
     fn car_keypoints_mirror_left_and_right() {
-        let names: Vec<String> = firmware_core::category::CAR_KEYPOINT_NAMES
-            .iter()
-            .map(|n| n.to_string())
-            .collect();
-        let mirror = mirror_keypoints(&names);
+        let names = CAR_KEYPOINT_NAMES;
+        let mirror = CAR_MIRROR;
         for (k, &m) in mirror.iter().enumerate() {
             assert_eq!(mirror[m], k, "mirror of the mirror");
             let (a, b) = (&names[k], &names[m]);
             assert_ne!(a, b, "every car keypoint has a mirror keypoint");
             assert_eq!(a[2..], b[2..]);
         }
-        let odd: Vec<String> = ["L_a", "centre", "R_a", "L_lonely"]
-            .iter()
-            .map(|n| n.to_string())
-            .collect();
-        assert_eq!(mirror_keypoints(&odd), vec![2, 1, 0, 3]);
     }
 
     /// Heatmaps of one keypoint per channel at input pixel columns `u` (row 100), in a

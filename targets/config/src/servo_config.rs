@@ -115,6 +115,24 @@ pub struct BebopLinkToml {
     pub arsdk: crossvs_bebop::config::BebopConfig,
 }
 
+/// `link.bebop.climb_to_m`, checked: at least 0.5 m and under the link's own ceiling,
+/// where it stops commanding climbs (so the climb could never arrive).
+fn climb_altitude(b: &BebopLinkToml, m: f64) -> Result<f64, ConfigError> {
+    let field = "link.bebop.climb_to_m";
+    let ceiling = b.arsdk.safety.max_altitude_m;
+    let m = finite_in(field, m, 0.5, ceiling, "m")?;
+    if m >= ceiling {
+        return Err(ConfigError::field(
+            field,
+            format!(
+                "{m} m is at the link's ceiling \
+                 (link.bebop.arsdk.safety.max_altitude_m = {ceiling} m)"
+            ),
+        ));
+    }
+    Ok(m)
+}
+
 impl Default for BebopLinkToml {
     fn default() -> Self {
         Self {
@@ -640,26 +658,7 @@ impl ConfigFile {
                 60.0,
                 "s",
             )?),
-            climb_to_m: b
-                .climb_to_m
-                .map(|m| {
-                    // Below the link's own ceiling, where it stops commanding climbs.
-                    let ceiling = b.arsdk.safety.max_altitude_m;
-                    finite_in("link.bebop.climb_to_m", m, 0.5, ceiling, "m").and_then(|m| {
-                        if m < ceiling {
-                            Ok(m)
-                        } else {
-                            Err(ConfigError::field(
-                                "link.bebop.climb_to_m",
-                                format!(
-                                    "{m} m is at the link's ceiling \
-                                     (link.bebop.arsdk.safety.max_altitude_m = {ceiling} m)"
-                                ),
-                            ))
-                        }
-                    })
-                })
-                .transpose()?,
+            climb_to_m: b.climb_to_m.map(|m| climb_altitude(b, m)).transpose()?,
             on_exit: b.on_exit,
             land_timeout_ns: seconds_to_ns(finite_in(
                 "link.bebop.land_timeout_s",

@@ -160,7 +160,12 @@ const CLIMB_SPEED_M_S: (f64, f64) = (0.1, 0.5);
 /// Climbs straight up (nothing else commanded) to `target_m` above take-off, by the
 /// reported altitude, then hovers; returns the altitude reached. Ends the wait on
 /// SIGINT/SIGTERM.
-fn climb(link: &BebopLink, target_m: f64, timeout: Duration) -> Result<f64, BebopVehicleError> {
+fn climb(
+    link: &BebopLink,
+    clock: &dyn Clock,
+    target_m: f64,
+    timeout: Duration,
+) -> Result<f64, BebopVehicleError> {
     let t0 = std::time::Instant::now();
     let result = loop {
         let altitude = link.status().altitude_m;
@@ -179,8 +184,7 @@ fn climb(link: &BebopLink, target_m: f64, timeout: Duration) -> Result<f64, Bebo
             break Err(BebopVehicleError::Interrupted);
         }
         let vz = (CLIMB_GAIN_PER_S * left).clamp(CLIMB_SPEED_M_S.0, CLIMB_SPEED_M_S.1);
-        let now = link.state().time_ns;
-        let up = VelocityCommand::new(now, CommandFrame::Body, [0.0, 0.0, vz], [0.0; 3]);
+        let up = VelocityCommand::new(clock.now_ns(), CommandFrame::Body, [0.0, 0.0, vz], [0.0; 3]);
         if let Err(e) = link.send(&up) {
             break Err(BebopVehicleError::ClimbCommand(e));
         }
@@ -201,7 +205,7 @@ impl BebopVehicle {
         clock: Arc<dyn Clock>,
     ) -> Result<Self, BebopVehicleError> {
         let addr = config.arsdk.drone;
-        let link = BebopLink::connect_with_clock(config.arsdk.clone(), clock)
+        let link = BebopLink::connect_with_clock(config.arsdk.clone(), clock.clone())
             .map_err(|source| BebopVehicleError::Connect { addr, source })?;
         let status = link.status();
         tracing::info!(
@@ -235,7 +239,7 @@ impl BebopVehicle {
             }
             if let Some(target_m) = config.climb_to_m {
                 let timeout = Duration::from_nanos(config.take_off_timeout_ns);
-                match climb(&link, target_m, timeout) {
+                match climb(&link, clock.as_ref(), target_m, timeout) {
                     Ok(m) => tracing::info!(altitude_m = m, "at the start altitude"),
                     Err(e) => {
                         let _ = link.land();

@@ -75,6 +75,27 @@ impl Drop for Emu {
     }
 }
 
+/// The crate's example Bebop config, `config/bebop.toml`.
+fn example_file() -> ConfigFile {
+    ConfigFile::load(&config_dir().join("bebop.toml"))
+        .unwrap()
+        .0
+}
+
+/// [`example_file`] pointed at `emu`.
+fn example_config(emu: &Emu) -> ConfigFile {
+    let mut file = example_file();
+    let b = file.link.bebop.as_mut().unwrap();
+    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
+    b.arsdk.d2c_port = 0;
+    file
+}
+
+/// Where the example configs are (their relative paths resolve from there).
+fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config")
+}
+
 /// Ground-truth rows: (position NWU m, flying state).
 fn read_pose_log(path: &Path) -> Vec<([f64; 3], String)> {
     let text = std::fs::read_to_string(path).expect("pose log");
@@ -114,13 +135,8 @@ fn the_servo_link_flies_the_emulator_in_the_commanded_direction() {
     let yaw0 = 30f64;
     let emu = Emu::start(&pose_log, yaw0);
 
-    // The example config, pointed at the emulator.
-    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
-    let b = file.link.bebop.as_mut().unwrap();
-    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
-    b.arsdk.d2c_port = 0;
-    let resolved = file.resolve(&config_dir).unwrap();
+    let file = example_config(&emu);
+    let resolved = file.resolve(&config_dir()).unwrap();
     let bebop = resolved.bebop_link.as_ref().unwrap();
 
     let t0 = Instant::now();
@@ -228,14 +244,10 @@ fn the_link_climbs_to_the_start_altitude_before_the_servo_starts() {
     std::fs::create_dir_all(&dir).unwrap();
     let pose_log = dir.join(format!("pose-{}.csv", std::process::id()));
     let emu = Emu::start(&pose_log, 0.0);
-    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
-    let b = file.link.bebop.as_mut().unwrap();
-    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
-    b.arsdk.d2c_port = 0;
+    let mut file = example_config(&emu);
     let target_m = 2.5;
-    b.climb_to_m = Some(target_m);
-    let resolved = file.resolve(&config_dir).unwrap();
+    file.link.bebop.as_mut().unwrap().climb_to_m = Some(target_m);
+    let resolved = file.resolve(&config_dir()).unwrap();
     let bebop = resolved.bebop_link.as_ref().unwrap();
     assert_eq!(bebop.climb_to_m, Some(target_m));
 
@@ -272,10 +284,10 @@ fn the_link_climbs_to_the_start_altitude_before_the_servo_starts() {
     );
 
     // A start altitude at the link's own ceiling could never be reached: refused.
-    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
+    let mut file = example_file();
     let b = file.link.bebop.as_mut().unwrap();
     b.climb_to_m = Some(b.arsdk.safety.max_altitude_m);
-    let e = file.resolve(&config_dir).unwrap_err().to_string();
+    let e = file.resolve(&config_dir()).unwrap_err().to_string();
     assert!(e.contains("link.bebop.climb_to_m"), "{e}");
     std::fs::remove_file(&pose_log).ok();
 }
@@ -288,12 +300,8 @@ fn servo_run_takes_off_holds_and_lands_on_sigint() {
     let pose_log = dir.join(format!("run-pose-{id}.csv"));
     let emu = Emu::start(&pose_log, 0.0);
 
-    // The example config, pointed at the emulator, without real-time privileges.
-    let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
-    let (mut file, _) = ConfigFile::load(&config_dir.join("bebop.toml")).unwrap();
-    let b = file.link.bebop.as_mut().unwrap();
-    b.arsdk.drone = ([127, 0, 0, 1], emu.tcp_port).into();
-    b.arsdk.d2c_port = 0;
+    // Without real-time privileges.
+    let mut file = example_config(&emu);
     file.realtime.fifo_priority = None;
     file.realtime.lock_memory = false;
     file.log.path = None;
