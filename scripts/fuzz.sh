@@ -7,7 +7,9 @@
 #
 # FUZZ_TARGETS="a b" limits the run to those targets; FUZZ_RUNS=N also stops each target
 # after N executions (whichever comes first: `FUZZ_RUNS=10000000 scripts/fuzz.sh long 36000`
-# runs each to 10^7). Installs what is missing
+# runs each to 10^7). FUZZ_SANITIZER=none builds and runs without AddressSanitizer (in
+# target/no-sanitizer, beside the instrumented build): for targets whose code is safe Rust
+# throughout, where the sanitizer only slows the search (fuzz/README.md). Installs what is missing
 # (scripts/setup-fuzz.sh: the nightly toolchain, minimal profile, and cargo-fuzz).
 # Targets run one at a time; the script fails when a target finds a crash, a leak or a
 # timeout (the input is left in fuzz/artifacts/<target>/).
@@ -25,9 +27,18 @@ esac
 ./scripts/setup-fuzz.sh
 
 cd fuzz
+sanitizer=()
+if [ "${FUZZ_SANITIZER:-address}" = none ]; then
+    sanitizer=(-s none)
+    export CARGO_TARGET_DIR=target/no-sanitizer
+fi
 targets=${FUZZ_TARGETS:-$(cargo +nightly fuzz list)}
 start=$(date +%s)
-cargo +nightly fuzz build
+if [ -n "${FUZZ_TARGETS:-}" ]; then
+    for t in $targets; do cargo +nightly fuzz build "${sanitizer[@]}" "$t"; done
+else
+    cargo +nightly fuzz build "${sanitizer[@]}"
+fi
 echo "fuzz: targets built in $(($(date +%s) - start)) s"
 [ "$mode" = build ] && exit 0
 
@@ -40,10 +51,10 @@ for t in $targets; do
     # ci starts from the committed seeds alone, so a run is reproducible from a fresh clone.
     [ "$mode" = ci ] && rm -rf "${corpus:?}"/*
     log="target/logs/$t.log"
-    echo "fuzz: $t for ${seconds} s${FUZZ_RUNS:+ or $FUZZ_RUNS executions}"
+    echo "fuzz: $t for ${seconds} s${FUZZ_RUNS:+ or $FUZZ_RUNS executions}${sanitizer[*]:+ (no sanitizer)}"
     t0=$(date +%s)
     # New inputs go to the first folder (scratch); the seeds folder is only read.
-    if cargo +nightly fuzz run "$t" "$corpus" "seeds/$t" -- \
+    if cargo +nightly fuzz run "${sanitizer[@]}" "$t" "$corpus" "seeds/$t" -- \
         -max_total_time="$seconds" -rss_limit_mb=2048 -malloc_limit_mb=512 \
         -timeout=10 -print_final_stats=1 ${FUZZ_RUNS:+-runs="$FUZZ_RUNS"} >"$log" 2>&1; then
         status=ok
