@@ -11,7 +11,9 @@
 //! The issue's target for this figure is a median error of 1 px; the test asserts a
 //! regression bound above it (the measured figure is printed, and the README quotes it).
 //! The keypoint model: `CROSSVS_KEYPOINT_MODEL`, else the shipped
-//! `perception_proc/models/car_keypoints.onnx`.
+//! `perception_proc/models/car_keypoints.onnx`. `CROSSVS_DESIRED_VIEWS=N` measures N views
+//! instead of 24 (96 give a tighter figure), `CROSSVS_DESIRED_SPLIT=val` the validation
+//! split's views (where the crops were chosen).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -25,7 +27,7 @@ use firmware_core::camera::CameraIntrinsics;
 
 /// The data set seed of the shipped model's training data (its card says so).
 const DATASET_SEED: u64 = 1;
-/// Desired views measured.
+/// Desired views measured (unless `CROSSVS_DESIRED_VIEWS` says otherwise).
 const VIEWS: usize = 24;
 /// Regression bounds (the measured figures are printed).
 const MAX_MEDIAN_PX: f64 = 2.5;
@@ -137,7 +139,16 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         ..ViewRanges::default()
     };
     let mut renderer = Renderer::new(CameraIntrinsics::bebop2(), SUPERSAMPLING).unwrap();
-    let images = render_split_images(&mut renderer, DATASET_SEED, Split::Test, &ranges, VIEWS)
+    let views = match std::env::var("CROSSVS_DESIRED_VIEWS") {
+        Ok(v) => v.parse().expect("CROSSVS_DESIRED_VIEWS: a number of views"),
+        Err(_) => VIEWS,
+    };
+    let split = match std::env::var("CROSSVS_DESIRED_SPLIT").as_deref() {
+        Ok("val") => Split::Val,
+        Ok("test") | Err(_) => Split::Test,
+        Ok(other) => panic!("CROSSVS_DESIRED_SPLIT: val or test, not {other}"),
+    };
+    let images = render_split_images(&mut renderer, DATASET_SEED, split, &ranges, views)
         .expect("rendering the desired views");
 
     let cars_seen: std::collections::BTreeSet<_> = images.iter().map(|i| &i.car).collect();
@@ -152,11 +163,12 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         ("median over crops, flip test (default)", &f),
     ] {
         println!(
-            "{} desired views of {} held-out cars at 4-10 m, {}, {name}: visible keypoints' \
+            "{} desired views of {} {}-split cars at 4-10 m, {}, {name}: visible keypoints' \
              image error median {:.2} px, p90 {:.2} px (target median <= 1 px); visible \
              detected {:.1} % ({}/{}); occluded or outside not detected {:.1} % ({}/{})",
-            VIEWS,
+            views,
             cars_seen.len(),
+            split.name(),
             model.display(),
             x.median,
             x.p90,
