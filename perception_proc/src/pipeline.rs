@@ -59,32 +59,23 @@ pub struct PipelineConfig {
     pub still_crops: bool,
 }
 
-/// Box shifts of the still crops, heatmap cells (in x and in y; the first is none).
-const STILL_SHIFTS: [f64; 3] = [0.0, -1.0 / 3.0, 1.0 / 3.0];
-/// Box scales of the still crops (the first is the box itself). Tighter crops see the car
-/// at a finer heatmap scale, looser ones with more context; on 96 desired views of each of
-/// the validation and test splits this grid beat the box's nine shifts at scale 1 plus
-/// 0.93 and 1.07 (median error 1.29 / 1.24 px against 1.37 / 1.35 px).
-const STILL_SCALES: [f64; 5] = [1.0, 0.86, 0.93, 1.07, 1.14];
-
 /// The crops of a still image with [`PipelineConfig::still_crops`]: box shift in heatmap
-/// cells (x, y) and box scale, every shift at every scale; the first is the box itself.
-pub const STILL_CROPS: [(f64, f64, f64); 45] = still_crops();
-
-const fn still_crops() -> [(f64, f64, f64); 45] {
-    let mut out = [(0.0, 0.0, 1.0); 45];
-    let mut i = 0;
-    while i < 45 {
-        let (scale, shift) = (i / 9, i % 9);
-        out[i] = (
-            STILL_SHIFTS[shift % 3],
-            STILL_SHIFTS[shift / 3],
-            STILL_SCALES[scale],
-        );
-        i += 1;
-    }
-    out
-}
+/// cells (x, y) and box scale; the first is the box itself. Mostly at scale 1, the scale
+/// of a live frame's crop: a wider spread of scales is closer to the truth but flies worse
+/// (perception_proc/README.md).
+pub const STILL_CROPS: [(f64, f64, f64); 11] = [
+    (0.0, 0.0, 1.0),
+    (-1.0 / 3.0, -1.0 / 3.0, 1.0),
+    (0.0, -1.0 / 3.0, 1.0),
+    (1.0 / 3.0, -1.0 / 3.0, 1.0),
+    (-1.0 / 3.0, 0.0, 1.0),
+    (1.0 / 3.0, 0.0, 1.0),
+    (-1.0 / 3.0, 1.0 / 3.0, 1.0),
+    (0.0, 1.0 / 3.0, 1.0),
+    (1.0 / 3.0, 1.0 / 3.0, 1.0),
+    (0.0, 0.0, 0.93),
+    (0.0, 0.0, 1.07),
+];
 
 impl Default for PipelineConfig {
     fn default() -> Self {
