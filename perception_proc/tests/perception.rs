@@ -453,26 +453,14 @@ fn a_still_is_the_median_over_shifted_and_scaled_crops_of_its_box() {
     assert_eq!(crops.passes as usize, 1 + STILL_CROPS.len());
     assert_eq!(crops.bbox, single.bbox);
     // The constant model puts each keypoint at one point of the crop, so a shifted crop
-    // moves it by the shift and a scaled one scales its offset from the box's centre: the
-    // shifts are symmetric and the scales straddle 1 symmetrically, so the median is the
-    // box's own crop, for every keypoint that no crop pushes out of the frame (those are
-    // dropped from the crops that lose them).
-    let (cx, cy) = single.bbox.centre();
-    let max_scale = STILL_CROPS.iter().map(|c| c.2).fold(1.0, f64::max);
-    let stays_in = |u: f64, v: f64| {
-        let (u, v) = (cx + max_scale * (u - cx), cy + max_scale * (v - cy));
-        let margin = 8.0; // more than a third of a heatmap cell of any crop here
-        (margin..640.0 - margin).contains(&u) && (margin..480.0 - margin).contains(&v)
-    };
-    let mut compared = 0;
+    // moves it by the shift: the shifts are symmetric and the scales straddle 1, so the
+    // median is the box's own crop.
     for (a, b) in crops.frame.keypoints().iter().zip(single.frame.keypoints()) {
-        if b.is_usable() && stays_in(b.u_px, b.v_px) {
-            assert!(a.is_usable());
+        assert_eq!(a.is_usable(), b.is_usable());
+        if b.is_usable() {
             assert!((a.u_px - b.u_px).abs() < 1e-6 && (a.v_px - b.v_px).abs() < 1e-6);
-            compared += 1;
         }
     }
-    assert!(compared >= 4, "{compared} keypoints compared");
 }
 
 /// Blob positions of frame `i` of the test video: frame 0's positions shifted by 1.7 px per frame.
@@ -880,9 +868,6 @@ fn desired_subcommand_writes_the_documented_json() {
             lib.to_str().unwrap(),
             // The test models' heatmaps do not mirror with the image: no flip test.
             "--no-flip-test",
-            // The geometry of the two passes, exactly (the median over crops has its own
-            // test, a_still_is_the_median_over_shifted_and_scaled_crops_of_its_box).
-            "--single-crop",
         ],
         &[],
     );

@@ -143,10 +143,12 @@ fn desired_views_of_held_out_cars_match_the_projected_truth() {
         Ok(v) => v.parse().expect("CROSSVS_DESIRED_VIEWS: a number of views"),
         Err(_) => VIEWS,
     };
-    let split = match std::env::var("CROSSVS_DESIRED_SPLIT").as_deref() {
-        Ok("val") => Split::Val,
-        Ok("test") | Err(_) => Split::Test,
-        Ok(other) => panic!("CROSSVS_DESIRED_SPLIT: val or test, not {other}"),
+    let split = match std::env::var("CROSSVS_DESIRED_SPLIT") {
+        Ok(name) => Split::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .unwrap_or_else(|| panic!("CROSSVS_DESIRED_SPLIT: a split's name, not {name}")),
+        Err(_) => Split::Test,
     };
     let images = render_split_images(&mut renderer, DATASET_SEED, split, &ranges, views)
         .expect("rendering the desired views");
