@@ -70,12 +70,34 @@ def decode_heatmap(hm):
     return ix + dx, iy + dy, peak
 
 
-def decode_heatmaps(hms):
+def modulate(hm, sigma):
+    """DARK's distribution modulation: the heatmap blurred by a Gaussian of `sigma` cells
+    (edge values repeated past the border, NaN as 0), rescaled to the raw maximum. Not what
+    decode.rs does: an evaluation option (`evaluate.py --modulate`), measured without gain
+    on the shipped model (perception_proc/README.md)."""
+    hm = np.nan_to_num(np.asarray(hm, np.float64), nan=0.0)
+    r = max(1, int(math.ceil(3.0 * sigma)))
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-x * x / (2.0 * sigma * sigma))
+    k /= k.sum()
+    p = np.pad(hm, r, mode="edge")
+    rows = np.apply_along_axis(lambda a: np.convolve(a, k, "valid"), 1, p)
+    out = np.apply_along_axis(lambda a: np.convolve(a, k, "valid"), 0, rows)
+    if out.max() > 0.0:
+        out *= hm.max() / out.max()
+    return out.astype(np.float32)
+
+
+def decode_heatmaps(hms, modulate_sigma=None):
     """K x h x w heatmaps to a K x 3 array of (x_cell, y_cell, confidence); NaN rows for
-    heatmaps without a finite value."""
+    heatmaps without a finite value. With `modulate_sigma`, the position comes from the
+    modulated heatmap (`modulate`) and the confidence stays the raw peak."""
     out = np.full((hms.shape[0], 3), np.nan)
     for k in range(hms.shape[0]):
         r = decode_heatmap(hms[k])
+        if r is not None and modulate_sigma:
+            m = decode_heatmap(modulate(hms[k], modulate_sigma))
+            r = (m[0], m[1], r[2])
         if r is not None:
             out[k] = (r[0], r[1], min(max(r[2], 0.0), 1.0))
     return out
@@ -90,13 +112,13 @@ def input_to_heatmap(x, y, stride_x, stride_y):
     return (x + 0.5) / stride_x - 0.5, (y + 0.5) / stride_y - 0.5
 
 
-def decode_keypoints(hms, crop, image_width, image_height, threshold=0.3):
+def decode_keypoints(hms, crop, image_width, image_height, threshold=0.3, modulate_sigma=None):
     """Heatmaps of one crop to image keypoints: K x 4 array (u, v, confidence, usable),
     usable as the perception process's DETECTED without LOW_CONFIDENCE."""
     k, h, w = hms.shape
     sx = crop.input_width / w
     sy = crop.input_height / h
-    cells = decode_heatmaps(hms)
+    cells = decode_heatmaps(hms, modulate_sigma)
     xi, yi = heatmap_to_input(cells[:, 0], cells[:, 1], sx, sy)
     u, v = crop.input_to_image(xi, yi)
     conf = cells[:, 2]

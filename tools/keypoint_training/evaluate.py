@@ -93,7 +93,8 @@ def tracking_box(kps, usable):
     return (cx - 0.5 * w, cy - 0.5 * h, cx + 0.5 * w, cy + 0.5 * h)
 
 
-def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=True, flip=False):
+def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=True, flip=False,
+             modulate_sigma=None):
     import onnxruntime as ort
 
     c = read_contract(model_path)
@@ -103,7 +104,7 @@ def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=T
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     sess = ort.InferenceSession(model_path, so, providers=["CPUExecutionProvider"])
-    acc = metrics.Accumulator(ds.CAR_KEYPOINT_NAMES, threshold)
+    acc = metrics.Accumulator(ds.CAR_KEYPOINT_NAMES, threshold, modulate_sigma)
     times = []
     second_passes = 0
     t0 = time.time()
@@ -128,7 +129,7 @@ def evaluate(model_path, samples, box="gt", threads=1, threshold=0.3, progress=T
                                  "letterbox" if box == "track" else box)
         heat = infer(img, cr)
         if box == "track":
-            kps, _ = decode_keypoints(heat, cr, s.width, s.height, threshold)
+            kps, _ = decode_keypoints(heat, cr, s.width, s.height, threshold, modulate_sigma)
             b = tracking_box(kps, kps[:, 3].astype(bool))
             second = None if b is None else cropmod.for_box(*b, c["margin"], c["input_width"],
                                                             c["input_height"])
@@ -204,6 +205,9 @@ def main():
     ap.add_argument("--negative-control", action="store_true")
     ap.add_argument("--flip", action="store_true",
                     help="average each crop's heatmaps with its mirror image's (flip test)")
+    ap.add_argument("--modulate", type=float, default=None, metavar="SIGMA",
+                    help="decode positions from heatmaps blurred by a Gaussian of SIGMA cells "
+                         "(DARK's modulation; not what the perception process does)")
     a = ap.parse_args()
 
     samples = ds.read_split(a.data, a.split)
@@ -215,7 +219,8 @@ def main():
         samples = [samples[i] for i in sorted(set(idx.tolist()))]
     result = {"model": os.path.abspath(a.model), "data": ds.dataset_version(a.data), "split": a.split,
               "samples": len(samples), "distance_m": a.distance}
-    summary, rows = evaluate(a.model, samples, a.box, a.threads, a.threshold, flip=a.flip)
+    summary, rows = evaluate(a.model, samples, a.box, a.threads, a.threshold, flip=a.flip,
+                             modulate_sigma=a.modulate)
     result.update(summary=summary, per_keypoint=rows, targets=verdict(summary))
     dist = f", {a.distance[0]:g}-{a.distance[1]:g} m" if a.distance else ""
     report(f"{os.path.basename(a.model)} on {a.split} ({len(samples)} frames{dist}, box {a.box})", summary, rows)

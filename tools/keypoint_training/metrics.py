@@ -26,9 +26,10 @@ def sample_crop(sample, input_width, input_height, margin=DEFAULT_CROP_MARGIN, b
 
 
 class Accumulator:
-    def __init__(self, names, threshold=0.3):
+    def __init__(self, names, threshold=0.3, modulate_sigma=None):
         self.names = list(names)
         self.threshold = threshold
+        self.modulate_sigma = modulate_sigma
         k = len(self.names)
         self.img_err = [[] for _ in range(k)]
         self.cell_err = [[] for _ in range(k)]
@@ -40,7 +41,8 @@ class Accumulator:
     def add(self, heatmaps, crop, sample):
         """heatmaps: K x h x w (last stack) of one crop of `sample`."""
         k, h, w = heatmaps.shape
-        kps, cells = decode_keypoints(heatmaps, crop, sample.width, sample.height, self.threshold)
+        kps, cells = decode_keypoints(heatmaps, crop, sample.width, sample.height, self.threshold,
+                                      self.modulate_sigma)
         gt = sample.keypoints
         xi, yi = crop.image_to_input(gt[:, 0], gt[:, 1])
         gcx, gcy = input_to_cell(xi, yi, crop.input_width / w, crop.input_height / h)

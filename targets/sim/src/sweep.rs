@@ -130,6 +130,9 @@ pub struct SweepConfig {
     /// The servo ignores keypoints below this confidence (None: the servo's default).
     #[serde(default)]
     pub min_confidence: Option<f32>,
+    /// Fewest usable keypoints the servo acts on (None: the servo's default).
+    #[serde(default)]
+    pub min_keypoints: Option<u32>,
 }
 
 impl Default for SweepConfig {
@@ -155,6 +158,7 @@ impl Default for SweepConfig {
             frame_rate_hz: None,
             latency_ms: 0.0,
             min_confidence: None,
+            min_keypoints: None,
         }
     }
 }
@@ -293,6 +297,7 @@ pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel])
             max_angular_rad_s: Some(config.max_angular_rad_s),
             stereo_baseline_m: config.stereo_baseline_m,
             min_confidence: config.min_confidence,
+            min_keypoints: config.min_keypoints,
             ..ServoToml::default()
         },
         vehicle: VehicleToml {

@@ -277,18 +277,19 @@ pub fn paired_markdown(config: &SweepConfig, pixels: &PixelRun, rows: &[PairedRo
     s
 }
 
-/// Runs every trial in order; `progress(done, total, last)` after each.
+/// Runs `specs` (from [`visual_trial_specs`], or some of them) in order;
+/// `progress(done, total, last)` after each.
 pub fn run_visual_sweep(
     config: &SweepConfig,
+    specs: &[TrialSpec],
     cars: &[CarModel],
     out: &Path,
     pixels: &PixelRun,
     progress: &dyn Fn(usize, usize, &PairedTrial),
 ) -> VisualSweepReport {
-    let specs = visual_trial_specs(config, cars.len());
     let dir: PathBuf = out.join("trials");
     let mut trials = Vec::with_capacity(specs.len());
-    for spec in &specs {
+    for spec in specs {
         let t = run_paired_trial(config, spec, cars, &dir, pixels);
         progress(trials.len() + 1, specs.len(), &t);
         trials.push(t);

@@ -6,9 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use crossvs_sim::cars::builtin_cars;
+use crossvs_sim::cars::CarModel;
 use crossvs_sim::demo::{in_repository, DemoOptions, VisualOptions, MODEL};
-use crossvs_sim::sweep::{SweepConfig, Transformation};
-use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep, PixelRun};
+use crossvs_sim::sweep::{trial_scenario, SweepConfig, Transformation, TrialSpec};
+use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep, visual_trial_specs, PixelRun};
 
 /// Arguments of `crossvs-sim visual-sweep`.
 #[derive(clap::Args, Debug)]
@@ -42,6 +43,15 @@ pub struct Args {
     /// keypoints, and less accurate ones: 5 of the first 11 trials within 2 % against 7).
     #[arg(long)]
     min_confidence: Option<f32>,
+    /// Fewest usable keypoints the servo acts on, both ways of flying (default: the servo's
+    /// 6; the README's "Servoing from pixels" says what 5 does to the trials that never
+    /// start at 6).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(4..=14))]
+    min_keypoints: Option<u32>,
+    /// Fly only these trials, comma separated, by their folder names under trials/ (e.g.
+    /// `sidetofront-3-sigma1`): the draws stay those of the whole sweep.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
     /// Fly the runs from pixels in real time through the multi-process demo (frames,
     /// perception and servo as processes on the wall clock: the result then depends on
     /// this machine's speed) instead of in simulated time.
@@ -111,6 +121,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         frame_rate_hz: Some(args.frame_rate_hz),
         latency_ms: args.latency_ms,
         min_confidence: args.min_confidence,
+        min_keypoints: args.min_keypoints,
         ..SweepConfig::default()
     };
     let visual = VisualOptions {
@@ -143,28 +154,36 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         }
     };
     let cars = builtin_cars()?;
+    let specs = chosen_trials(&config, &cars, &args.only)?;
     let started = std::time::Instant::now();
-    let report = run_visual_sweep(&config, &cars, &args.out, &pixels, &|done, total, t| {
-        let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
-            Ok(r) => format!(
-                "{:.2} % {:.2} deg{}",
-                100.0 * r.final_relative_position_error,
-                r.final_yaw_error_deg.abs(),
-                if r.converged { "" } else { " (not converged)" }
-            ),
-            Err(e) => format!("failed: {}", e.lines().next().unwrap_or_default()),
-        };
-        let elapsed = started.elapsed().as_secs_f64();
-        let left = elapsed / done as f64 * (total - done) as f64;
-        eprintln!(
+    let report = run_visual_sweep(
+        &config,
+        &specs,
+        &cars,
+        &args.out,
+        &pixels,
+        &|done, total, t| {
+            let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
+                Ok(r) => format!(
+                    "{:.2} % {:.2} deg{}",
+                    100.0 * r.final_relative_position_error,
+                    r.final_yaw_error_deg.abs(),
+                    if r.converged { "" } else { " (not converged)" }
+                ),
+                Err(e) => format!("failed: {}", e.lines().next().unwrap_or_default()),
+            };
+            let elapsed = started.elapsed().as_secs_f64();
+            let left = elapsed / done as f64 * (total - done) as f64;
+            eprintln!(
             "{done}/{total} {}: projected {}, pixels {} ({:.0} s); {elapsed:.0} s, about {left:.0} s left",
             t.name,
             show(&t.projected),
             show(&t.visual),
             t.visual_wall_s
         );
-        let _ = std::io::stderr().flush();
-    });
+            let _ = std::io::stderr().flush();
+        },
+    );
     let table = paired_markdown(&config, &pixels, &report.rows);
     println!("{table}");
     std::fs::create_dir_all(&args.out)
@@ -176,4 +195,89 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", json.display()))?;
     println!("table: {}\nall trials: {}", md.display(), json.display());
     Ok(())
+}
+
+/// The sweep's trials, or those named in `only` (every name must be one of them).
+fn chosen_trials(
+    config: &SweepConfig,
+    cars: &[CarModel],
+    only: &[String],
+) -> anyhow::Result<Vec<TrialSpec>> {
+    let specs = visual_trial_specs(config, cars.len());
+    if only.is_empty() {
+        return Ok(specs);
+    }
+    let name = |s: &TrialSpec| trial_scenario(config, s, cars).name;
+    let names: Vec<String> = specs.iter().map(name).collect();
+    if let Some(unknown) = only.iter().find(|n| !names.contains(n)) {
+        anyhow::bail!(
+            "--only: no trial {unknown} in this sweep (its trials: {})",
+            names.join(", ")
+        );
+    }
+    Ok(specs
+        .into_iter()
+        .zip(names)
+        .filter(|(_, n)| only.contains(n))
+        .map(|(s, _)| s)
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> SweepConfig {
+        SweepConfig {
+            sigmas_px: vec![1.0],
+            transformations: vec![Transformation::SideToFront, Transformation::Large],
+            trials: 10,
+            ..SweepConfig::default()
+        }
+    }
+
+    #[test]
+    fn only_keeps_the_named_trials_with_the_whole_sweeps_draws() {
+        let cars = builtin_cars().unwrap();
+        let all = chosen_trials(&config(), &cars, &[]).unwrap();
+        assert_eq!(all.len(), 20);
+        let only = [
+            "large-2-sigma1".to_string(),
+            "sidetofront-7-sigma1".to_string(),
+        ];
+        let some = chosen_trials(&config(), &cars, &only).unwrap();
+        // In the sweep's order, not the list's, and drawn exactly as in the whole sweep.
+        assert_eq!(some, vec![all[7].clone(), all[12].clone()]);
+    }
+
+    #[test]
+    fn only_refuses_a_name_that_is_not_in_the_sweep() {
+        let cars = builtin_cars().unwrap();
+        let err = chosen_trials(&config(), &cars, &["sidetoback-1-sigma1".to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("no trial sidetoback-1-sigma1"), "{err}");
+        assert!(err.contains("large-9-sigma1"), "{err}");
+    }
+
+    #[test]
+    fn min_keypoints_reaches_the_trials_servo_section() {
+        let cars = builtin_cars().unwrap();
+        let config = SweepConfig {
+            min_keypoints: Some(5),
+            ..config()
+        };
+        let spec = &chosen_trials(&config, &cars, &[]).unwrap()[0];
+        assert_eq!(
+            trial_scenario(&config, spec, &cars).servo.min_keypoints,
+            Some(5)
+        );
+        let spec = &chosen_trials(&super::tests::config(), &cars, &[]).unwrap()[0];
+        assert_eq!(
+            trial_scenario(&super::tests::config(), spec, &cars)
+                .servo
+                .min_keypoints,
+            None
+        );
+    }
 }
