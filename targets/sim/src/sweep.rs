@@ -258,14 +258,20 @@ pub fn trial_specs(config: &SweepConfig, car_count: usize) -> Vec<TrialSpec> {
     out
 }
 
+/// A trial's name (its scenario's `name`, its folder under `trials/`), e.g.
+/// `sidetofront-3-sigma1`.
+pub fn trial_name(spec: &TrialSpec) -> String {
+    format!(
+        "{:?}-{}-sigma{}",
+        spec.transformation, spec.index, spec.sigma_px
+    )
+    .to_lowercase()
+}
+
 /// The scenario of one trial.
 pub fn trial_scenario(config: &SweepConfig, spec: &TrialSpec, cars: &[CarModel]) -> ScenarioFile {
     ScenarioFile {
-        name: format!(
-            "{:?}-{}-sigma{}",
-            spec.transformation, spec.index, spec.sigma_px
-        )
-        .to_lowercase(),
+        name: trial_name(spec),
         seed: spec.seed,
         mode: config.mode,
         tick_rate_hz: config.tick_rate_hz,

@@ -6,10 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use crossvs_sim::cars::builtin_cars;
-use crossvs_sim::cars::CarModel;
 use crossvs_sim::demo::{in_repository, DemoOptions, VisualOptions, MODEL};
-use crossvs_sim::sweep::{trial_scenario, SweepConfig, Transformation, TrialSpec};
-use crossvs_sim::visual_sweep::{paired_markdown, run_visual_sweep, visual_trial_specs, PixelRun};
+use crossvs_sim::sweep::{trial_name, SweepConfig, Transformation, TrialSpec};
+use crossvs_sim::visual_sweep::{
+    paired_markdown, run_visual_sweep, visual_trial_specs, PairedTrial, PixelRun,
+};
 
 /// Arguments of `crossvs-sim visual-sweep`.
 #[derive(clap::Args, Debug)]
@@ -154,36 +155,30 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         }
     };
     let cars = builtin_cars()?;
-    let specs = chosen_trials(&config, &cars, &args.only)?;
+    let specs = chosen_trials(&config, cars.len(), &args.only)?;
     let started = std::time::Instant::now();
-    let report = run_visual_sweep(
-        &config,
-        &specs,
-        &cars,
-        &args.out,
-        &pixels,
-        &|done, total, t| {
-            let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
-                Ok(r) => format!(
-                    "{:.2} % {:.2} deg{}",
-                    100.0 * r.final_relative_position_error,
-                    r.final_yaw_error_deg.abs(),
-                    if r.converged { "" } else { " (not converged)" }
-                ),
-                Err(e) => format!("failed: {}", e.lines().next().unwrap_or_default()),
-            };
-            let elapsed = started.elapsed().as_secs_f64();
-            let left = elapsed / done as f64 * (total - done) as f64;
-            eprintln!(
+    let progress = |done: usize, total: usize, t: &PairedTrial| {
+        let show = |r: &Result<crossvs_sim::experiment::RunResult, String>| match r {
+            Ok(r) => format!(
+                "{:.2} % {:.2} deg{}",
+                100.0 * r.final_relative_position_error,
+                r.final_yaw_error_deg.abs(),
+                if r.converged { "" } else { " (not converged)" }
+            ),
+            Err(e) => format!("failed: {}", e.lines().next().unwrap_or_default()),
+        };
+        let elapsed = started.elapsed().as_secs_f64();
+        let left = elapsed / done as f64 * (total - done) as f64;
+        eprintln!(
             "{done}/{total} {}: projected {}, pixels {} ({:.0} s); {elapsed:.0} s, about {left:.0} s left",
             t.name,
             show(&t.projected),
             show(&t.visual),
             t.visual_wall_s
         );
-            let _ = std::io::stderr().flush();
-        },
-    );
+        let _ = std::io::stderr().flush();
+    };
+    let report = run_visual_sweep(&config, &specs, &cars, &args.out, &pixels, &progress);
     let table = paired_markdown(&config, &pixels, &report.rows);
     println!("{table}");
     std::fs::create_dir_all(&args.out)
@@ -200,16 +195,15 @@ pub fn main(args: Args) -> anyhow::Result<()> {
 /// The sweep's trials, or those named in `only` (every name must be one of them).
 fn chosen_trials(
     config: &SweepConfig,
-    cars: &[CarModel],
+    car_count: usize,
     only: &[String],
 ) -> anyhow::Result<Vec<TrialSpec>> {
-    let specs = visual_trial_specs(config, cars.len());
-    if only.is_empty() {
-        return Ok(specs);
-    }
-    let name = |s: &TrialSpec| trial_scenario(config, s, cars).name;
-    let names: Vec<String> = specs.iter().map(name).collect();
-    if let Some(unknown) = only.iter().find(|n| !names.contains(n)) {
+    let specs = visual_trial_specs(config, car_count);
+    if let Some(unknown) = only
+        .iter()
+        .find(|n| !specs.iter().any(|s| trial_name(s) == **n))
+    {
+        let names: Vec<String> = specs.iter().map(trial_name).collect();
         anyhow::bail!(
             "--only: no trial {unknown} in this sweep (its trials: {})",
             names.join(", ")
@@ -217,15 +211,14 @@ fn chosen_trials(
     }
     Ok(specs
         .into_iter()
-        .zip(names)
-        .filter(|(_, n)| only.contains(n))
-        .map(|(s, _)| s)
+        .filter(|s| only.is_empty() || only.contains(&trial_name(s)))
         .collect())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crossvs_sim::sweep::trial_scenario;
 
     fn config() -> SweepConfig {
         SweepConfig {
@@ -239,13 +232,13 @@ mod tests {
     #[test]
     fn only_keeps_the_named_trials_with_the_whole_sweeps_draws() {
         let cars = builtin_cars().unwrap();
-        let all = chosen_trials(&config(), &cars, &[]).unwrap();
+        let all = chosen_trials(&config(), cars.len(), &[]).unwrap();
         assert_eq!(all.len(), 20);
         let only = [
             "large-2-sigma1".to_string(),
             "sidetofront-7-sigma1".to_string(),
         ];
-        let some = chosen_trials(&config(), &cars, &only).unwrap();
+        let some = chosen_trials(&config(), cars.len(), &only).unwrap();
         // In the sweep's order, not the list's, and drawn exactly as in the whole sweep.
         assert_eq!(some, vec![all[7].clone(), all[12].clone()]);
     }
@@ -253,7 +246,7 @@ mod tests {
     #[test]
     fn only_refuses_a_name_that_is_not_in_the_sweep() {
         let cars = builtin_cars().unwrap();
-        let err = chosen_trials(&config(), &cars, &["sidetoback-1-sigma1".to_string()])
+        let err = chosen_trials(&config(), cars.len(), &["sidetoback-1-sigma1".to_string()])
             .unwrap_err()
             .to_string();
         assert!(err.contains("no trial sidetoback-1-sigma1"), "{err}");
@@ -263,20 +256,19 @@ mod tests {
     #[test]
     fn min_keypoints_reaches_the_trials_servo_section() {
         let cars = builtin_cars().unwrap();
-        let config = SweepConfig {
+        let default = config();
+        let five = SweepConfig {
             min_keypoints: Some(5),
             ..config()
         };
-        let spec = &chosen_trials(&config, &cars, &[]).unwrap()[0];
+        let spec = &chosen_trials(&five, cars.len(), &[]).unwrap()[0];
         assert_eq!(
-            trial_scenario(&config, spec, &cars).servo.min_keypoints,
+            trial_scenario(&five, spec, &cars).servo.min_keypoints,
             Some(5)
         );
-        let spec = &chosen_trials(&super::tests::config(), &cars, &[]).unwrap()[0];
+        let spec = &chosen_trials(&default, cars.len(), &[]).unwrap()[0];
         assert_eq!(
-            trial_scenario(&super::tests::config(), spec, &cars)
-                .servo
-                .min_keypoints,
+            trial_scenario(&default, spec, &cars).servo.min_keypoints,
             None
         );
     }
