@@ -8,4 +8,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=/dev/null
 source .cache/env.sh
-cargo build --workspace --bins --features crossvs-sim/ipc,crossvs-bebop/iceoryx2
+cargo build --workspace --bins --features crossvs-bebop/iceoryx2

@@ -3,7 +3,7 @@
 # recorded on x86-64) replayed bit for bit
 #  1. by an aarch64 build of `crossvs-servo replay` (the companion computers: Raspberry Pi,
 #     Jetson) under qemu-user;
-#  2. by a Cortex-M7 build of firmware_core (targets/m7_replay, thumbv7em-none-eabihf,
+#  2. by a Cortex-M7 build of firmware_core (targets/embedded/m7_replay, thumbv7em-none-eabihf,
 #     target-cpu=cortex-m7) under qemu-system-arm (mps2-an500), reporting over
 #     semihosting: the no_std core on real bare metal.
 # (x86-64 is the workspace test `reference_log`.) Installs what it needs on Debian 12:
@@ -96,9 +96,9 @@ wants m7 || exit 0
 echo "== cross check 2: Cortex-M7 firmware_core under qemu-system-arm (mps2-an500)"
 # Builds the image (FEATURES: its cargo features) and runs it; sets `out` and `rc`.
 m7_run() {
-    (cd targets/m7_replay && $cargo build --quiet --release $1 \
+    (cd targets/embedded/m7_replay && $cargo build --quiet --release $1 \
         -Z build-std=core -Z build-std-features=compiler-builtins-mem)
-    local elf=targets/m7_replay/target/thumbv7em-none-eabihf/release/crossvs-m7-replay
+    local elf=targets/embedded/m7_replay/target/thumbv7em-none-eabihf/release/crossvs-m7-replay
     set +e
     out=$(LD_LIBRARY_PATH=$qroot/usr/lib/x86_64-linux-gnu timeout 600 "$qemu" -machine mps2-an500 \
         -cpu cortex-m7 -nographic -monitor none -serial none \

@@ -16,7 +16,7 @@ fi
 echo "ok: no std or alloc feature"
 
 echo "== no_std check 2: freestanding probe links and runs"
-probe=targets/nostd_probe
+probe=targets/embedded/nostd_probe
 (cd "$probe" && cargo build --quiet --target x86_64-unknown-linux-gnu)
 bin="$probe/target/x86_64-unknown-linux-gnu/debug/crossvs-nostd-probe"
 if nm "$bin" | grep -E ' U ' ; then

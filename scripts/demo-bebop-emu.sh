@@ -12,7 +12,7 @@ out=${OUT:-out/demo-bebop}
 ./scripts/build.sh
 # The demo prints its flight log's name (flight-N.mcap when an earlier flight's is there).
 log=$(target/debug/crossvs-sim demo --bebop-emulator \
-    --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out" |
+    --scenario targets/processes/sim/scenarios/demo_side_to_front.toml --out "$out" |
     tee /dev/stderr | sed -n 's/^  flight log: //p')
 target/debug/crossvs-servo log-stats "$log"
 echo "emulator ground truth: $out/emulator_pose.csv; flight log: $log"

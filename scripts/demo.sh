@@ -15,4 +15,4 @@ out=${OUT:-out/demo}
 # only the tests.
 ./scripts/build.sh
 exec target/debug/crossvs-sim demo --vehicle-process \
-    --scenario targets/sim/scenarios/demo_side_to_front.toml --out "$out"
+    --scenario targets/processes/sim/scenarios/demo_side_to_front.toml --out "$out"

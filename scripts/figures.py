@@ -28,7 +28,7 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-FILES = ["README.md", "targets/sim/README.md"]
+FILES = ["README.md", "targets/processes/sim/README.md"]
 BLOCK = re.compile(
     r"(<!-- figure (?P<name>[a-z0-9_-]+): (?P<command>[^\n]*?) -->\n)(?P<body>.*?)(<!-- /figure -->)",
     re.S,

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -z "${CROSSVS_FIGURES_BIN_DIR:-}" ]; then
-    cargo build --release -p crossvs-sim --features ipc --bin crossvs-sim
+    cargo build --release -p crossvs-sim --bin crossvs-sim
     CROSSVS_FIGURES_BIN_DIR=target/release
 fi
 exec python3 scripts/figures.py --bin-dir "$CROSSVS_FIGURES_BIN_DIR" "$@"

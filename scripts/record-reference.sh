@@ -7,7 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 [ -f .cache/env.sh ] && source .cache/env.sh
 # The same build as scripts/test.sh's (the same features: nothing is rebuilt).
-cargo build --workspace --bins --features crossvs-sim/ipc,crossvs-bebop/iceoryx2
+cargo build --workspace --bins --features crossvs-bebop/iceoryx2
 out=$(mktemp -d)
 rc=0
 target/debug/crossvs-sim demo --scenario tests/data/reference_scenario.toml --out "$out" --no-plots || rc=$?

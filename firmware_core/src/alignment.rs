@@ -42,6 +42,20 @@ pub enum AlignmentMethod {
     OneSide = 4,
 }
 
+impl AlignmentMethod {
+    /// The method of a logged code (`method as u32`); `None` for 0 (not aligned) and any
+    /// code no method has.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            1 => Self::Protocol,
+            2 => Self::Template,
+            3 => Self::Symmetry,
+            4 => Self::OneSide,
+            _ => return None,
+        })
+    }
+}
+
 /// A set's transform into the canonical frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Alignment {

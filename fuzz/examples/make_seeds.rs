@@ -18,8 +18,8 @@ use crossvs_config::desired::{
     DesiredKeypoint as DesiredKeypointJson, DesiredKeypoints as DesiredKeypointsJson, DESIRED_FORMAT,
 };
 use crossvs_servo::flightlog::{McapLogWriter, TickRecord, RECORD_SIZE};
-use crossvs_servo::host::{ServoHost, TickTiming};
-use crossvs_sim::scenario::load_scenario;
+use crossvs_servo_host::{ServoHost, TickTiming};
+use crossvs_world::scenario::load_scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_schemas::keypoint_flags;
@@ -125,7 +125,7 @@ fn datagrams() -> Vec<(&'static str, Vec<u8>)> {
 /// A short closed loop: the fixed configuration's core in the servo host, the simulated
 /// quadcopter of a repository scenario, its keypoint camera on the target car.
 fn closed_loop(ticks: u64) -> (Vec<Step>, Vec<TickRecord>) {
-    let scenario = load_scenario(&root().join("targets/sim/scenarios/front_to_back_4dof.toml"))
+    let scenario = load_scenario(&root().join("targets/processes/sim/scenarios/front_to_back_4dof.toml"))
         .expect("scenario");
     let mut vehicle = scenario.vehicle;
     let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -231,8 +231,8 @@ fn main() {
     }
     write("flightlog_roundtrip", "two_ticks", &rt);
 
-    copy_files("servo_config", "targets/servo/config");
-    copy_files("sim_scenario", "targets/sim/scenarios");
+    copy_files("servo_config", "targets/processes/servo/config");
+    copy_files("sim_scenario", "targets/processes/sim/scenarios");
 
     let c = fixed_config();
     let f = steps[0].frame.expect("the first tick has a frame");

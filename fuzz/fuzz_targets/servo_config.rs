@@ -5,7 +5,7 @@
 
 use crossvs_fuzz::fixed_config;
 use crossvs_servo::config::ConfigFile;
-use crossvs_servo::host::build_servo;
+use crossvs_servo_host::build_servo;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

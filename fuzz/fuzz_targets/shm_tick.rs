@@ -11,7 +11,7 @@ use crossvs_fuzz::{
     VEHICLE_BYTES,
 };
 use crossvs_servo::flightlog::{TickRecord, RECORD_SIZE};
-use crossvs_servo::host::{ServoHost, TickTiming};
+use crossvs_servo_host::{ServoHost, TickTiming};
 use libfuzzer_sys::fuzz_target;
 
 /// Ticks per input (the core at its slowest with sanitizers is ~1 ms a tick).

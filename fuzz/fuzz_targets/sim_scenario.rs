@@ -5,8 +5,8 @@
 
 use std::sync::OnceLock;
 
-use crossvs_sim::cars::{builtin_car, CarModel};
-use crossvs_sim::scenario::ScenarioFile;
+use crossvs_world::cars::{builtin_car, CarModel};
+use crossvs_world::scenario::ScenarioFile;
 use libfuzzer_sys::fuzz_target;
 
 fn cars() -> &'static (CarModel, CarModel) {

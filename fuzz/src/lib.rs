@@ -7,14 +7,14 @@ use std::sync::OnceLock;
 
 use crossvs_servo::config::{ConfigFile, Resolved};
 use crossvs_servo::flightlog::LogHeader;
-use crossvs_servo::host::build_servo;
-use crossvs_servo::link::{LinkError, VehicleLink};
+use crossvs_servo_host::build_servo;
+use crossvs_servo_host::{LinkError, VehicleLink};
 use firmware_core::servo::Servo;
 use shm_schemas::{KeypointFrame, VehicleState, VelocityCommand};
 
 /// The configuration every target that runs the core uses: the repository's simulated
 /// 4-DOF quadcopter (built-in source car, desired view given as a pose: no file is read).
-pub const FIXED_CONFIG_TOML: &str = include_str!("../../targets/servo/config/sim_4dof.toml");
+pub const FIXED_CONFIG_TOML: &str = include_str!("../../targets/processes/servo/config/sim_4dof.toml");
 
 /// [`FIXED_CONFIG_TOML`], resolved once.
 pub fn fixed_config() -> &'static Resolved {

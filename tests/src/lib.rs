@@ -338,16 +338,16 @@ impl Drop for Proc {
 /// The servo config of a scenario (as `crossvs-sim config-from-scenario` writes it) on
 /// the iceoryx2 prefix `prefix`, with the simulated vehicle in the servo process.
 pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::ConfigFile {
-    let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
+    let file = crossvs_world::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
     let dir = scenario.parent().unwrap_or(Path::new("."));
     let resolved = file.resolve(dir).expect("resolving the scenario");
-    crossvs_sim::servo_config::config_from_scenario(&file, &resolved, dir, prefix, None)
+    crossvs_experiment::servo_config::config_from_scenario(&file, &resolved, dir, prefix, None)
 }
 
-/// `[link]` of `targets/servo/config/demo_bebop_emu.toml` pointed at an emulator on
+/// `[link]` of `targets/processes/servo/config/demo_bebop_emu.toml` pointed at an emulator on
 /// `127.0.0.1:tcp_port`, hovering on exit.
 pub fn emulator_link(tcp_port: u16) -> crossvs_servo::config::LinkToml {
-    let path = workspace_root().join("targets/servo/config/demo_bebop_emu.toml");
+    let path = workspace_root().join("targets/processes/servo/config/demo_bebop_emu.toml");
     let (file, _) = crossvs_servo::config::ConfigFile::load(&path).expect("the emulator config");
     let mut link = file.link;
     let b = link
@@ -424,7 +424,7 @@ pub struct Emulator {
 /// heading), publishing its true pose on `PREFIX/sim/ground_truth` and writing its truth log
 /// into `dir`.
 pub fn spawn_emulator(scenario: &Path, prefix: &str, dir: &Path) -> Emulator {
-    let file = crossvs_sim::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
+    let file = crossvs_world::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
     let resolved = file
         .resolve(scenario.parent().unwrap_or(Path::new(".")))
         .expect("resolving the scenario");

@@ -1,6 +1,6 @@
 //! The reference flight log (`tests/data/reference.mcap`) as test vectors for a core that
 //! has no file system, no TOML and no MCAP reader: the bare-metal replay
-//! (`targets/m7_replay`) includes them in its image.
+//! (`targets/embedded/m7_replay`) includes them in its image.
 //!
 //! - [`setup_source`]: Rust source (`tests/data/reference_setup.rs`) with the servo's
 //!   configuration as the log's header resolves it, the source model and the desired view,

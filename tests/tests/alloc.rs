@@ -7,13 +7,13 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use crossvs_experiment::link::SimLink;
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
-use crossvs_servo::host::{build_servo, telemetry, ServoHost, TickTiming};
-use crossvs_servo::link::VehicleLink;
+use crossvs_servo_host::VehicleLink;
+use crossvs_servo_host::{build_servo, telemetry, ServoHost, TickTiming};
 use crossvs_sim::demo::config_from_scenario;
-use crossvs_sim::link::SimLink;
-use crossvs_sim::scenario::ScenarioFile;
 use crossvs_tests::{temp_dir, write_scenario};
+use crossvs_world::scenario::ScenarioFile;
 use rand::SeedableRng;
 
 struct Counting;

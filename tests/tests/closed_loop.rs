@@ -3,9 +3,9 @@
 //! the TRUE target model, judged from the ground-truth pose the simulated vehicle (or the
 //! Bebop emulator, flown over ARSDK3) published.
 
-use crossvs_sim::experiment::ground_truth;
-use crossvs_sim::scenario::load_scenario;
+use crossvs_experiment::truth::ground_truth;
 use crossvs_tests::{binaries, demo_options, temp_dir, write_scenario};
+use crossvs_world::scenario::load_scenario;
 use firmware_core::geometry::{rotation_angle, Pose};
 use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
@@ -95,7 +95,7 @@ fn closed_loop(name: &str, vehicle: Vehicle) {
     // The files: result.json with the fields of `crossvs-sim run`, and a flight log that
     // replays bit-identically.
     let json = std::fs::read_to_string(&outcome.written.result_json).unwrap();
-    let parsed: crossvs_sim::experiment::RunResult = serde_json::from_str(&json).unwrap();
+    let parsed: crossvs_experiment::result::RunResult = serde_json::from_str(&json).unwrap();
     // (serde_json's float printing is not guaranteed to round-trip the last bit.)
     assert_eq!(parsed.converged, r.converged);
     assert_eq!(parsed.ticks, r.ticks);

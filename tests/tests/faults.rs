@@ -150,7 +150,7 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
     let bins = binaries();
     let dir = temp_dir("faults-signal");
     let scenario_path = write_scenario(&dir, "");
-    let file = crossvs_sim::scenario::ScenarioFile::load(&scenario_path).unwrap();
+    let file = crossvs_world::scenario::ScenarioFile::load(&scenario_path).unwrap();
     let scenario = file.resolve(&dir).unwrap();
     set_log_level_from_env_or(LogLevel::Error);
     for (i, signal) in [libc::SIGINT, libc::SIGTERM].into_iter().enumerate() {

@@ -7,7 +7,7 @@
 
 use std::time::Duration;
 
-use crossvs_servo::host::LINK_STATE_FAILED;
+use crossvs_servo_host::LINK_STATE_FAILED;
 use crossvs_tests::{monotonic_ns, read_log_without_gaps, read_truth, Flight, TruthStep};
 use firmware_core::servo::HoldReason;
 

@@ -13,9 +13,9 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crossvs_sim::frames::{frame_look, FrameOptions, FrameScene};
-use crossvs_sim::scenario::load_scenario;
+use crossvs_render::frames::{frame_look, FrameOptions, FrameScene};
 use crossvs_tests::{binaries, perception_test_models, temp_dir, unique_prefix, write_scenario};
+use crossvs_world::scenario::load_scenario;
 use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::{Translation3, UnitQuaternion, Vector3};
 use iceoryx2::prelude::*;

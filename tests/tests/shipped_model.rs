@@ -18,10 +18,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use crossvs_sim::dataset::sample::ViewRanges;
-use crossvs_sim::dataset::{render_split_images, Split};
-use crossvs_sim::render::output::Visibility;
-use crossvs_sim::render::{Renderer, SUPERSAMPLING};
+use crossvs_render::dataset::sample::ViewRanges;
+use crossvs_render::dataset::{render_split_images, Split};
+use crossvs_render::output::Visibility;
+use crossvs_render::{Renderer, SUPERSAMPLING};
 use crossvs_tests::{binaries, temp_dir, workspace_root};
 use firmware_core::camera::CameraIntrinsics;
 
@@ -60,7 +60,7 @@ struct Figures {
 /// Runs `crossvs-perception desired` (with `extra` arguments) on every view and scores
 /// the visible keypoints against the projected truth.
 fn measure(
-    images: &[crossvs_sim::dataset::DatasetImage],
+    images: &[crossvs_render::dataset::DatasetImage],
     dir: &std::path::Path,
     model: &std::path::Path,
     extra: &[&str],

@@ -12,13 +12,13 @@
 //!   perception process's work); the output and flight-log writer threads are not counted
 //!   (counts are per thread: they are not the loop thread).
 
+use crossvs_experiment::link::SimLink;
 use crossvs_servo::config::{ServiceNames, SimLinkConfig};
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
-use crossvs_servo::host::{telemetry, ServoHost, TickTiming};
 use crossvs_servo::ipc::ServoPorts;
-use crossvs_servo::link::VehicleLink;
-use crossvs_sim::link::SimLink;
-use crossvs_sim::scenario::Scenario;
+use crossvs_servo_host::VehicleLink;
+use crossvs_servo_host::{telemetry, ServoHost, TickTiming};
+use crossvs_world::scenario::Scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

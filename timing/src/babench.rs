@@ -57,7 +57,7 @@ pub fn build_problem(
     for v in 0..views {
         let az = -0.6 + 1.2 * v as f64 / (views.max(2) - 1) as f64;
         let position = Point3::from(centre + Vector3::new(6.0 * az.cos(), 6.0 * az.sin(), 1.5));
-        let Ok(world_from_camera) = crossvs_sim::world::look_at(&position, &Point3::from(centre))
+        let Ok(world_from_camera) = crossvs_world::world::look_at(&position, &Point3::from(centre))
         else {
             continue;
         };
@@ -169,7 +169,7 @@ mod tests {
 
     #[test]
     fn problems_have_the_asked_size_and_adjustment_lowers_the_cost() {
-        let car = crossvs_sim::cars::builtin_car("sedan_compact")
+        let car = crossvs_world::cars::builtin_car("sedan_compact")
             .unwrap()
             .keypoints;
         let r = scaling(&car, &[(4, 16), (2, 6)], 3, 7);

@@ -103,7 +103,7 @@ pub fn measure(config: &CoreConfig) -> Result<CoreResults, CoreBenchError> {
         let name = tail.into_iter().rev().collect::<Vec<_>>().join("/");
         ticks.push((format!("log {name}"), h));
     }
-    let car = crossvs_sim::cars::builtin_car(BENCH_CAR)
+    let car = crossvs_world::cars::builtin_car(BENCH_CAR)
         .map_err(|e| CoreBenchError::Car(e.to_string()))?
         .keypoints;
     let mut pnp = Vec::new();

@@ -9,8 +9,8 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use crossvs_sim::scenario::{Scenario, ScenarioError, ScenarioFile};
-use crossvs_sim::vehicle::VehicleError;
+use crossvs_world::scenario::{Scenario, ScenarioError, ScenarioFile};
+use crossvs_world::vehicle::VehicleError;
 use firmware_core::category::CAR;
 use firmware_core::servo::{
     DesiredView, Servo, ServoConfigError, ServoState, TickInput, TickOutput,
@@ -266,7 +266,7 @@ pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> 
         let mut last_processed = u64::MAX;
         for r in &log.records {
             let t0 = monotonic_ns();
-            let full = crossvs_servo::host::tick_on_record(&mut servo, r);
+            let full = crossvs_servo_host::tick_on_record(&mut servo, r);
             let tick_ns = monotonic_ns().saturating_sub(t0);
             let out = crossvs_servo::flightlog::CoreOutputs::from_tick_output(&full);
             h.all.record(tick_ns);

@@ -43,7 +43,8 @@ use crate::stats::{format_ns, LatencyHistogram, Summary};
 pub const SCENARIO: &str = include_str!("../scenarios/e2e_4dof.toml");
 /// The scenario of the runs from pixels: the visual demo's (a desired view that shows the
 /// network enough keypoints of the source car).
-pub const VISUAL_SCENARIO: &str = include_str!("../../targets/sim/scenarios/demo_visual.toml");
+pub const VISUAL_SCENARIO: &str =
+    include_str!("../../targets/processes/sim/scenarios/demo_visual.toml");
 
 /// Settings of the `e2e` benchmark.
 #[derive(Clone, Debug, Serialize)]

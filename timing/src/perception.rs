@@ -14,9 +14,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crossvs_sim::dataset::sample::ViewRanges;
-use crossvs_sim::dataset::{render_split_images, Split};
-use crossvs_sim::render::{Renderer, SUPERSAMPLING};
+use crossvs_render::dataset::sample::ViewRanges;
+use crossvs_render::dataset::{render_split_images, Split};
+use crossvs_render::{Renderer, SUPERSAMPLING};
 use firmware_core::camera::CameraIntrinsics;
 use perception_proc::bench::{self, BenchOptions, STAGES};
 use perception_proc::{Runtime, SourceSpec};

@@ -45,7 +45,7 @@ pub fn problems(car: &[Point3<f64>], noise_px: f64, count: usize, seed: u64) -> 
         let position = Point3::from(
             centre + d * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
         );
-        let Ok(world_from_camera) = crossvs_sim::world::look_at(&position, &Point3::from(centre))
+        let Ok(world_from_camera) = crossvs_world::world::look_at(&position, &Point3::from(centre))
         else {
             continue;
         };
@@ -330,7 +330,7 @@ mod tests {
     use super::*;
 
     fn car() -> Vec<Point3<f64>> {
-        crossvs_sim::cars::builtin_car("sedan_compact")
+        crossvs_world::cars::builtin_car("sedan_compact")
             .unwrap()
             .keypoints
             .to_vec()

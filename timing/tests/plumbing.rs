@@ -152,12 +152,12 @@ fn a_rate_out_of_range_is_an_error() {
 /// A flight log of `ticks` ticks of the servo process's loop body on the simulated
 /// vehicle (no frames: the core waits), from the servo's example config.
 fn recorded_log(path: &Path, ticks: u64) {
+    use crossvs_experiment::link::SimLink;
     use crossvs_servo::config::ConfigFile;
     use crossvs_servo::flightlog::{write_log, LogHeader};
-    use crossvs_servo::host::{build_servo, ServoHost, TickTiming};
-    use crossvs_sim::link::SimLink;
-    let config_path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/servo/config/sim_4dof.toml");
+    use crossvs_servo_host::{build_servo, ServoHost, TickTiming};
+    let config_path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../targets/processes/servo/config/sim_4dof.toml");
     let (file, text) = ConfigFile::load(&config_path).unwrap();
     let resolved = file.resolve(config_path.parent().unwrap()).unwrap();
     let mut host = ServoHost::new(build_servo(&resolved).unwrap());

@@ -18,6 +18,19 @@ pub enum ServoState {
     Converged = 3,
 }
 
+impl ServoState {
+    /// The state of a logged code (`state as u32`); `None` for a code no state has.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => Self::WaitingForTarget,
+            1 => Self::StereoInit,
+            2 => Self::Servoing,
+            3 => Self::Converged,
+            _ => return None,
+        })
+    }
+}
+
 /// Why the command is a hold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
@@ -44,6 +57,26 @@ pub enum HoldReason {
     NonFiniteCommand = 9,
     /// Reserved: a converged servo servos on (its value stays taken in flight logs).
     Converged = 10,
+}
+
+impl HoldReason {
+    /// The reason of a logged code (`reason as u32`); `None` for a code no reason has.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => Self::None,
+            1 => Self::NoFrame,
+            2 => Self::StaleKeypoints,
+            3 => Self::TooFewKeypoints,
+            4 => Self::InvalidFrame,
+            5 => Self::InvalidVehicleState,
+            6 => Self::Settling,
+            7 => Self::TrackingLost,
+            8 => Self::NoAlignment,
+            9 => Self::NonFiniteCommand,
+            10 => Self::Converged,
+            _ => return None,
+        })
+    }
 }
 
 /// One tick's inputs.
@@ -125,6 +158,20 @@ pub enum Guidance {
     Detour = 3,
     /// Turning towards where the car was last seen (no map yet).
     Search = 4,
+}
+
+impl Guidance {
+    /// The guidance of a logged code (`guidance as u32`); `None` for a code none has.
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => Self::None,
+            1 => Self::Pbvs,
+            2 => Self::FacingCar,
+            3 => Self::Detour,
+            4 => Self::Search,
+            _ => return None,
+        })
+    }
 }
 
 /// One tick's outputs.

@@ -1,0 +1,282 @@
+//! Camera frames of the simulated world: the scenario's target car seen from the vehicle's
+//! camera, rendered by [`crate::render`] with the look the keypoint data sets are drawn
+//! with, into a [`shm_schemas::CameraFrame`].
+//!
+//! The scene is fixed for a run (car, paint, light, sky, ground, clutter drawn once from
+//! the seed, as `crossvs-sim render` draws them); only the camera pose and the sensor
+//! noise change from frame to frame (the noise seed is mixed with the frame's sequence
+//! number, so no two frames share a noise pattern). The renderer places the car at its
+//! own origin: a world pose is moved into the car's frame first.
+
+use firmware_core::camera::CameraIntrinsics;
+use firmware_core::geometry::Pose;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use shm_schemas::{CameraFrame, CameraFrameError};
+
+use crate::dataset::random_paint;
+use crate::output::Rendered;
+use crate::scene::{random_clutter, Look};
+use crate::texture::mix64;
+use crate::{scene_mesh, RenderError, Renderer, Scene, SUPERSAMPLING};
+use crossvs_world::cars::CarModel;
+use crossvs_world::scenario::Scenario;
+
+/// How frames are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameOptions {
+    /// Seed of the look (paint, light, sky, ground, clutter, sensor noise).
+    pub seed: u64,
+    /// Samples per pixel along each axis, 1 to 4 ([`SUPERSAMPLING`], the data sets' 2, by
+    /// default; 1 is about twice as fast and aliases at edges).
+    pub supersampling: usize,
+    /// Boxes and poles scattered around the car, as in the data sets (never between the
+    /// initial camera and the car).
+    pub clutter: bool,
+    /// No blur and no sensor noise.
+    pub clean: bool,
+}
+
+impl Default for FrameOptions {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            supersampling: SUPERSAMPLING,
+            clutter: true,
+            clean: false,
+        }
+    }
+}
+
+/// Why a frame could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    /// The renderer refused the scene or the pose.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    /// The camera's image does not fit a [`CameraFrame`].
+    #[error(
+        "the scenario's camera ({width_px} x {height_px} px) does not fit a camera frame: {source}"
+    )]
+    Layout {
+        /// Image width, pixels.
+        width_px: u32,
+        /// Image height, pixels.
+        height_px: u32,
+        /// The frame's verdict.
+        source: CameraFrameError,
+    },
+}
+
+/// The look of a run's frames (before the per-frame noise seed): paint, light, sky and
+/// ground drawn from `options.seed` as `crossvs-sim render` draws them, then (with
+/// `options.clutter`) the clutter around the target car, kept clear of the scenario's
+/// initial camera.
+pub fn frame_look(scenario: &Scenario, options: &FrameOptions) -> Result<Look, RenderError> {
+    let car = &scenario.target.model;
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let paint = random_paint(&mut rng, None);
+    let mut look = Look::random(&mut rng, paint);
+    if options.clean {
+        look = look.without_sensor_effects();
+    }
+    if options.clutter {
+        let footprint = scene_mesh(car, &look)?.car.footprint;
+        let initial =
+            scenario.target.world_from_car.inverse() * scenario.requested_initial_world_from_camera;
+        let t = initial.translation.vector;
+        let c = car.centroid();
+        look.clutter = random_clutter(&mut rng, &footprint, [t.x, t.y], [c.x, c.y], 0.0);
+    }
+    Ok(look)
+}
+
+/// The scenario's target car and the vehicle's camera, ready to render frames.
+pub struct FrameScene {
+    car: CarModel,
+    car_from_world: Pose,
+    body_from_camera: Pose,
+    look: Look,
+    camera_id: u32,
+    renderer: Renderer,
+}
+
+impl std::fmt::Debug for FrameScene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameScene")
+            .field("car", &self.car.name)
+            .field("camera_id", &self.camera_id)
+            .finish_non_exhaustive()
+    }
+}
+
+impl FrameScene {
+    /// The scene of `scenario`: its target car where the scenario puts it, its camera
+    /// intrinsics and id, the vehicle's camera mount, a look drawn from `options.seed`.
+    pub fn new(scenario: &Scenario, options: FrameOptions) -> Result<Self, FrameError> {
+        let camera: CameraIntrinsics = scenario.camera.intrinsics;
+        let layout_error = |source| FrameError::Layout {
+            width_px: camera.width_px,
+            height_px: camera.height_px,
+            source,
+        };
+        let capacity = shm_schemas::FRAME_CAPACITY_BYTES as u64;
+        if u64::from(camera.width_px) * u64::from(camera.height_px) * 3 > capacity {
+            return Err(layout_error(CameraFrameError::TooLarge {
+                width_px: camera.width_px,
+                height_px: camera.height_px,
+                stride_bytes: camera.width_px.saturating_mul(3),
+            }));
+        }
+        let look = frame_look(scenario, &options)?;
+        let renderer = Renderer::new(camera, options.supersampling)?;
+        Ok(Self {
+            car: scenario.target.model.clone(),
+            car_from_world: scenario.target.world_from_car.inverse(),
+            body_from_camera: scenario.vehicle.body_from_camera(),
+            look,
+            camera_id: scenario.camera.camera_id,
+            renderer,
+        })
+    }
+
+    /// The camera's intrinsics.
+    pub fn camera(&self) -> &CameraIntrinsics {
+        self.renderer.camera()
+    }
+
+    /// The camera id written into every frame (the scenario's).
+    pub fn camera_id(&self) -> u32 {
+        self.camera_id
+    }
+
+    /// The car rendered, in its own frame.
+    pub fn car(&self) -> &CarModel {
+        &self.car
+    }
+
+    /// The camera pose in the car's frame (what the renderer takes) for a vehicle pose in
+    /// the world (`world_from_body`, as `GroundTruthPose` carries it).
+    pub fn car_from_camera(&self, world_from_body: &Pose) -> Pose {
+        self.car_from_world * world_from_body * self.body_from_camera
+    }
+
+    /// The look of frame `sequence`: the run's look with that frame's sensor-noise seed.
+    pub fn look_for(&self, sequence: u64) -> Look {
+        let mut look = self.look.clone();
+        look.post.noise_seed = mix64(self.look.post.noise_seed ^ mix64(sequence));
+        look
+    }
+
+    /// Renders frame `sequence` seen from `world_from_body` into `frame`: header (schema
+    /// version, RGB8 layout of the camera's size, camera id, sequence, capture time; the
+    /// publish time is left at the capture time for the publisher to set) and pixels.
+    pub fn render_into(
+        &mut self,
+        world_from_body: &Pose,
+        sequence: u64,
+        capture_time_ns: u64,
+        frame: &mut CameraFrame,
+    ) -> Result<(), FrameError> {
+        let cam = *self.renderer.camera();
+        frame
+            .set_rgb8_layout(cam.width_px, cam.height_px)
+            .map_err(|source| FrameError::Layout {
+                width_px: cam.width_px,
+                height_px: cam.height_px,
+                source,
+            })?;
+        frame.camera_id = self.camera_id;
+        frame.sequence = sequence;
+        frame.capture_time_ns = capture_time_ns;
+        frame.publish_time_ns = capture_time_ns;
+        let look = self.look_for(sequence);
+        let scene = Scene {
+            car: &self.car,
+            world_from_camera: self.car_from_camera(world_from_body),
+            look: &look,
+        };
+        self.renderer.render_into(&scene, frame.image_bytes_mut())?;
+        Ok(())
+    }
+
+    /// Renders frame `sequence` with labels through [`Renderer::render`] (the path the data
+    /// sets take), e.g. as the truth a transported frame is compared with.
+    pub fn render(
+        &mut self,
+        world_from_body: &Pose,
+        sequence: u64,
+    ) -> Result<Rendered, RenderError> {
+        let look = self.look_for(sequence);
+        let scene = Scene {
+            car: &self.car,
+            world_from_camera: self.car_from_camera(world_from_body),
+            look: &look,
+        };
+        self.renderer.render(&scene)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crossvs_world::scenario::ScenarioFile;
+
+    const SCENARIO: &str = r#"
+        [source]
+        car = "sedan_compact"
+        [target]
+        car = "hatchback"
+        position_m = [2.0, 1.0, 0.0]
+        yaw_deg = 30
+        [desired]
+        azimuth_deg = 0
+        elevation_deg = 10
+        distance_m = 7
+        [initial]
+        azimuth_deg = 60
+        elevation_deg = 10
+        distance_m = 8
+    "#;
+
+    #[test]
+    fn a_frame_rendered_in_place_equals_the_rendered_image() {
+        let scenario = ScenarioFile::from_toml_str(SCENARIO, "t")
+            .and_then(|f| f.resolve(std::path::Path::new(".")))
+            .unwrap();
+        let mut scene = FrameScene::new(
+            &scenario,
+            FrameOptions {
+                seed: 4,
+                supersampling: 1,
+                ..FrameOptions::default()
+            },
+        )
+        .unwrap();
+        // the body pose whose camera is the scenario's initial camera
+        let world_from_body =
+            scenario.requested_initial_world_from_camera * scene.body_from_camera.inverse();
+        let truth = scene.render(&world_from_body, 3).unwrap();
+        let mut words = vec![0u64; std::mem::size_of::<CameraFrame>() / 8];
+        let frame: &mut CameraFrame = shm_schemas::bytemuck::from_bytes_mut(
+            shm_schemas::bytemuck::cast_slice_mut(&mut words),
+        );
+        scene.render_into(&world_from_body, 3, 77, frame).unwrap();
+        assert_eq!(frame.validate(None), Ok(()));
+        assert_eq!((frame.sequence, frame.capture_time_ns), (3, 77));
+        assert_eq!((frame.width_px, frame.height_px), (856, 480));
+        assert!(frame.image_bytes() == truth.image.data.as_slice());
+        // the car is in view, where the world pose puts it
+        assert!(
+            truth.silhouette_area_px > 2_000.0,
+            "{}",
+            truth.silhouette_area_px
+        );
+        // another frame of the same pose differs only by its sensor noise (if any)
+        assert_eq!(scene.look_for(3), scene.look_for(3));
+        assert_ne!(
+            scene.look_for(3).post.noise_seed,
+            scene.look_for(4).post.noise_seed
+        );
+    }
+}
