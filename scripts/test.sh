@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole test suite, from a fresh machine: set-up, the shared build (scripts/build.sh),
-# the READMEs' deterministic tables, every crate's tests (unit, workspace integration,
+# the architecture check, the READMEs' deterministic tables, every crate's tests (unit, workspace integration,
 # pyparrot interop, iceoryx2 multi-process), doc tests and the no_std proof. CI runs the
 # fuzz targets and the cross-machine replays after it (.ci/run).
 set -euo pipefail
@@ -19,6 +19,9 @@ step() { echo "test.sh: [$(($(date +%s) - started)) s] $*"; }
 step "building the binaries (scripts/build.sh)"
 ./scripts/build.sh
 export CROSSVS_TESTS_NO_BUILD=1
+# The house is the one ARCHITECTURE.md describes (crates, layers, no import circle).
+step "checking the architecture (scripts/check-architecture.py)"
+python3 scripts/check-architecture.py
 # The READMEs' deterministic tables must be what the code makes now (a stale one fails).
 step "checking the READMEs' deterministic tables (scripts/figures.sh --check)"
 CROSSVS_FIGURES_BIN_DIR=target/debug ./scripts/figures.sh --check

@@ -556,6 +556,20 @@ mod tests {
     }
 
     #[test]
+    fn alignment_codes_read_back_and_zero_is_none() {
+        for m in [
+            AlignmentMethod::Protocol,
+            AlignmentMethod::Template,
+            AlignmentMethod::Symmetry,
+            AlignmentMethod::OneSide,
+        ] {
+            assert_eq!(AlignmentMethod::from_code(m as u32), Some(m));
+        }
+        assert_eq!(AlignmentMethod::from_code(0), None);
+        assert_eq!(AlignmentMethod::from_code(5), None);
+    }
+
+    #[test]
     fn protocol_frame_matches_its_definition() {
         let set = car_set(0.4);
         let a = canonical_alignment(&set, &CAR.canonical).unwrap();

@@ -182,3 +182,31 @@ pub struct TickOutput {
     /// Diagnostics.
     pub status: ServoStatus,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_logged_code_reads_back_as_its_variant_and_no_other_code_does() {
+        for code in 0..64 {
+            if let Some(s) = ServoState::from_code(code) {
+                assert_eq!(s as u32, code);
+            }
+            if let Some(h) = HoldReason::from_code(code) {
+                assert_eq!(h as u32, code);
+            }
+            if let Some(g) = Guidance::from_code(code) {
+                assert_eq!(g as u32, code);
+            }
+        }
+        let states = (0..64).filter_map(ServoState::from_code).count();
+        let reasons = (0..64).filter_map(HoldReason::from_code).count();
+        let guidance = (0..64).filter_map(Guidance::from_code).count();
+        assert_eq!((states, reasons, guidance), (4, 11, 5));
+        assert_eq!(ServoState::from_code(3), Some(ServoState::Converged));
+        assert_eq!(HoldReason::from_code(10), Some(HoldReason::Converged));
+        assert_eq!(Guidance::from_code(3), Some(Guidance::Detour));
+        assert_eq!(ServoState::from_code(u32::MAX), None);
+    }
+}

@@ -2,8 +2,9 @@
 //! a seed. A run flies the servo's own loop body (`crossvs_servo_host::ServoHost`) on the
 //! simulated clock, so what it measures is what the flight binary flies.
 //!
-//! - [`run`]: one closed-loop run and its time series ([`run::RunTick`]: the servo's tick
-//!   record beside the simulator's truth);
+//! - [`run`]: one closed-loop run;
+//! - [`tick`]: a run's time series, one [`tick::RunTick`] a tick (the servo's tick record
+//!   beside the simulator's truth);
 //! - [`link`]: the simulated vehicle as the servo's vehicle link;
 //! - [`truth`]: the ground truth a run is judged against;
 //! - [`result`]: a run's summary (`result.json`);
@@ -24,5 +25,6 @@ pub mod result;
 pub mod run;
 pub mod servo_config;
 pub mod sweep;
+pub mod tick;
 pub mod timeseries;
 pub mod truth;

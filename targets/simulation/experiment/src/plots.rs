@@ -14,7 +14,8 @@ use firmware_core::nalgebra::{Point3, Vector3};
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
 
-use crate::run::{RunOutput, RunTick};
+use crate::run::RunOutput;
+use crate::tick::RunTick;
 
 /// Font files tried in order after `$CROSSVS_FONT`.
 pub const FONT_CANDIDATES: [&str; 6] = [

@@ -11,7 +11,7 @@ use crossvs_world::scenario::{Mode, Scenario};
 use crossvs_world::vehicle::camera_pitch_down_deg;
 use crossvs_world::world::{spherical_of, PlacedCar, SphericalView};
 
-use crate::run::RunTick;
+use crate::tick::RunTick;
 use crate::truth::{pose_errors, GroundTruth, PoseErrors};
 
 /// A spherical view in the result.

@@ -8,7 +8,7 @@ use firmware_core::nalgebra::Vector3;
 use firmware_core::servo::{Guidance, HoldReason, ServoState};
 
 use crate::result::code_name;
-use crate::run::RunTick;
+use crate::tick::RunTick;
 
 /// Header of `timeseries.csv`.
 pub const CSV_HEADER: &str = "tick,time_s,state,hold_reason,hold,\
