@@ -11,7 +11,7 @@
 
 use core::fmt;
 use nalgebra::{Matrix3, Point2, Point3, Translation3, Vector2, Vector3};
-use shm_schemas::{CommandFrame, KeypointFrame, VehicleState, VelocityCommand, MAX_KEYPOINTS};
+use shm_schemas::{KeypointFrame, VehicleState, VelocityCommand, MAX_KEYPOINTS};
 
 use crate::alignment::{align, canonical_alignment, transform_set, Alignment, AlignmentMethod};
 use crate::camera::{CameraIntrinsics, IntrinsicsError};
@@ -304,10 +304,7 @@ impl Servo {
         status.frames_rejected = self.frames_rejected;
         status.stale_ticks = self.stale_ticks;
         status.tracking_failures = self.tracking_failures;
-        let frame = match self.config.mode {
-            ControlMode::FreeCamera6Dof => CommandFrame::Camera,
-            ControlMode::Quadcopter4Dof => CommandFrame::Body,
-        };
+        let frame = self.config.mode.command_frame();
         let command = if status.hold_reason == HoldReason::None {
             VelocityCommand {
                 time_ns: now,

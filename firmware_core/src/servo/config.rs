@@ -2,6 +2,7 @@
 //! that `Servo::new` runs once.
 
 use super::*;
+use shm_schemas::CommandFrame;
 
 /// What the servo drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -11,6 +12,18 @@ pub enum ControlMode {
     /// A quadcopter with a stabilised camera: (vx, vy, vz, yaw rate) in the level body frame.
     #[default]
     Quadcopter4Dof,
+}
+
+impl ControlMode {
+    /// The frame of the commands the servo sends in this mode (holds included): the camera
+    /// frame for a free camera, the level body frame for a quadcopter. Every host that
+    /// opens a vehicle link for a mode asks this.
+    pub const fn command_frame(self) -> CommandFrame {
+        match self {
+            Self::FreeCamera6Dof => CommandFrame::Camera,
+            Self::Quadcopter4Dof => CommandFrame::Body,
+        }
+    }
 }
 
 /// Servo configuration, validated once by [`Servo::new`].

@@ -2,7 +2,7 @@ use super::*;
 use crate::category::CAR;
 use nalgebra::Translation3;
 use proptest::prelude::*;
-use shm_schemas::{vehicle_flags, Keypoint};
+use shm_schemas::{vehicle_flags, CommandFrame, Keypoint};
 
 use crate::category::CAR_MEAN_SHAPE as MEAN_CAR;
 
@@ -65,6 +65,21 @@ fn free_camera_servo() -> Servo {
         source_from_camera: side_camera(),
     };
     Servo::new(config, &CAR, &car(), &desired).unwrap()
+}
+
+#[test]
+fn each_mode_commands_in_its_own_frame() {
+    assert_eq!(
+        ControlMode::FreeCamera6Dof.command_frame(),
+        CommandFrame::Camera
+    );
+    assert_eq!(
+        ControlMode::Quadcopter4Dof.command_frame(),
+        CommandFrame::Body
+    );
+    // A const fn: a host may name a mode's frame in a constant.
+    const QUADCOPTER: CommandFrame = ControlMode::Quadcopter4Dof.command_frame();
+    assert_eq!(QUADCOPTER, CommandFrame::Body);
 }
 
 #[test]

@@ -16,7 +16,7 @@ use proptest::{prop_assert, prop_assert_eq, prop_oneof};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use shm_schemas::{vehicle_flags, Keypoint};
+use shm_schemas::{vehicle_flags, CommandFrame, Keypoint};
 use std::cell::RefCell;
 use std::vec::Vec;
 

@@ -18,8 +18,6 @@ use crate::signals;
 use crossvs_clock::Clock;
 use crossvs_servo_host::{build_servo, telemetry, ServoHost, TickTiming};
 use crossvs_servo_host::{LinkError, VehicleLink};
-use firmware_core::servo::ControlMode;
-use shm_schemas::CommandFrame;
 
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
@@ -195,16 +193,12 @@ pub fn run(
             config.sim_link.ok_or(RunError::NoLink)?;
             let mut ports = ServoPorts::open(&options.node_name, &config.services, false, true)?;
             let commands = ports.out.take_command_sender().ok_or(RunError::NoLink)?;
-            let frame = match config.servo.mode {
-                ControlMode::FreeCamera6Dof => CommandFrame::Camera,
-                ControlMode::Quadcopter4Dof => CommandFrame::Body,
-            };
             let mut link = IpcLink::open(
                 &ports.node,
                 &config.services,
                 commands,
                 config.state_timeout_ns,
-                frame,
+                config.servo.mode.command_frame(),
             )?;
             run_with_ports(config, options, &mut ports, &mut link, &*clock)
         }
