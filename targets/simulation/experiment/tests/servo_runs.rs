@@ -317,7 +317,7 @@ fn one_pixel_noise_stays_within_one_percent_and_one_degree() {
 fn the_same_scenario_and_seed_give_identical_outputs() {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/scenarios/occluded_noisy_4dof.toml"
+        "/../../processes/sim/scenarios/occluded_noisy_4dof.toml"
     ))
     .unwrap();
     let mut file = scenario(&text);
@@ -349,7 +349,7 @@ fn the_same_scenario_and_seed_give_identical_outputs() {
 
 #[test]
 fn shipped_scenarios_are_valid() {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../processes/sim/scenarios"));
     let mut n = 0;
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
@@ -448,7 +448,7 @@ fn run_outputs_are_well_formed() {
 
 fn shipped(name: &str) -> RunOutput {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
+        .join("../../processes/sim/scenarios")
         .join(name);
     run(&crossvs_world::scenario::load_scenario(&path).unwrap()).unwrap()
 }
