@@ -11,7 +11,7 @@
 
 use core::fmt;
 use nalgebra::{Matrix3, Point2, Point3, Translation3, Vector2, Vector3};
-use shm_schemas::{KeypointFrame, VehicleState, VelocityCommand, MAX_KEYPOINTS};
+use shm_schemas::{FrameTimeLimit, KeypointFrame, VehicleState, VelocityCommand, MAX_KEYPOINTS};
 
 use crate::alignment::{align, canonical_alignment, transform_set, Alignment, AlignmentMethod};
 use crate::camera::{CameraIntrinsics, IntrinsicsError};
@@ -364,9 +364,8 @@ impl Servo {
         // A restarted publisher starts its sequence again; only capture time must not go back.
         // A frame from the future (a clock that jumped) would make every later real frame
         // "go back": it is refused, as stale frames are, by the staleness tolerance.
-        let from_future =
-            frame.capture_time_ns > input.now_ns.saturating_add(self.config.stale_timeout_ns);
-        if from_future || frame.validate(self.last_frame.map(|(_, t)| t)).is_err() {
+        let limit = FrameTimeLimit::captured_within(input.now_ns, self.config.stale_timeout_ns);
+        if frame.admit(self.last_frame.map(|(_, t)| t), limit).is_err() {
             self.frames_rejected += 1;
             self.last_rejected = Some(key);
             return Err(HoldReason::InvalidFrame);

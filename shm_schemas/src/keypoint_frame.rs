@@ -1,5 +1,6 @@
-//! The keypoints perception found in one camera frame ([`KeypointFrame`]), and its
-//! validation ([`KeypointFrame::validate`], [`KeypointFrameError`]).
+//! The keypoints perception found in one camera frame ([`KeypointFrame`]), its validation
+//! ([`KeypointFrame::validate`], [`KeypointFrameError`]), and the rule every receiver takes
+//! a frame by ([`KeypointFrame::admit`], [`FrameTimeLimit`], [`FrameRefusal`]).
 
 use core::fmt;
 
@@ -134,6 +135,97 @@ impl core::error::Error for KeypointFrameError {}
 
 validate::header_error!(KeypointFrameError);
 
+/// The latest capture and publish times a receiver takes a frame with, from its clock
+/// reading: a frame stamped later comes from a clock that jumped (or from another clock).
+/// Monotonic nanoseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameTimeLimit {
+    /// A frame captured after this is from the future.
+    pub latest_capture_ns: u64,
+    /// A frame published after this is from the future.
+    pub latest_publish_ns: u64,
+}
+
+impl FrameTimeLimit {
+    /// No limit: for a receiver that has not read its clock yet (it checks the frame
+    /// again when it has).
+    pub const NONE: Self = Self {
+        latest_capture_ns: u64::MAX,
+        latest_publish_ns: u64::MAX,
+    };
+
+    /// Neither captured nor published after `now_ns`: the servo host, which reads its
+    /// clock after draining the frames, so every frame it took was sent by then.
+    pub const fn at(now_ns: u64) -> Self {
+        Self {
+            latest_capture_ns: now_ns,
+            latest_publish_ns: now_ns,
+        }
+    }
+
+    /// Captured at most `tolerance_ns` after `now_ns`, published whenever: the core, which
+    /// refuses a frame from the future by its staleness tolerance and leaves publish times
+    /// to its host.
+    pub const fn captured_within(now_ns: u64, tolerance_ns: u64) -> Self {
+        Self {
+            latest_capture_ns: now_ns.saturating_add(tolerance_ns),
+            latest_publish_ns: u64::MAX,
+        }
+    }
+}
+
+/// Why a receiver refused a keypoint frame ([`KeypointFrame::admit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameRefusal {
+    /// The frame is invalid on its own or against the previously accepted frame's capture
+    /// time ([`KeypointFrame::validate`]).
+    Invalid(KeypointFrameError),
+    /// Captured after the receiver's [`FrameTimeLimit::latest_capture_ns`].
+    CapturedInTheFuture {
+        /// The frame's capture time.
+        capture_time_ns: u64,
+        /// The latest capture time the receiver takes.
+        latest_ns: u64,
+    },
+    /// Published after the receiver's [`FrameTimeLimit::latest_publish_ns`].
+    PublishedInTheFuture {
+        /// The frame's publish time.
+        publish_time_ns: u64,
+        /// The latest publish time the receiver takes.
+        latest_ns: u64,
+    },
+}
+
+impl fmt::Display for FrameRefusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::Invalid(e) => write!(f, "invalid frame: {e}"),
+            Self::CapturedInTheFuture {
+                capture_time_ns,
+                latest_ns,
+            } => write!(
+                f,
+                "captured at {capture_time_ns} ns, after the latest time taken, {latest_ns} ns"
+            ),
+            Self::PublishedInTheFuture {
+                publish_time_ns,
+                latest_ns,
+            } => write!(
+                f,
+                "published at {publish_time_ns} ns, after the latest time taken, {latest_ns} ns"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for FrameRefusal {}
+
+impl From<KeypointFrameError> for FrameRefusal {
+    fn from(e: KeypointFrameError) -> Self {
+        Self::Invalid(e)
+    }
+}
+
 impl KeypointFrame {
     /// The meaningful keypoints (`keypoint_count` clamped to [`MAX_KEYPOINTS`]).
     pub fn keypoints(&self) -> &[Keypoint] {
@@ -180,6 +272,32 @@ impl KeypointFrame {
             if !validate::in_unit_interval(kp.confidence) {
                 return Err(KeypointFrameError::ConfidenceOutOfRange { index });
             }
+        }
+        Ok(())
+    }
+
+    /// The rule by which a receiver takes a frame: valid on its own and not captured
+    /// before the previously accepted frame (`previous_capture_ns`, see
+    /// [`validate`](Self::validate)), and stamped within the receiver's clock `limit`. The
+    /// receiver keeps the previous accepted capture time (a frame it refused leaves it as
+    /// it was).
+    pub fn admit(
+        &self,
+        previous_capture_ns: Option<u64>,
+        limit: FrameTimeLimit,
+    ) -> Result<(), FrameRefusal> {
+        self.validate(previous_capture_ns)?;
+        if self.capture_time_ns > limit.latest_capture_ns {
+            return Err(FrameRefusal::CapturedInTheFuture {
+                capture_time_ns: self.capture_time_ns,
+                latest_ns: limit.latest_capture_ns,
+            });
+        }
+        if self.publish_time_ns > limit.latest_publish_ns {
+            return Err(FrameRefusal::PublishedInTheFuture {
+                publish_time_ns: self.publish_time_ns,
+                latest_ns: limit.latest_publish_ns,
+            });
         }
         Ok(())
     }
@@ -283,5 +401,80 @@ mod tests {
             f.validate(None),
             Err(KeypointFrameError::BadBoxFlag { value: 2 })
         );
+    }
+
+    #[test]
+    fn admission_is_validation_then_the_receivers_clock() {
+        // good_frame: captured at 1 000 ns, published at 2 000 ns.
+        let f = good_frame();
+        assert_eq!(f.admit(None, FrameTimeLimit::NONE), Ok(()));
+        assert_eq!(f.admit(Some(1_000), FrameTimeLimit::at(2_000)), Ok(()));
+        // The previous accepted capture time: the same time is taken, an earlier one not.
+        assert_eq!(
+            f.admit(Some(1_001), FrameTimeLimit::NONE),
+            Err(FrameRefusal::Invalid(
+                KeypointFrameError::TimeWentBackwards {
+                    previous_ns: 1_001,
+                    found_ns: 1_000
+                }
+            ))
+        );
+        // A clock reading before the publish time (the host's limit).
+        assert_eq!(
+            f.admit(None, FrameTimeLimit::at(1_999)),
+            Err(FrameRefusal::PublishedInTheFuture {
+                publish_time_ns: 2_000,
+                latest_ns: 1_999
+            })
+        );
+        assert_eq!(
+            f.admit(None, FrameTimeLimit::at(999)),
+            Err(FrameRefusal::CapturedInTheFuture {
+                capture_time_ns: 1_000,
+                latest_ns: 999
+            })
+        );
+        // The core's limit: the capture time within the tolerance, any publish time.
+        assert_eq!(
+            f.admit(None, FrameTimeLimit::captured_within(500, 500)),
+            Ok(())
+        );
+        assert_eq!(
+            f.admit(None, FrameTimeLimit::captured_within(499, 500)),
+            Err(FrameRefusal::CapturedInTheFuture {
+                capture_time_ns: 1_000,
+                latest_ns: 999
+            })
+        );
+        assert_eq!(
+            FrameTimeLimit::captured_within(u64::MAX - 1, 10).latest_capture_ns,
+            u64::MAX
+        );
+        // An invalid frame is refused whatever the clock says, with the frame's reason.
+        let mut bad = good_frame();
+        bad.keypoints[3].u_px = f64::NAN;
+        assert_eq!(
+            bad.admit(None, FrameTimeLimit::NONE),
+            Err(FrameRefusal::Invalid(KeypointFrameError::NonFinite {
+                index: 3
+            }))
+        );
+    }
+
+    #[test]
+    fn a_refusal_says_why() {
+        extern crate std;
+        use std::string::ToString;
+        let f = good_frame();
+        let text = |r: Result<(), FrameRefusal>| r.unwrap_err().to_string();
+        assert_eq!(
+            text(f.admit(None, FrameTimeLimit::at(1_500))),
+            "published at 2000 ns, after the latest time taken, 1500 ns"
+        );
+        assert_eq!(
+            text(f.admit(None, FrameTimeLimit::at(500))),
+            "captured at 1000 ns, after the latest time taken, 500 ns"
+        );
+        assert!(text(f.admit(Some(5_000), FrameTimeLimit::NONE)).starts_with("invalid frame: "));
     }
 }

@@ -35,7 +35,7 @@ pub use camera_frame::{
 };
 pub use ground_truth::GroundTruthPose;
 pub use keypoint::{keypoint_flags, BoundingBox, Keypoint};
-pub use keypoint_frame::{KeypointFrame, KeypointFrameError};
+pub use keypoint_frame::{FrameRefusal, FrameTimeLimit, KeypointFrame, KeypointFrameError};
 pub use services::{
     frames_service, keypoints_service, FRAMES_SERVICE, GROUND_TRUTH_SERVICE, KEYPOINTS_SERVICE,
     TELEMETRY_SERVICE, VEHICLE_STATE_SERVICE, VELOCITY_COMMAND_SERVICE,

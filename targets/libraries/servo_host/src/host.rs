@@ -4,7 +4,7 @@
 
 use firmware_core::category::CAR;
 use firmware_core::servo::{Servo, ServoConfigError, TickInput, TickOutput};
-use shm_schemas::{KeypointFrame, Telemetry, VehicleState};
+use shm_schemas::{FrameTimeLimit, KeypointFrame, Telemetry, VehicleState};
 
 use crossvs_clock::monotonic_ns;
 use crossvs_config::servo_config::Resolved;
@@ -97,22 +97,24 @@ impl ServoHost {
     }
 
     /// Offers a frame received from perception (call for every sample drained this tick;
-    /// the latest valid one wins). Invalid frames (see `KeypointFrame::validate`, including
-    /// a capture time before the previous accepted frame's) are counted and dropped.
+    /// the latest valid one wins). Frames that [`KeypointFrame::admit`] refuses before the
+    /// clock is read (invalid, or captured before the previous accepted frame) are counted
+    /// and dropped.
     pub fn offer_frame(&mut self, frame: &KeypointFrame) {
         self.frames_received += 1;
         let previous = self
             .pending
             .map(|f| f.capture_time_ns)
             .or(self.last_capture_ns);
-        if frame.validate(previous).is_err() {
+        if frame.admit(previous, FrameTimeLimit::NONE).is_err() {
             self.frames_rejected += 1;
             return;
         }
         self.pending = Some(*frame);
     }
 
-    /// One tick at `now_ns` (read after the frames were drained): a pending frame published
+    /// One tick at `now_ns` (read after the frames were drained): the pending frame meets
+    /// [`KeypointFrame::admit`] again with the clock known, and one captured or published
     /// after `now_ns` is from a wrong clock and rejected; the link's state, the core, the
     /// command sent. Returns the tick's record. Does not allocate.
     pub fn tick<L: VehicleLink + ?Sized>(
@@ -122,7 +124,12 @@ impl ServoHost {
         timing: &TickTiming,
     ) -> TickRecord {
         if let Some(frame) = self.pending.take() {
-            if frame.publish_time_ns > now_ns || frame.capture_time_ns > now_ns {
+            // Valid against the previous accepted frame already (offer_frame checked it
+            // against that or an earlier pending one): only the clock can refuse it here.
+            if frame
+                .admit(self.last_capture_ns, FrameTimeLimit::at(now_ns))
+                .is_err()
+            {
                 self.frames_rejected += 1;
             } else {
                 self.last_capture_ns = Some(frame.capture_time_ns);
