@@ -2,8 +2,7 @@
 //!
 //! Cross-crate binaries: `env!("CARGO_BIN_EXE_...")` only names binaries of this package,
 //! so [`binaries`] runs `cargo build` once per test process for `crossvs-servo`,
-//! `crossvs-sim` (with its `ipc` feature, the synthetic perception and the rendered
-//! camera), `crossvs-bebop-emu` (with its `iceoryx2` feature, publishing its true pose) and
+//! `crossvs-sim` (the synthetic perception, the rendered camera and the hosted servo), `crossvs-bebop-emu` (with its `iceoryx2` feature, publishing its true pose) and
 //! `crossvs-perception` in the same profile
 //! and target directory as the tests, and returns their paths (`target/<profile>/...`,
 //! found from this crate's `CARGO_MANIFEST_DIR`; `CARGO_TARGET_DIR` is honoured). Set
@@ -51,7 +50,7 @@ pub fn profile_dir() -> PathBuf {
 pub struct Binaries {
     /// `crossvs-servo`.
     pub servo: PathBuf,
-    /// `crossvs-sim` with the `ipc` feature.
+    /// `crossvs-sim`.
     pub sim: PathBuf,
     /// `crossvs-bebop-emu` with the `iceoryx2` feature.
     pub emulator: PathBuf,
@@ -78,7 +77,7 @@ pub fn binaries() -> &'static Binaries {
                 "-p",
                 "perception_proc",
                 "--features",
-                "crossvs-sim/ipc,crossvs-bebop/iceoryx2",
+                "crossvs-bebop/iceoryx2",
                 "--bins",
             ]);
             if !cfg!(debug_assertions) {

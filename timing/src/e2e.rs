@@ -55,7 +55,7 @@ pub struct E2eConfig {
     pub duration_s: f64,
     /// The `crossvs-servo` binary.
     pub servo_bin: PathBuf,
-    /// The `crossvs-sim` binary (with its `ipc` feature).
+    /// The `crossvs-sim` binary.
     pub sim_bin: PathBuf,
     /// The vehicle flown.
     pub vehicle: E2eVehicle,
@@ -94,7 +94,7 @@ pub enum E2eError {
     #[error(
         "{0:?} not found: build the demo's processes first (`cargo build --release -p \
          crossvs-servo -p crossvs-sim -p crossvs-bebop --features \
-         crossvs-sim/ipc,crossvs-bebop/iceoryx2 --bins`) or pass --servo-bin / --sim-bin / \
+         crossvs-bebop/iceoryx2 --bins`) or pass --servo-bin / --sim-bin / \
          --emulator-bin"
     )]
     MissingBinary(PathBuf),
@@ -104,12 +104,6 @@ pub enum E2eError {
          perception_proc/models/car_keypoints.onnx (run from the repository root), or pass --model"
     )]
     MissingModel(PathBuf),
-    /// The sim binary lacks the synthetic perception.
-    #[error(
-        "{0:?} has no `keypoints` subcommand: rebuild it with `cargo build --release -p \
-         crossvs-sim --features ipc`"
-    )]
-    SimWithoutIpc(PathBuf),
     /// Writing the scenario failed.
     #[error("writing {path}: {source}")]
     Io {
@@ -241,16 +235,6 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         if !bin.is_file() {
             return Err(E2eError::MissingBinary(bin.clone()));
         }
-    }
-    // `crossvs-sim` without its `ipc` feature has no `keypoints` subcommand.
-    let has_keypoints = std::process::Command::new(&config.sim_bin)
-        .args(["keypoints", "--help"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has_keypoints {
-        return Err(E2eError::SimWithoutIpc(config.sim_bin.clone()));
     }
     let io = |path: &Path| {
         let path = path.to_path_buf();

@@ -178,7 +178,7 @@ struct E2eArgs {
     /// The crossvs-servo binary (default: next to this one).
     #[arg(long)]
     servo_bin: Option<PathBuf>,
-    /// The crossvs-sim binary, built with `--features ipc` (default: next to this one).
+    /// The crossvs-sim binary (default: next to this one).
     #[arg(long)]
     sim_bin: Option<PathBuf>,
     /// The vehicle: the Bebop emulator over ARSDK3 (the figure reaches the PCMD datagram),
@@ -233,7 +233,7 @@ struct AllArgs {
     /// The crossvs-servo binary for `e2e` (default: next to this one).
     #[arg(long)]
     servo_bin: Option<PathBuf>,
-    /// The crossvs-sim binary for `e2e`, built with `--features ipc` (default: next to this one).
+    /// The crossvs-sim binary for `e2e` (default: next to this one).
     #[arg(long)]
     sim_bin: Option<PathBuf>,
     /// The crossvs-bebop-emu binary for `e2e`, built with `--features iceoryx2` (default:

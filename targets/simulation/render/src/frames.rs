@@ -1,5 +1,5 @@
 //! Camera frames of the simulated world: the scenario's target car seen from the vehicle's
-//! camera, rendered by [`crate::render`] with the look the keypoint data sets are drawn
+//! camera, rendered by [`crate::Renderer`] with the look the keypoint data sets are drawn
 //! with, into a [`shm_schemas::CameraFrame`].
 //!
 //! The scene is fixed for a run (car, paint, light, sky, ground, clutter drawn once from

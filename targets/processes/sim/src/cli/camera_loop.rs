@@ -6,7 +6,7 @@
 //! made).
 //!
 //! Captures are stamped with the time of the pose they show (the ground truth's time,
-//! CLOCK_MONOTONIC). Built with the `ipc` feature.
+//! CLOCK_MONOTONIC).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;

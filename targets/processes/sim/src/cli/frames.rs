@@ -5,8 +5,7 @@
 //! [`shm_schemas::CameraFrame`] on `<prefix>/frames` after the scenario's latency.
 //!
 //! Zero-copy: every frame is rendered straight into a loaned shared-memory sample, which
-//! waits, loaned, for its publish time and is then sent as it is. Built with the `ipc`
-//! feature.
+//! waits, loaned, for its publish time and is then sent as it is.
 
 use crossvs_render::frames::{FrameOptions, FrameScene};
 use crossvs_render::SUPERSAMPLING;

@@ -5,7 +5,7 @@
 //! [`super::camera_loop`]).
 //!
 //! Frames are stamped with the capture time of the pose they show (the ground truth's time,
-//! CLOCK_MONOTONIC) and the moment they are actually sent. Built with the `ipc` feature.
+//! CLOCK_MONOTONIC) and the moment they are actually sent.
 
 use anyhow::bail;
 use crossvs_world::scenario::{load_scenario, Scenario};

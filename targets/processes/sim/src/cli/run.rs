@@ -11,7 +11,7 @@ use crossvs_world::scenario::ScenarioFile;
 /// Arguments of `crossvs-sim run`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scenario file (TOML; format in the crate's README).
+    /// Scenario file (TOML; format in crossvs-world's README).
     #[arg(long)]
     scenario: PathBuf,
     /// Output folder: result.json, timeseries.csv, scenario.toml and the PNG plots.
