@@ -26,7 +26,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
+use shm_schemas::{vehicle_flags, CommandFrame, CommandRefusal, VehicleState, VelocityCommand};
 use thiserror::Error;
 use tracing::{debug, info, warn};
 
@@ -40,6 +40,17 @@ use crate::tracking::{limit_command, LimitFlags, TrackerInput, VelocityTracker};
 /// The link reads time only through a [`Clock`] (`crossvs_clock`, the one clock of every
 /// crossvs process): [`Monotonic`] by default, so its state times compare with the servo's.
 pub use crossvs_clock::{Clock, ManualClock, Monotonic};
+
+/// The one frame the Bebop flies: body-frame 4-DOF set-points (`linear_m_s` FLU,
+/// `angular_rad_s[2]` yaw rate).
+pub const COMMAND_FRAME: CommandFrame = CommandFrame::Body;
+
+/// What the Bebop can fly: a command in [`COMMAND_FRAME`] with every component finite.
+/// [`BebopLink::send`] refuses another frame by this check (and hovers on a non-finite
+/// set-point); a vehicle link in front of it calls it to refuse both.
+pub fn check_command(command: &VelocityCommand) -> Result<(), CommandRefusal> {
+    command.check_for(COMMAND_FRAME)
+}
 
 /// Errors of the link.
 #[derive(Debug, Error)]
@@ -561,8 +572,8 @@ impl BebopLink {
     /// `angular_rad_s[2]` yaw rate). It is held for `command_timeout_ms`, then replaced
     /// by hover. `hold == 1` or a non-finite value commands hover at once.
     pub fn send(&self, cmd: &VelocityCommand) -> Result<(), BebopError> {
-        if cmd.frame != CommandFrame::Body {
-            return Err(BebopError::UnsupportedFrame(cmd.frame));
+        if let Err(CommandRefusal::WrongFrame { found, .. }) = check_command(cmd) {
+            return Err(BebopError::UnsupportedFrame(found));
         }
         let sp = [
             cmd.linear_m_s[0],
@@ -1024,5 +1035,33 @@ fn reconnect_thread(shared: &Shared, d2c_port: u16) {
             shared.flush(g);
             g.pending_push = false;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_finite_body_commands_pass() {
+        let mut c = VelocityCommand {
+            time_ns: 0,
+            frame: CommandFrame::Body.code(),
+            hold: 0,
+            linear_m_s: [0.5, 0.0, 0.0],
+            angular_rad_s: [0.0, 0.0, 0.1],
+        };
+        assert_eq!(check_command(&c), Ok(()));
+        c.frame = CommandFrame::Camera.code();
+        assert_eq!(
+            check_command(&c),
+            Err(CommandRefusal::WrongFrame {
+                expected: CommandFrame::Body,
+                found: CommandFrame::Camera.code()
+            })
+        );
+        c.frame = CommandFrame::Body.code();
+        c.linear_m_s[1] = f64::NAN;
+        assert_eq!(check_command(&c), Err(CommandRefusal::NonFinite));
     }
 }

@@ -10,22 +10,16 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use crossvs_bebop::client::{BebopError, BebopLink};
+use crossvs_bebop::client::{check_command, BebopError, BebopLink, COMMAND_FRAME};
 use crossvs_bebop::message::FlyingState;
 use crossvs_clock::Clock;
-use shm_schemas::{vehicle_flags, CommandFrame, VehicleState, VelocityCommand};
+use shm_schemas::{vehicle_flags, VehicleState, VelocityCommand};
 
 use crate::config::{BebopLinkConfig, ExitAction};
 use crate::signals;
 use crossvs_servo_host::{LinkError, VehicleLink};
 use crossvs_tick_record::Delivery;
 use shm_schemas::CommandRefusal;
-
-/// Refuses what the Bebop cannot fly: a frame other than the body frame, non-finite values.
-fn check_command(command: &VelocityCommand) -> Result<(), LinkError> {
-    command.check_for(CommandFrame::Body)?;
-    Ok(())
-}
 
 /// The odometry for the servo: `POSE_VALID` only while airborne (a landed or landing
 /// drone does not follow set-points, so the core must hold).
@@ -47,13 +41,14 @@ fn link_state(link: &BebopLink) -> Result<VehicleState, LinkError> {
 
 /// The set-point, held by the link for its `command_timeout_ms` (then hover).
 fn link_send(link: &BebopLink, command: &VelocityCommand) -> Result<(), LinkError> {
+    // Refuses what the Bebop cannot fly: another frame, non-finite values.
     check_command(command)?;
     if !link.status().link_up {
         return Err(LinkError::Down);
     }
     link.send(command).map_err(|e| match e {
         BebopError::UnsupportedFrame(found) => LinkError::Refused(CommandRefusal::WrongFrame {
-            expected: CommandFrame::Body,
+            expected: COMMAND_FRAME,
             found,
         }),
         _ => LinkError::Down,
@@ -177,7 +172,7 @@ fn climb(
             break Err(BebopVehicleError::Interrupted);
         }
         let vz = (CLIMB_GAIN_PER_S * left).clamp(CLIMB_SPEED_M_S.0, CLIMB_SPEED_M_S.1);
-        let up = VelocityCommand::new(clock.now_ns(), CommandFrame::Body, [0.0, 0.0, vz], [0.0; 3]);
+        let up = VelocityCommand::new(clock.now_ns(), COMMAND_FRAME, [0.0, 0.0, vz], [0.0; 3]);
         if let Err(e) = link.send(&up) {
             break Err(BebopVehicleError::ClimbCommand(e));
         }
@@ -342,32 +337,6 @@ mod tests {
         assert_eq!(
             servo_state(state(vehicle_flags::POSE_VALID | vehicle_flags::FLYING)),
             Err(LinkError::Down)
-        );
-    }
-
-    #[test]
-    fn only_finite_body_commands_pass() {
-        let mut c = VelocityCommand {
-            time_ns: 0,
-            frame: CommandFrame::Body.code(),
-            hold: 0,
-            linear_m_s: [0.5, 0.0, 0.0],
-            angular_rad_s: [0.0, 0.0, 0.1],
-        };
-        assert_eq!(check_command(&c), Ok(()));
-        c.frame = CommandFrame::Camera.code();
-        assert_eq!(
-            check_command(&c),
-            Err(LinkError::Refused(CommandRefusal::WrongFrame {
-                expected: CommandFrame::Body,
-                found: CommandFrame::Camera.code()
-            }))
-        );
-        c.frame = CommandFrame::Body.code();
-        c.linear_m_s[1] = f64::NAN;
-        assert_eq!(
-            check_command(&c),
-            Err(LinkError::Refused(CommandRefusal::NonFinite))
         );
     }
 }
