@@ -11,6 +11,8 @@ pub mod desired;
 #[cfg(feature = "runtime")]
 pub mod detector;
 #[cfg(feature = "runtime")]
+pub mod frame;
+#[cfg(feature = "runtime")]
 pub mod frame_log;
 pub mod geometry;
 #[cfg(feature = "runtime")]
@@ -35,6 +37,8 @@ pub use description::{DescriptionError, KeypointModelSpec};
 #[cfg(feature = "runtime")]
 pub use detector::{Detection, Detector, DetectorConfig, YoloLayout};
 #[cfg(feature = "runtime")]
+pub use frame::{Frame, SourceError};
+#[cfg(feature = "runtime")]
 pub use frame_log::{FrameLog, FrameLogError};
 pub use geometry::{BoxPx, CropTransform};
 #[cfg(feature = "runtime")]
@@ -48,4 +52,4 @@ pub use publish::{KeypointPublisher, PublishError};
 #[cfg(feature = "runtime")]
 pub use runtime::{Runtime, RuntimeError};
 #[cfg(feature = "runtime")]
-pub use source::{Frame, FrameSource, SourceError, SourceSpec};
+pub use source::{FrameSource, SourceSpec};

@@ -13,10 +13,10 @@ use shm_schemas::{
 
 use crate::clock::monotonic_ns;
 use crate::detector::Detector;
+use crate::frame::Frame;
 use crate::geometry::{BoxPx, CropTransform};
 use crate::keypoint::{Heatmaps, KeypointModel};
 use crate::model::ModelError;
-use crate::source::Frame;
 
 /// The default confidence threshold for one inference per crop. Calibrated for the
 /// shipped model on its data set's validation split (400 images, 4-15 m): at 0.2, 95.1 % of

@@ -17,7 +17,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use opencv::core::{Mat, CV_8UC3};
 use shm_schemas::{frames_service, CameraFrame, CameraFrameError};
 
-use crate::source::{Frame, SourceError};
+use crate::frame::{Frame, SourceError};
 
 /// How often a waiting reader looks for a sample.
 const POLL: Duration = Duration::from_millis(1);

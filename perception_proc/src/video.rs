@@ -9,8 +9,8 @@ use opencv::core::{Mat, Point, Rect, Scalar, Size};
 use opencv::prelude::*;
 use opencv::{imgproc, videoio};
 
+use crate::frame::Frame;
 use crate::pipeline::{BoxSource, FrameResult};
-use crate::source::Frame;
 
 /// Why the annotated video could not be written.
 #[derive(Debug, thiserror::Error)]
