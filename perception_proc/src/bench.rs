@@ -21,7 +21,6 @@ use opencv::core::{Mat, Point, Scalar, Size, Vector};
 use opencv::prelude::*;
 use opencv::{imgproc, videoio};
 
-use crate::clock::monotonic_ns;
 use crate::detector::{Detector, DetectorConfig};
 use crate::keypoint::KeypointModel;
 use crate::model::SessionOptions;
@@ -29,6 +28,7 @@ use crate::pipeline::{Perception, PipelineConfig};
 use crate::publish::KeypointPublisher;
 use crate::runtime::Runtime;
 use crate::source::{FrameSource, SourceSpec};
+use crossvs_clock::monotonic_ns;
 
 /// What to benchmark.
 #[derive(Clone, Debug)]

@@ -3,7 +3,6 @@
 
 #[cfg(feature = "runtime")]
 pub mod bench;
-pub mod clock;
 pub mod decode;
 pub mod description;
 #[cfg(feature = "runtime")]

@@ -311,7 +311,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
                 let sequence = publisher.publish(result.frame)?;
                 processed += 1;
                 let latency_ns =
-                    perception_proc::clock::monotonic_ns().saturating_sub(frame.capture_time_ns);
+                    crossvs_clock::monotonic_ns().saturating_sub(frame.capture_time_ns);
                 window.frames += 1;
                 window.latency_ns_sum += latency_ns;
                 window.latency_ns_max = window.latency_ns_max.max(latency_ns);

@@ -11,12 +11,12 @@ use shm_schemas::{
     keypoint_flags, BoundingBox, Keypoint, KeypointFrame, MAX_KEYPOINTS, SCHEMA_VERSION,
 };
 
-use crate::clock::monotonic_ns;
 use crate::detector::Detector;
 use crate::frame::Frame;
 use crate::geometry::{BoxPx, CropTransform};
 use crate::keypoint::{Heatmaps, KeypointModel};
 use crate::model::ModelError;
+use crossvs_clock::monotonic_ns;
 
 /// The default confidence threshold for one inference per crop. Calibrated for the
 /// shipped model on its data set's validation split (400 images, 4-15 m): at 0.2, 95.1 % of

@@ -12,7 +12,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use shm_schemas::KeypointFrame;
 
-use crate::clock::monotonic_ns;
+use crossvs_clock::monotonic_ns;
 
 /// Why publishing failed.
 #[derive(Debug, thiserror::Error)]

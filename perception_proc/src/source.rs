@@ -21,8 +21,8 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use opencv::{imgcodecs, videoio};
 
-use crate::clock::monotonic_ns;
 use crate::frame::{Frame, SourceError, IMAGE_EXTENSIONS};
+use crossvs_clock::monotonic_ns;
 
 /// FFmpeg demuxer options OpenCV passes when opening an SDP file: RTP over UDP needs the
 /// protocols whitelisted, and low-delay flags keep FFmpeg from buffering frames.

@@ -26,7 +26,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_crossvs-perception");
 fn frame_of(image: Mat) -> Frame {
     Frame {
         image,
-        capture_time_ns: perception_proc::clock::monotonic_ns(),
+        capture_time_ns: crossvs_clock::monotonic_ns(),
         index: 0,
         stream_time_ms: None,
         camera_id: None,
@@ -130,7 +130,7 @@ fn constant_model_peaks_land_where_the_contract_says() {
     assert!(!f.keypoints[3].is_usable() && !f.keypoints[13].is_usable());
     // The publisher sets the publish time; the rest must already be a valid frame.
     let published = KeypointFrame {
-        publish_time_ns: perception_proc::clock::monotonic_ns(),
+        publish_time_ns: crossvs_clock::monotonic_ns(),
         ..*f
     };
     assert_eq!(published.validate(None), Ok(()));
@@ -363,7 +363,7 @@ fn detector_box_drives_the_crop() {
     }
     // The publisher sets the publish time; the rest must already be a valid frame.
     let published = KeypointFrame {
-        publish_time_ns: perception_proc::clock::monotonic_ns(),
+        publish_time_ns: crossvs_clock::monotonic_ns(),
         ..*f
     };
     assert_eq!(published.validate(None), Ok(()));
@@ -506,7 +506,7 @@ fn video_file_source_end_to_end() {
     while let Some(frame) = source.next_frame().unwrap() {
         assert_eq!(frame.index, count as u64);
         assert_eq!((frame.width(), frame.height()), (512, 512));
-        assert!(frame.capture_time_ns <= perception_proc::clock::monotonic_ns());
+        assert!(frame.capture_time_ns <= crossvs_clock::monotonic_ns());
         if let Some(prev) = previous {
             assert!(frame.capture_time_ns > prev);
         }
@@ -1025,7 +1025,7 @@ fn publisher_process_to_subscriber_over_iceoryx2() {
         previous = Some(f.capture_time_ns);
         assert_eq!(f.camera_id, 7);
         assert!(f.publish_time_ns >= f.capture_time_ns);
-        assert!(f.publish_time_ns <= perception_proc::clock::monotonic_ns());
+        assert!(f.publish_time_ns <= crossvs_clock::monotonic_ns());
         for (k, &(x, y)) in video_positions(f.sequence as usize).iter().enumerate() {
             let kp = f.keypoints[k];
             assert!(

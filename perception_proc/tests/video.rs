@@ -28,7 +28,7 @@ fn blob_frame(seed: u64, index: u64) -> (Frame, Vec<(f64, f64)>) {
     }
     let frame = Frame {
         image,
-        capture_time_ns: perception_proc::clock::monotonic_ns(),
+        capture_time_ns: crossvs_clock::monotonic_ns(),
         index,
         stream_time_ms: None,
         camera_id: None,
