@@ -6,6 +6,7 @@ pub mod config;
 pub mod flightlog;
 pub mod ipc;
 pub mod log_stats;
+pub mod preflight;
 pub mod rate;
 pub mod replay;
 pub mod ring;

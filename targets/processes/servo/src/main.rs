@@ -9,6 +9,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 use crossvs_servo::config::load_config;
+use crossvs_servo::preflight::{preflight, DeploymentArgs, ThisMachine, Verdict};
 use crossvs_servo::run::{run, RunArgs};
 use crossvs_servo::{ipc, replay, signals};
 
@@ -25,11 +26,29 @@ enum Command {
     /// Run the servo loop until SIGINT/SIGTERM (or the config's duration).
     Run(RunArgs),
     /// Check a config without flying: parse, every range, the source car and the desired
-    /// view (a keypoints file is solved by PnP); prints what it resolves to.
+    /// view (a keypoints file is solved by PnP); prints what it resolves to. With
+    /// `--deployment`, also what this machine gives the flight (real-time priority, memory
+    /// locking, CPU governor, clock source, shared memory, log disk, the model, the camera,
+    /// the vehicle): a line per item, each a pass or a failure with its fix; exit 1 on any.
     Check {
         /// The TOML config.
         #[arg(long)]
         config: PathBuf,
+        /// Check the machine too (the preflight).
+        #[arg(long)]
+        deployment: bool,
+        /// The keypoint model perception loads (preflight).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// The frame source perception opens, e.g. `camera:0` or an .sdp file (preflight).
+        #[arg(long)]
+        source: Option<String>,
+        /// The `crossvs-perception` binary (default: next to this one).
+        #[arg(long)]
+        perception_bin: Option<PathBuf>,
+        /// Where flight logs are written (default: the config's log folder, else here).
+        #[arg(long)]
+        log_dir: Option<PathBuf>,
     },
     /// Timing statistics of a flight log (wake-up latency, core time, frame to command).
     LogStats {
@@ -73,7 +92,14 @@ impl Command {
                 summary.log_result().map_err(anyhow::Error::msg)?;
                 Ok(ExitCode::SUCCESS)
             }
-            Command::Check { config } => {
+            Command::Check {
+                config,
+                deployment,
+                model,
+                source,
+                perception_bin,
+                log_dir,
+            } => {
                 let (resolved, _) = load_config(&config)?;
                 println!(
                     "{}: ok: {:.1} Hz, {:?}, link {:?}, source car `{}`, keypoints on `{}`",
@@ -90,6 +116,27 @@ impl Command {
                          fly it with `crossvs-sim servo --config {}`",
                         config.display()
                     );
+                }
+                if deployment {
+                    let args = DeploymentArgs {
+                        model,
+                        source,
+                        perception_bin: perception_bin
+                            .unwrap_or_else(|| sibling("crossvs-perception")),
+                        log_dir: log_dir.unwrap_or_else(|| default_log_dir(&resolved)),
+                    };
+                    let findings = preflight(&resolved, &args, &ThisMachine);
+                    for f in &findings {
+                        println!("{f}");
+                    }
+                    let failed = findings
+                        .iter()
+                        .filter(|f| f.verdict == Verdict::Fail)
+                        .count();
+                    println!("preflight: {} of {} items failed", failed, findings.len());
+                    if failed > 0 {
+                        return Ok(ExitCode::FAILURE);
+                    }
                 }
                 Ok(ExitCode::SUCCESS)
             }
@@ -172,4 +219,25 @@ impl Command {
             }
         }
     }
+}
+
+/// A binary installed beside this one.
+fn sibling(name: &str) -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.join(name)))
+        .unwrap_or_else(|| PathBuf::from(name))
+}
+
+/// The folder of the config's flight log, else the working directory.
+fn default_log_dir(resolved: &crossvs_config::servo_config::Resolved) -> PathBuf {
+    resolved
+        .file
+        .log
+        .path
+        .as_deref()
+        .map(std::path::Path::new)
+        .and_then(|p| p.parent())
+        .filter(|d| !d.as_os_str().is_empty())
+        .map_or_else(|| PathBuf::from("."), std::path::Path::to_path_buf)
 }
