@@ -7,17 +7,25 @@
 //!
 //! Captures are stamped with the time of the pose they show (the ground truth's time,
 //! CLOCK_MONOTONIC).
+//!
+//! A camera's process, written once here: [`CameraArgs::load`] (the scenario and the
+//! timing), [`CameraNode::open`] (the node and the ground truth it follows), a
+//! [`CameraPublisher`] on the camera's output service, and [`CameraNode::run`] with the
+//! camera's own [`Camera`] (what it captures and what it sends).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::bail;
-use crossvs_world::scenario::Scenario;
+use crossvs_clock::monotonic_ns;
+use crossvs_world::scenario::{load_scenario, Scenario};
 use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::{Quaternion, Translation3, UnitQuaternion};
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::sample_mut::SampleMut;
 use shm_schemas::GroundTruthPose;
 
 /// Arguments every simulated camera takes.
@@ -60,6 +68,13 @@ pub struct Timing {
 }
 
 impl CameraArgs {
+    /// The scenario file and the loop's [`timing`](Self::timing) for it.
+    pub fn load(&self) -> anyhow::Result<(Scenario, Timing)> {
+        let scenario = load_scenario(&self.scenario)?;
+        let timing = self.timing(&scenario)?;
+        Ok((scenario, timing))
+    }
+
     /// The rate and latency asked for, else the scenario's; errors name the option.
     pub fn timing(&self, scenario: &Scenario) -> anyhow::Result<Timing> {
         let default_rate = 1e9 / (scenario.tick_period_ns * scenario.frame_every_ticks) as f64;
@@ -115,8 +130,6 @@ pub trait Camera {
     fn publish(&mut self, pending: Self::Pending) -> anyhow::Result<()>;
 }
 
-pub use crossvs_clock::monotonic_ns;
-
 /// The body pose a ground-truth sample carries (None when it is not finite or not a
 /// rotation).
 pub fn pose_of(gt: &GroundTruthPose) -> Option<Pose> {
@@ -158,7 +171,7 @@ pub fn service_name(name: &str) -> anyhow::Result<ServiceName> {
 
 /// A node named `name`, after freeing the ports of dead nodes (a previous publisher killed
 /// without cleanup leaves its port behind).
-pub fn node(name: &str) -> anyhow::Result<Node<ipc::Service>> {
+fn node(name: &str) -> anyhow::Result<Node<ipc::Service>> {
     let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("node name: {e:?}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
@@ -168,22 +181,90 @@ pub fn node(name: &str) -> anyhow::Result<Node<ipc::Service>> {
     Ok(node)
 }
 
-/// A subscriber to `<prefix>/sim/ground_truth`.
-pub fn ground_truth_subscriber(
-    node: &Node<ipc::Service>,
-    args: &CameraArgs,
-) -> anyhow::Result<(String, Subscriber<ipc::Service, GroundTruthPose, ()>)> {
-    let name = args.service_name("sim/ground_truth");
-    let subscriber = service::<GroundTruthPose>(node, &name)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("subscriber on `{name}`: {e:?}"))?;
-    Ok((name, subscriber))
+/// A simulated camera's node and the ground truth it follows.
+pub struct CameraNode {
+    node: Node<ipc::Service>,
+    ground_truth_name: String,
+    ground_truth: Subscriber<ipc::Service, GroundTruthPose, ()>,
 }
 
-/// Runs the camera until the duration is over or SIGINT/SIGTERM; returns the captures
-/// published.
-pub fn run<C: Camera>(
+impl CameraNode {
+    /// iceoryx2's logging at errors (unless its environment says otherwise), the node
+    /// `node_name` and a subscriber to `<prefix>/sim/ground_truth`.
+    pub fn open(node_name: &str, args: &CameraArgs) -> anyhow::Result<Self> {
+        set_log_level_from_env_or(LogLevel::Error);
+        let node = node(node_name)?;
+        let ground_truth_name = args.service_name("sim/ground_truth");
+        let ground_truth = service::<GroundTruthPose>(&node, &ground_truth_name)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("subscriber on `{ground_truth_name}`: {e:?}"))?;
+        Ok(Self {
+            node,
+            ground_truth_name,
+            ground_truth,
+        })
+    }
+
+    /// The node, for the camera's publisher.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// The ground truth's service name.
+    pub fn ground_truth_name(&self) -> &str {
+        &self.ground_truth_name
+    }
+
+    /// Runs the camera until the duration is over or SIGINT/SIGTERM; returns the captures
+    /// published.
+    pub fn run<C: Camera>(&self, timing: &Timing, camera: &mut C) -> anyhow::Result<u64> {
+        run(&self.node, &self.ground_truth, timing, camera)
+    }
+}
+
+/// A camera's publisher with its service's name, which its errors name.
+pub struct CameraPublisher<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    service: String,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + 'static> CameraPublisher<T> {
+    /// `publisher` on the service `service`.
+    pub fn new(publisher: Publisher<ipc::Service, T, ()>, service: String) -> Self {
+        Self { publisher, service }
+    }
+
+    /// The port, to loan samples from.
+    pub fn port(&self) -> &Publisher<ipc::Service, T, ()> {
+        &self.publisher
+    }
+
+    /// The service's name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// Sends a loaned sample.
+    pub fn send(&self, sample: SampleMut<ipc::Service, T, ()>) -> anyhow::Result<()> {
+        sample
+            .send()
+            .map_err(|e| anyhow::anyhow!("send on `{}`: {e:?}", self.service))?;
+        Ok(())
+    }
+
+    /// Sends a copy of `value` in a new sample.
+    pub fn send_copy(&self, value: T) -> anyhow::Result<()> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| anyhow::anyhow!("loan on `{}`: {e:?}", self.service))?;
+        self.send(sample.write_payload(value))
+    }
+}
+
+/// The loop of [`CameraNode::run`].
+fn run<C: Camera>(
     node: &Node<ipc::Service>,
     ground_truth: &Subscriber<ipc::Service, GroundTruthPose, ()>,
     timing: &Timing,

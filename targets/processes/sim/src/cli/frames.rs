@@ -7,16 +7,15 @@
 //! Zero-copy: every frame is rendered straight into a loaned shared-memory sample, which
 //! waits, loaned, for its publish time and is then sent as it is.
 
+use crossvs_clock::monotonic_ns;
 use crossvs_render::frames::{FrameOptions, FrameScene};
 use crossvs_render::SUPERSAMPLING;
-use crossvs_world::scenario::load_scenario;
 use firmware_core::geometry::Pose;
-use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
 use shm_schemas::CameraFrame;
 
-use super::camera_loop::{self, monotonic_ns, CameraArgs};
+use super::camera_loop::{self, CameraArgs, CameraNode, CameraPublisher};
 
 /// Arguments of `crossvs-sim frames`.
 #[derive(clap::Args, Debug)]
@@ -45,8 +44,7 @@ pub struct Args {
 struct FrameCamera {
     scene: FrameScene,
     sequence: u64,
-    publisher: Publisher<ipc::Service, CameraFrame, ()>,
-    service: String,
+    publisher: CameraPublisher<CameraFrame>,
     render_ns_sum: u64,
     render_ns_max: u64,
     /// Frames sent more than a millisecond later than their capture time plus the latency
@@ -69,12 +67,13 @@ impl camera_loop::Camera for FrameCamera {
         capture_time_ns: u64,
     ) -> anyhow::Result<Option<Self::Pending>> {
         let started = monotonic_ns();
-        let mut sample = crossvs_sim::lockstep::loan_zeroed(&self.publisher).map_err(|e| {
-            anyhow::anyhow!(
-                "`{}`: {e} (frames waiting for their publish time hold a loan each)",
-                self.service
-            )
-        })?;
+        let mut sample =
+            crossvs_sim::lockstep::loan_zeroed(self.publisher.port()).map_err(|e| {
+                anyhow::anyhow!(
+                    "`{}`: {e} (frames waiting for their publish time hold a loan each)",
+                    self.publisher.service()
+                )
+            })?;
         if let Err(e) = self.scene.render_into(
             world_from_body,
             self.sequence,
@@ -110,18 +109,13 @@ impl camera_loop::Camera for FrameCamera {
         self.delay_ns_sum += delay;
         self.delay_ns_max = self.delay_ns_max.max(delay);
         frame.publish_time_ns = now.max(frame.capture_time_ns);
-        sample
-            .send()
-            .map_err(|e| anyhow::anyhow!("send on `{}`: {e:?}", self.service))?;
-        Ok(())
+        self.publisher.send(sample)
     }
 }
 
 /// Runs `crossvs-sim frames`.
 pub fn main(args: Args) -> anyhow::Result<()> {
-    set_log_level_from_env_or(LogLevel::Error);
-    let scenario = load_scenario(&args.camera.scenario)?;
-    let timing = args.camera.timing(&scenario)?;
+    let (scenario, timing) = args.camera.load()?;
     let scene = FrameScene::new(
         &scenario,
         FrameOptions {
@@ -131,10 +125,9 @@ pub fn main(args: Args) -> anyhow::Result<()> {
             clean: args.clean,
         },
     )?;
-    let node = camera_loop::node(&args.node_name)?;
-    let (gt_name, ground_truth) = camera_loop::ground_truth_subscriber(&node, &args.camera)?;
+    let node = CameraNode::open(&args.node_name, &args.camera)?;
     let frames_name = args.camera.service_name("frames");
-    let service = crossvs_sim::lockstep::open_frames_service(&node, &frames_name)
+    let service = crossvs_sim::lockstep::open_frames_service(node.node(), &frames_name)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     // One loan per frame waiting for its publish time, one being rendered, one spare.
     let waiting = timing.latency_ns.div_ceil(timing.period_ns.max(1)) as usize;
@@ -146,20 +139,20 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     let cam = *scene.camera();
     eprintln!(
         "crossvs-sim frames: {} in {} x {} px, {} x {} samples per pixel, at {:.1} Hz, \
-         latency {:.1} ms, `{gt_name}` -> `{frames_name}`",
+         latency {:.1} ms, `{}` -> `{frames_name}`",
         scene.car().name,
         cam.width_px,
         cam.height_px,
         args.supersampling,
         args.supersampling,
         timing.rate_hz,
-        timing.latency_ns as f64 * 1e-6
+        timing.latency_ns as f64 * 1e-6,
+        node.ground_truth_name(),
     );
     let mut camera = FrameCamera {
         scene,
         sequence: 0,
-        publisher,
-        service: frames_name,
+        publisher: CameraPublisher::new(publisher, frames_name),
         render_ns_sum: 0,
         render_ns_max: 0,
         late: 0,
@@ -169,7 +162,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         delay_ns_max: 0,
     };
     let started = monotonic_ns();
-    let published = camera_loop::run(&node, &ground_truth, &timing, &mut camera)?;
+    let published = node.run(&timing, &mut camera)?;
     let seconds = (monotonic_ns() - started) as f64 * 1e-9;
     let rendered = camera.sequence.max(1);
     eprintln!(

@@ -8,15 +8,14 @@
 //! CLOCK_MONOTONIC) and the moment they are actually sent.
 
 use anyhow::bail;
-use crossvs_world::scenario::{load_scenario, Scenario};
+use crossvs_clock::monotonic_ns;
+use crossvs_world::scenario::Scenario;
 use firmware_core::geometry::Pose;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_schemas::KeypointFrame;
 
-use super::camera_loop::{self, monotonic_ns, CameraArgs};
+use super::camera_loop::{self, CameraArgs, CameraNode, CameraPublisher};
 
 /// Arguments of `crossvs-sim keypoints`.
 #[derive(clap::Args, Debug)]
@@ -41,8 +40,7 @@ struct KeypointCamera {
     rng: ChaCha8Rng,
     sequence: u64,
     corrupt_every: Option<u64>,
-    publisher: Publisher<ipc::Service, KeypointFrame, ()>,
-    service: String,
+    publisher: CameraPublisher<KeypointFrame>,
 }
 
 impl camera_loop::Camera for KeypointCamera {
@@ -75,35 +73,25 @@ impl camera_loop::Camera for KeypointCamera {
 
     fn publish(&mut self, mut frame: KeypointFrame) -> anyhow::Result<()> {
         frame.publish_time_ns = monotonic_ns().max(frame.capture_time_ns);
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| anyhow::anyhow!("loan on `{}`: {e:?}", self.service))?;
-        sample
-            .write_payload(frame)
-            .send()
-            .map_err(|e| anyhow::anyhow!("send on `{}`: {e:?}", self.service))?;
-        Ok(())
+        self.publisher.send_copy(frame)
     }
 }
 
 /// Runs `crossvs-sim keypoints`.
 pub fn main(args: Args) -> anyhow::Result<()> {
-    set_log_level_from_env_or(LogLevel::Error);
-    let scenario = load_scenario(&args.camera.scenario)?;
-    let timing = args.camera.timing(&scenario)?;
+    let (scenario, timing) = args.camera.load()?;
     if args.corrupt_every == Some(0) {
         bail!("--corrupt-every must be at least 1");
     }
-    let node = camera_loop::node(&args.node_name)?;
-    let (gt_name, ground_truth) = camera_loop::ground_truth_subscriber(&node, &args.camera)?;
+    let node = CameraNode::open(&args.node_name, &args.camera)?;
     let kp_name = args.camera.service_name("keypoints");
-    let publisher = crossvs_servo::ipc::keypoint_publisher(&node, &kp_name)?;
+    let publisher = crossvs_servo::ipc::keypoint_publisher(node.node(), &kp_name)?;
     eprintln!(
-        "crossvs-sim keypoints: {} at {:.1} Hz, latency {:.1} ms, `{gt_name}` -> `{kp_name}`",
+        "crossvs-sim keypoints: {} at {:.1} Hz, latency {:.1} ms, `{}` -> `{kp_name}`",
         scenario.target.model.name,
         timing.rate_hz,
-        timing.latency_ns as f64 * 1e-6
+        timing.latency_ns as f64 * 1e-6,
+        node.ground_truth_name(),
     );
     let mut camera = KeypointCamera {
         mount: scenario.vehicle.body_from_camera(),
@@ -111,10 +99,9 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         scenario,
         sequence: 0,
         corrupt_every: args.corrupt_every,
-        publisher,
-        service: kp_name,
+        publisher: CameraPublisher::new(publisher, kp_name),
     };
-    let published = camera_loop::run(&node, &ground_truth, &timing, &mut camera)?;
+    let published = node.run(&timing, &mut camera)?;
     eprintln!("crossvs-sim keypoints: stopped after {published} frames");
     Ok(())
 }
