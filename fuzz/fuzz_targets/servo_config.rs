@@ -4,7 +4,7 @@
 #![no_main]
 
 use crossvs_fuzz::fixed_config;
-use crossvs_servo::config::ConfigFile;
+use crossvs_config::servo_config::ConfigFile;
 use crossvs_servo_host::build_servo;
 use libfuzzer_sys::fuzz_target;
 

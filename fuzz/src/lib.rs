@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use crossvs_servo::config::{ConfigFile, Resolved};
+use crossvs_config::servo_config::{ConfigFile, Resolved};
 use crossvs_servo::flightlog::LogHeader;
 use crossvs_servo_host::build_servo;
 use crossvs_servo_host::{LinkError, VehicleLink};

@@ -336,7 +336,7 @@ impl Drop for Proc {
 
 /// The servo config of a scenario (as `crossvs-sim config-from-scenario` writes it) on
 /// the iceoryx2 prefix `prefix`, with the simulated vehicle in the servo process.
-pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::ConfigFile {
+pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_config::servo_config::ConfigFile {
     let file = crossvs_world::scenario::ScenarioFile::load(scenario).expect("loading the scenario");
     let dir = scenario.parent().unwrap_or(Path::new("."));
     let resolved = file.resolve(dir).expect("resolving the scenario");
@@ -345,9 +345,10 @@ pub fn servo_config(scenario: &Path, prefix: &str) -> crossvs_servo::config::Con
 
 /// `[link]` of `targets/processes/servo/config/demo_bebop_emu.toml` pointed at an emulator on
 /// `127.0.0.1:tcp_port`, hovering on exit.
-pub fn emulator_link(tcp_port: u16) -> crossvs_servo::config::LinkToml {
+pub fn emulator_link(tcp_port: u16) -> crossvs_config::servo_config::LinkToml {
     let path = workspace_root().join("targets/processes/servo/config/demo_bebop_emu.toml");
-    let (file, _) = crossvs_servo::config::ConfigFile::load(&path).expect("the emulator config");
+    let (file, _) =
+        crossvs_config::servo_config::ConfigFile::load(&path).expect("the emulator config");
     let mut link = file.link;
     let b = link
         .bebop
@@ -355,12 +356,16 @@ pub fn emulator_link(tcp_port: u16) -> crossvs_servo::config::LinkToml {
         .expect("[link.bebop] in the emulator config");
     b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
     b.arsdk.d2c_port = 0;
-    b.on_exit = crossvs_servo::config::ExitAction::Hover;
+    b.on_exit = crossvs_config::servo_config::ExitAction::Hover;
     link
 }
 
 /// Writes `config` as `dir/name` and returns its path.
-pub fn write_config(dir: &Path, name: &str, config: &crossvs_servo::config::ConfigFile) -> PathBuf {
+pub fn write_config(
+    dir: &Path,
+    name: &str,
+    config: &crossvs_config::servo_config::ConfigFile,
+) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, config.to_toml().expect("config to TOML")).expect("writing the config");
     p
@@ -372,8 +377,8 @@ pub fn write_config(dir: &Path, name: &str, config: &crossvs_servo::config::Conf
 /// `dir/servo-TAG.log`). A config that does not parse goes to `crossvs-servo run`, whose
 /// error the caller reads.
 pub fn spawn_servo_run(config: &Path, log: &Path, tag: &str, dir: &Path) -> Proc {
-    let hosted = crossvs_servo::config::ConfigFile::load(config)
-        .is_ok_and(|(file, _)| file.link.kind == crossvs_servo::config::LinkKind::Sim);
+    let hosted = crossvs_config::servo_config::ConfigFile::load(config)
+        .is_ok_and(|(file, _)| file.link.kind == crossvs_config::servo_config::LinkKind::Sim);
     let (what, mut c) = if hosted {
         let mut c = Command::new(&binaries().sim);
         c.arg("servo");
@@ -663,7 +668,7 @@ impl Flight {
         test: &str,
         duration_s: f64,
         bebop: bool,
-        edit: impl FnOnce(&mut crossvs_servo::config::ConfigFile),
+        edit: impl FnOnce(&mut crossvs_config::servo_config::ConfigFile),
     ) -> Self {
         let dir = temp_dir(test);
         let scenario = write_scenario(&dir, "");

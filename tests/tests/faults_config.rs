@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use crossvs_servo::config::{ConfigFile, DesiredToml};
+use crossvs_config::servo_config::{ConfigFile, DesiredToml};
 use crossvs_tests::{
     emulator_link, servo_config, spawn_emulator, spawn_servo_run, temp_dir, unique_prefix,
     write_config, write_scenario,

@@ -12,8 +12,8 @@
 //!   perception process's work); the output and flight-log writer threads are not counted
 //!   (counts are per thread: they are not the loop thread).
 
+use crossvs_config::servo_config::{ServiceNames, SimLinkConfig};
 use crossvs_experiment::link::SimLink;
-use crossvs_servo::config::{ServiceNames, SimLinkConfig};
 use crossvs_servo::flightlog::{FlightLog, LogHeader};
 use crossvs_servo::ipc::ServoPorts;
 use crossvs_servo_host::VehicleLink;

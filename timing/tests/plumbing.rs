@@ -152,8 +152,8 @@ fn a_rate_out_of_range_is_an_error() {
 /// A flight log of `ticks` ticks of the servo process's loop body on the simulated
 /// vehicle (no frames: the core waits), from the servo's example config.
 fn recorded_log(path: &Path, ticks: u64) {
+    use crossvs_config::servo_config::ConfigFile;
     use crossvs_experiment::link::SimLink;
-    use crossvs_servo::config::ConfigFile;
     use crossvs_servo::flightlog::{write_log, LogHeader};
     use crossvs_servo_host::{build_servo, ServoHost, TickTiming};
     let config_path = Path::new(env!("CARGO_MANIFEST_DIR"))

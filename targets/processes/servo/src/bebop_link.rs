@@ -15,8 +15,8 @@ use crossvs_bebop::message::FlyingState;
 use crossvs_clock::Clock;
 use shm_schemas::{vehicle_flags, VehicleState, VelocityCommand};
 
-use crate::config::{BebopLinkConfig, ExitAction};
 use crate::signals;
+use crossvs_config::servo_config::{BebopLinkConfig, ExitAction};
 use crossvs_servo_host::{LinkError, VehicleLink};
 use crossvs_tick_record::Delivery;
 use shm_schemas::CommandRefusal;

@@ -15,8 +15,8 @@ use shm_schemas::{
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crate::config::ServiceNames;
 use crate::ring::{ring, Producer};
+use crossvs_config::servo_config::ServiceNames;
 
 /// Why an iceoryx2 port could not be set up or used.
 #[derive(Debug, thiserror::Error)]

@@ -2,7 +2,6 @@
 #![warn(missing_docs)]
 
 pub mod bebop_link;
-pub mod config;
 pub mod flightlog;
 pub mod ipc;
 pub mod log_stats;

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use crossvs_servo::config::load_config;
+use crossvs_config::servo_config::load_config;
 use crossvs_servo::preflight::{preflight, DeploymentArgs, ThisMachine, Verdict};
 use crossvs_servo::run::{run, RunArgs};
 use crossvs_servo::{ipc, replay, signals};
@@ -110,7 +110,7 @@ impl Command {
                     resolved.file.source.car,
                     resolved.services.keypoints
                 );
-                if resolved.link_kind == crossvs_servo::config::LinkKind::Sim {
+                if resolved.link_kind == crossvs_config::servo_config::LinkKind::Sim {
                     println!(
                         "  link.kind = \"sim\": the simulated vehicle in the servo's process; \
                          fly it with `crossvs-sim servo --config {}`",

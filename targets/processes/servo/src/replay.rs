@@ -3,8 +3,9 @@
 
 use std::path::Path;
 
-use crate::config::{ConfigError, ConfigFile, Resolved};
 use crate::flightlog::{read_log, CoreOutputs, LogContents, LogEnd, LogError};
+use crossvs_config::servo_config::{ConfigFile, Resolved};
+use crossvs_config::ConfigError;
 use crossvs_servo_host::{build_servo, replay_tick};
 
 /// Why a log could not be replayed.

@@ -10,12 +10,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::bebop_link::{BebopVehicle, BebopVehicleError};
-use crate::config::{ConfigFile, LinkKind, Resolved};
 use crate::flightlog::{FlightLog, LogError, LogHeader, LogSummary};
 use crate::ipc::{IpcError, IpcLink, ServoPorts};
 use crate::rate::{apply_realtime, RateLoop};
 use crate::signals;
 use crossvs_clock::Clock;
+use crossvs_config::servo_config::{ConfigFile, LinkKind, Resolved};
 use crossvs_servo_host::{build_servo, telemetry, ServoHost, TickTiming};
 use crossvs_servo_host::{LinkError, VehicleLink};
 

@@ -4,7 +4,7 @@
 //! "sim_process"`, flown by `crossvs-servo run`).
 
 use crossvs_clock::Clock;
-use crossvs_servo::config::Resolved;
+use crossvs_config::servo_config::Resolved;
 use crossvs_servo::ipc::IpcError;
 use crossvs_servo::rate::RateLoop;
 use crossvs_servo::run::{run_with_link, RunError, RunOptions, RunSummary};

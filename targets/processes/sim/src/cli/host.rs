@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use crossvs_clock::Monotonic;
-use crossvs_servo::config::ConfigFile;
+use crossvs_config::servo_config::ConfigFile;
 use crossvs_servo::run::RunArgs;
 
 /// Arguments of `crossvs-sim vehicle`.

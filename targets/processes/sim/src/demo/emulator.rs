@@ -21,7 +21,7 @@ pub(super) fn emulator_link(
         b.arsdk.drone = ([127, 0, 0, 1], tcp_port).into();
         b.arsdk.d2c_port = 0;
         b.arsdk.pcmd_on_new_setpoint = pcmd_on_new_setpoint;
-        b.on_exit = crossvs_servo::config::ExitAction::Hover;
+        b.on_exit = crossvs_config::servo_config::ExitAction::Hover;
         b.climb_to_m = (start_altitude_m >= 0.5).then_some(start_altitude_m);
     }
     Ok(link)

@@ -39,7 +39,7 @@ use firmware_core::servo::ServoState;
 use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crossvs_config::desired::DesiredKeypoints;
-use crossvs_servo::config::{ConfigFile, DesiredToml, LinkKind, LinkToml};
+use crossvs_config::servo_config::{ConfigFile, DesiredToml, LinkKind, LinkToml};
 use crossvs_servo::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
 use crossvs_servo::ipc::{create_node, subscriber};
 use crossvs_servo::rate::RealtimeOptions;
@@ -355,7 +355,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let scenario = file.resolve(scenario_dir)?;
     let mut config = config_from_scenario(&file, &scenario, scenario_dir, &o.prefix, o.rate_hz);
     config.realtime = o.realtime;
-    let names = crossvs_servo::config::ServiceNames::with_prefix(&o.prefix);
+    let names = crossvs_config::servo_config::ServiceNames::with_prefix(&o.prefix);
     // The emulator first: its port goes into the servo's config.
     let mut emulator = match &o.bebop_emulator {
         Some(binary) => {
@@ -371,7 +371,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
         None => None,
     };
     if o.vehicle_process && emulator.is_none() {
-        config.link.kind = crossvs_servo::config::LinkKind::SimProcess;
+        config.link.kind = crossvs_config::servo_config::LinkKind::SimProcess;
     }
     // Servoing from pixels: the desired keypoints are detected on the source car's
     // rendered desired view.
@@ -703,7 +703,7 @@ mod tests {
         assert_eq!(b.arsdk.d2c_port, 0);
         assert!(b.arsdk.pcmd_on_new_setpoint);
         // The final pose must be where the servo left the drone, not on the ground.
-        assert_eq!(b.on_exit, crossvs_servo::config::ExitAction::Hover);
+        assert_eq!(b.on_exit, crossvs_config::servo_config::ExitAction::Hover);
         assert!(b.take_off);
     }
 }
