@@ -11,14 +11,16 @@ use crossvs_bebop::emu::{Drone, ModelParams};
 use crossvs_bebop::handshake::{ConnectRequest, ConnectResponse, STATUS_BUSY};
 use crossvs_bebop::message::{Message, Pcmd};
 use crossvs_bebop::session::{encode_timespec, Role, Session};
+use crossvs_config::desired::{
+    DesiredKeypoint as DesiredKeypointJson, DesiredKeypoints as DesiredKeypointsJson,
+    DESIRED_FORMAT,
+};
 use crossvs_fuzz::{
     encode_steps, fixed_config, fixed_header, fresh_servo, FixedLink, Step, START_NS,
 };
-use crossvs_config::desired::{
-    DesiredKeypoint as DesiredKeypointJson, DesiredKeypoints as DesiredKeypointsJson, DESIRED_FORMAT,
-};
-use crossvs_servo::flightlog::{McapLogWriter, TickRecord, RECORD_SIZE};
+use crossvs_servo::flightlog::McapLogWriter;
 use crossvs_servo_host::{ServoHost, TickTiming};
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 use crossvs_world::scenario::load_scenario;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -125,8 +127,9 @@ fn datagrams() -> Vec<(&'static str, Vec<u8>)> {
 /// A short closed loop: the fixed configuration's core in the servo host, the simulated
 /// quadcopter of a repository scenario, its keypoint camera on the target car.
 fn closed_loop(ticks: u64) -> (Vec<Step>, Vec<TickRecord>) {
-    let scenario = load_scenario(&root().join("targets/processes/sim/scenarios/front_to_back_4dof.toml"))
-        .expect("scenario");
+    let scenario =
+        load_scenario(&root().join("targets/processes/sim/scenarios/front_to_back_4dof.toml"))
+            .expect("scenario");
     let mut vehicle = scenario.vehicle;
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let mut host = ServoHost::new(fresh_servo());

@@ -7,7 +7,8 @@
 use std::io::Cursor;
 use std::path::Path;
 
-use crossvs_servo::flightlog::{read_log_bytes, McapLogWriter, RECORD_SIZE};
+use crossvs_servo::flightlog::{read_log_bytes, McapLogWriter};
+use crossvs_tick_record::RECORD_SIZE;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -10,7 +10,8 @@ use std::io::Cursor;
 use std::path::Path;
 
 use crossvs_fuzz::fixed_header;
-use crossvs_servo::flightlog::{read_log_bytes, LogEnd, McapLogWriter, TickRecord, RECORD_SIZE};
+use crossvs_servo::flightlog::{read_log_bytes, LogEnd, McapLogWriter};
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

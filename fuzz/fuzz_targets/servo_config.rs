@@ -3,8 +3,8 @@
 //! fixed source car and desired view so no file is read) and, when valid, the core built.
 #![no_main]
 
-use crossvs_fuzz::fixed_config;
 use crossvs_config::servo_config::ConfigFile;
+use crossvs_fuzz::fixed_config;
 use crossvs_servo_host::build_servo;
 use libfuzzer_sys::fuzz_target;
 

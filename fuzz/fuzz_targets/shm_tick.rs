@@ -10,8 +10,8 @@ use crossvs_fuzz::{
     encode_steps, fixed_config, fresh_servo, parse_steps, FixedLink, FRAME_BYTES, START_NS,
     VEHICLE_BYTES,
 };
-use crossvs_servo::flightlog::{TickRecord, RECORD_SIZE};
 use crossvs_servo_host::{ServoHost, TickTiming};
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 use libfuzzer_sys::fuzz_target;
 
 /// Ticks per input (the core at its slowest with sanitizers is ~1 ms a tick).

@@ -14,9 +14,9 @@
 
 use std::fmt::Write as _;
 
-use crossvs_servo::flightlog::{LogContents, RECORD_SIZE};
+use crossvs_servo::flightlog::LogContents;
 use crossvs_servo::replay::{resolved_for_log, ReplayError};
-use crossvs_tick_record::{ticks_header, TICKS_HEADER_SIZE};
+use crossvs_tick_record::{ticks_header, RECORD_SIZE, TICKS_HEADER_SIZE};
 use firmware_core::geometry::Pose;
 use firmware_core::pbvs::GainSchedule;
 use firmware_core::pnp::RobustLoss;

@@ -100,9 +100,8 @@ fn the_loop_body_allocates_nothing_per_tick_after_warm_up() {
             let gt = link.ground_truth().unwrap();
             let p = gt.position_m;
             let q = gt.orientation_wxyz;
-            let body = crossvs_servo::flightlog::pose_from_array(&[
-                p[0], p[1], p[2], q[0], q[1], q[2], q[3],
-            ]);
+            let body =
+                crossvs_tick_record::pose_from_array(&[p[0], p[1], p[2], q[0], q[1], q[2], q[3]]);
             let mut f = scenario.camera.observe(
                 &(body * mount),
                 &scenario.target,
@@ -205,9 +204,8 @@ fn the_loop_body_with_iceoryx2_ports_allocates_nothing_per_tick_after_warm_up() 
         if tick % 2 == 0 {
             let gt = link.ground_truth().unwrap();
             let (p, q) = (gt.position_m, gt.orientation_wxyz);
-            let body = crossvs_servo::flightlog::pose_from_array(&[
-                p[0], p[1], p[2], q[0], q[1], q[2], q[3],
-            ]);
+            let body =
+                crossvs_tick_record::pose_from_array(&[p[0], p[1], p[2], q[0], q[1], q[2], q[3]]);
             let f = scenario.camera.observe(
                 &(body * mount),
                 &scenario.target,

@@ -218,7 +218,7 @@ fn sigint_and_sigterm_stop_the_servo_cleanly_with_a_complete_log() {
 /// Every tick whose newest accepted frame is older than the staleness timeout holds (zero
 /// command, `StaleKeypoints`); returns the time from the last capture to the first such
 /// hold, ns, checked against the timeout plus a few loop periods.
-fn check_stale_holds(recs: &[crossvs_servo::flightlog::TickRecord], from: usize, to: usize) -> u64 {
+fn check_stale_holds(recs: &[crossvs_tick_record::TickRecord], from: usize, to: usize) -> u64 {
     let stale_ns = 300_000_000; // the scenario's (the core's default) staleness timeout
     let period_ns = recs[1].deadline_ns - recs[0].deadline_ns;
     let last_capture = recs[from].frame.capture_time_ns;
@@ -248,7 +248,7 @@ fn check_stale_holds(recs: &[crossvs_servo::flightlog::TickRecord], from: usize,
 }
 
 /// The first record at or after `t_ns`.
-fn index_at(recs: &[crossvs_servo::flightlog::TickRecord], t_ns: u64) -> usize {
+fn index_at(recs: &[crossvs_tick_record::TickRecord], t_ns: u64) -> usize {
     recs.partition_point(|r| r.now_ns < t_ns)
 }
 

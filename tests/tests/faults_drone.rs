@@ -152,7 +152,7 @@ fn drone_link_lost_the_drone_hovers_and_the_link_is_back_within_2_s() {
     assert!(log.end.is_complete(), "{}", log.end);
     assert_eq!((log.records.len() as u64, records), (ticks, ticks));
     let recs = &log.records;
-    let down = |r: &&crossvs_servo::flightlog::TickRecord| r.link_flags & LINK_STATE_FAILED != 0;
+    let down = |r: &&crossvs_tick_record::TickRecord| r.link_flags & LINK_STATE_FAILED != 0;
     // Lost: the link's state fails (no data for link_timeout_ms = 1 s, or odometry older
     // than state_timeout_s = 1 s); every such tick holds.
     let lost = recs

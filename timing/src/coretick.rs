@@ -268,7 +268,7 @@ pub fn measure_log(path: &Path, runs: u32) -> Result<TickHistograms, LoopError> 
             let t0 = monotonic_ns();
             let full = crossvs_servo_host::tick_on_record(&mut servo, r);
             let tick_ns = monotonic_ns().saturating_sub(t0);
-            let out = crossvs_servo::flightlog::CoreOutputs::from_tick_output(&full);
+            let out = crossvs_tick_record::CoreOutputs::from_tick_output(&full);
             h.all.record(tick_ns);
             h.all_rerun.record(tick_ns);
             let new_frame =

@@ -32,8 +32,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crossvs_servo::flightlog::{read_log, LogError, TickRecord};
+use crossvs_servo::flightlog::{read_log, LogError};
 use crossvs_sim::demo::{run_demo, DemoError, DemoOptions, VisualOptions};
+use crossvs_tick_record::TickRecord;
 use serde::Serialize;
 
 use crate::report::{Section, Table};

@@ -67,7 +67,7 @@ pub struct LogStats {
 }
 
 /// Timing statistics of a flight log's records.
-pub fn log_stats(records: &[crate::flightlog::TickRecord]) -> LogStats {
+pub fn log_stats(records: &[crossvs_tick_record::TickRecord]) -> LogStats {
     let (mut wake, mut core, mut work, mut p2c, mut c2c, mut c2d) = (
         histogram(),
         histogram(),

@@ -3,10 +3,11 @@
 
 use std::path::Path;
 
-use crate::flightlog::{read_log, CoreOutputs, LogContents, LogEnd, LogError};
+use crate::flightlog::{read_log, LogContents, LogEnd, LogError};
 use crossvs_config::servo_config::{ConfigFile, Resolved};
 use crossvs_config::ConfigError;
 use crossvs_servo_host::{build_servo, replay_tick};
+use crossvs_tick_record::CoreOutputs;
 
 /// Why a log could not be replayed.
 #[derive(Debug, thiserror::Error)]

@@ -7,7 +7,8 @@
 use std::path::Path;
 
 use crossvs_servo::flightlog::foxglove::{KEYPOINTS_TOPIC, SCENE_PERIOD_NS, SCENE_TOPIC, TF_TOPIC};
-use crossvs_servo::flightlog::{read_log, FlightLog, LogHeader, TickRecord, RECORD_SIZE};
+use crossvs_servo::flightlog::{read_log, FlightLog, LogHeader};
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::Point3;
 use serde_json::Value;

@@ -23,7 +23,7 @@ use crossvs_foxglove::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 use firmware_core::category::KeypointSet;
 use shm_schemas::vehicle_flags;
 
-use super::record::TickRecord;
+use crossvs_tick_record::TickRecord;
 
 /// Topic of the keypoints as image annotations.
 pub const KEYPOINTS_TOPIC: &str = "crossvs/servo/keypoints";

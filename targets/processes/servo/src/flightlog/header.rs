@@ -9,8 +9,9 @@ use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::Point3;
 use shm_schemas::{MAX_KEYPOINTS, SCHEMA_VERSION};
 
-use super::record::{layout_text, pose_from_array, pose_to_array, RECORD_SIZE};
+use super::record::layout_text;
 use super::LogError;
+use crossvs_tick_record::{pose_from_array, pose_to_array, RECORD_SIZE};
 
 /// Version of the log layout; bumped on any change of [`TickRecord`] or the header.
 // 3: the core outputs carry the diagnostics (guidance, alignment uncertainty, the filtered

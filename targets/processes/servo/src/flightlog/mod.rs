@@ -40,9 +40,13 @@
 //!   those since the last sync).
 //!
 //! # Modules
-//! One concern each: [`record`] (the tick codec), [`header`] (the header and build id),
+//! One concern each: [`record`] (the tick channel; the record and its codec are
+//! `crossvs-tick-record`'s), [`header`] (the header and build id),
 //! [`telemetry`] (the readable JSON channel), [`foxglove`] (the Foxglove channels), [`writer`] (files, the MCAP writer and the
 //! writer thread), [`reader`] (the linear reader). Their public items are re-exported here.
+//!
+//! [`TickRecord`]: crossvs_tick_record::TickRecord
+//! [`TICK_LAYOUT`]: crossvs_tick_record::TICK_LAYOUT
 
 use std::path::PathBuf;
 
@@ -58,10 +62,7 @@ mod tests;
 
 pub use header::{LogHeader, BUILD_ID, FORMAT_VERSION, HEADER_NAME};
 pub use reader::{read_log, read_log_bytes, LogContents, LogEnd};
-pub use record::{
-    pose_from_array, pose_to_array, CoreOutputs, TickRecord, RECORD_SIZE, TICK_ENCODING,
-    TICK_LAYOUT, TICK_TOPIC,
-};
+pub use record::{TICK_ENCODING, TICK_TOPIC};
 pub use telemetry::{hold_reason_name, state_name, TELEMETRY_TOPIC};
 pub use writer::{
     create_at_free_name, create_new, free_name, write_log, FlightLog, LogSummary, McapLogWriter,

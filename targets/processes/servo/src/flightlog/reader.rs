@@ -6,8 +6,9 @@ use std::io::{BufReader, Read};
 use std::path::Path;
 
 use super::header::{LogHeader, HEADER_NAME};
-use super::record::{TickRecord, RECORD_SIZE, TICK_ENCODING, TICK_TOPIC};
+use super::record::{TICK_ENCODING, TICK_TOPIC};
 use super::LogError;
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 
 /// How a flight log file ends.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

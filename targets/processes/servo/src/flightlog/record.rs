@@ -1,9 +1,7 @@
 //! The tick channel of the flight log: its topic, encoding and schema. The record itself
 //! (fields, byte layout, codec) is `crossvs-tick-record`'s, shared with every replay.
 
-pub use crossvs_tick_record::{
-    pose_from_array, pose_to_array, CoreOutputs, TickRecord, RECORD_SIZE, TICK_LAYOUT,
-};
+use crossvs_tick_record::TICK_LAYOUT;
 
 /// Topic of the raw tick records.
 pub const TICK_TOPIC: &str = "crossvs/tick";

@@ -3,7 +3,7 @@
 
 use shm_schemas::CommandFrame;
 
-use super::record::TickRecord;
+use crossvs_tick_record::TickRecord;
 
 /// Topic of the JSON telemetry.
 pub const TELEMETRY_TOPIC: &str = "crossvs/telemetry";

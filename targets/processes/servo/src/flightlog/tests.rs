@@ -14,7 +14,7 @@ use shm_schemas::{CommandFrame, Keypoint};
 use super::reader::{chunk_records, read_log_from};
 use super::*;
 use crossvs_log::file::NewFileError;
-use crossvs_tick_record::Delivery;
+use crossvs_tick_record::{Delivery, TickRecord, RECORD_SIZE};
 
 fn sample(tick: u64) -> TickRecord {
     let mut r = TickRecord {

@@ -17,12 +17,10 @@ use crate::ring::{ring, Consumer, Producer};
 
 use super::foxglove::FoxgloveChannels;
 use super::header::{LogHeader, HEADER_NAME};
-use super::record::{
-    layout_text, TickRecord, RECORD_SIZE, TICK_ENCODING, TICK_SCHEMA, TICK_SCHEMA_ENCODING,
-    TICK_TOPIC,
-};
+use super::record::{layout_text, TICK_ENCODING, TICK_SCHEMA, TICK_SCHEMA_ENCODING, TICK_TOPIC};
 use super::telemetry::{telemetry_json, TELEMETRY_JSON_SCHEMA, TELEMETRY_SCHEMA, TELEMETRY_TOPIC};
 use super::LogError;
+use crossvs_tick_record::{TickRecord, RECORD_SIZE};
 
 /// What the writer wrote.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

@@ -40,7 +40,8 @@ use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crossvs_config::desired::DesiredKeypoints;
 use crossvs_config::servo_config::{ConfigFile, DesiredToml, LinkKind, LinkToml};
-use crossvs_servo::flightlog::{pose_from_array, read_log, LogContents, TickRecord};
+use crossvs_servo::flightlog::{read_log, LogContents};
+use crossvs_tick_record::{pose_from_array, TickRecord};
 use crossvs_servo::ipc::{create_node, subscriber};
 use crossvs_servo::rate::RealtimeOptions;
 use crossvs_servo::signals;
