@@ -634,9 +634,6 @@ pub fn servo_summary(output: &str) -> Option<(u64, u64, u64)> {
     Some((ticks, num_before(" records")?, num_before(" dropped")?))
 }
 
-/// CLOCK_MONOTONIC, ns: the clock every crossvs process stamps with.
-pub use crossvs_clock::monotonic_ns;
-
 /// A flight of [`FAST_4DOF_SCENARIO`] as separate processes: `crossvs-servo run` (the
 /// simulated vehicle in the servo, or the Bebop link to `crossvs-bebop-emu`) and the
 /// synthetic perception, with the servo's telemetry watched from the test.

@@ -9,10 +9,11 @@
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use crossvs_clock::monotonic_ns;
 use crossvs_servo::flightlog::read_log;
 use crossvs_tests::{
-    binaries, demo_options, monotonic_ns, read_log_without_gaps, servo_summary, temp_dir,
-    unique_prefix, write_scenario, Flight,
+    binaries, demo_options, read_log_without_gaps, servo_summary, temp_dir, unique_prefix,
+    write_scenario, Flight,
 };
 use firmware_core::servo::HoldReason;
 use iceoryx2::prelude::*;

@@ -7,8 +7,9 @@
 
 use std::time::Duration;
 
+use crossvs_clock::monotonic_ns;
 use crossvs_servo_host::LINK_STATE_FAILED;
-use crossvs_tests::{monotonic_ns, read_log_without_gaps, read_truth, Flight, TruthStep};
+use crossvs_tests::{read_log_without_gaps, read_truth, Flight, TruthStep};
 use firmware_core::servo::HoldReason;
 
 /// Speed under which the drone counts as hovering, m/s.

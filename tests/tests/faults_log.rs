@@ -7,7 +7,8 @@
 
 use std::time::{Duration, Instant};
 
-use crossvs_tests::{monotonic_ns, read_log_without_gaps, servo_summary, Flight};
+use crossvs_clock::monotonic_ns;
+use crossvs_tests::{read_log_without_gaps, servo_summary, Flight};
 
 /// Lowers the file-size limit of process `pid` to `bytes` (soft and hard).
 fn limit_file_size(pid: libc::pid_t, bytes: u64) {

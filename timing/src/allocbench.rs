@@ -141,7 +141,7 @@ pub fn host_loop(
     let prefix = format!(
         "crossvs-timing/alloc/{}-{}",
         std::process::id(),
-        crate::clock::monotonic_ns()
+        crossvs_clock::monotonic_ns()
     );
     let names = ServiceNames::with_prefix(&prefix);
     // The servo process's own ports: keypoint subscriber, output thread for telemetry and

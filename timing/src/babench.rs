@@ -17,8 +17,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::clock::monotonic_ns;
 use crate::stats::LatencyHistogram;
+use crossvs_clock::monotonic_ns;
 
 /// Problem sizes of the scaling table: (views, points).
 pub fn default_sizes() -> Vec<(usize, usize)> {

@@ -19,8 +19,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_schemas::KeypointFrame;
 
-use crate::clock::monotonic_ns;
 use crate::stats::LatencyHistogram;
+use crossvs_clock::monotonic_ns;
 
 /// The built-in scenarios: (file name, text).
 pub const SCENARIOS: [(&str, &str); 2] = [

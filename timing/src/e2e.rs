@@ -306,7 +306,7 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         let prefix = format!(
             "crossvs-timing/e2e/{}-{}",
             std::process::id(),
-            crate::clock::monotonic_ns()
+            crossvs_clock::monotonic_ns()
         );
         let options = DemoOptions {
             rate_hz: Some(rate_hz),

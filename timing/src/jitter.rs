@@ -15,13 +15,13 @@
 
 use serde::Serialize;
 
-use crate::clock::NS_PER_S;
-use crate::rate::{
-    apply_realtime, period_ns, set_timer_slack_ns, timer_slack_ns, RateLoop, RealtimeOptions,
-    RealtimeReport,
-};
 use crate::report::{Goal, Section, Table};
 use crate::stats::{format_ns, LatencyHistogram, Summary};
+use crossvs_clock::NS_PER_S;
+use crossvs_config::realtime::RealtimeOptions;
+use crossvs_servo::rate::{
+    apply_realtime, period_ns, set_timer_slack_ns, timer_slack_ns, RateLoop, RealtimeReport,
+};
 
 /// Scheduling of a loop thread.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -129,7 +129,7 @@ fn chunk(
         } else {
             0
         };
-        let mut rate = RateLoop::new(period, crate::clock::monotonic_ns() + period)
+        let mut rate = RateLoop::new(period, crossvs_clock::monotonic_ns() + period)
             .with_spin_margin_ns(spin_ns);
         let mut late = 0;
         for _ in 0..ticks {
@@ -162,7 +162,7 @@ fn chunk(
 }
 
 /// Runs the benchmark.
-pub fn measure(config: &JitterConfig) -> Result<Vec<JitterRun>, crate::rate::RateError> {
+pub fn measure(config: &JitterConfig) -> Result<Vec<JitterRun>, crossvs_servo::rate::RateError> {
     let mut runs = Vec::new();
     for &rate_hz in &config.rates_hz {
         period_ns(rate_hz)?;

@@ -4,7 +4,6 @@
 pub mod alloc_count;
 pub mod allocbench;
 pub mod babench;
-pub mod clock;
 pub mod corebench;
 pub mod coretick;
 pub mod e2e;
@@ -14,7 +13,6 @@ pub mod jitter;
 pub mod perception;
 pub mod plot;
 pub mod pnpbench;
-pub mod rate;
 pub mod report;
 pub mod stats;
 pub mod wire;

@@ -228,7 +228,7 @@ fn measure_on(
                 service: format!(
                     "crossvs-timing/perception/{}-{}",
                     std::process::id(),
-                    crate::clock::monotonic_ns()
+                    crossvs_clock::monotonic_ns()
                 ),
                 spinning: config.spinning,
                 flip_test: config.flip_test,

@@ -17,8 +17,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
-use crate::clock::monotonic_ns;
 use crate::stats::{LatencyHistogram, Summary};
+use crossvs_clock::monotonic_ns;
 
 /// One PnP problem with its truth.
 #[derive(Clone, Debug)]

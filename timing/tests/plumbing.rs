@@ -13,7 +13,7 @@ fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!(
         "crossvs-timing-test-{}-{name}-{}",
         std::process::id(),
-        crossvs_timing::clock::monotonic_ns()
+        crossvs_clock::monotonic_ns()
     ));
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -48,7 +48,7 @@ fn echo_carries_the_peer_timestamps_in_order() {
     ipc::handshake(peer.link(), 0).unwrap();
     let mut ping = crossvs_timing::wire::sample_frame();
     ping.sequence = 42;
-    let sent = crossvs_timing::clock::monotonic_ns();
+    let sent = crossvs_clock::monotonic_ns();
     ping.publish_time_ns = sent;
     peer.link().send(&ping).unwrap();
     let echo = loop {
@@ -57,7 +57,7 @@ fn echo_carries_the_peer_timestamps_in_order() {
             break e;
         }
     };
-    let received = crossvs_timing::clock::monotonic_ns();
+    let received = crossvs_clock::monotonic_ns();
     // One clock for both processes: sent <= peer received <= peer sent <= received.
     assert!(sent <= echo.capture_time_ns);
     assert!(echo.capture_time_ns <= echo.publish_time_ns);

@@ -33,13 +33,13 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
+use crossvs_clock::monotonic_ns;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use shm_schemas::KeypointFrame;
 
-use crate::clock::monotonic_ns;
 use crate::report::{format_ratio, Goal, Section, Table};
 use crate::stats::{format_ns, LatencyHistogram, Summary};
 use crate::wire::{self, FRAME_BYTES};
@@ -301,7 +301,7 @@ impl Peer {
             ..KeypointFrame::default()
         };
         self.link.send(&stop)?;
-        let deadline = monotonic_ns() + 5 * crate::clock::NS_PER_S;
+        let deadline = monotonic_ns() + 5 * crossvs_clock::NS_PER_S;
         loop {
             match self
                 .child
@@ -355,7 +355,7 @@ pub const ECHO_TIMEOUT: Duration = Duration::from_secs(2);
 pub fn handshake<L: Link>(link: &mut L, sequence: u64) -> Result<(), IpcError> {
     let mut ping = wire::sample_frame();
     ping.sequence = sequence;
-    let give_up = monotonic_ns() + 10 * crate::clock::NS_PER_S;
+    let give_up = monotonic_ns() + 10 * crossvs_clock::NS_PER_S;
     while monotonic_ns() < give_up {
         ping.publish_time_ns = monotonic_ns();
         link.send(&ping)?;
@@ -436,7 +436,7 @@ impl Default for IpcConfig {
 
 /// Pins the calling thread to `cpu`; false when refused.
 fn pin_current_thread(cpu: usize) -> bool {
-    crate::rate::pin_thread_to_cpu(cpu).is_ok()
+    crossvs_servo::rate::pin_thread_to_cpu(cpu).is_ok()
 }
 
 /// The calling thread's CPU mask, to restore after pinning.

@@ -3,6 +3,9 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// Nanoseconds per second: the unit of every crossvs time.
+pub const NS_PER_S: u64 = 1_000_000_000;
+
 /// A monotonic clock in nanoseconds. Every crossvs process reads time only through one, so
 /// the loop, the links and the tests can run on [`Monotonic`] or on a [`ManualClock`].
 pub trait Clock: Send + Sync {
@@ -31,8 +34,8 @@ pub trait Clock: Send + Sync {
 /// `TIMER_ABSTIME`), resuming after signals; returns at once when it has passed.
 pub fn sleep_until_monotonic_ns(deadline_ns: u64) {
     let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+        tv_sec: (deadline_ns / NS_PER_S) as libc::time_t,
+        tv_nsec: (deadline_ns % NS_PER_S) as libc::c_long,
     };
     loop {
         // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with
@@ -66,7 +69,7 @@ pub fn monotonic_ns() -> u64 {
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     debug_assert_eq!(rc, 0);
     (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
+        .saturating_mul(NS_PER_S)
         .saturating_add(ts.tv_nsec as u64)
 }
 

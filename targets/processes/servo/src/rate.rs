@@ -21,19 +21,8 @@
 
 use std::fmt;
 
-/// Nanoseconds per second.
-pub const NS_PER_S: u64 = 1_000_000_000;
-
-/// The CLOCK_MONOTONIC time in nanoseconds: the clock of every timestamp in crossvs
-/// (`crossvs_clock`, the one definition).
-pub use crossvs_clock::monotonic_ns;
-use crossvs_clock::{Clock, Monotonic};
-
-/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute), resuming after signals.
-/// Returns at once when the deadline has passed.
-pub fn sleep_until_ns(deadline_ns: u64) {
-    crossvs_clock::sleep_until_monotonic_ns(deadline_ns);
-}
+use crossvs_clock::{monotonic_ns, Clock, Monotonic, NS_PER_S};
+use crossvs_config::realtime::RealtimeOptions;
 
 /// Spins on CLOCK_MONOTONIC until it reaches `deadline_ns`; returns the time read last.
 pub fn spin_until_ns(deadline_ns: u64) -> u64 {
@@ -220,8 +209,6 @@ impl RateLoop {
         }
     }
 }
-
-pub use crossvs_config::realtime::RealtimeOptions;
 
 /// What [`apply_realtime`] obtained.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -418,7 +405,7 @@ mod tests {
         let mut rate = RateLoop::new(period, monotonic_ns() + period);
         let first = rate.wait();
         // Work that takes 3.5 periods.
-        sleep_until_ns(first.deadline_ns + 4 * period + period / 2);
+        crossvs_clock::sleep_until_monotonic_ns(first.deadline_ns + 4 * period + period / 2);
         let second = rate.wait();
         assert!(second.overrun);
         assert!(second.skipped >= 3, "skipped {}", second.skipped);

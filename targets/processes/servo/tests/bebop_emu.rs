@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crossvs_clock::monotonic_ns;
 use crossvs_config::servo_config::ConfigFile;
 use crossvs_servo::bebop_link::BebopVehicle;
-use crossvs_servo::rate::monotonic_ns;
 use crossvs_servo_host::{LinkError, VehicleLink};
 use shm_schemas::{vehicle_flags, CommandFrame, VelocityCommand};
 

@@ -129,7 +129,7 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
             }),
         }),
         progress: true,
-        realtime: crossvs_servo::rate::RealtimeOptions {
+        realtime: crossvs_config::realtime::RealtimeOptions {
             fifo_priority,
             ..Default::default()
         },

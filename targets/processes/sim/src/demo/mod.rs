@@ -39,13 +39,13 @@ use firmware_core::servo::ServoState;
 use shm_schemas::{GroundTruthPose, Telemetry};
 
 use crossvs_config::desired::DesiredKeypoints;
+use crossvs_config::realtime::RealtimeOptions;
 use crossvs_config::servo_config::{ConfigFile, DesiredToml, LinkKind, LinkToml};
 use crossvs_servo::flightlog::{read_log, LogContents};
-use crossvs_tick_record::{pose_from_array, TickRecord};
 use crossvs_servo::ipc::{create_node, subscriber};
-use crossvs_servo::rate::RealtimeOptions;
 use crossvs_servo::signals;
 use crossvs_servo_host::tick_on_record;
+use crossvs_tick_record::{pose_from_array, TickRecord};
 
 mod children;
 mod emulator;
