@@ -27,7 +27,7 @@ pub fn add_plot(
     section: &mut Section,
     dir: &Path,
     file: &str,
-    draw: impl FnOnce(&Path) -> Result<(), plot::PlotError>,
+    draw: impl FnOnce(&Path) -> Result<(), crossvs_plot::PlotError>,
 ) {
     if let Err(e) = std::fs::create_dir_all(dir) {
         section.notes.push(format!(

@@ -25,7 +25,7 @@ struct Cli {
     #[arg(long, global = true, default_value = "target/timing")]
     out: PathBuf,
     /// TrueType font for plot text (plotters' ab_glyph backend loads no system fonts).
-    #[arg(long, global = true, default_value = plot::DEFAULT_FONT_PATH)]
+    #[arg(long, global = true, default_value = crossvs_plot::DEFAULT_FONT_PATH)]
     font: PathBuf,
     #[command(subcommand)]
     command: Command,
@@ -627,7 +627,7 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     // Without a font, plots are skipped with a note; the figures are still written.
-    let _ = plot::register_font(&cli.font);
+    let _ = crossvs_plot::register_font(&cli.font);
     match &cli.command {
         Command::Ipc(args) => run_ipc(args, &cli.out).map(|_| ()),
         Command::Jitter(args) => run_jitter(args, &cli.out).map(|_| ()),

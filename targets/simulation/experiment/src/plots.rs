@@ -1,90 +1,20 @@
-//! PNG plots like the paper's Figures 6-8, drawn with plotters.
-//!
-//! Text needs a TrueType font: plotters' `ab_glyph` backend is pure Rust and draws with a
-//! font file loaded at run time: `$CROSSVS_FONT` if set, else the first of
-//! [`FONT_CANDIDATES`] that exists (Debian/Ubuntu: package `fonts-dejavu-core`). Without a
-//! font the plots are skipped with [`PlotError::NoFont`]; results and CSVs are unaffected.
+//! PNG plots like the paper's Figures 6-8, drawn with plotters in the one plot style
+//! (`crossvs-plot`: its palette, its font). Without a font the plots are skipped with
+//! [`PlotError::NoFont`]; results and CSVs are unaffected.
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
+use crossvs_plot::{
+    draw_png, ensure_font, series_colour, DrawResult, PlotError, BLUE, CYAN, FONT_FAMILY, GREEN,
+    GREY, ORANGE, PURPLE, RED,
+};
 use firmware_core::category::CAR;
 use firmware_core::geometry::Pose;
 use firmware_core::nalgebra::{Point3, Vector3};
 use plotters::prelude::*;
-use plotters::style::{register_font, FontStyle};
 
 use crate::run::RunOutput;
 use crate::tick::RunTick;
-
-/// Font files tried in order after `$CROSSVS_FONT`.
-pub const FONT_CANDIDATES: [&str; 6] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
-];
-
-/// Why plots were not drawn.
-#[derive(Debug, thiserror::Error)]
-pub enum PlotError {
-    /// No usable font file.
-    #[error(
-        "no TrueType font found for the plots (set CROSSVS_FONT to a .ttf file, or install \
-         Debian's fonts-dejavu-core); tried: {tried}"
-    )]
-    NoFont {
-        /// The paths tried.
-        tried: String,
-    },
-    /// Drawing or encoding failed.
-    #[error("drawing {path}: {message}")]
-    Draw {
-        /// The file.
-        path: PathBuf,
-        /// What plotters said.
-        message: String,
-    },
-}
-
-static FONT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-
-/// Loads and registers the plot font once; returns the file used.
-pub fn ensure_font() -> Result<PathBuf, PlotError> {
-    FONT.get_or_init(|| {
-        let mut tried = Vec::new();
-        let env = std::env::var_os("CROSSVS_FONT").map(PathBuf::from);
-        for path in env
-            .into_iter()
-            .chain(FONT_CANDIDATES.iter().map(PathBuf::from))
-        {
-            tried.push(path.display().to_string());
-            let Ok(bytes) = std::fs::read(&path) else {
-                continue;
-            };
-            // plotters keeps fonts for the life of the process.
-            let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if register_font("sans-serif", FontStyle::Normal, leaked).is_ok() {
-                return Ok(path);
-            }
-        }
-        Err(tried.join(", "))
-    })
-    .clone()
-    .map_err(|tried| PlotError::NoFont { tried })
-}
-
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
-
-fn draw_to(path: &Path, f: impl FnOnce(&Path) -> DrawResult) -> Result<PathBuf, PlotError> {
-    f(path).map_err(|e| PlotError::Draw {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    Ok(path.to_path_buf())
-}
 
 fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -98,15 +28,6 @@ fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let pad = ((hi - lo) * 0.08).max(1e-9);
     (lo - pad, hi + pad)
 }
-
-const COLOURS: [RGBColor; 6] = [
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(148, 103, 189),
-    RGBColor(23, 190, 207),
-];
 
 fn centre(p: &Pose) -> Point3<f64> {
     Point3::from(p.translation.vector)
@@ -125,18 +46,18 @@ pub fn plot_run(dir: &Path, run: &RunOutput) -> Result<Vec<PathBuf>, PlotError> 
         run.result.scenario, run.result.source_car, run.result.target_car, run.result.mode
     );
     Ok(vec![
-        draw_to(&dir.join("trajectory.png"), |p| trajectory(p, run, &title))?,
-        draw_to(&dir.join("velocity.png"), |p| {
+        draw_png(&dir.join("trajectory.png"), |p| trajectory(p, run, &title))?,
+        draw_png(&dir.join("velocity.png"), |p| {
             velocity(p, &run.records, &title)
         })?,
-        draw_to(&dir.join("error.png"), |p| errors(p, &run.records, &title))?,
+        draw_png(&dir.join("error.png"), |p| errors(p, &run.records, &title))?,
     ])
 }
 
 fn trajectory(path: &Path, run: &RunOutput, title: &str) -> DrawResult {
     let root = BitMapBackend::new(path, (1600, 800)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 24))?;
+    let root = root.titled(title, (FONT_FAMILY, 24))?;
     let (left, right) = root.split_horizontally(800);
     let cams: Vec<Point3<f64>> = run
         .records
@@ -171,14 +92,11 @@ fn trajectory(path: &Path, run: &RunOutput, title: &str) -> DrawResult {
     let mid = |r: (f64, f64)| 0.5 * (r.0 + r.1);
     let r = |m: f64| (m - 0.5 * span)..(m + 0.5 * span);
     let axis_len = 0.08 * span;
-    let red = COLOURS[0];
-    let green = COLOURS[1];
-    let grey = RGBColor(90, 90, 90);
 
     // 3D view (plotters' 3D y axis is up: plot (x, z, y) of the world).
     {
         let mut chart = ChartBuilder::on(&left)
-            .caption("camera trajectory (3D)", ("sans-serif", 20))
+            .caption("camera trajectory (3D)", (FONT_FAMILY, 20))
             .margin(20)
             .build_cartesian_3d(r(mid(xs)), r(mid(zs)), r(mid(ys)))?;
         chart.with_projection(|mut pb| {
@@ -196,44 +114,41 @@ fn trajectory(path: &Path, run: &RunOutput, title: &str) -> DrawResult {
         for &(a, b) in CAR.wireframe {
             chart.draw_series(LineSeries::new(
                 [p3(&car[a as usize]), p3(&car[b as usize])],
-                grey.stroke_width(2),
+                GREY.stroke_width(2),
             ))?;
         }
         chart
-            .draw_series(LineSeries::new(
-                cams.iter().map(p3),
-                COLOURS[2].stroke_width(2),
-            ))?
+            .draw_series(LineSeries::new(cams.iter().map(p3), BLUE.stroke_width(2)))?
             .label("camera centre")
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], COLOURS[2]));
-        for (pose, colour) in [(start, red), (end, green), (*desired, green)] {
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+        for (pose, colour) in [(start, RED), (end, GREEN), (*desired, GREEN)] {
             let [a, b] = optical_axis(&pose, axis_len);
             chart.draw_series(LineSeries::new([p3(&a), p3(&b)], colour.stroke_width(3)))?;
         }
         chart
-            .draw_series([Circle::new(p3(&centre(&start)), 7, red.filled())])?
+            .draw_series([Circle::new(p3(&centre(&start)), 7, RED.filled())])?
             .label("initial")
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, red.filled()));
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, RED.filled()));
         chart
-            .draw_series([Circle::new(p3(&centre(&end)), 7, green.filled())])?
+            .draw_series([Circle::new(p3(&centre(&end)), 7, GREEN.filled())])?
             .label("final")
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, green.filled()));
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, GREEN.filled()));
         chart
-            .draw_series([Cross::new(p3(&centre(desired)), 9, green.stroke_width(3))])?
+            .draw_series([Cross::new(p3(&centre(desired)), 9, GREEN.stroke_width(3))])?
             .label("desired (ground truth)")
-            .legend(move |(x, y)| Cross::new((x + 10, y), 5, green.stroke_width(2)));
+            .legend(move |(x, y)| Cross::new((x + 10, y), 5, GREEN.stroke_width(2)));
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
-            .label_font(("sans-serif", 16))
+            .label_font((FONT_FAMILY, 16))
             .draw()?;
     }
     // Top view.
     {
         let mut chart = ChartBuilder::on(&right)
-            .caption("top view (world x-y)", ("sans-serif", 20))
+            .caption("top view (world x-y)", (FONT_FAMILY, 20))
             .margin(20)
             .x_label_area_size(40)
             .y_label_area_size(55)
@@ -242,26 +157,23 @@ fn trajectory(path: &Path, run: &RunOutput, title: &str) -> DrawResult {
             .configure_mesh()
             .x_desc("x [m]")
             .y_desc("y [m]")
-            .label_style(("sans-serif", 15))
+            .label_style((FONT_FAMILY, 15))
             .draw()?;
         let p2 = |p: &Point3<f64>| (p.x, p.y);
         for &(a, b) in CAR.wireframe {
             chart.draw_series(LineSeries::new(
                 [p2(&car[a as usize]), p2(&car[b as usize])],
-                grey.stroke_width(2),
+                GREY.stroke_width(2),
             ))?;
         }
-        chart.draw_series(LineSeries::new(
-            cams.iter().map(p2),
-            COLOURS[2].stroke_width(2),
-        ))?;
-        for (pose, colour) in [(start, red), (end, green), (*desired, green)] {
+        chart.draw_series(LineSeries::new(cams.iter().map(p2), BLUE.stroke_width(2)))?;
+        for (pose, colour) in [(start, RED), (end, GREEN), (*desired, GREEN)] {
             let [a, b] = optical_axis(&pose, axis_len);
             chart.draw_series(LineSeries::new([p2(&a), p2(&b)], colour.stroke_width(3)))?;
         }
-        chart.draw_series([Circle::new(p2(&centre(&start)), 7, red.filled())])?;
-        chart.draw_series([Circle::new(p2(&centre(&end)), 7, green.filled())])?;
-        chart.draw_series([Cross::new(p2(&centre(desired)), 9, green.stroke_width(3))])?;
+        chart.draw_series([Circle::new(p2(&centre(&start)), 7, RED.filled())])?;
+        chart.draw_series([Circle::new(p2(&centre(&end)), 7, GREEN.filled())])?;
+        chart.draw_series([Cross::new(p2(&centre(desired)), 9, GREEN.stroke_width(3))])?;
     }
     root.present()?;
     Ok(())
@@ -283,7 +195,7 @@ fn line_panel(
     let values = series.iter().flat_map(|s| s.1.iter().map(|p| p.1));
     let mut builder = ChartBuilder::on(area);
     let chart = builder
-        .caption(caption, ("sans-serif", 20))
+        .caption(caption, (FONT_FAMILY, 20))
         .margin(12)
         .x_label_area_size(38)
         .y_label_area_size(70);
@@ -300,7 +212,7 @@ fn line_panel(
         c.configure_mesh()
             .x_desc("time [s]")
             .y_desc(y_desc)
-            .label_style(("sans-serif", 15))
+            .label_style((FONT_FAMILY, 15))
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .draw()?;
         draw_lines(&mut c, series, |v| v.is_finite() && v > 0.0)?;
@@ -310,7 +222,7 @@ fn line_panel(
         c.configure_mesh()
             .x_desc("time [s]")
             .y_desc(y_desc)
-            .label_style(("sans-serif", 15))
+            .label_style((FONT_FAMILY, 15))
             .draw()?;
         draw_lines(&mut c, series, f64::is_finite)?;
     }
@@ -346,7 +258,7 @@ where
     c.configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 15))
+        .label_font((FONT_FAMILY, 15))
         .draw()?;
     Ok(())
 }
@@ -354,7 +266,7 @@ where
 fn velocity(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
     let root = BitMapBackend::new(path, (1200, 900)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 24))?;
+    let root = root.titled(title, (FONT_FAMILY, 24))?;
     let panels = root.split_evenly((2, 1));
     let body = records
         .first()
@@ -371,19 +283,19 @@ fn velocity(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
         (
             "vx",
             comp(&|r| r.outputs().command.linear_m_s[0]),
-            COLOURS[0],
+            RED,
             false,
         ),
         (
             "vy",
             comp(&|r| r.outputs().command.linear_m_s[1]),
-            COLOURS[1],
+            GREEN,
             false,
         ),
         (
             "vz",
             comp(&|r| r.outputs().command.linear_m_s[2]),
-            COLOURS[2],
+            BLUE,
             false,
         ),
     ];
@@ -398,7 +310,7 @@ fn velocity(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
         vec![(
             "yaw rate",
             comp(&|r| r.outputs().command.angular_rad_s[2]),
-            COLOURS[3],
+            ORANGE,
             false,
         )]
     } else {
@@ -406,19 +318,19 @@ fn velocity(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
             (
                 "wx",
                 comp(&|r| r.outputs().command.angular_rad_s[0]),
-                COLOURS[3],
+                ORANGE,
                 false,
             ),
             (
                 "wy",
                 comp(&|r| r.outputs().command.angular_rad_s[1]),
-                COLOURS[4],
+                PURPLE,
                 false,
             ),
             (
                 "wz",
                 comp(&|r| r.outputs().command.angular_rad_s[2]),
-                COLOURS[5],
+                CYAN,
                 false,
             ),
         ]
@@ -437,18 +349,18 @@ fn velocity(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
 fn errors(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
     let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 24))?;
+    let root = root.titled(title, (FONT_FAMILY, 24))?;
     let panels = root.split_evenly((3, 1));
     let comp = |f: &dyn Fn(&RunTick) -> f64| -> Vec<(f64, f64)> {
         records.iter().map(|r| (r.time_s, f(r))).collect()
     };
     let deg = 180.0 / std::f64::consts::PI;
     let position: Vec<Series<'_>> = vec![
-        ("true", comp(&|r| r.errors.position_m), COLOURS[0], false),
+        ("true", comp(&|r| r.errors.position_m), RED, false),
         (
             "servo's estimate",
             comp(&|r| r.outputs().position_error_m),
-            COLOURS[2],
+            BLUE,
             true,
         ),
     ];
@@ -463,14 +375,14 @@ fn errors(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
         (
             "rotation (true)",
             comp(&|r| r.errors.rotation_deg),
-            COLOURS[0],
+            RED,
             false,
         ),
-        ("yaw (true)", comp(&|r| r.errors.yaw_deg), COLOURS[1], false),
+        ("yaw (true)", comp(&|r| r.errors.yaw_deg), GREEN, false),
         (
             "rotation (estimate)",
             comp(&|r| r.outputs().rotation_error_rad * deg),
-            COLOURS[2],
+            BLUE,
             true,
         ),
     ];
@@ -482,22 +394,17 @@ fn errors(path: &Path, records: &[RunTick], title: &str) -> DrawResult {
         false,
     )?;
     let log: Vec<Series<'_>> = vec![
-        (
-            "position [m]",
-            comp(&|r| r.errors.position_m),
-            COLOURS[0],
-            false,
-        ),
+        ("position [m]", comp(&|r| r.errors.position_m), RED, false),
         (
             "rotation [deg]",
             comp(&|r| r.errors.rotation_deg),
-            COLOURS[1],
+            GREEN,
             false,
         ),
         (
             "keypoints [px]",
             comp(&|r| r.errors.keypoint_px),
-            COLOURS[4],
+            PURPLE,
             false,
         ),
     ];
@@ -523,11 +430,11 @@ pub fn plot_sweep(
     panels: &[(&str, Vec<SweepCurve>)],
 ) -> Result<PathBuf, PlotError> {
     ensure_font()?;
-    draw_to(path, |path| {
+    draw_png(path, |path| {
         let root =
             BitMapBackend::new(path, (600 * panels.len().max(1) as u32, 560)).into_drawing_area();
         root.fill(&WHITE)?;
-        let root = root.titled(title, ("sans-serif", 24))?;
+        let root = root.titled(title, (FONT_FAMILY, 24))?;
         let areas = root.split_evenly((1, panels.len().max(1)));
         for (area, (y_desc, curves)) in areas.iter().zip(panels.iter()) {
             let xs = range_of(curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)));
@@ -554,10 +461,10 @@ pub fn plot_sweep(
                 .x_desc("noise sigma [px]")
                 .y_desc(*y_desc)
                 .y_label_formatter(&|v| format!("{}", (v * 1e3).round() / 1e3))
-                .label_style(("sans-serif", 15))
+                .label_style((FONT_FAMILY, 15))
                 .draw()?;
             for (i, c) in curves.iter().enumerate() {
-                let colour = COLOURS[i % COLOURS.len()];
+                let colour = series_colour(i);
                 chart
                     .draw_series(LineSeries::new(
                         c.points.iter().map(|p| (p.0, p.1)),
@@ -587,7 +494,7 @@ pub fn plot_sweep(
                 .position(SeriesLabelPosition::UpperLeft)
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
-                .label_font(("sans-serif", 15))
+                .label_font((FONT_FAMILY, 15))
                 .draw()?;
         }
         root.present()?;

@@ -426,7 +426,7 @@ fn run_outputs_are_well_formed() {
     // plots: PNG files when a font is installed, a NoFont error naming the remedy otherwise
     let dir = std::env::temp_dir().join(format!("crossvs-sim-plots-{}", std::process::id()));
     let written = crossvs_experiment::output::write_run(&dir, &out, true).unwrap();
-    match crossvs_experiment::plots::ensure_font() {
+    match crossvs_plot::ensure_font() {
         Ok(_) => {
             assert_eq!(written.plots.len(), 3, "{:?}", written.plot_error);
             for p in &written.plots {
