@@ -216,7 +216,15 @@ fn io_loop(shared: Arc<Shared>) {
         let mut g = shared.lock();
         frames.clear();
         match got {
-            Ok(Received::Datagram(n)) => g.decoder.datagram(&buf[..n], &mut frames),
+            Ok(Received::Datagram(n, from)) => {
+                g.decoder.datagram(&buf[..n], &mut frames);
+                if frames
+                    .iter()
+                    .any(|f| matches!(f.message, MavMessage::HEARTBEAT(_)))
+                {
+                    shared.transport.heard_from(from);
+                }
+            }
             Ok(Received::Chunk(n)) => g.decoder.stream(&buf[..n], &mut frames),
             Ok(Received::Nothing) => {}
             Err(e) => {
@@ -327,6 +335,11 @@ impl MavlinkLink {
             send_errors: g.send_errors,
             altitude_m: g.session.odometry().altitude_m(now),
         }
+    }
+
+    /// Odometry messages used and refused so far.
+    pub fn odometry_counts(&self) -> crate::odometry::OdometryCounts {
+        self.shared.lock().session.odometry().counts()
     }
 
     /// The servo's state now (see [`Session::state`]); `None` before any odometry.

@@ -18,9 +18,10 @@ pub enum Transport {
     Udp {
         /// The socket.
         socket: UdpSocket,
-        /// Where datagrams go (`udpout`: fixed; `udpin`: the latest sender).
+        /// Where datagrams go (`udpout`: fixed; `udpin`: the latest sender of valid
+        /// frames, see [`Transport::heard_from`]).
         peer: Mutex<Option<SocketAddr>>,
-        /// The peer follows the latest sender (`udpin`).
+        /// The peer follows the vehicle's address (`udpin`).
         learn: bool,
     },
     /// A serial port: one handle reads, a clone writes.
@@ -53,8 +54,8 @@ impl std::fmt::Debug for Transport {
 /// What a receive brought.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Received {
-    /// One whole datagram of this many bytes.
-    Datagram(usize),
+    /// One whole datagram of this many bytes, from this address.
+    Datagram(usize, SocketAddr),
     /// This many bytes of a stream.
     Chunk(usize),
     /// Nothing before the timeout.
@@ -113,6 +114,17 @@ impl Transport {
         }
     }
 
+    /// A datagram from `from` carried valid frames from the vehicle: with `udpin`, replies
+    /// go there from now on (garbage or a stranger's datagram never moves the peer).
+    pub fn heard_from(&self, from: SocketAddr) {
+        if let Self::Udp {
+            peer, learn: true, ..
+        } = self
+        {
+            *peer.lock().unwrap_or_else(|p| p.into_inner()) = Some(from);
+        }
+    }
+
     /// Sends `bytes`; false when the vehicle's address is not known yet (`udpin`).
     pub fn send(&self, bytes: &[u8]) -> std::io::Result<bool> {
         match self {
@@ -133,19 +145,10 @@ impl Transport {
     /// Receives into `buf` for at most `timeout`.
     pub fn recv(&self, buf: &mut [u8], timeout: Duration) -> std::io::Result<Received> {
         match self {
-            Self::Udp {
-                socket,
-                peer,
-                learn,
-            } => {
+            Self::Udp { socket, .. } => {
                 socket.set_read_timeout(Some(timeout.max(Duration::from_micros(100))))?;
                 match socket.recv_from(buf) {
-                    Ok((n, from)) => {
-                        if *learn {
-                            *peer.lock().unwrap_or_else(|p| p.into_inner()) = Some(from);
-                        }
-                        Ok(Received::Datagram(n))
-                    }
+                    Ok((n, from)) => Ok(Received::Datagram(n, from)),
                     Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
                         Ok(Received::Nothing)
                     }
@@ -173,22 +176,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn udpin_learns_its_peer_and_udpout_knows_it() {
+    fn udpin_learns_its_peer_from_valid_frames_and_udpout_knows_it() {
         let vin = Transport::open(&Connection::UdpIn("127.0.0.1:0".parse().unwrap())).unwrap();
         assert!(!vin.send(b"x").unwrap(), "no peer yet");
         let addr = vin.local_addr().unwrap();
         let out = Transport::open(&Connection::UdpOut(addr)).unwrap();
         assert!(out.send(b"hello").unwrap());
         let mut buf = [0u8; 64];
+        let from = out.local_addr().unwrap();
         assert_eq!(
             vin.recv(&mut buf, Duration::from_secs(2)).unwrap(),
-            Received::Datagram(5)
+            Received::Datagram(5, from)
         );
-        assert_eq!(vin.peer(), out.local_addr());
+        assert_eq!(vin.peer(), None, "only valid frames move the peer");
+        vin.heard_from(from);
+        assert_eq!(vin.peer(), Some(from));
         assert!(vin.send(b"back").unwrap());
         assert_eq!(
             out.recv(&mut buf, Duration::from_secs(2)).unwrap(),
-            Received::Datagram(4)
+            Received::Datagram(4, addr)
         );
         assert_eq!(&buf[..4], b"back");
         assert_eq!(

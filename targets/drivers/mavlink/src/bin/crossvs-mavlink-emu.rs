@@ -324,15 +324,18 @@ fn main() -> Result<()> {
         let now = Instant::now();
         out.clear();
         if let Some((n, from)) = received.filter(|_| !radio_off) {
-            match peers.iter_mut().find(|(a, _)| *a == from) {
-                Some(p) => p.1 = now,
-                None => {
-                    info!(%from, "new peer");
-                    peers.push((from, now));
-                }
-            }
             frames.clear();
             decoder.datagram(&rx[..n], &mut frames);
+            // Only a sender of valid (and, with a key, signed) frames becomes a peer.
+            if !frames.is_empty() {
+                match peers.iter_mut().find(|(a, _)| *a == from) {
+                    Some(p) => p.1 = now,
+                    None => {
+                        info!(%from, "new peer");
+                        peers.push((from, now));
+                    }
+                }
+            }
             for f in &frames {
                 if u32::from(config.system_id) == f.header.system_id
                     && f.header.component_id == config.component_id
