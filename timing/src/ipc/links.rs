@@ -261,4 +261,3 @@ pub fn spin_recv<L: Link + ?Sized>(
         std::hint::spin_loop();
     }
 }
-

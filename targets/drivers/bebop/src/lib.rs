@@ -3,7 +3,6 @@
 #![warn(missing_docs)]
 
 pub mod client;
-pub mod config;
 pub mod convert;
 pub mod emu;
 pub mod frame;
@@ -11,3 +10,5 @@ pub mod handshake;
 pub mod message;
 pub mod session;
 pub mod tracking;
+#[cfg(feature = "iceoryx2")]
+pub mod truth;

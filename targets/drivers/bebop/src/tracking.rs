@@ -19,10 +19,10 @@
 //!
 //! Safety limits ([`limit_command`]) are applied to the set-point before the tracker.
 
-use crate::config::{SafetyLimits, TrackingGains};
 use crate::convert::{ned_velocity_to_heading_frame, rotate_z};
 use crate::emu::GRAVITY;
 use crate::message::Pcmd;
+use crossvs_config::bebop::{SafetyLimits, TrackingGains};
 
 /// A 4-DOF body set-point: FLU vx, vy, vz (m/s) and yaw rate (rad/s, counter-clockwise).
 pub type BodySetpoint = [f64; 4];

@@ -11,9 +11,9 @@ use std::time::{Duration, Instant};
 
 use common::{read_log, state_sequence, temp_path, wait_until, Emu, Row};
 use crossvs_bebop::client::{BebopLink, Setting};
-use crossvs_bebop::config::BebopConfig;
 use crossvs_bebop::convert::rotate_z;
 use crossvs_bebop::message::FlyingState;
+use crossvs_config::bebop::BebopConfig;
 use shm_schemas::{vehicle_flags, CommandFrame, VelocityCommand};
 
 fn config(emu: &Emu) -> BebopConfig {

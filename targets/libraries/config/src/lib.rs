@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod bebop;
 pub mod camera;
 pub mod cars;
 pub mod desired;

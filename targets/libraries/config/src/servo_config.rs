@@ -60,7 +60,7 @@ pub struct DesiredToml {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum LinkKind {
-    /// The simulated vehicle inside this process (`crossvs_servo_host::SimLink`, hosted by `crossvs-sim servo`).
+    /// The simulated vehicle inside this process (`crossvs_experiment::link::SimLink`, hosted by `crossvs-sim servo`).
     #[default]
     Sim,
     /// The simulated vehicle in its own process (`crossvs-sim vehicle`), over
@@ -84,7 +84,7 @@ pub enum ExitAction {
 }
 
 /// `[link.bebop]`: the Bebop link. The ARSDK3 connection, drone settings and the link's
-/// own safety limits are `[link.bebop.arsdk]` (`crossvs_bebop::config::BebopConfig`, its
+/// own safety limits are `[link.bebop.arsdk]` (`crossvs_config::bebop::BebopConfig`, its
 /// `[link.bebop.arsdk.settings]`, `[link.bebop.arsdk.safety]`,
 /// `[link.bebop.arsdk.tracking]`).
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -112,7 +112,7 @@ pub struct BebopLinkToml {
     pub land_timeout_s: f64,
     /// Connection, drone settings, safety limits and velocity tracking gains.
     #[serde(default)]
-    pub arsdk: crossvs_bebop::config::BebopConfig,
+    pub arsdk: crate::bebop::BebopConfig,
 }
 
 /// `link.bebop.climb_to_m`, checked: at least 0.5 m and under the link's own ceiling,
@@ -141,7 +141,7 @@ impl Default for BebopLinkToml {
             climb_to_m: None,
             on_exit: ExitAction::Land,
             land_timeout_s: default_land_timeout(),
-            arsdk: crossvs_bebop::config::BebopConfig::default(),
+            arsdk: crate::bebop::BebopConfig::default(),
         }
     }
 }
@@ -333,7 +333,7 @@ pub struct SimLinkConfig {
 #[derive(Clone, Debug, PartialEq)]
 pub struct BebopLinkConfig {
     /// The ARSDK3 link's configuration (validated).
-    pub arsdk: crossvs_bebop::config::BebopConfig,
+    pub arsdk: crate::bebop::BebopConfig,
     /// Take off at start-up.
     pub take_off: bool,
     /// Longest wait for hovering, nanoseconds.

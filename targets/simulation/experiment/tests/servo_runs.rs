@@ -349,7 +349,10 @@ fn the_same_scenario_and_seed_give_identical_outputs() {
 
 #[test]
 fn shipped_scenarios_are_valid() {
-    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../processes/sim/scenarios"));
+    let dir = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../processes/sim/scenarios"
+    ));
     let mut n = 0;
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();

@@ -206,39 +206,6 @@ fn truth_record(kind: &str, mono_ns: u64, t_s: f64, d: &Drone) -> String {
     )
 }
 
-#[cfg(feature = "iceoryx2")]
-mod truth {
-    use iceoryx2::prelude::*;
-    use shm_schemas::GroundTruthPose;
-
-    pub struct Publisher {
-        _node: Node<ipc::Service>,
-        publisher: iceoryx2::port::publisher::Publisher<ipc::Service, GroundTruthPose, ()>,
-    }
-
-    impl Publisher {
-        pub fn new(service: &str) -> super::Result<Self> {
-            let node = NodeBuilder::new().create::<ipc::Service>()?;
-            let name: ServiceName = service.try_into()?;
-            let service = node
-                .service_builder(&name)
-                .publish_subscribe::<GroundTruthPose>()
-                .open_or_create()?;
-            let publisher = service.publisher_builder().create()?;
-            Ok(Self {
-                _node: node,
-                publisher,
-            })
-        }
-
-        pub fn publish(&self, pose: GroundTruthPose) -> super::Result<()> {
-            let sample = self.publisher.loan_uninit()?;
-            sample.write_payload(pose).send()?;
-            Ok(())
-        }
-    }
-}
-
 fn main() -> Result<()> {
     let args = Args::parse();
     crossvs_log::init();
@@ -255,7 +222,9 @@ fn main() -> Result<()> {
     };
     #[cfg(feature = "iceoryx2")]
     let truth = if args.iceoryx2 {
-        Some(truth::Publisher::new(&args.ground_truth_service)?)
+        Some(crossvs_bebop::truth::TruthPublisher::new(
+            &args.ground_truth_service,
+        )?)
     } else {
         None
     };

@@ -118,39 +118,6 @@ extern "C" fn toggle_radio(_signal: libc::c_int) {
 /// A peer silent for this long is no longer sent to (explicit `--peer`s always are).
 const PEER_TIMEOUT: Duration = Duration::from_secs(5);
 
-#[cfg(feature = "iceoryx2")]
-mod truth {
-    use iceoryx2::prelude::*;
-    use shm_schemas::GroundTruthPose;
-
-    pub struct Publisher {
-        _node: Node<ipc::Service>,
-        publisher: iceoryx2::port::publisher::Publisher<ipc::Service, GroundTruthPose, ()>,
-    }
-
-    impl Publisher {
-        pub fn new(service: &str) -> super::Result<Self> {
-            let node = NodeBuilder::new().create::<ipc::Service>()?;
-            let name: ServiceName = service.try_into()?;
-            let service = node
-                .service_builder(&name)
-                .publish_subscribe::<GroundTruthPose>()
-                .open_or_create()?;
-            let publisher = service.publisher_builder().create()?;
-            Ok(Self {
-                _node: node,
-                publisher,
-            })
-        }
-
-        pub fn publish(&self, pose: GroundTruthPose) -> super::Result<()> {
-            let sample = self.publisher.loan_uninit()?;
-            sample.write_payload(pose).send()?;
-            Ok(())
-        }
-    }
-}
-
 /// One truth-log line, JSON: `{"mono_ns", "t_s", "position_m", "velocity_m_s",
 /// "roll_rad", "pitch_rad", "yaw_rad", "yaw_rate_rad_s", "flying_state", "mode", "armed",
 /// "setpoint", "radio", "counts": {...}}`; position and velocity in the world frame (NWU),
@@ -222,7 +189,9 @@ fn main() -> Result<()> {
     };
     #[cfg(feature = "iceoryx2")]
     let truth = if args.iceoryx2 {
-        Some(truth::Publisher::new(&args.ground_truth_service)?)
+        Some(crossvs_bebop::truth::TruthPublisher::new(
+            &args.ground_truth_service,
+        )?)
     } else {
         None
     };

@@ -111,4 +111,3 @@ impl Drop for ManagedChild {
         self.stop(Duration::from_secs(3));
     }
 }
-

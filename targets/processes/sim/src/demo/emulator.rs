@@ -85,4 +85,3 @@ pub(super) fn start_emulator(
     }
     Err(DemoError::EmulatorNotReady(EMULATOR_READY_TIMEOUT))
 }
-

@@ -88,7 +88,6 @@ pub fn judge(
     ))
 }
 
-
 /// The ground-truth sample of `track` (sorted by time) nearest to `time_ns`.
 pub(super) fn nearest_truth(track: &[GroundTruthPose], time_ns: u64) -> Option<&GroundTruthPose> {
     let i = track.partition_point(|g| g.time_ns < time_ns);
@@ -103,4 +102,3 @@ pub(super) fn nearest_truth(track: &[GroundTruthPose], time_ns: u64) -> Option<&
         (b, a) => b.or(a),
     }
 }
-

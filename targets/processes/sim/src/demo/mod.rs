@@ -55,12 +55,12 @@ mod visual;
 
 pub use children::ManagedChild;
 pub use emulator::emulator_command;
-pub use judge::judge;
-pub(crate) use visual::{desired_keypoints, visual_perception_command, write_figure10};
 use emulator::*;
+pub use judge::judge;
 use judge::*;
 use status_line::*;
 use visual::*;
+pub(crate) use visual::{desired_keypoints, visual_perception_command, write_figure10};
 
 /// Why the demo failed.
 #[derive(Debug, thiserror::Error)]

@@ -218,4 +218,3 @@ pub(crate) fn write_figure10(
     })?;
     Ok(path)
 }
-

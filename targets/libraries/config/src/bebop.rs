@@ -1,14 +1,19 @@
-//! The link's configuration: one typed struct, TOML friendly, validated once.
+//! `[link.bebop.arsdk]`: the Bebop link's own configuration (`crossvs-bebop`'s
+//! `BebopLink::connect` takes it): the drone's address, the link's timeouts, the settings
+//! pushed to the drone, the safety limits the link enforces and the velocity tracker's
+//! gains. One typed struct, TOML friendly, validated once ([`BebopConfig::validate`]).
 
 use std::net::SocketAddr;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// A configuration value outside its documented range.
+use crate::error::check_within;
+
+/// A value of [`BebopConfig`] outside its documented range.
 #[derive(Clone, Debug, PartialEq, Error)]
 #[error("config `{field}` = {value} is outside [{min}, {max}]")]
-pub struct ConfigError {
+pub struct BebopConfigError {
     /// Field path.
     pub field: &'static str,
     /// Value found.
@@ -19,16 +24,16 @@ pub struct ConfigError {
     pub max: f64,
 }
 
-fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), ConfigError> {
-    if value.is_finite() && (min..=max).contains(&value) {
-        Ok(())
-    } else {
-        Err(ConfigError {
+/// `value` finite and within `[min, max]` ([`check_within`]), else the error naming `field`.
+fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), BebopConfigError> {
+    match check_within(value, min, max, "") {
+        Ok(_) => Ok(()),
+        Err(_) => Err(BebopConfigError {
             field,
             value,
             min,
             max,
-        })
+        }),
     }
 }
 
@@ -94,7 +99,7 @@ impl Default for SafetyLimits {
     }
 }
 
-/// Gains of the velocity tracking loop ([`crate::tracking::VelocityTracker`]).
+/// Gains of the velocity tracking loop (`crossvs_bebop::tracking::VelocityTracker`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrackingGains {
@@ -128,7 +133,7 @@ impl Default for TrackingGains {
     }
 }
 
-/// Everything [`crate::client::BebopLink::connect`] needs.
+/// Everything `crossvs_bebop::client::BebopLink::connect` needs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BebopConfig {
@@ -147,7 +152,7 @@ pub struct BebopConfig {
     /// PCMD period, ms (Parrot: 25). Range 10..=100.
     pub pcmd_period_ms: u64,
     /// Also send a PCMD as soon as a new set-point arrives (at most one every
-    /// [`crate::client::EARLY_PCMD_MIN_INTERVAL_MS`]), then resume the period from there:
+    /// `crossvs_bebop::client::EARLY_PCMD_MIN_INTERVAL_MS`), then resume the period from there:
     /// cuts the wait for the next periodic PCMD (half a period on average) from the
     /// command's latency. Default false: PCMDs strictly every `pcmd_period_ms`, as
     /// Parrot's own clients send them.
@@ -191,7 +196,7 @@ impl BebopConfig {
     }
 
     /// Checks every field against its documented range.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), BebopConfigError> {
         let s = &self.settings;
         check(
             "connect_timeout_ms",
