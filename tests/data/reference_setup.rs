@@ -4,9 +4,9 @@
 /// The log's build id.
 pub const LOG_BUILD_ID: &str = "crossvs-servo 0.1.0 debug";
 /// The log's core id (`firmware_core::CORE_ID` of the core that recorded it).
-pub const LOG_CORE_ID: &str = "fnv1a64:5110192de21b9473";
+pub const LOG_CORE_ID: &str = "fnv1a64:87921b9c0e080c28";
 /// Bytes of one tick record in `reference.ticks`.
-pub const RECORD_SIZE: usize = 944;
+pub const RECORD_SIZE: usize = 996;
 
 /// The servo's configuration, as the log's header resolves it.
 pub fn config() -> ServoConfig {
