@@ -22,6 +22,10 @@ export CROSSVS_TESTS_NO_BUILD=1
 # The house is the one ARCHITECTURE.md describes (crates, layers, no import circle).
 step "checking the architecture (scripts/check-architecture.py)"
 python3 scripts/check-architecture.py
+# The Debian package's systemd units: their syntax and the command lines they make (a
+# second; the package itself, scripts/package.sh, is too slow for here).
+step "checking the package's systemd units (packaging/check-units.sh)"
+./packaging/check-units.sh
 # The READMEs' deterministic tables must be what the code makes now (a stale one fails).
 step "checking the READMEs' deterministic tables (scripts/figures.sh --check)"
 CROSSVS_FIGURES_BIN_DIR=target/debug ./scripts/figures.sh --check
