@@ -89,10 +89,44 @@ impl fmt::Display for Finding {
 /// A resource limit's soft value; `None` is unlimited.
 pub type Limit = Option<u64>;
 
+/// A capability that lifts a resource limit the servo needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Capability {
+    /// `CAP_SYS_NICE`: any SCHED_FIFO priority, whatever `RLIMIT_RTPRIO` says.
+    SysNice,
+    /// `CAP_IPC_LOCK`: `mlockall` past `RLIMIT_MEMLOCK`.
+    IpcLock,
+}
+
+impl Capability {
+    /// Its bit in the kernel's capability sets (`linux/capability.h`).
+    pub fn bit(self) -> u32 {
+        match self {
+            Self::SysNice => 23,
+            Self::IpcLock => 14,
+        }
+    }
+
+    /// Its name, as `capabilities(7)` writes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SysNice => "CAP_SYS_NICE",
+            Self::IpcLock => "CAP_IPC_LOCK",
+        }
+    }
+}
+
+/// The effective capability set in `/proc/<pid>/status` text (`CapEff:`, hexadecimal).
+pub fn effective_capabilities(status: &str) -> Option<u64> {
+    let hex = status.lines().find_map(|l| l.strip_prefix("CapEff:"))?;
+    u64::from_str_radix(hex.trim(), 16).ok()
+}
+
 /// What the checks read of the machine.
 pub trait Machine {
-    /// Whether the process runs as root (limits do not bind it).
-    fn is_root(&self) -> bool;
+    /// Whether the process has `cap` in its effective set (root has every one, unless a
+    /// container or a unit's `CapabilityBoundingSet=` took it away).
+    fn has_capability(&self, cap: Capability) -> bool;
     /// `RLIMIT_RTPRIO`.
     fn rtprio_limit(&self) -> io::Result<Limit>;
     /// `RLIMIT_MEMLOCK`, bytes.
@@ -121,9 +155,11 @@ fn rlimit(resource: libc::__rlimit_resource_t) -> io::Result<Limit> {
 }
 
 impl Machine for ThisMachine {
-    fn is_root(&self) -> bool {
-        // SAFETY: geteuid has no preconditions.
-        unsafe { libc::geteuid() == 0 }
+    fn has_capability(&self, cap: Capability) -> bool {
+        std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|t| effective_capabilities(&t))
+            .is_some_and(|set| set & (1 << cap.bit()) != 0)
     }
     fn rtprio_limit(&self) -> io::Result<Limit> {
         rlimit(libc::RLIMIT_RTPRIO)
@@ -215,8 +251,11 @@ pub fn check_rtprio(m: &dyn Machine, wanted: Option<u8>) -> Finding {
     let Some(p) = wanted else {
         return Finding::skip(ITEM, "the config asks for none ([realtime] fifo_priority)");
     };
-    if m.is_root() {
-        return Finding::pass(ITEM, format!("SCHED_FIFO {p} (root)"));
+    if m.has_capability(Capability::SysNice) {
+        return Finding::pass(
+            ITEM,
+            format!("SCHED_FIFO {p} ({})", Capability::SysNice.name()),
+        );
     }
     match m.rtprio_limit() {
         Ok(None) => Finding::pass(ITEM, format!("SCHED_FIFO {p} (RLIMIT_RTPRIO unlimited)")),
@@ -236,14 +275,14 @@ pub fn check_rtprio(m: &dyn Machine, wanted: Option<u8>) -> Finding {
 }
 
 /// Memory locking as `[realtime] lock_memory` asks: `mlockall` of the whole process needs
-/// an unlimited RLIMIT_MEMLOCK (or root).
+/// an unlimited RLIMIT_MEMLOCK (or CAP_IPC_LOCK).
 pub fn check_memlock(m: &dyn Machine, wanted: bool) -> Finding {
     const ITEM: &str = "memory lock";
     if !wanted {
         return Finding::skip(ITEM, "the config asks for none ([realtime] lock_memory)");
     }
-    if m.is_root() {
-        return Finding::pass(ITEM, "mlockall (root)");
+    if m.has_capability(Capability::IpcLock) {
+        return Finding::pass(ITEM, format!("mlockall ({})", Capability::IpcLock.name()));
     }
     match m.memlock_limit() {
         Ok(None) => Finding::pass(ITEM, "mlockall (RLIMIT_MEMLOCK unlimited)"),
@@ -520,7 +559,7 @@ mod tests {
     }
 
     impl Machine for Fake {
-        fn is_root(&self) -> bool {
+        fn has_capability(&self, _: Capability) -> bool {
             self.root
         }
         fn rtprio_limit(&self) -> io::Result<Limit> {
@@ -538,6 +577,22 @@ mod tests {
         fn available_bytes(&self, _: &Path) -> io::Result<u64> {
             Ok(self.free)
         }
+    }
+
+    #[test]
+    fn the_effective_capabilities_are_read_from_proc_status() {
+        // Root in a sandbox that took CAP_SYS_RESOURCE (bit 24) away, as on the CI machine.
+        let status = "Name:\tcrossvs-servo\nCapPrm:\t000001fffeffffff\nCapEff:\t000001fffeffffff\n";
+        let set = effective_capabilities(status).unwrap();
+        assert_ne!(set & (1 << Capability::SysNice.bit()), 0);
+        assert_ne!(set & (1 << Capability::IpcLock.bit()), 0);
+        assert_eq!(set & (1 << 24), 0);
+        // An unprivileged process: none.
+        assert_eq!(
+            effective_capabilities("CapEff:\t0000000000000000\n"),
+            Some(0)
+        );
+        assert_eq!(effective_capabilities("Name:\tx\n"), None);
     }
 
     #[test]
