@@ -2,7 +2,8 @@
 # The package's systemd units checked in a second, without building or installing
 # anything (scripts/test.sh and scripts/package.sh run it):
 #  - `systemd-analyze verify` on copies whose binaries and EnvironmentFile point into a
-#    temporary folder (stubs): no unknown key, no bad value, no missing dependency;
+#    temporary folder (stubs): no unknown key, no bad value, no missing dependency, the
+#    man pages of Documentation= among packaging/man/;
 #  - packaging/run-unit.py --print on them: the command lines the units' settings make
 #    (the user, the limits, the CPUs, nice, the environment file's words);
 #  - the servo unit's LimitRTPRIO covers the shipped config's fifo_priority.
@@ -19,8 +20,12 @@ for u in crossvs-perception crossvs-servo; do
         "packaging/systemd/$u.service" > "$tmp/units/$u.service"
 done
 
+# Documentation=man:... must name the package's pages (packaging/man/).
+mkdir -p "$tmp/man/man1"
+cp packaging/man/*.1 "$tmp/man/man1/"
 if command -v systemd-analyze >/dev/null; then
-    out=$(systemd-analyze verify "$tmp/units/crossvs-perception.service" "$tmp/units/crossvs-servo.service" 2>&1) ||
+    man=(); command -v man >/dev/null || man=(--man=no)  # no man-db: the pages go unchecked
+    out=$(MANPATH=$tmp/man systemd-analyze verify "${man[@]}" "$tmp/units/crossvs-perception.service" "$tmp/units/crossvs-servo.service" 2>&1) ||
         fail "systemd-analyze verify: $out"
     [ -z "$out" ] || fail "systemd-analyze verify: $out"
     echo "check-units: systemd-analyze verify: both units clean"
