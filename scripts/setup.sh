@@ -3,14 +3,15 @@
 #  - system packages: OpenCV (perception), clang/libclang (iceoryx2 and OpenCV bindings),
 #    fontconfig/freetype + DejaVu fonts (plot text);
 #  - a Python virtual environment at .venv with ONNX Runtime (its shared library is what the
-#    perception process loads), onnx + numpy (test models), pyparrot (the interop peer) and
+#    perception process loads), onnx + numpy (test models), pyparrot (the Bebop's interop
+#    peer), pymavlink and mavsdk (the MAVLink link's: mavsdk's wheel ships mavsdk_server) and
 #    mcap + jsonschema (the independent check of the logs' Foxglove channels);
 #  - .cache/env.sh exporting ORT_DYLIB_PATH and CROSSVS_PYTHON for the other scripts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libfontconfig1-dev libfreetype6-dev fonts-dejavu-core python3-venv)
-PIP_PACKAGES=(onnxruntime==1.32.0 onnx numpy pyparrot zeroconf untangle mcap==1.6.0 jsonschema==4.26.0)
+PIP_PACKAGES=(onnxruntime==1.32.0 onnx numpy pyparrot zeroconf untangle mcap==1.6.0 jsonschema==4.26.0 pymavlink mavsdk)
 
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
@@ -23,7 +24,7 @@ if ((${#missing[@]})); then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import onnxruntime, onnx, numpy, pyparrot, zeroconf, untangle, mcap.reader, jsonschema' 2>/dev/null; then
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c 'import onnxruntime, onnx, numpy, pyparrot, zeroconf, untangle, mcap.reader, jsonschema, pymavlink, mavsdk' 2>/dev/null; then
     echo "setup: creating .venv (${PIP_PACKAGES[*]})"
     python3 -m venv .venv
     .venv/bin/pip install -q --disable-pip-version-check "${PIP_PACKAGES[@]}"

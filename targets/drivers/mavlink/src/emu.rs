@@ -9,7 +9,7 @@
 //! - Arming (`MAV_CMD_COMPONENT_ARM_DISARM`) only on the ground, in a mode that allows it
 //!   (PX4: Hold, Position, Altitude, Take-off, Offboard; ArduPilot: GUIDED, LOITER,
 //!   ALT_HOLD, STABILIZE); disarming only on the ground. An armed vehicle that does not
-//!   take off within `disarm_preflight_s` (PX4 `COM_DISARM_PRELAND`, 10 s) disarms, as
+//!   take off within `disarm_preflight_s` (PX4 `COM_DISARM_PRFLT`, 10 s) disarms, as
 //!   does one landed for `disarm_landed_s` (PX4 `COM_DISARM_LAND`, 2 s).
 //! - Take-off (`MAV_CMD_NAV_TAKEOFF`): armed and on the ground; PX4 climbs in
 //!   AUTO.TAKEOFF to `param7` (AMSL) or `takeoff_altitude_m` (`MIS_TAKEOFF_ALT`), then
@@ -18,8 +18,9 @@
 //! - PX4 refuses OFFBOARD (`TEMPORARILY_REJECTED`, "Switching to Offboard is currently
 //!   not available") unless a set-point arrived within `COM_OF_LOSS_T`; in OFFBOARD, a
 //!   set-point stream silent for `COM_OF_LOSS_T` (`offboard_loss_s`, 1 s) is the
-//!   offboard-loss failsafe: the vehicle switches to Hold (AUTO.LOITER, the
-//!   `COM_OBL_RC_ACT` action without RC) and says so. ArduPilot's GUIDED flies a velocity
+//!   offboard-loss failsafe: the vehicle switches to Hold (AUTO.LOITER: `COM_OBL_RC_ACT`
+//!   Position, Altitude or Manual without RC, or Hold) or lands (`COM_OBL_RC_ACT` Land)
+//!   and says so. ArduPilot's GUIDED flies a velocity
 //!   for `guided_timeout_s` (3 s, `GUID_TIMEOUT`), then stops and holds, still in GUIDED.
 //! - Set-points (`SET_POSITION_TARGET_LOCAL_NED`): velocity with or without yaw rate
 //!   (position and acceleration ignored), in `MAV_FRAME_BODY_NED`, `BODY_OFFSET_NED`,
@@ -27,19 +28,86 @@
 //!   and ignored. They are flown only in OFFBOARD/GUIDED while airborne.
 //! - Landing (`MAV_CMD_NAV_LAND`, or the mode AUTO.LAND / LAND): descend, touch down,
 //!   disarm.
+//! - Parameters ([`params`]): the parameter protocol for the few that change the rules
+//!   above (`MIS_TAKEOFF_ALT`, `COM_OF_LOSS_T`, `COM_OBL_RC_ACT`, `GUID_TIMEOUT`, ...).
+//! - Missions: none. `MISSION_REQUEST_LIST` is answered with a count of 0,
+//!   `MISSION_CLEAR_ALL` with `MISSION_ACK` accepted, as an autopilot with nothing uploaded
+//!   answers a ground station that asks.
 
 use crate::autopilot::{px4, Autopilot};
 use crate::codec::dialect::{
-    CopterMode, MavCmd, MavFrame, MavMessage, MavResult, MavSeverity, PositionTargetTypemask,
-    COMMAND_ACK_DATA, COMMAND_LONG_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    CopterMode, MavCmd, MavFrame, MavMessage, MavMissionResult, MavResult, MavSeverity,
+    PositionTargetTypemask, COMMAND_ACK_DATA, COMMAND_LONG_DATA, MISSION_ACK_DATA,
+    MISSION_COUNT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
 };
 use crate::convert::{rotate_z, setpoint_body_ned_to_flu, Setpoint4};
 use crossvs_bebop::emu::{Drone, ModelParams, TruePose};
 use crossvs_bebop::message::{FlyingState, Message, Pcmd};
 use crossvs_bebop::tracking::{TrackerInput, VelocityTracker};
 
+pub mod params;
 mod telemetry;
+pub use params::Params;
 pub use telemetry::{OdometryStreams, Streams};
+
+/// PX4's `COM_OBL_RC_ACT`, the offboard-loss action, as far as the emulator flies it. It
+/// has no RC: the modes that need a pilot (Position, Altitude, Manual) fall back to Hold,
+/// as PX4 does without RC. Return, Terminate and Disarm are not emulated (a `PARAM_SET` of
+/// them is refused).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum OffboardLossAction {
+    /// 0, PX4's default: Position mode, which needs RC: Hold here.
+    #[default]
+    Position,
+    /// 1: Altitude mode (needs RC: Hold here).
+    Altitude,
+    /// 2: Manual (needs RC: Hold here).
+    Manual,
+    /// 4: Land.
+    Land,
+    /// 5: Hold.
+    Hold,
+}
+
+impl OffboardLossAction {
+    /// Its `COM_OBL_RC_ACT` value.
+    pub fn px4_value(self) -> i32 {
+        match self {
+            Self::Position => 0,
+            Self::Altitude => 1,
+            Self::Manual => 2,
+            Self::Land => 4,
+            Self::Hold => 5,
+        }
+    }
+
+    /// The action of a `COM_OBL_RC_ACT` value, if the emulator flies it.
+    pub fn from_px4(value: f64) -> Option<Self> {
+        [
+            Self::Position,
+            Self::Altitude,
+            Self::Manual,
+            Self::Land,
+            Self::Hold,
+        ]
+        .into_iter()
+        .find(|a| f64::from(a.px4_value()) == value)
+    }
+
+    /// It lands (else it holds).
+    pub fn lands(self) -> bool {
+        self == Self::Land
+    }
+}
+
+/// Who sent a message (its header): replies are addressed to it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Source {
+    /// Its system id.
+    pub system_id: u8,
+    /// Its component id.
+    pub component_id: u8,
+}
 
 /// The emulated autopilot's parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -52,13 +120,15 @@ pub struct EmuConfig {
     pub component_id: u8,
     /// PX4 `COM_OF_LOSS_T`, s (1.0).
     pub offboard_loss_s: f64,
+    /// PX4 `COM_OBL_RC_ACT` (Position: Hold without RC).
+    pub offboard_loss_action: OffboardLossAction,
     /// ArduPilot `GUID_TIMEOUT`, s (3.0).
     pub guided_timeout_s: f64,
     /// PX4 `MIS_TAKEOFF_ALT`, m (2.5).
     pub takeoff_altitude_m: f64,
     /// PX4 `COM_DISARM_LAND`, s (2.0).
     pub disarm_landed_s: f64,
-    /// PX4 `COM_DISARM_PRELAND`, s (10.0).
+    /// PX4 `COM_DISARM_PRFLT`, s (10.0).
     pub disarm_preflight_s: f64,
     /// Max tilt of the velocity loop, degrees (20).
     pub max_tilt_deg: f64,
@@ -77,6 +147,7 @@ impl Default for EmuConfig {
             system_id: 1,
             component_id: 1,
             offboard_loss_s: 1.0,
+            offboard_loss_action: OffboardLossAction::default(),
             guided_timeout_s: 3.0,
             takeoff_altitude_m: 2.5,
             disarm_landed_s: 2.0,
@@ -103,6 +174,10 @@ pub struct EmuCounts {
     pub refused: u64,
     /// Offboard-loss failsafes (PX4) or guided timeouts (ArduPilot).
     pub failsafes: u64,
+    /// Parameters changed (`PARAM_SET`).
+    pub params_set: u64,
+    /// `PARAM_SET`s refused (out of range, read only, not emulated).
+    pub params_refused: u64,
 }
 
 /// The emulated vehicle. Time is the flight model's, advanced by [`Vehicle::step`].
@@ -238,8 +313,9 @@ impl Vehicle {
         }
     }
 
-    /// Handles one message from a ground station or companion; replies go to `out`.
-    pub fn handle(&mut self, message: &MavMessage, out: &mut Vec<MavMessage>) {
+    /// Handles one message from a ground station or companion (`from`); replies go to
+    /// `out`.
+    pub fn handle(&mut self, from: Source, message: &MavMessage, out: &mut Vec<MavMessage>) {
         match message {
             MavMessage::COMMAND_LONG(c) if self.addressed(c.target_system, c.target_component) => {
                 let result = self.command(c, out);
@@ -247,9 +323,54 @@ impl Vehicle {
                 if result != MavResult::MAV_RESULT_ACCEPTED {
                     self.counts.refused += 1;
                 }
+                // The mavlink crate is built without MAVLink 2's extension fields: the ACK's
+                // target_system/component go out as 0, "any", which every client accepts.
                 out.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                     command: c.command,
                     result,
+                }));
+            }
+            MavMessage::PARAM_REQUEST_LIST(p)
+                if self.addressed(p.target_system, p.target_component) =>
+            {
+                Params::list(&self.config, out)
+            }
+            MavMessage::PARAM_REQUEST_READ(p)
+                if self.addressed(p.target_system, p.target_component) =>
+            {
+                Params::read(&self.config, &p.param_id, p.param_index, out)
+            }
+            MavMessage::PARAM_SET(p) if self.addressed(p.target_system, p.target_component) => {
+                if Params::set(
+                    &mut self.config,
+                    &p.param_id,
+                    p.param_type,
+                    p.param_value,
+                    out,
+                ) {
+                    self.counts.params_set += 1;
+                } else {
+                    self.counts.params_refused += 1;
+                }
+            }
+            MavMessage::MISSION_REQUEST_LIST(m)
+                if self.addressed(m.target_system, m.target_component) =>
+            {
+                // Without extension fields: mission_type 0, the mission (a client asking for
+                // the fence or rally points gets the same empty answer).
+                out.push(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                    count: 0,
+                    target_system: from.system_id,
+                    target_component: from.component_id,
+                }));
+            }
+            MavMessage::MISSION_CLEAR_ALL(m)
+                if self.addressed(m.target_system, m.target_component) =>
+            {
+                out.push(MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                    target_system: from.system_id,
+                    target_component: from.component_id,
+                    mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
                 }));
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => self.on_setpoint(s),
@@ -335,7 +456,22 @@ impl Vehicle {
             );
             return MavResult::MAV_RESULT_DENIED;
         }
-        let allowed = match self.config.autopilot {
+        let allowed = self.arming_mode();
+        if !allowed {
+            let text = format!("Arming denied: not in {}", self.mode_name());
+            self.say(MavSeverity::MAV_SEVERITY_CRITICAL, &text);
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.armed = true;
+        self.flew_since_armed = false;
+        self.landed_since_s = None;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// The mode allows arming (PX4: Hold, Position, Altitude, Take-off, or Offboard with a
+    /// set-point stream; ArduPilot: GUIDED, LOITER, ALT_HOLD, STABILIZE).
+    fn arming_mode(&self) -> bool {
+        match self.config.autopilot {
             Autopilot::Px4 => {
                 [px4::AUTO_LOITER, px4::POSCTL, px4::AUTO_TAKEOFF].contains(&self.custom_mode)
                     || matches!(px4::main_mode(self.custom_mode), px4::MAIN_ALTCTL)
@@ -349,16 +485,13 @@ impl Vehicle {
             ]
             .iter()
             .any(|m| *m as u32 == self.custom_mode),
-        };
-        if !allowed {
-            let text = format!("Arming denied: not in {}", self.mode_name());
-            self.say(MavSeverity::MAV_SEVERITY_CRITICAL, &text);
-            return MavResult::MAV_RESULT_DENIED;
         }
-        self.armed = true;
-        self.flew_since_armed = false;
-        self.landed_since_s = None;
-        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// Arming would be accepted now: the pre-arm checks (`SYS_STATUS`'s
+    /// `MAV_SYS_STATUS_PREARM_CHECK`, what MAVSDK's `is_armable` reads).
+    pub fn armable(&self) -> bool {
+        self.armed || (self.on_ground() && self.arming_mode())
     }
 
     fn take_off(&mut self, param7: f32) -> MavResult {
@@ -491,12 +624,21 @@ impl Vehicle {
             let silent = self.setpoint.map_or(f64::INFINITY, |(_, t)| now - t);
             match a {
                 Autopilot::Px4 if silent > self.config.offboard_loss_s => {
-                    self.set_mode(px4::AUTO_LOITER);
                     self.counts.failsafes += 1;
-                    self.say(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Failsafe activated: offboard signal lost, holding",
-                    );
+                    if self.config.offboard_loss_action.lands() {
+                        self.set_mode(px4::AUTO_LAND);
+                        self.drone.handle(&Message::Landing);
+                        self.say(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe activated: offboard signal lost, landing",
+                        );
+                    } else {
+                        self.set_mode(px4::AUTO_LOITER);
+                        self.say(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe activated: offboard signal lost, holding",
+                        );
+                    }
                 }
                 Autopilot::ArduPilot
                     if self.setpoint.is_some()

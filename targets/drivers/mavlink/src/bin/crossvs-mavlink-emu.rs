@@ -18,7 +18,7 @@ use crossvs_bebop::emu::ModelParams;
 use crossvs_clock::monotonic_ns;
 use crossvs_mavlink::autopilot::Autopilot;
 use crossvs_mavlink::codec::{load_key, Decoder, Encoder, SigningKey};
-use crossvs_mavlink::emu::{EmuConfig, OdometryStreams, Streams, Vehicle};
+use crossvs_mavlink::emu::{EmuConfig, OdometryStreams, Source, Streams, Vehicle};
 use tracing::{debug, info, warn};
 
 /// Errors of `main`, boxed (the binary needs no error enum of its own).
@@ -168,7 +168,8 @@ fn truth_record(mono_ns: u64, v: &Vehicle, decoder: &Decoder, radio_off: bool) -
         "{{\"mono_ns\":{mono_ns},\"t_s\":{},\"position_m\":[{},{},{}],\"velocity_m_s\":[{},{},{}],\
 \"roll_rad\":{},\"pitch_rad\":{},\"yaw_rad\":{},\"yaw_rate_rad_s\":{},\"flying_state\":\"{:?}\",\
 \"mode\":\"{}\",\"armed\":{},\"setpoint\":{sp},\"radio\":{},\"counts\":{{\"setpoints\":{},\
-\"setpoints_ignored\":{},\"commands\":{},\"refused\":{},\"failsafes\":{},\"datagrams\":{},\
+\"setpoints_ignored\":{},\"commands\":{},\"refused\":{},\"failsafes\":{},\"params_set\":{},\
+\"params_refused\":{},\"datagrams\":{},\
 \"frames\":{},\"garbage_datagrams\":{},\"unsigned_refused\":{},\"bad_signature\":{}}}}}",
         v.time_s(),
         p.position_m[0],
@@ -190,6 +191,8 @@ fn truth_record(mono_ns: u64, v: &Vehicle, decoder: &Decoder, radio_off: bool) -
         c.commands,
         c.refused,
         c.failsafes,
+        c.params_set,
+        c.params_refused,
         d.datagrams,
         d.frames,
         d.garbage_datagrams,
@@ -342,7 +345,11 @@ fn main() -> Result<()> {
                 {
                     continue;
                 }
-                vehicle.handle(&f.message, &mut out);
+                let from = Source {
+                    system_id: u8::try_from(f.header.system_id).unwrap_or(0),
+                    component_id: f.header.component_id,
+                };
+                vehicle.handle(from, &f.message, &mut out);
             }
         }
         if now >= next_physics {

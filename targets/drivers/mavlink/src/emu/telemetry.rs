@@ -208,10 +208,17 @@ impl Vehicle {
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS;
+                // The pre-arm checks: present and enabled, healthy while arming would pass.
+                let prearm = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+                let health = if self.armable() {
+                    sensors | prearm
+                } else {
+                    sensors
+                };
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
+                    onboard_control_sensors_present: sensors | prearm,
+                    onboard_control_sensors_enabled: sensors | prearm,
+                    onboard_control_sensors_health: health,
                     load: 200,
                     voltage_battery: 15_800,
                     current_battery: if self.armed { 1_200 } else { 50 },
@@ -291,7 +298,16 @@ impl Vehicle {
                 capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
                     | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | match self.config.autopilot {
+                        // How integer parameters travel in PARAM_VALUE's float (`params`).
+                        Autopilot::Px4 => {
+                            MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                        }
+                        Autopilot::ArduPilot => {
+                            MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                        }
+                    },
                 uid: 0x00C0_55F5,
                 flight_sw_version: match self.config.autopilot {
                     Autopilot::Px4 => 0x010F_00FF,

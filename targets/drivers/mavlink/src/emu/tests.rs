@@ -1,7 +1,11 @@
 //! The emulated autopilot's rules, driven message by message on model time.
 
 use super::*;
-use crate::codec::dialect::{MavAutopilot, MavModeFlag};
+use crate::codec::dialect::{
+    MavAutopilot, MavModeFlag, MavParamType, MavSysStatusSensor, MISSION_CLEAR_ALL_DATA,
+    MISSION_REQUEST_LIST_DATA, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
+    PARAM_VALUE_DATA,
+};
 
 const DT: f64 = 0.01;
 
@@ -23,7 +27,7 @@ fn cmd(command: MavCmd, params: [f32; 7]) -> MavMessage {
 
 fn result(v: &mut Vehicle, m: MavMessage) -> MavResult {
     let mut out = Vec::new();
-    v.handle(&m, &mut out);
+    v.handle(Source::default(), &m, &mut out);
     out.iter()
         .find_map(|m| match m {
             MavMessage::COMMAND_ACK(a) => Some(a.result),
@@ -57,6 +61,7 @@ fn velocity(v: &mut Vehicle, sp: [f32; 4]) {
     let mut out = Vec::new();
     #[allow(deprecated)]
     v.handle(
+        Source::default(),
         &MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: 0,
             x: 0.0,
@@ -282,18 +287,21 @@ fn setpoints_with_other_masks_or_frames_are_ignored() {
         ..Default::default()
     };
     v.handle(
+        Source::default(),
         &MavMessage::SET_POSITION_TARGET_LOCAL_NED(bad.clone()),
         &mut out,
     );
     bad.type_mask = crate::session::VELOCITY_YAW_RATE_MASK;
     bad.coordinate_frame = MavFrame::MAV_FRAME_GLOBAL;
     v.handle(
+        Source::default(),
         &MavMessage::SET_POSITION_TARGET_LOCAL_NED(bad.clone()),
         &mut out,
     );
     bad.coordinate_frame = MavFrame::MAV_FRAME_LOCAL_NED;
     bad.target_system = 9;
     v.handle(
+        Source::default(),
         &MavMessage::SET_POSITION_TARGET_LOCAL_NED(bad.clone()),
         &mut out,
     );
@@ -342,9 +350,208 @@ fn streams_follow_set_message_interval() {
         [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     );
     let mut out = Vec::new();
-    v.handle(&version, &mut out);
+    v.handle(Source::default(), &version, &mut out);
     assert!(
         matches!(out[0], MavMessage::AUTOPILOT_VERSION(_)),
         "{out:?}"
     );
+}
+
+fn param_messages(v: &mut Vehicle, m: MavMessage) -> Vec<PARAM_VALUE_DATA> {
+    let mut out = Vec::new();
+    v.handle(Source::default(), &m, &mut out);
+    out.into_iter()
+        .filter_map(|m| match m {
+            MavMessage::PARAM_VALUE(p) => Some(p),
+            _ => None,
+        })
+        .collect()
+}
+
+fn param_set(name: &str, kind: MavParamType, value: f32) -> MavMessage {
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+        param_type: kind,
+    })
+}
+
+fn param_read(name: &str, index: i16) -> MavMessage {
+    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: index,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+    })
+}
+
+#[test]
+fn px4_parameters_read_list_and_set_change_the_rules() {
+    let mut v = px4(0.0);
+    let list = param_messages(
+        &mut v,
+        MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+    );
+    let names: Vec<&str> = list.iter().map(|p| p.param_id.to_str().unwrap()).collect();
+    assert_eq!(names, Params::names(Autopilot::Px4));
+    assert!(list
+        .iter()
+        .enumerate()
+        .all(|(i, p)| usize::from(p.param_index) == i && usize::from(p.param_count) == list.len()));
+    // By name and by index.
+    let alt = param_messages(&mut v, param_read("MIS_TAKEOFF_ALT", -1));
+    assert_eq!(alt.len(), 1);
+    assert_eq!(alt[0].param_value, 2.5);
+    assert_eq!(alt[0].param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
+    let by_index = param_messages(&mut v, param_read("", alt[0].param_index as i16));
+    assert_eq!(by_index[0].param_id, alt[0].param_id);
+    assert!(param_messages(&mut v, param_read("NO_SUCH_PARAM", -1)).is_empty());
+    // An integer goes bytewise: the int32's bits in the float.
+    let act = param_messages(&mut v, param_read("COM_OBL_RC_ACT", -1));
+    assert_eq!(act[0].param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+    assert_eq!(act[0].param_value.to_bits(), 0);
+    let sysid = param_messages(&mut v, param_read("MAV_SYS_ID", -1));
+    assert_eq!(sysid[0].param_value.to_bits(), 1);
+
+    // Set: the echo carries the new value; out of range or read only: the old one.
+    let set = param_messages(
+        &mut v,
+        param_set("MIS_TAKEOFF_ALT", MavParamType::MAV_PARAM_TYPE_REAL32, 4.0),
+    );
+    assert_eq!(set[0].param_value, 4.0);
+    assert_eq!(v.config().takeoff_altitude_m, 4.0);
+    let refused = param_messages(
+        &mut v,
+        param_set("MIS_TAKEOFF_ALT", MavParamType::MAV_PARAM_TYPE_REAL32, -3.0),
+    );
+    assert_eq!(refused[0].param_value, 4.0);
+    let read_only = param_messages(
+        &mut v,
+        param_set(
+            "MAV_SYS_ID",
+            MavParamType::MAV_PARAM_TYPE_INT32,
+            f32::from_bits(7),
+        ),
+    );
+    assert_eq!(read_only[0].param_value.to_bits(), 1);
+    let not_emulated = param_messages(
+        &mut v,
+        param_set(
+            "COM_OBL_RC_ACT",
+            MavParamType::MAV_PARAM_TYPE_INT32,
+            f32::from_bits(3),
+        ),
+    );
+    assert_eq!(
+        not_emulated[0].param_value.to_bits(),
+        0,
+        "Return is not emulated"
+    );
+    assert_eq!(v.counts().params_set, 1);
+    assert_eq!(v.counts().params_refused, 3);
+    // MIS_TAKEOFF_ALT is the take-off's altitude.
+    assert_eq!(arm(&mut v), MavResult::MAV_RESULT_ACCEPTED);
+    let r = result(&mut v, cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, [f32::NAN; 7]));
+    assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+    run(&mut v, 10.0, |_| {});
+    assert!((v.pose().position_m[2] - 4.0).abs() < 0.1, "{:?}", v.pose());
+}
+
+#[test]
+fn px4_offboard_loss_action_land_lands() {
+    let mut v = px4_airborne(0.0);
+    let set = param_messages(
+        &mut v,
+        param_set(
+            "COM_OBL_RC_ACT",
+            MavParamType::MAV_PARAM_TYPE_INT32,
+            f32::from_bits(4),
+        ),
+    );
+    assert_eq!(set[0].param_value.to_bits(), 4);
+    assert_eq!(v.config().offboard_loss_action, OffboardLossAction::Land);
+    velocity(&mut v, [0.5, 0.0, 0.0, 0.0]);
+    set_mode(&mut v, px4::OFFBOARD);
+    run(&mut v, 1.0, |v| velocity(v, [0.5, 0.0, 0.0, 0.0]));
+    run(&mut v, 1.1, |_| {});
+    assert_eq!(v.mode_name(), "AUTO_LAND");
+    assert!(texts(&mut v).contains("offboard signal lost, landing"));
+    run(&mut v, 15.0, |_| {});
+    assert_eq!(v.flying_state(), FlyingState::Landed);
+    assert!(!v.armed(), "disarmed after touch-down");
+}
+
+#[test]
+fn ardupilot_parameters_cast_integers() {
+    let mut v = ardupilot();
+    let sysid = param_messages(&mut v, param_read("SYSID_THISMAV", -1));
+    assert_eq!(sysid[0].param_value, 1.0, "C cast, not bytewise");
+    assert_eq!(sysid[0].param_type, MavParamType::MAV_PARAM_TYPE_INT16);
+    let set = param_messages(
+        &mut v,
+        param_set("GUID_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32, 1.5),
+    );
+    assert_eq!(set[0].param_value, 1.5);
+    assert_eq!(v.config().guided_timeout_s, 1.5);
+    assert!(param_messages(&mut v, param_read("COM_OF_LOSS_T", -1)).is_empty());
+}
+
+#[test]
+fn missions_are_empty_and_the_prearm_check_follows_the_rules() {
+    let mut v = px4(0.0);
+    let mut out = Vec::new();
+    let from = Source {
+        system_id: 245,
+        component_id: 190,
+    };
+    v.handle(
+        from,
+        &MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+        &mut out,
+    );
+    match &out[..] {
+        [MavMessage::MISSION_COUNT(c)] => {
+            assert_eq!(
+                (c.count, c.target_system, c.target_component),
+                (0, 245, 190)
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+    out.clear();
+    v.handle(
+        from,
+        &MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+        &mut out,
+    );
+    assert!(
+        matches!(&out[..], [MavMessage::MISSION_ACK(a)] if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)
+    );
+    // SYS_STATUS: the pre-arm check healthy in Hold on the ground, not in Land.
+    let prearm = |v: &mut Vehicle| {
+        let mut out = Vec::new();
+        v.telemetry(&mut out);
+        out.iter().find_map(|m| match m {
+            MavMessage::SYS_STATUS(s) => Some(
+                s.onboard_control_sensors_health
+                    .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK),
+            ),
+            _ => None,
+        })
+    };
+    assert_eq!(prearm(&mut v), Some(true));
+    v.custom_mode = px4::AUTO_LAND;
+    run(&mut v, 1.0, |_| {});
+    assert_eq!(prearm(&mut v), Some(false));
 }

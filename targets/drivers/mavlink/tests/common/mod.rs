@@ -6,7 +6,9 @@ use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossvs_config::mavlink::{
@@ -342,6 +344,7 @@ pub fn run_python(
         .join("tests/python")
         .join(script);
     let mut child = Command::new(python())
+        .arg("-u")
         .arg(path)
         .args(args)
         .stdout(Stdio::piped())
@@ -368,4 +371,123 @@ pub fn run_python(
         std::thread::sleep(Duration::from_millis(50));
     };
     (status, reader.join().unwrap())
+}
+
+/// One datagram a [`Tap`] passed on.
+#[derive(Clone, Debug)]
+pub struct Captured {
+    /// CLOCK_MONOTONIC when it passed, ns.
+    pub mono_ns: u64,
+    /// From the link to the vehicle (else the vehicle's reply).
+    pub from_link: bool,
+    /// Its bytes, as sent.
+    pub bytes: Vec<u8>,
+}
+
+/// A UDP tap between the link and the vehicle on 127.0.0.1: the link sends to the tap
+/// (`udpout:<tap>`), the tap passes each datagram on to the vehicle and the vehicle's to
+/// the link, recording every one as it went.
+pub struct Tap {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Vec<Captured>>>,
+}
+
+impl Tap {
+    /// A tap in front of the vehicle at `vehicle`.
+    pub fn new(vehicle: SocketAddr) -> Self {
+        let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(10)))
+            .unwrap();
+        let addr = socket.local_addr().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopped = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let mut captured = Vec::new();
+            let mut link: Option<SocketAddr> = None;
+            let mut buf = vec![0u8; 65_536];
+            while !stopped.load(Ordering::Relaxed) {
+                let Ok((n, from)) = socket.recv_from(&mut buf) else {
+                    continue;
+                };
+                let from_link = from != vehicle;
+                let to = if from_link {
+                    link = Some(from);
+                    vehicle
+                } else {
+                    match link {
+                        Some(l) => l,
+                        None => continue,
+                    }
+                };
+                captured.push(Captured {
+                    mono_ns: crossvs_clock::monotonic_ns(),
+                    from_link,
+                    bytes: buf[..n].to_vec(),
+                });
+                let _ = socket.send_to(&buf[..n], to);
+            }
+            captured
+        });
+        Self {
+            addr,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Where the link sends.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Stops passing datagrams on; what passed, in order.
+    pub fn finish(mut self) -> Vec<Captured> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+impl Drop for Tap {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Writes a capture as JSON lines `{"dir": "link" | "vehicle", "mono_ns", "hex"}`.
+pub fn write_capture(path: &Path, captured: &[Captured]) {
+    let mut text = String::new();
+    for c in captured {
+        let hex: String = c.bytes.iter().map(|b| format!("{b:02x}")).collect();
+        text += &format!(
+            "{{\"dir\":\"{}\",\"mono_ns\":{},\"hex\":\"{hex}\"}}\n",
+            if c.from_link { "link" } else { "vehicle" },
+            c.mono_ns
+        );
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+/// The `key=value` pairs of a `RESULT` line whose first word is `first` (or whose first
+/// pair's key is `first`).
+pub fn result_line(
+    lines: &[String],
+    first: &str,
+) -> Option<std::collections::HashMap<String, String>> {
+    lines.iter().find_map(|l| {
+        let rest = l.strip_prefix("RESULT ")?;
+        let mut words = rest.split_whitespace();
+        let head = words.next()?;
+        let matches = head == first || head.split('=').next() == Some(first);
+        matches.then(|| {
+            rest.split_whitespace()
+                .filter_map(|w| w.split_once('='))
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        })
+    })
 }
