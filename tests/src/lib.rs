@@ -54,12 +54,14 @@ pub struct Binaries {
     pub sim: PathBuf,
     /// `crossvs-bebop-emu` with the `iceoryx2` feature.
     pub emulator: PathBuf,
+    /// `crossvs-mavlink-emu` with the `iceoryx2` feature.
+    pub mavlink_emulator: PathBuf,
     /// `crossvs-perception`.
     pub perception: PathBuf,
 }
 
 /// Builds (once per process) and locates `crossvs-servo`, `crossvs-sim`,
-/// `crossvs-bebop-emu` and `crossvs-perception`.
+/// `crossvs-bebop-emu`, `crossvs-mavlink-emu` and `crossvs-perception`.
 pub fn binaries() -> &'static Binaries {
     static BINS: OnceLock<Binaries> = OnceLock::new();
     BINS.get_or_init(|| {
@@ -75,9 +77,11 @@ pub fn binaries() -> &'static Binaries {
                 "-p",
                 "crossvs-bebop",
                 "-p",
+                "crossvs-mavlink",
+                "-p",
                 "perception_proc",
                 "--features",
-                "crossvs-bebop/iceoryx2",
+                "crossvs-bebop/iceoryx2,crossvs-mavlink/iceoryx2",
                 "--bins",
             ]);
             if !cfg!(debug_assertions) {
@@ -88,7 +92,8 @@ pub fn binaries() -> &'static Binaries {
                 .expect("running cargo build for the test binaries");
             assert!(
                 status.success(),
-                "cargo build of crossvs-servo, crossvs-sim, crossvs-bebop and perception_proc failed"
+                "cargo build of crossvs-servo, crossvs-sim, crossvs-bebop, crossvs-mavlink and \
+                 perception_proc failed"
             );
         }
         let dir = profile_dir();
@@ -96,9 +101,16 @@ pub fn binaries() -> &'static Binaries {
             servo: dir.join("crossvs-servo"),
             sim: dir.join("crossvs-sim"),
             emulator: dir.join("crossvs-bebop-emu"),
+            mavlink_emulator: dir.join("crossvs-mavlink-emu"),
             perception: dir.join("crossvs-perception"),
         };
-        for bin in [&b.servo, &b.sim, &b.emulator, &b.perception] {
+        for bin in [
+            &b.servo,
+            &b.sim,
+            &b.emulator,
+            &b.mavlink_emulator,
+            &b.perception,
+        ] {
             assert!(bin.exists(), "{} missing", bin.display());
         }
         b

@@ -1,9 +1,11 @@
 //! The multi-process closed loop (servo process + synthetic perception process over
 //! iceoryx2, launched by `crossvs_sim::demo`) converges to the desired pose induced from
 //! the TRUE target model, judged from the ground-truth pose the simulated vehicle (or the
-//! Bebop emulator, flown over ARSDK3) published.
+//! Bebop emulator, flown over ARSDK3, or the MAVLink emulator as PX4 and as ArduPilot,
+//! flown over MAVLink 2) published.
 
 use crossvs_experiment::truth::ground_truth;
+use crossvs_sim::demo::{EmulatedAutopilot, MavlinkEmulator};
 use crossvs_tests::{binaries, demo_options, temp_dir, write_scenario};
 use crossvs_world::scenario::load_scenario;
 use firmware_core::geometry::{rotation_angle, Pose};
@@ -15,6 +17,7 @@ enum Vehicle {
     InServo,
     Process,
     BebopEmulator,
+    MavlinkEmulator(EmulatedAutopilot),
 }
 
 #[test]
@@ -37,6 +40,26 @@ fn closed_loop_through_the_bebop_emulator_converges_to_the_ground_truth() {
     closed_loop("closed-loop-bebop", Vehicle::BebopEmulator);
 }
 
+/// The emulated PX4 flown through the MAVLink link over MAVLink 2/UDP (arming, take-off,
+/// OFFBOARD after a set-point stream, body-frame velocity set-points, 50 Hz ODOMETRY),
+/// judged from the emulator's own true pose: within 2 % of the distance and 2 degrees.
+#[test]
+fn closed_loop_through_the_mavlink_emulator_as_px4_converges_to_the_ground_truth() {
+    closed_loop(
+        "closed-loop-mavlink-px4",
+        Vehicle::MavlinkEmulator(EmulatedAutopilot::Px4),
+    );
+}
+
+/// The same as ArduCopter in GUIDED.
+#[test]
+fn closed_loop_through_the_mavlink_emulator_as_ardupilot_converges_to_the_ground_truth() {
+    closed_loop(
+        "closed-loop-mavlink-ardupilot",
+        Vehicle::MavlinkEmulator(EmulatedAutopilot::ArduPilot),
+    );
+}
+
 fn closed_loop(name: &str, vehicle: Vehicle) {
     let dir = temp_dir(name);
     let scenario_path = write_scenario(&dir, "");
@@ -44,6 +67,12 @@ fn closed_loop(name: &str, vehicle: Vehicle) {
     options.vehicle_process = vehicle == Vehicle::Process;
     if vehicle == Vehicle::BebopEmulator {
         options.bebop_emulator = Some(binaries().emulator.clone());
+    }
+    if let Vehicle::MavlinkEmulator(autopilot) = vehicle {
+        options.mavlink_emulator = Some(MavlinkEmulator {
+            binary: binaries().mavlink_emulator.clone(),
+            autopilot,
+        });
     }
     let outcome = crossvs_sim::demo::run_demo(&options).expect("the demo runs");
     let r = &outcome.result;
@@ -74,11 +103,18 @@ fn closed_loop(name: &str, vehicle: Vehicle) {
         position_error < 0.15,
         "final position error {position_error} m vs ground truth"
     );
-    assert!(
-        position_error / truth.camera_target_distance_m < 0.025,
-        "relative error {}",
-        position_error / truth.camera_target_distance_m
+    let relative = position_error / truth.camera_target_distance_m;
+    println!(
+        "final error {position_error:.4} m ({:.2} % of {:.2} m), {rotation_error_deg:.2} deg",
+        100.0 * relative,
+        truth.camera_target_distance_m
     );
+    let limit = if matches!(vehicle, Vehicle::MavlinkEmulator(_)) {
+        0.02
+    } else {
+        0.025
+    };
+    assert!(relative < limit, "relative error {relative}");
     assert!(
         rotation_error_deg < 2.0,
         "final rotation error {rotation_error_deg} deg"
@@ -103,11 +139,15 @@ fn closed_loop(name: &str, vehicle: Vehicle) {
     let replayed = crossvs_tests::replay_with_binary(&outcome.flight_log);
     assert_eq!(replayed.code, 0, "{replayed:?}");
 
-    // Through the Bebop link the log holds when each new set-point left in a PCMD: after
-    // the command's tick, and for most servoing ticks' commands.
+    // Through the Bebop link the log holds when each new set-point left in a PCMD (through
+    // the MAVLink link, in a SET_POSITION_TARGET_LOCAL_NED datagram): after the command's
+    // tick, and for most servoing ticks' commands.
     let log = crossvs_servo::flightlog::read_log(&outcome.flight_log).unwrap();
     let deliveries: Vec<_> = log.records.iter().map(|r| r.delivery).collect();
-    if vehicle == Vehicle::BebopEmulator {
+    if matches!(
+        vehicle,
+        Vehicle::BebopEmulator | Vehicle::MavlinkEmulator(_)
+    ) {
         let mut seen = deliveries
             .iter()
             .filter(|d| d.sent_ns != 0)

@@ -5,6 +5,7 @@ pub mod camera;
 pub mod cars;
 pub mod desired;
 pub mod error;
+pub mod exit_action;
 pub mod mavlink;
 pub mod realtime;
 pub mod servo;

@@ -18,7 +18,7 @@ use std::net::SocketAddr;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{finite_in, seconds_to_ns, ConfigError};
-use crate::servo_config::ExitAction;
+use crate::exit_action::ExitAction;
 
 /// `link.mavlink.autopilot`: which flight stack, hence how to arm, take off and take
 /// control.
@@ -107,6 +107,17 @@ impl Connection {
             other => Err(format!(
                 "`{other}`: unknown scheme (udpin, udpout or serial)"
             )),
+        }
+    }
+}
+
+impl std::fmt::Display for Connection {
+    /// As written in the config: `udpin:<addr>`, `udpout:<addr>`, `serial:<device>:<baud>`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+            Self::Serial { device, baud } => write!(f, "serial:{device}:{baud}"),
         }
     }
 }

@@ -70,18 +70,13 @@ pub enum LinkKind {
     /// A Parrot Bebop (or `crossvs-bebop-emu`) over ARSDK3 on Wi-Fi
     /// (`crossvs_servo::bebop_link::BebopVehicle`); settings in `[link.bebop]`. 4-DOF only.
     Bebop,
+    /// A PX4 or ArduPilot flight controller (or `crossvs-mavlink-emu`) over MAVLink 2, UDP
+    /// or serial (`crossvs_mavlink::vehicle::MavlinkVehicle`); settings in
+    /// `[link.mavlink]` (`crate::mavlink`). 4-DOF only.
+    Mavlink,
 }
 
-/// `[link.bebop] on_exit`: what the link does with the drone when the servo stops.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum ExitAction {
-    /// Land and wait until landed (default).
-    #[default]
-    Land,
-    /// Hover in place (zero velocity) and leave the drone to its pilot.
-    Hover,
-}
+pub use crate::exit_action::ExitAction;
 
 /// `[link.bebop]`: the Bebop link. The ARSDK3 connection, drone settings and the link's
 /// own safety limits are `[link.bebop.arsdk]` (`crossvs_bebop::config::BebopConfig`, its
@@ -192,8 +187,11 @@ pub struct LinkToml {
     /// Settings of the Bebop link (`kind = "bebop"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bebop: Option<BebopLinkToml>,
-    /// `sim_process` and `bebop`: the vehicle state is invalid (the core holds) when older
-    /// than this, seconds (default 0.2; bebop 1.0, its navdata comes at 5 Hz).
+    /// Settings of the MAVLink link (`kind = "mavlink"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mavlink: Option<crate::mavlink::MavlinkLinkToml>,
+    /// `sim_process`, `bebop` and `mavlink`: the vehicle state is invalid (the core holds)
+    /// when older than this, seconds (default 0.2; bebop 1.0, its navdata comes at 5 Hz).
     #[serde(default)]
     pub state_timeout_s: Option<f64>,
 }
@@ -369,7 +367,9 @@ pub struct Resolved {
     pub sim_link: Option<SimLinkConfig>,
     /// The Bebop link (`kind = "bebop"`).
     pub bebop_link: Option<BebopLinkConfig>,
-    /// `sim_process`, `bebop`: oldest usable vehicle state, nanoseconds.
+    /// The MAVLink link (`kind = "mavlink"`).
+    pub mavlink_link: Option<crate::mavlink::MavlinkLinkConfig>,
+    /// `sim_process`, `bebop`, `mavlink`: oldest usable vehicle state, nanoseconds.
     pub state_timeout_ns: u64,
     /// iceoryx2 service names.
     pub services: ServiceNames,
@@ -523,11 +523,15 @@ impl ConfigFile {
                     )?),
                 })
             }
-            LinkKind::Bebop => None,
+            LinkKind::Bebop | LinkKind::Mavlink => None,
         };
         let bebop_link = match self.link.kind {
             LinkKind::Bebop => Some(self.resolve_bebop(servo.mode, state_timeout_ns)?),
-            LinkKind::Sim | LinkKind::SimProcess => None,
+            LinkKind::Sim | LinkKind::SimProcess | LinkKind::Mavlink => None,
+        };
+        let mavlink_link = match self.link.kind {
+            LinkKind::Mavlink => Some(self.resolve_mavlink(servo.mode, state_timeout_ns)?),
+            LinkKind::Sim | LinkKind::SimProcess | LinkKind::Bebop => None,
         };
 
         Ok(Resolved {
@@ -540,6 +544,7 @@ impl ConfigFile {
             link_kind: self.link.kind,
             sim_link,
             bebop_link,
+            mavlink_link,
             state_timeout_ns,
             services: ServiceNames::with_prefix(&self.ipc.prefix),
         })
@@ -671,6 +676,26 @@ impl ConfigFile {
         })
     }
 
+    fn resolve_mavlink(
+        &self,
+        mode: ControlMode,
+        state_timeout_ns: u64,
+    ) -> Result<crate::mavlink::MavlinkLinkConfig, ConfigError> {
+        if mode != ControlMode::Quadcopter4Dof {
+            return Err(ConfigError::field(
+                "control.mode",
+                "the mavlink link takes body-frame 4-DOF commands: use mode = \"4dof\"",
+            ));
+        }
+        let m = self.link.mavlink.as_ref().ok_or_else(|| {
+            ConfigError::field(
+                "link.mavlink",
+                "missing: a mavlink link needs [link.mavlink] (at least its connection)",
+            )
+        })?;
+        m.resolve("link.mavlink", state_timeout_ns)
+    }
+
     /// [`ConfigFile::load_inputs`] then [`ConfigFile::resolve_with`].
     pub fn resolve(&self, base_dir: &Path) -> Result<Resolved, ConfigError> {
         let (source_model, desired) = self.load_inputs(base_dir)?;
@@ -796,6 +821,60 @@ mod tests {
         let typed = field_of("rate_hz = \"fast\"");
         assert!(typed.contains("rate_hz"), "{typed}");
         assert_eq!(field_of("rate_hz = 0.5"), "rate_hz");
+    }
+
+    fn mavlink_field_of(name: &str, edit: impl Fn(&mut ConfigFile)) -> Result<Resolved, String> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../processes/servo/config");
+        let (mut file, _) = ConfigFile::load(&dir.join(name)).unwrap();
+        edit(&mut file);
+        file.resolve(&dir)
+            .map_err(|e| e.field_name().map_or_else(|| e.to_string(), str::to_string))
+    }
+
+    #[test]
+    fn the_mavlink_configs_resolve_and_bad_values_name_their_field() {
+        use crate::mavlink::{AutopilotKind, Connection};
+        let r = mavlink_field_of("mavlink.toml", |_| {}).unwrap();
+        assert_eq!(r.link_kind, LinkKind::Mavlink);
+        assert!(r.sim_link.is_none() && r.bebop_link.is_none());
+        let m = r.mavlink_link.as_ref().unwrap();
+        assert_eq!(
+            m.connection,
+            Connection::Serial {
+                device: "/dev/ttyAMA0".into(),
+                baud: 921_600
+            }
+        );
+        assert_eq!(m.connection.to_string(), "serial:/dev/ttyAMA0:921600");
+        assert_eq!(m.autopilot, AutopilotKind::Auto);
+        assert_eq!(m.on_exit, ExitAction::Land);
+        assert_eq!(m.state_timeout_ns, 200_000_000);
+        let again = ConfigFile::from_toml_str(&r.file.to_toml().unwrap(), "again").unwrap();
+        assert_eq!(again, r.file);
+        let emu = mavlink_field_of("demo_mavlink_emu.toml", |_| {}).unwrap();
+        let m = emu.mavlink_link.unwrap();
+        assert_eq!(m.connection.to_string(), "udpout:127.0.0.1:14580");
+
+        let six = mavlink_field_of("mavlink.toml", |f| f.control.mode = ModeToml::SixDof);
+        assert_eq!(six.unwrap_err(), "control.mode");
+        assert_eq!(
+            mavlink_field_of("mavlink.toml", |f| f.link.mavlink = None).unwrap_err(),
+            "link.mavlink"
+        );
+        assert_eq!(
+            mavlink_field_of("mavlink.toml", |f| {
+                f.link.mavlink.as_mut().unwrap().connection = "tcp:1.2.3.4:5".into()
+            })
+            .unwrap_err(),
+            "link.mavlink.connection"
+        );
+        assert_eq!(
+            mavlink_field_of("mavlink.toml", |f| {
+                f.link.mavlink.as_mut().unwrap().safety.max_speed_m_s = f64::NAN
+            })
+            .unwrap_err(),
+            "link.mavlink.safety.max_speed_m_s"
+        );
     }
 
     fn bebop_field_of(edit: impl Fn(&mut ConfigFile)) -> Result<Resolved, String> {

@@ -62,7 +62,8 @@ pub struct LogStats {
     /// From a frame's capture time to the end of the core tick that first used it.
     pub capture_to_command: Percentiles,
     /// From a set-point's tick to the first datagram that carried it (links that report
-    /// deliveries: the Bebop's PCMD; no samples otherwise).
+    /// deliveries: the Bebop's PCMD, MAVLink's SET_POSITION_TARGET_LOCAL_NED; no samples
+    /// otherwise).
     pub command_to_datagram: Percentiles,
 }
 

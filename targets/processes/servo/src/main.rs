@@ -168,7 +168,7 @@ impl Command {
                     p("publish -> command", &st.publish_to_command);
                     p("capture -> command", &st.capture_to_command);
                     if st.command_to_datagram.samples > 0 {
-                        p("command -> PCMD sent", &st.command_to_datagram);
+                        p("command -> set-point sent", &st.command_to_datagram);
                     }
                 }
                 Ok(ExitCode::SUCCESS)

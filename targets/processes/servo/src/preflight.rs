@@ -5,7 +5,8 @@
 //! frequency governor, the clock source, shared memory for iceoryx2, free disk for an hour
 //! of flight log, the keypoint model (loaded by `crossvs-perception info`, it must name the
 //! car category's keypoints in order), the camera or stream (perception takes one frame),
-//! and the vehicle link (the drone answers on its port). What the checks read of the
+//! and the vehicle link (the Bebop answers on its port; a MAVLink autopilot's heartbeat
+//! comes, with its mode, armed state and battery). What the checks read of the
 //! machine goes through [`Machine`], so each verdict is tested on a machine made up for it.
 
 use std::fmt;
@@ -457,7 +458,55 @@ pub fn check_vehicle(resolved: &Resolved) -> Finding {
     const ITEM: &str = "vehicle link";
     match (resolved.link_kind, &resolved.bebop_link) {
         (LinkKind::Bebop, Some(b)) => tcp_answers(ITEM, b.arsdk.drone, Duration::from_secs(2)),
+        (LinkKind::Mavlink, _) => match &resolved.mavlink_link {
+            Some(m) => mavlink_heartbeat(ITEM, m, Duration::from_secs(3)),
+            None => Finding::fail(ITEM, "no [link.mavlink]", "add [link.mavlink] connection"),
+        },
         (kind, _) => Finding::skip(ITEM, format!("link kind {kind:?}: a simulated vehicle")),
+    }
+}
+
+/// A MAVLink autopilot's heartbeat comes within `timeout` on the configured connection
+/// (with the key, when signing is on): its flight stack, mode, armed state and battery.
+fn mavlink_heartbeat(
+    item: &'static str,
+    config: &crossvs_config::mavlink::MavlinkLinkConfig,
+    timeout: Duration,
+) -> Finding {
+    let mut c = config.clone();
+    c.connect_timeout_ns = timeout.as_nanos() as u64;
+    let clock: std::sync::Arc<dyn crossvs_clock::Clock> =
+        std::sync::Arc::new(crossvs_clock::Monotonic);
+    match crossvs_mavlink::link::MavlinkLink::connect(&c, clock) {
+        Ok(link) => {
+            let v = link.status().vehicle;
+            let what = format!(
+                "{} heartbeat on {}: system {}, mode {}, {}, battery {}",
+                v.autopilot.map_or("an autopilot's", |a| a.name()),
+                config.connection,
+                v.ids.map_or(0, |(s, _)| s),
+                v.mode_name(),
+                if v.armed { "ARMED" } else { "disarmed" },
+                v.battery_pct
+                    .map_or("unknown".to_string(), |b| format!("{b} %")),
+            );
+            link.close();
+            if v.armed {
+                Finding::fail(
+                    item,
+                    what,
+                    "the vehicle is armed: the servo arms and takes off itself; disarm it first",
+                )
+            } else {
+                Finding::pass(item, what)
+            }
+        }
+        Err(e) => Finding::fail(
+            item,
+            format!("{}: {e}", config.connection),
+            "check the flight controller is powered, the wiring or network, the baud rate \
+             (SERIALx_BAUD / MAV_x_RATE) and, with signing, the key",
+        ),
     }
 }
 

@@ -48,6 +48,10 @@ pub enum RunError {
     /// The Bebop could not start (connect, take off) or finish (land).
     #[error(transparent)]
     Bebop(#[from] BebopVehicleError),
+    /// The MAVLink vehicle could not start (connect, arm, take off, take control) or
+    /// finish (land or hover).
+    #[error("mavlink: {0}")]
+    Mavlink(#[from] crossvs_mavlink::link::MavlinkError),
 }
 
 /// The command line of a servo run, shared by `crossvs-servo run` and `crossvs-sim servo`.
@@ -206,6 +210,29 @@ pub fn run(
             let bebop = config.bebop_link.as_ref().ok_or(RunError::NoLink)?;
             let mut vehicle = BebopVehicle::start(bebop, clock.clone())?;
             let summary = run_with_link(config, options, &mut vehicle, &*clock);
+            // Land (or hover) whatever the loop's outcome; the loop's error comes first.
+            let finished = vehicle.finish();
+            let summary = summary?;
+            finished?;
+            Ok(summary)
+        }
+        LinkKind::Mavlink => {
+            let mavlink = config.mavlink_link.as_ref().ok_or(RunError::NoLink)?;
+            let mut vehicle = crossvs_mavlink::vehicle::MavlinkVehicle::start(
+                mavlink,
+                clock.clone(),
+                &signals::stop_requested,
+            )?;
+            let summary = run_with_link(config, options, &mut vehicle, &*clock);
+            let status = vehicle.status();
+            tracing::info!(
+                link_losses = status.vehicle.link_losses,
+                frames = status.decode.frames,
+                garbage_datagrams = status.decode.garbage_datagrams,
+                unsigned_refused = status.decode.unsigned_refused,
+                bad_signature = status.decode.bad_signature,
+                "mavlink link at the end"
+            );
             // Land (or hover) whatever the loop's outcome; the loop's error comes first.
             let finished = vehicle.finish();
             let summary = summary?;

@@ -90,6 +90,7 @@ pub fn config_from_scenario(
                 command_timeout_s: 0.5,
             }),
             bebop: None,
+            mavlink: None,
             state_timeout_s: None,
         },
         log: LogToml::default(),

@@ -100,6 +100,10 @@ struct Args {
     #[arg(long)]
     truth_log: Option<PathBuf>,
     /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
+    #[cfg_attr(
+        not(feature = "iceoryx2"),
+        doc = "This build lacks feature `iceoryx2`."
+    )]
     #[arg(long)]
     iceoryx2: bool,
     /// iceoryx2 service of the true pose (a run's `<prefix>/sim/ground_truth`).

@@ -62,6 +62,17 @@ pub struct Args {
     /// only every 25 ms (`[link.bebop.arsdk] pcmd_on_new_setpoint`).
     #[arg(long, requires = "bebop_emulator")]
     pcmd_on_new_setpoint: bool,
+    /// Fly an emulated PX4 (or, with --autopilot ardupilot, ArduPilot) autopilot
+    /// (`crossvs-mavlink-emu`, built with its `iceoryx2` feature) over MAVLink 2/UDP through
+    /// the MAVLink link instead of the simulated vehicle.
+    #[arg(long, conflicts_with_all = ["vehicle_process", "bebop_emulator"])]
+    mavlink_emulator: bool,
+    /// With --mavlink-emulator: which autopilot it behaves as.
+    #[arg(long, value_enum, default_value_t = AutopilotArg::Px4, requires = "mavlink_emulator")]
+    autopilot: AutopilotArg,
+    /// The crossvs-mavlink-emu binary (default: next to this one).
+    #[arg(long, requires = "mavlink_emulator")]
+    mavlink_emulator_bin: Option<PathBuf>,
     /// Servo from pixels: `crossvs-sim frames` renders the camera's images and
     /// `crossvs-perception run` detects the keypoints (instead of `crossvs-sim
     /// keypoints`); the desired keypoints are detected on the source car's rendered
@@ -78,8 +89,17 @@ pub struct Args {
     /// With --visual: fly in simulated time, every frame rendered and detected by
     /// `crossvs-perception run` before the clock moves on (the servo and the vehicle in this
     /// process), so the flight does not depend on this machine's speed.
-    #[arg(long, requires = "visual", conflicts_with_all = ["vehicle_process", "bebop_emulator"])]
+    #[arg(long, requires = "visual", conflicts_with_all = ["vehicle_process", "bebop_emulator", "mavlink_emulator"])]
     lockstep: bool,
+}
+
+/// `--autopilot`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum AutopilotArg {
+    /// PX4: OFFBOARD.
+    Px4,
+    /// ArduCopter: GUIDED.
+    Ardupilot,
 }
 
 /// Runs `crossvs-sim demo`; the exit code is 3 when the run did not converge.
@@ -100,6 +120,9 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
         bebop_emulator,
         emulator_bin,
         pcmd_on_new_setpoint,
+        mavlink_emulator,
+        autopilot,
+        mavlink_emulator_bin,
         visual,
         model,
         perception_bin,
@@ -122,6 +145,13 @@ pub fn main(args: Args) -> anyhow::Result<ExitCode> {
         bebop_emulator: bebop_emulator
             .then(|| emulator_bin.unwrap_or_else(|| dir.join("crossvs-bebop-emu"))),
         pcmd_on_new_setpoint,
+        mavlink_emulator: mavlink_emulator.then(|| crossvs_sim::demo::MavlinkEmulator {
+            binary: mavlink_emulator_bin.unwrap_or_else(|| dir.join("crossvs-mavlink-emu")),
+            autopilot: match autopilot {
+                AutopilotArg::Px4 => crossvs_sim::demo::EmulatedAutopilot::Px4,
+                AutopilotArg::Ardupilot => crossvs_sim::demo::EmulatedAutopilot::ArduPilot,
+            },
+        }),
         visual: visual.then(|| crossvs_sim::demo::VisualOptions {
             perception_bin: perception_bin.unwrap_or_else(|| dir.join("crossvs-perception")),
             model: model.unwrap_or_else(|| {

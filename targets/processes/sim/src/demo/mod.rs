@@ -12,7 +12,10 @@
 //!
 //! or, with [`DemoOptions::bebop_emulator`], `crossvs-bebop-emu` (the emulated Bebop 2,
 //! started first, publishing its true pose) and `crossvs-servo run` with the Bebop link flying it
-//! over ARSDK3/UDP, the perception following the emulator;
+//! over ARSDK3/UDP, the perception following the emulator; or, with
+//! [`DemoOptions::mavlink_emulator`], `crossvs-mavlink-emu` (an emulated PX4 or ArduPilot on
+//! the same flight model) and `crossvs-servo run` with the MAVLink link flying it over
+//! MAVLink 2/UDP;
 //!
 //! watches their Telemetry and the ground truth over iceoryx2 until the servo converges
 //! (when the scenario asks to stop there), the scenario's duration ends, a process fails or
@@ -50,17 +53,20 @@ use crossvs_tick_record::{pose_from_array, TickRecord};
 mod children;
 mod emulator;
 mod judge;
+mod mavlink_emulator;
 mod status_line;
 mod visual;
 
 pub use children::ManagedChild;
 pub use emulator::emulator_command;
-pub use judge::judge;
-pub(crate) use visual::{desired_keypoints, visual_perception_command, write_figure10};
 use emulator::*;
+pub use judge::judge;
 use judge::*;
+use mavlink_emulator::*;
+pub use mavlink_emulator::{mavlink_emulator_command, EmulatedAutopilot, MavlinkEmulator};
 use status_line::*;
 use visual::*;
+pub(crate) use visual::{desired_keypoints, visual_perception_command, write_figure10};
 
 /// Why the demo failed.
 #[derive(Debug, thiserror::Error)]
@@ -211,6 +217,11 @@ pub struct DemoOptions {
     /// With `bebop_emulator`: the link sends a PCMD as soon as a new set-point arrives
     /// (`[link.bebop.arsdk] pcmd_on_new_setpoint`), not only every 25 ms.
     pub pcmd_on_new_setpoint: bool,
+    /// Fly this `crossvs-mavlink-emu` (an emulated PX4 or ArduPilot, built with its
+    /// `iceoryx2` feature) through the MAVLink link instead of the simulated vehicle
+    /// (overrides `vehicle_process`; not with `bebop_emulator`). The link's settings are
+    /// those of `config/demo_mavlink_emu.toml`, pointed at the emulator, hovering at the end.
+    pub mavlink_emulator: Option<MavlinkEmulator>,
     /// Servo from pixels: `crossvs-sim frames` renders the camera's images, `crossvs-perception
     /// run` turns them into keypoints, and the desired keypoints come from the source car's
     /// rendered desired view through `crossvs-perception desired`.
@@ -247,6 +258,7 @@ impl DemoOptions {
             vehicle_process: false,
             bebop_emulator: None,
             pcmd_on_new_setpoint: false,
+            mavlink_emulator: None,
             visual: None,
             progress: false,
         }
@@ -313,8 +325,19 @@ fn check_binaries(o: &DemoOptions) -> Result<(), DemoError> {
     const SIM: &str = "cargo build --release -p crossvs-sim";
     const EMU: &str = "cargo build --release -p crossvs-bebop --features iceoryx2";
     need(&o.sim_bin, SIM)?;
-    if o.vehicle_process || o.bebop_emulator.is_some() {
+    if o.vehicle_process || o.bebop_emulator.is_some() || o.mavlink_emulator.is_some() {
         need(&o.servo_bin, "cargo build --release -p crossvs-servo")?;
+    }
+    if let Some(m) = &o.mavlink_emulator {
+        const MAVLINK_EMU: &str = "cargo build --release -p crossvs-mavlink --features iceoryx2";
+        need(&m.binary, MAVLINK_EMU)?;
+        if help_lacks_feature(&m.binary, &["--help"])? {
+            return Err(DemoError::BinaryLacks {
+                path: m.binary.clone(),
+                what: "cannot publish its true pose on iceoryx2".into(),
+                build: MAVLINK_EMU,
+            });
+        }
     }
     if let Some(emulator) = &o.bebop_emulator {
         need(emulator, EMU)?;
@@ -367,9 +390,20 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             // take their poses from PnP and bundle adjustment instead (measured on this
             // demo: 7-12 cm final error on odometry keyframes, 1-2 cm on PnP keyframes).
             config.servo.keyframes_on_odometry = Some(false);
-            Some(child)
+            Some(("crossvs-bebop-emu", child))
         }
-        None => None,
+        None => match &o.mavlink_emulator {
+            // An autopilot's odometry (50 Hz, from its estimator) is the servo's as the
+            // simulated vehicle's is: keyframes on odometry, the default.
+            Some(m) => {
+                let (child, port) =
+                    start_mavlink_emulator(m, &scenario, &names.ground_truth, &o.out)?;
+                let start_altitude_m = scenario.vehicle.state(0).position_m[2];
+                config.link = mavlink_emulator_link(port, m.autopilot, start_altitude_m)?;
+                Some(("crossvs-mavlink-emu", child))
+            }
+            None => None,
+        },
     };
     if o.vehicle_process && emulator.is_none() {
         config.link.kind = crossvs_config::servo_config::LinkKind::SimProcess;
@@ -522,16 +556,11 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
             failure = Some(servo.failure(servo_name, status));
             break;
         }
-        if let Some(status) = emulator.as_mut().and_then(ManagedChild::exited) {
-            failure = Some(emulator.as_ref().map_or_else(
-                || DemoError::ChildFailed {
-                    what: "crossvs-bebop-emu".into(),
-                    status,
-                    detail: String::new(),
-                },
-                |c| c.failure("crossvs-bebop-emu", status),
-            ));
-            break;
+        if let Some((name, e)) = emulator.as_mut() {
+            if let Some(status) = e.exited() {
+                failure = Some(e.failure(name, status));
+                break;
+            }
         }
         if let Some(status) = frames.as_mut().and_then(ManagedChild::exited) {
             failure = Some(frames.as_ref().map_or_else(
@@ -595,7 +624,7 @@ pub fn run_demo(o: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     }
     // The emulator hovers where the servo left it; its status is not judged (it is killed
     // if it does not stop).
-    if let Some(e) = emulator.as_mut() {
+    if let Some((_, e)) = emulator.as_mut() {
         e.stop(Duration::from_secs(3));
     }
     if let Some(f) = failure {
