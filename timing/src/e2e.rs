@@ -27,13 +27,20 @@
 //! With the emulator, each rate flies twice, one after the other: PCMDs every 25 ms only
 //! (the baseline, as Parrot's clients send them) and with `pcmd_on_new_setpoint` (a PCMD
 //! also as soon as a new set-point arrives); the table gives the capture -> PCMD ratio.
+//! With [`E2eConfig::mavlink_emulator`], each rate then flies `crossvs-mavlink-emu` (an
+//! emulated PX4) through the MAVLink link, whose deliveries are the
+//! `SET_POSITION_TARGET_LOCAL_NED` datagrams (one with each tick, and at least every
+//! 50 ms): command -> set-point datagram and capture -> set-point datagram, beside the
+//! Bebop link's PCMD in the same run.
 //!
 //! The servo rates run one after the other (each a full demo), in one invocation.
 
 use std::path::{Path, PathBuf};
 
 use crossvs_servo::flightlog::{read_log, LogError};
-use crossvs_sim::demo::{run_demo, DemoError, DemoOptions, VisualOptions};
+use crossvs_sim::demo::{
+    run_demo, DemoError, DemoOptions, EmulatedAutopilot, MavlinkEmulator, VisualOptions,
+};
 use crossvs_tick_record::TickRecord;
 use serde::Serialize;
 
@@ -60,6 +67,9 @@ pub struct E2eConfig {
     pub sim_bin: PathBuf,
     /// The vehicle flown.
     pub vehicle: E2eVehicle,
+    /// Also fly each rate through the MAVLink link: this `crossvs-mavlink-emu` binary
+    /// (built with its `iceoryx2` feature) as PX4, after the vehicle's runs of the rate.
+    pub mavlink_emulator: Option<PathBuf>,
     /// Also fly every rate from pixels: `crossvs-sim frames` renders the camera,
     /// `crossvs-perception run` detects the keypoints with this model (real inference in
     /// the loop), after the synthetic-perception runs of the same rate.
@@ -94,9 +104,9 @@ pub enum E2eError {
     /// A binary is missing.
     #[error(
         "{0:?} not found: build the demo's processes first (`cargo build --release -p \
-         crossvs-servo -p crossvs-sim -p crossvs-bebop --features \
-         crossvs-bebop/iceoryx2 --bins`) or pass --servo-bin / --sim-bin / \
-         --emulator-bin"
+         crossvs-servo -p crossvs-sim -p crossvs-bebop -p crossvs-mavlink --features \
+         crossvs-bebop/iceoryx2,crossvs-mavlink/iceoryx2 --bins`) or pass --servo-bin / \
+         --sim-bin / --emulator-bin / --mavlink-emulator-bin"
     )]
     MissingBinary(PathBuf),
     /// The keypoint model of `--visual` is missing.
@@ -133,6 +143,8 @@ pub struct E2eRun {
     pub rate_hz: f64,
     /// The Bebop link also sent a PCMD on each new set-point.
     pub pcmd_on_new_setpoint: bool,
+    /// Flown through the MAVLink link (the deliveries are set-point datagrams).
+    pub mavlink: bool,
     /// Keypoints from rendered frames through the network (else the synthetic perception).
     pub visual: bool,
     /// Ticks in the log.
@@ -221,6 +233,15 @@ pub fn run_folder(rate_hz: f64, pcmd_on_new_setpoint: bool) -> String {
     }
 }
 
+/// What one demo of the plan flies.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Planned {
+    rate_hz: f64,
+    early_pcmd: bool,
+    from_pixels: bool,
+    mavlink: bool,
+}
+
 /// Runs one demo per rate (two with the emulator) under `out/` ([`run_folder`]).
 pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> {
     let emulator = match &config.vehicle {
@@ -231,6 +252,7 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     for bin in [&config.servo_bin, &config.sim_bin]
         .into_iter()
         .chain(emulator)
+        .chain(config.mavlink_emulator.as_ref())
         .chain(perception)
     {
         if !bin.is_file() {
@@ -253,6 +275,14 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     let emulator_bin = match emulator {
         Some(p) => {
             let copy = bin_dir.join("crossvs-bebop-emu");
+            std::fs::copy(p, &copy).map_err(io(&copy))?;
+            Some(copy)
+        }
+        None => None,
+    };
+    let mavlink_bin = match &config.mavlink_emulator {
+        Some(p) => {
+            let copy = bin_dir.join("crossvs-mavlink-emu");
             std::fs::copy(p, &copy).map_err(io(&copy))?;
             Some(copy)
         }
@@ -285,18 +315,37 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
     } else {
         &[false]
     };
-    // From pixels: periodic PCMDs only, after the synthetic runs of the rate.
-    let mut plan: Vec<(f64, bool, bool)> = Vec::new();
+    // Then the MAVLink link, then from pixels (periodic PCMDs only), after the synthetic
+    // runs of the rate.
+    let mut plan: Vec<Planned> = Vec::new();
     for &rate_hz in &config.rates_hz {
-        plan.extend(variants.iter().map(|&early| (rate_hz, early, false)));
+        let planned = |early_pcmd, from_pixels, mavlink| Planned {
+            rate_hz,
+            early_pcmd,
+            from_pixels,
+            mavlink,
+        };
+        plan.extend(variants.iter().map(|&early| planned(early, false, false)));
+        if mavlink_bin.is_some() {
+            plan.push(planned(false, false, true));
+        }
         if visual.is_some() {
-            plan.push((rate_hz, false, true));
+            plan.push(planned(false, true, false));
         }
     }
-    for (rate_hz, early, from_pixels) in plan {
+    for p in plan {
+        let Planned {
+            rate_hz,
+            early_pcmd: early,
+            from_pixels,
+            mavlink,
+        } = p;
         let mut dir = out.join(run_folder(rate_hz, early));
         if from_pixels {
             dir = out.join(format!("{}-visual", run_folder(rate_hz, early)));
+        }
+        if mavlink {
+            dir = out.join(format!("{}-mavlink", run_folder(rate_hz, false)));
         }
         let scenario = if from_pixels {
             visual_scenario.clone()
@@ -311,9 +360,15 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         let options = DemoOptions {
             rate_hz: Some(rate_hz),
             duration_s: Some(config.duration_s),
-            vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess),
-            bebop_emulator: emulator_bin.clone(),
+            vehicle_process: matches!(config.vehicle, E2eVehicle::SimProcess) && !mavlink,
+            bebop_emulator: emulator_bin.clone().filter(|_| !mavlink),
             pcmd_on_new_setpoint: early,
+            mavlink_emulator: mavlink_bin.clone().filter(|_| mavlink).map(|binary| {
+                MavlinkEmulator {
+                    binary,
+                    autopilot: EmulatedAutopilot::Px4,
+                }
+            }),
             visual: if from_pixels { visual.clone() } else { None },
             ..DemoOptions::new(scenario, dir, prefix, servo_bin.clone(), sim_bin.clone())
         };
@@ -322,16 +377,20 @@ pub fn measure(config: &E2eConfig, out: &Path) -> Result<Vec<E2eRun>, E2eError> 
         let mut run = components(rate_hz, &log.records);
         run.pcmd_on_new_setpoint = early;
         run.visual = from_pixels;
+        run.mavlink = mavlink;
         runs.push(run);
     }
     let _ = std::fs::remove_dir_all(&bin_dir);
     Ok(runs)
 }
 
-/// "50 Hz", "50 Hz, early PCMD" for the `pcmd_on_new_setpoint` variant, "50 Hz, pixels"
-/// for a run from rendered frames.
+/// "50 Hz", "50 Hz, early PCMD" for the `pcmd_on_new_setpoint` variant, "50 Hz, MAVLink"
+/// through the MAVLink link, "50 Hz, pixels" for a run from rendered frames.
 pub fn run_label(r: &E2eRun) -> String {
     let mut label = format!("{} Hz", r.rate_hz);
+    if r.mavlink {
+        label.push_str(", MAVLink");
+    }
     if r.pcmd_on_new_setpoint {
         label.push_str(", early PCMD");
     }
@@ -345,6 +404,7 @@ pub fn run_label(r: &E2eRun) -> String {
 struct RunJson {
     rate_hz: f64,
     pcmd_on_new_setpoint: bool,
+    mavlink: bool,
     visual: bool,
     ticks: u64,
     frames: u64,
@@ -359,7 +419,16 @@ struct RunJson {
 }
 
 fn emulated(config: &E2eConfig) -> bool {
-    matches!(config.vehicle, E2eVehicle::BebopEmulator(_))
+    matches!(config.vehicle, E2eVehicle::BebopEmulator(_)) || config.mavlink_emulator.is_some()
+}
+
+/// The datagram a run's deliveries are: the Bebop's PCMD or MAVLink's set-point.
+fn datagram(r: &E2eRun) -> &'static str {
+    if r.mavlink {
+        "SET_POSITION_TARGET"
+    } else {
+        "PCMD"
+    }
 }
 
 /// Turns runs into the `e2e` section.
@@ -375,13 +444,21 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
             "crossvs-bebop-emu over ARSDK3/UDP (Bebop link, PCMD every 25 ms)"
         }
     };
+    let vehicle = if config.mavlink_emulator.is_some() {
+        format!(
+            "{vehicle}; MAVLink: crossvs-mavlink-emu as PX4 over MAVLink 2/UDP (MAVLink link, \
+             SET_POSITION_TARGET_LOCAL_NED with each tick)"
+        )
+    } else {
+        vehicle.to_string()
+    };
     let mut t = Table::new(
         format!(
             "frame capture -> servo command{}, multi-process demo (crossvs-servo run + \
              crossvs-sim keypoints over iceoryx2, 25 Hz keypoints; vehicle: {vehicle}), {:.0} s \
              per servo rate, from the flight log",
             if emulated(config) {
-                " -> PCMD datagram"
+                " -> set-point datagram (PCMD or SET_POSITION_TARGET_LOCAL_NED)"
             } else {
                 ""
             },
@@ -417,17 +494,14 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
             ("tick -> command (core)", r.frames, &r.tick_to_command),
             ("capture -> command", r.frames, &r.capture_to_command),
         ];
-        if emulated(config) {
-            rows.push((
-                "command -> PCMD sent",
-                r.frames_delivered,
-                &r.command_to_pcmd,
-            ));
-            rows.push((
-                "capture -> PCMD sent",
-                r.frames_delivered,
-                &r.capture_to_pcmd,
-            ));
+        let (command_to, capture_to) = (
+            format!("command -> {} sent", datagram(r)),
+            format!("capture -> {} sent", datagram(r)),
+        );
+        let emulated_run = r.mavlink || matches!(config.vehicle, E2eVehicle::BebopEmulator(_));
+        if emulated_run {
+            rows.push((command_to.as_str(), r.frames_delivered, &r.command_to_pcmd));
+            rows.push((capture_to.as_str(), r.frames_delivered, &r.capture_to_pcmd));
         }
         for (name, frames, h) in rows {
             let sum = h.summary();
@@ -444,6 +518,7 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
         json.push(RunJson {
             rate_hz: r.rate_hz,
             pcmd_on_new_setpoint: r.pcmd_on_new_setpoint,
+            mavlink: r.mavlink,
             visual: r.visual,
             ticks: r.ticks,
             frames: r.frames,
@@ -456,10 +531,11 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
             command_to_pcmd: r.command_to_pcmd.summary(),
             capture_to_pcmd: r.capture_to_pcmd.summary(),
         });
-        if emulated(config) && r.frames_delivered == 0 {
+        if emulated_run && r.frames_delivered == 0 {
             s.notes.push(format!(
-                "{}: no frame's command reached a PCMD (the servo held throughout?)",
-                run_label(r)
+                "{}: no frame's command reached a {} (the servo held throughout?)",
+                run_label(r),
+                datagram(r)
             ));
         }
     }
@@ -476,10 +552,16 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
                 "p99 ratio",
             ],
         );
-        for base in runs.iter().filter(|r| !r.pcmd_on_new_setpoint && !r.visual) {
+        let bebop = |r: &&E2eRun| !r.visual && !r.mavlink;
+        for base in runs
+            .iter()
+            .filter(bebop)
+            .filter(|r| !r.pcmd_on_new_setpoint)
+        {
             let Some(early) = runs
                 .iter()
-                .find(|r| r.pcmd_on_new_setpoint && !r.visual && r.rate_hz == base.rate_hz)
+                .filter(bebop)
+                .find(|r| r.pcmd_on_new_setpoint && r.rate_hz == base.rate_hz)
             else {
                 continue;
             };
@@ -502,7 +584,12 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
                 ratio(b.p99_ns, e.p99_ns),
             ]);
         }
-        s.tables.push(ratios);
+        if !ratios.rows.is_empty() {
+            s.tables.push(ratios);
+        }
+    }
+    if let Some(links) = link_table(runs) {
+        s.tables.push(links);
     }
     if !emulated(config) {
         s.notes.push(
@@ -519,6 +606,45 @@ pub fn section(config: &E2eConfig, runs: &[E2eRun]) -> Section {
     );
     s.results = serde_json::json!({ "runs": json });
     s
+}
+
+/// The two links side by side: capture -> set-point datagram through the Bebop link
+/// (periodic PCMDs) and through the MAVLink link, for each rate flown through both.
+fn link_table(runs: &[E2eRun]) -> Option<Table> {
+    let mut t = Table::new(
+        "capture -> set-point datagram sent: the Bebop link (a PCMD every 25 ms) against the \
+         MAVLink link (SET_POSITION_TARGET_LOCAL_NED with each tick), same rate, same run",
+        &[
+            "servo rate",
+            "Bebop p50",
+            "Bebop p99",
+            "MAVLink p50",
+            "MAVLink p99",
+            "command -> datagram p50, Bebop / MAVLink",
+        ],
+    );
+    for m in runs.iter().filter(|r| r.mavlink && !r.visual) {
+        let Some(b) = runs
+            .iter()
+            .find(|r| !r.mavlink && !r.visual && !r.pcmd_on_new_setpoint && r.rate_hz == m.rate_hz)
+        else {
+            continue;
+        };
+        let (bs, ms) = (b.capture_to_pcmd.summary(), m.capture_to_pcmd.summary());
+        t.push(vec![
+            format!("{} Hz", m.rate_hz),
+            format_ns(bs.p50_ns),
+            format_ns(bs.p99_ns),
+            format_ns(ms.p50_ns),
+            format_ns(ms.p99_ns),
+            format!(
+                "{} / {}",
+                format_ns(b.command_to_pcmd.summary().p50_ns),
+                format_ns(m.command_to_pcmd.summary().p50_ns)
+            ),
+        ]);
+    }
+    (!t.rows.is_empty()).then_some(t)
 }
 
 #[cfg(test)]
@@ -595,6 +721,58 @@ mod tests {
         assert_eq!(r.command_to_pcmd.summary().max_ns, 560);
         assert_eq!(r.capture_to_pcmd.summary().min_ns, 1_000);
         assert_eq!(r.capture_to_pcmd.summary().max_ns, 1_100);
+    }
+
+    #[test]
+    fn the_mavlink_runs_stand_beside_the_bebop_runs_of_the_same_rate() {
+        let run = |mavlink: bool, early: bool, sent: u64| {
+            let mut r = E2eRun {
+                rate_hz: 50.0,
+                mavlink,
+                pcmd_on_new_setpoint: early,
+                frames_delivered: 1,
+                ..E2eRun::default()
+            };
+            r.capture_to_pcmd.record(sent);
+            r.command_to_pcmd.record(sent / 4);
+            r
+        };
+        let runs = [
+            run(false, false, 32_000_000),
+            run(false, true, 24_000_000),
+            run(true, false, 22_000_000),
+        ];
+        assert_eq!(run_label(&runs[2]), "50 Hz, MAVLink");
+        let config = E2eConfig {
+            rates_hz: vec![50.0],
+            duration_s: 1.0,
+            servo_bin: "s".into(),
+            sim_bin: "m".into(),
+            vehicle: E2eVehicle::BebopEmulator("b".into()),
+            mavlink_emulator: Some("e".into()),
+            visual: None,
+        };
+        let s = section(&config, &runs);
+        let text = s.to_text();
+        assert!(
+            text.contains("capture -> SET_POSITION_TARGET sent"),
+            "{text}"
+        );
+        assert!(text.contains("capture -> PCMD sent"), "{text}");
+        // The periodic-against-early table compares Bebop runs only; the links' table puts
+        // the periodic Bebop run beside the MAVLink one.
+        let links = s.tables.last().unwrap();
+        assert!(links.title.contains("MAVLink link"), "{}", links.title);
+        assert_eq!(links.rows.len(), 1);
+        assert_eq!(links.rows[0][0], "50 Hz");
+        assert_eq!(
+            links.rows[0][1],
+            format_ns(runs[0].capture_to_pcmd.summary().p50_ns)
+        );
+        assert_eq!(
+            links.rows[0][3],
+            format_ns(runs[2].capture_to_pcmd.summary().p50_ns)
+        );
     }
 
     #[test]

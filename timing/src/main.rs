@@ -189,6 +189,14 @@ struct E2eArgs {
     /// this one).
     #[arg(long)]
     emulator_bin: Option<PathBuf>,
+    /// The crossvs-mavlink-emu binary, built with `--features iceoryx2` (default: next to
+    /// this one): with the Bebop emulator, each rate also flies it (as PX4) through the
+    /// MAVLink link, beside the Bebop link's runs.
+    #[arg(long)]
+    mavlink_emulator_bin: Option<PathBuf>,
+    /// Leave the MAVLink link's runs out.
+    #[arg(long)]
+    no_mavlink: bool,
     /// Also fly every rate from pixels (rendered frames, `crossvs-perception run` with the
     /// keypoint network), beside the synthetic-perception runs of the same invocation.
     #[arg(long)]
@@ -240,6 +248,10 @@ struct AllArgs {
     /// next to this one).
     #[arg(long)]
     emulator_bin: Option<PathBuf>,
+    /// The crossvs-mavlink-emu binary for `e2e`, built with `--features iceoryx2`
+    /// (default: next to this one).
+    #[arg(long)]
+    mavlink_emulator_bin: Option<PathBuf>,
     /// More recorded flight logs for `core` to replay (besides the ones `e2e` records).
     #[arg(long = "log")]
     logs: Vec<PathBuf>,
@@ -453,6 +465,13 @@ fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
                     .unwrap_or_else(|| dir.join("crossvs-bebop-emu")),
             ),
         },
+        mavlink_emulator: (matches!(args.vehicle, E2eVehicleArg::BebopEmulator)
+            && !args.no_mavlink)
+            .then(|| {
+                args.mavlink_emulator_bin
+                    .clone()
+                    .unwrap_or_else(|| dir.join("crossvs-mavlink-emu"))
+            }),
         visual: args.visual.then(|| e2e::E2eVisual {
             perception_bin: args
                 .perception_bin
@@ -474,10 +493,18 @@ fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
                 ));
             }
             if r.frames_delivered > 0 {
-                series.push((format!("{label}: capture -> PCMD"), &r.capture_to_pcmd));
+                let datagram = if r.mavlink { "set-point" } else { "PCMD" };
+                series.push((
+                    format!("{label}: capture -> {datagram}"),
+                    &r.capture_to_pcmd,
+                ));
             }
         }
-        plot::plot_distributions(path, "frame capture -> servo command -> PCMD", &series)
+        plot::plot_distributions(
+            path,
+            "frame capture -> servo command -> PCMD / MAVLink set-point",
+            &series,
+        )
     });
     emit(section, out)
 }
@@ -514,6 +541,8 @@ fn run_all(args: &AllArgs, out: &Path) -> anyhow::Result<()> {
         sim_bin: args.sim_bin.clone(),
         vehicle: E2eVehicleArg::BebopEmulator,
         emulator_bin: args.emulator_bin.clone(),
+        mavlink_emulator_bin: args.mavlink_emulator_bin.clone(),
+        no_mavlink: false,
         visual: false,
         perception_bin: None,
         model: PathBuf::from("perception_proc/models/car_keypoints.onnx"),

@@ -78,9 +78,11 @@ fn radio_lost_mid_flight_the_failsafe_holds_the_link_says_so_and_comes_back() {
         "COM_OF_LOSS_T is 1 s: {to_hold}"
     );
     assert!(to_hover < 4.0);
+    // heartbeat_timeout is 1.5 s after the last heartbeat heard, which came (at 1 Hz) up
+    // to 1 s before the radio went off; the test's loop looks every 33 ms.
     assert!(
-        (1.4..2.0).contains(&down_s),
-        "heartbeat_timeout is 1.5 s: {down_s}"
+        (0.45..1.6).contains(&down_s),
+        "heartbeat_timeout is 1.5 s after the last heartbeat: {down_s}"
     );
     assert_eq!(hold.count("failsafes"), 1);
     // The radio comes back: the link is up again, the vehicle hovers in Hold, which is not
