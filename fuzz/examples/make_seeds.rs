@@ -295,5 +295,94 @@ fn main() {
         )
         .as_bytes(),
     );
+    mavlink_seeds();
     println!("seeds written to {}", root().join("fuzz/seeds").display());
+}
+
+/// One `mavlink_link` chunk: `op`, the length, the bytes.
+fn mavlink_chunk(seed: &mut Vec<u8>, op: u8, bytes: &[u8]) {
+    seed.push(op);
+    seed.extend_from_slice(&(bytes.len() as u16).to_le_bytes());
+    seed.extend_from_slice(bytes);
+}
+
+/// What the emulated autopilot (`crossvs_mavlink::emu`, sans-IO) sends a companion for 0.6 s
+/// after being armed, as PX4 (ODOMETRY and LOCAL_POSITION_NED + ATTITUDE) and as ArduPilot
+/// (LOCAL_POSITION_NED + ATTITUDE): 20 ms datagrams with servo set-points between them; the
+/// same bytes as a serial stream in 61-byte chunks; and signed, with fixed signature
+/// timestamps and zero signatures (a real signature's timestamp would make the seed differ
+/// per run and be refused as a replay a minute later anyway; the fuzzer cannot forge one).
+fn mavlink_seeds() {
+    use crossvs_mavlink::autopilot::Autopilot;
+    use crossvs_mavlink::codec::dialect::{MavCmd, COMMAND_LONG_DATA};
+    use crossvs_mavlink::codec::{Encoder, MavMessage, SigningKey};
+    use crossvs_mavlink::emu::{EmuConfig, OdometryStreams, Source, Streams, Vehicle};
+    let key = SigningKey {
+        key: [0x42; 32],
+        link_id: 0,
+        allow_unsigned: false,
+    };
+    let cases = [
+        ("px4", Autopilot::Px4, OdometryStreams::Both),
+        ("ardupilot", Autopilot::ArduPilot, OdometryStreams::LocalPosition),
+    ];
+    for (name, autopilot, odometry) in cases {
+        let config = EmuConfig {
+            autopilot,
+            ..EmuConfig::default()
+        };
+        let mut v = Vehicle::new(config, ModelParams::default(), [0.0; 3], 0.3, 100.0);
+        v.set_streams(Streams::new(odometry, 50.0));
+        let mut plain = Encoder::new(1, 1, None);
+        let mut signing = Encoder::new(1, 1, Some(key));
+        let (mut udp, mut signed, mut stream) = (Vec::new(), Vec::new(), Vec::new());
+        let mut timestamp: u64 = 1 << 47;
+        for step in 0..30 {
+            let mut out = Vec::new();
+            if step == 5 {
+                let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    param1: 1.0,
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    target_system: 1,
+                    target_component: 1,
+                    ..Default::default()
+                });
+                let companion = Source {
+                    system_id: 1,
+                    component_id: 191,
+                };
+                v.handle(companion, &arm, &mut out);
+            }
+            v.step(0.02);
+            v.telemetry(&mut out);
+            out.extend(v.take_texts());
+            let (mut dg, mut sdg) = (Vec::new(), Vec::new());
+            for m in &out {
+                plain.encode(m, &mut dg);
+                let at = sdg.len();
+                let n = signing.encode(m, &mut sdg);
+                let frame = &mut sdg[at..at + n];
+                frame[n - 12..n - 6].copy_from_slice(&timestamp.to_le_bytes()[..6]);
+                frame[n - 6..].fill(0);
+                timestamp += 1;
+            }
+            mavlink_chunk(&mut udp, 4 << 2, &dg);
+            mavlink_chunk(&mut signed, (4 << 2) | 2, &sdg);
+            stream.extend_from_slice(&dg);
+            if step % 10 == 0 {
+                let sp: Vec<u8> = [0.5f32, 0.1, -0.2, 0.3]
+                    .iter()
+                    .flat_map(|x| x.to_le_bytes())
+                    .collect();
+                mavlink_chunk(&mut udp, 3, &sp);
+            }
+        }
+        write("mavlink_link", &format!("{name}_udp"), &udp);
+        write("mavlink_link", &format!("{name}_signed"), &signed);
+        let mut serial = Vec::new();
+        for chunk in stream.chunks(61) {
+            mavlink_chunk(&mut serial, (1 << 2) | 1, chunk);
+        }
+        write("mavlink_link", &format!("{name}_serial"), &serial);
+    }
 }
