@@ -10,5 +10,4 @@ pub mod handshake;
 pub mod message;
 pub mod session;
 pub mod tracking;
-#[cfg(feature = "iceoryx2")]
 pub mod truth;

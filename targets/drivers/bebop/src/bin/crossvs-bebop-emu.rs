@@ -220,23 +220,8 @@ fn main() -> Result<()> {
             .map_err(|e| format!("{}: {e}", path.display()))?,
         None => ModelParams::default(),
     };
-    #[cfg(feature = "iceoryx2")]
-    let truth = if args.iceoryx2 {
-        Some(crossvs_bebop::truth::TruthPublisher::new(
-            &args.ground_truth_service,
-        )?)
-    } else {
-        None
-    };
-    #[cfg(not(feature = "iceoryx2"))]
-    if args.iceoryx2 {
-        return Err(format!(
-            "built without the `iceoryx2` feature, cannot publish on {}: rebuild with \
-             --features iceoryx2",
-            args.ground_truth_service
-        )
-        .into());
-    }
+    let truth =
+        crossvs_bebop::truth::TruthPublisher::open_if(args.iceoryx2, &args.ground_truth_service)?;
 
     // SAFETY: the handler is an extern "C" fn that only touches an atomic.
     if unsafe {
@@ -371,7 +356,6 @@ fn main() -> Result<()> {
                     let _ = c.session.send_message(now_ns, &ev, &mut out);
                 }
             }
-            #[cfg(feature = "iceoryx2")]
             if let Some(t) = truth.as_ref() {
                 let p = c.drone.pose();
                 let sample = shm_schemas::GroundTruthPose {

@@ -194,23 +194,8 @@ fn main() -> Result<()> {
         }),
         None => None,
     };
-    #[cfg(feature = "iceoryx2")]
-    let truth = if args.iceoryx2 {
-        Some(crossvs_bebop::truth::TruthPublisher::new(
-            &args.ground_truth_service,
-        )?)
-    } else {
-        None
-    };
-    #[cfg(not(feature = "iceoryx2"))]
-    if args.iceoryx2 {
-        return Err(format!(
-            "built without the `iceoryx2` feature, cannot publish on {}: rebuild with \
-             --features iceoryx2",
-            args.ground_truth_service
-        )
-        .into());
-    }
+    let truth =
+        crossvs_bebop::truth::TruthPublisher::open_if(args.iceoryx2, &args.ground_truth_service)?;
     // SAFETY: the handler is an extern "C" fn that only touches an atomic.
     if unsafe {
         libc::signal(
@@ -272,7 +257,6 @@ fn main() -> Result<()> {
     let physics_dt = Duration::from_secs_f64(1.0 / args.physics_hz);
     let mut next_physics = t0;
     let mut last_step = t0;
-    #[cfg(feature = "iceoryx2")]
     let mut seq: u64 = 0;
     let mut rx = vec![0u8; 65_536];
     let mut frames = Vec::new();
@@ -341,7 +325,6 @@ fn main() -> Result<()> {
                     truth_log = None;
                 }
             }
-            #[cfg(feature = "iceoryx2")]
             if let Some(t) = truth.as_ref() {
                 let p = vehicle.pose();
                 let sample = shm_schemas::GroundTruthPose {

@@ -66,20 +66,31 @@ pub(super) fn start_emulator(
 ) -> Result<(ManagedChild, u16), DemoError> {
     let mut c = emulator_command(binary, scenario, ground_truth_service);
     c.arg("--pose-log").arg(out.join("emulator_pose.csv"));
-    let log = out.join("emulator.log");
-    let mut child = ManagedChild::spawn("crossvs-bebop-emu", c, &log)?;
+    spawn_until_port("crossvs-bebop-emu", c, &out.join("emulator.log"), "tcp=")
+}
+
+/// Spawns the emulator `name` logging to `log` and waits for its ready line, the word
+/// `<key><port>` (`tcp=`, `udp=`), in that log; returns it with the port. Fails when it
+/// exits first or says nothing within [`EMULATOR_READY_TIMEOUT`].
+pub(super) fn spawn_until_port(
+    name: &str,
+    command: Command,
+    log: &Path,
+    key: &str,
+) -> Result<(ManagedChild, u16), DemoError> {
+    let mut child = ManagedChild::spawn(name, command, log)?;
     let t0 = Instant::now();
     while t0.elapsed() < EMULATOR_READY_TIMEOUT {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let text = std::fs::read_to_string(log).unwrap_or_default();
         let port = text
             .split_whitespace()
-            .find_map(|w| w.strip_prefix("tcp="))
+            .find_map(|w| w.strip_prefix(key))
             .and_then(|p| p.parse().ok());
         if let Some(port) = port {
             return Ok((child, port));
         }
         if let Some(status) = child.exited() {
-            return Err(child.failure("crossvs-bebop-emu", status));
+            return Err(child.failure(name, status));
         }
         std::thread::sleep(Duration::from_millis(20));
     }

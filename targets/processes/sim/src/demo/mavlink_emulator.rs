@@ -105,24 +105,7 @@ pub(super) fn start_mavlink_emulator(
 ) -> Result<(ManagedChild, u16), DemoError> {
     let mut c = mavlink_emulator_command(emulator, scenario, ground_truth_service);
     c.arg("--truth-log").arg(out.join("emulator_truth.jsonl"));
-    let log = out.join("emulator.log");
-    let mut child = ManagedChild::spawn("crossvs-mavlink-emu", c, &log)?;
-    let t0 = Instant::now();
-    while t0.elapsed() < EMULATOR_READY_TIMEOUT {
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        let port = text
-            .split_whitespace()
-            .find_map(|w| w.strip_prefix("udp="))
-            .and_then(|p| p.parse().ok());
-        if let Some(port) = port {
-            return Ok((child, port));
-        }
-        if let Some(status) = child.exited() {
-            return Err(child.failure("crossvs-mavlink-emu", status));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Err(DemoError::EmulatorNotReady(EMULATOR_READY_TIMEOUT))
+    spawn_until_port("crossvs-mavlink-emu", c, &out.join("emulator.log"), "udp=")
 }
 
 #[cfg(test)]
