@@ -628,6 +628,50 @@ pub fn read_log_without_gaps(path: &Path) -> crossvs_servo::flightlog::LogConten
     log
 }
 
+/// A vehicle-link outage as a flight log saw it (the radio off at `t_off_ns`, on again at
+/// `t_on_ns`).
+pub struct LinkOutage<'a> {
+    /// The first tick at or after the radio went off with the link's state failed.
+    pub lost: &'a crossvs_tick_record::TickRecord,
+    /// The first tick at or after the radio came back with the link's state good again.
+    pub back: &'a crossvs_tick_record::TickRecord,
+}
+
+/// Finds the outage in `records` and checks the servo's side of it: the link is seen
+/// failed after the radio goes off, every tick with it failed holds for an invalid vehicle
+/// state, and the link is good again within 2 s of the radio.
+pub fn link_outage(
+    records: &[crossvs_tick_record::TickRecord],
+    t_off_ns: u64,
+    t_on_ns: u64,
+) -> LinkOutage<'_> {
+    use crossvs_servo_host::LINK_STATE_FAILED;
+    let down = |r: &&crossvs_tick_record::TickRecord| r.link_flags & LINK_STATE_FAILED != 0;
+    let lost = records
+        .iter()
+        .filter(|r| r.now_ns >= t_off_ns)
+        .find(down)
+        .expect("the servo never saw the link down");
+    for r in records.iter().filter(down) {
+        assert_eq!(r.outputs.command.hold, 1, "tick {} not holding", r.tick);
+        assert_eq!(
+            r.outputs.hold_reason,
+            firmware_core::servo::HoldReason::InvalidVehicleState as u32
+        );
+    }
+    let back = records
+        .iter()
+        .filter(|r| r.now_ns >= t_on_ns)
+        .find(|r| r.link_flags & LINK_STATE_FAILED == 0)
+        .expect("the link never came back");
+    let reconnect_ns = back.now_ns - t_on_ns;
+    assert!(
+        reconnect_ns < 2_000_000_000,
+        "link back after {reconnect_ns} ns"
+    );
+    LinkOutage { lost, back }
+}
+
 /// `(ticks, records, dropped)` from `crossvs-servo run`'s last line ("stopped after N ticks
 /// ... flight log P: R records, D dropped").
 pub fn servo_summary(output: &str) -> Option<(u64, u64, u64)> {

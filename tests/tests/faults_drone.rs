@@ -8,9 +8,9 @@
 use std::time::Duration;
 
 use crossvs_clock::monotonic_ns;
-use crossvs_servo_host::LINK_STATE_FAILED;
-use crossvs_tests::{read_log_without_gaps, read_truth, Flight, TruthStep};
-use firmware_core::servo::HoldReason;
+use crossvs_tests::{
+    link_outage, read_log_without_gaps, read_truth, Flight, LinkOutage, TruthStep,
+};
 
 /// Speed under which the drone counts as hovering, m/s.
 const HOVER_SPEED_M_S: f64 = 0.1;
@@ -153,36 +153,15 @@ fn drone_link_lost_the_drone_hovers_and_the_link_is_back_within_2_s() {
     assert!(log.end.is_complete(), "{}", log.end);
     assert_eq!((log.records.len() as u64, records), (ticks, ticks));
     let recs = &log.records;
-    let down = |r: &&crossvs_tick_record::TickRecord| r.link_flags & LINK_STATE_FAILED != 0;
     // Lost: the link's state fails (no data for link_timeout_ms = 1 s, or odometry older
     // than state_timeout_s = 1 s); every such tick holds.
-    let lost = recs
-        .iter()
-        .filter(|r| r.now_ns >= t_off)
-        .find(down)
-        .expect("the servo never saw the link down");
-    for r in recs.iter().filter(down) {
-        assert_eq!(r.outputs.command.hold, 1, "tick {} not holding", r.tick);
-        assert_eq!(
-            r.outputs.hold_reason,
-            HoldReason::InvalidVehicleState as u32
-        );
-    }
-    let back = recs
-        .iter()
-        .filter(|r| r.now_ns >= t_on)
-        .find(|r| r.link_flags & LINK_STATE_FAILED == 0)
-        .expect("the link never came back");
+    let LinkOutage { lost, back } = link_outage(recs, t_off, t_on);
     let moving = recs
         .iter()
         .filter(|r| r.now_ns >= back.now_ns)
         .find(|r| r.outputs.command.hold == 0)
         .expect("the servo never moved again");
     let reconnect_ns = back.now_ns - t_on;
-    assert!(
-        reconnect_ns < 2_000_000_000,
-        "link back after {reconnect_ns} ns"
-    );
     println!(
         "radio out 3 s mid-flight: PCMD hover (watchdog) {:.0} ms, horizontal speed < \
          {HOVER_SPEED_M_S} m/s {:.0} ms after the loss; the servo saw the link down {:.0} ms \

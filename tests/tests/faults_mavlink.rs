@@ -10,12 +10,11 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use crossvs_clock::monotonic_ns;
-use crossvs_servo_host::LINK_STATE_FAILED;
 use crossvs_tests::{
-    binaries, read_log_without_gaps, servo_config, spawn_keypoints, spawn_servo_run, temp_dir,
-    unique_prefix, workspace_root, write_config, write_scenario, Proc, TelemetryWatch,
+    binaries, link_outage, read_log_without_gaps, servo_config, spawn_keypoints, spawn_servo_run,
+    temp_dir, unique_prefix, workspace_root, write_config, write_scenario, LinkOutage, Proc,
+    TelemetryWatch,
 };
-use firmware_core::servo::HoldReason;
 
 /// Speed under which the vehicle counts as hovering, m/s.
 const HOVER_SPEED_M_S: f64 = 0.1;
@@ -253,31 +252,10 @@ fn radio_lost_mid_flight_the_failsafe_holds_the_servo_holds_and_the_link_comes_b
     assert!(log.end.is_complete(), "{}", log.end);
     assert_eq!((log.records.len() as u64, records), (ticks, ticks));
     let recs = &log.records;
-    let down = |r: &&crossvs_tick_record::TickRecord| r.link_flags & LINK_STATE_FAILED != 0;
     // Lost: the odometry older than state_timeout_s (0.2 s), then no heartbeat for 1.5 s
     // (the link down); every such tick holds.
-    let lost = recs
-        .iter()
-        .filter(|r| r.now_ns >= t_off)
-        .find(down)
-        .expect("the servo never saw the link down");
-    for r in recs.iter().filter(down) {
-        assert_eq!(r.outputs.command.hold, 1, "tick {} not holding", r.tick);
-        assert_eq!(
-            r.outputs.hold_reason,
-            HoldReason::InvalidVehicleState as u32
-        );
-    }
-    let back = recs
-        .iter()
-        .filter(|r| r.now_ns >= t_on)
-        .find(|r| r.link_flags & LINK_STATE_FAILED == 0)
-        .expect("the link never came back");
+    let LinkOutage { lost, back } = link_outage(recs, t_off, t_on);
     let reconnect_ns = back.now_ns - t_on;
-    assert!(
-        reconnect_ns < 2_000_000_000,
-        "link back after {reconnect_ns} ns"
-    );
     // Back, the vehicle is in Hold: not the servo's to fly, every tick holds.
     assert!(recs
         .iter()

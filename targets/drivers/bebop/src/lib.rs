@@ -5,6 +5,7 @@
 pub mod client;
 pub mod convert;
 pub mod emu;
+pub mod emu_args;
 pub mod frame;
 pub mod handshake;
 pub mod message;

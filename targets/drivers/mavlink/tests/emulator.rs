@@ -6,28 +6,11 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{clock, link_config, Emu};
+use common::{clock, fly, link_config, Emu};
 use crossvs_config::mavlink::OdometrySource;
 use crossvs_mavlink::vehicle::MavlinkVehicle;
 use crossvs_servo_host::VehicleLink;
-use shm_schemas::{vehicle_flags, CommandFrame, VelocityCommand};
-
-/// Sends `v` (FLU body velocity, yaw rate) through the servo's interface at 30 Hz for
-/// `seconds`.
-fn fly(vehicle: &mut MavlinkVehicle, v: [f64; 4], seconds: f64) {
-    let t0 = Instant::now();
-    while t0.elapsed().as_secs_f64() < seconds {
-        let now = crossvs_clock::monotonic_ns();
-        let c = VelocityCommand::new(
-            now,
-            CommandFrame::Body,
-            [v[0], v[1], v[2]],
-            [0.0, 0.0, v[3]],
-        );
-        vehicle.send(&c).expect("send");
-        std::thread::sleep(Duration::from_millis(33));
-    }
-}
+use shm_schemas::vehicle_flags;
 
 fn within(measured: f64, wanted: f64, fraction: f64) -> bool {
     (measured - wanted).abs() <= fraction * wanted.abs()

@@ -8,33 +8,17 @@
 mod common;
 
 use std::collections::HashMap;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{clock, link_config, read_truth, result_line, run_python, temp_path, Emu, Tap, Truth};
+use common::{
+    clock, fly, link_config, read_truth, result_line, run_python, temp_path, Emu, Tap, Truth,
+};
 use crossvs_config::mavlink::MavlinkSigningToml;
 use crossvs_mavlink::codec::{load_key, Decoder, Frame, MavMessage, SigningKey};
 use crossvs_mavlink::vehicle::MavlinkVehicle;
 use crossvs_servo_host::VehicleLink;
 use mavlink::Message as _;
 use serde_json::Value;
-use shm_schemas::{CommandFrame, VelocityCommand};
-
-/// Sends `v` (FLU body velocity, yaw rate) at 30 Hz for `seconds`.
-fn fly(vehicle: &mut MavlinkVehicle, v: [f64; 4], seconds: f64) {
-    let t0 = Instant::now();
-    while t0.elapsed().as_secs_f64() < seconds {
-        let now = crossvs_clock::monotonic_ns();
-        let c = VelocityCommand::new(
-            now,
-            CommandFrame::Body,
-            [v[0], v[1], v[2]],
-            [0.0, 0.0, v[3]],
-        );
-        vehicle.send(&c).expect("send");
-        let _ = vehicle.state(now);
-        std::thread::sleep(Duration::from_millis(33));
-    }
-}
 
 /// A JSON number (pymavlink's non-finite floats come as the strings "nan", "inf", "-inf").
 fn num(v: &Value) -> f64 {

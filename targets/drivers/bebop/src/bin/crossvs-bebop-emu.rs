@@ -12,7 +12,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use crossvs_bebop::emu::{Drone, ModelParams};
+use crossvs_bebop::emu::Drone;
+use crossvs_bebop::emu_args::VehicleArgs;
 use crossvs_bebop::handshake::{
     object_end, ConnectRequest, ConnectResponse, MAX_HANDSHAKE_LEN, STATUS_BUSY, STATUS_OK,
 };
@@ -46,18 +47,6 @@ struct Args {
     /// A controller silent for this long may be replaced by another one, ms.
     #[arg(long, default_value_t = 2000)]
     busy_timeout_ms: u64,
-    /// Start position in the world frame (x north, y west, z up), m.
-    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], default_values_t = [0.0, 0.0, 0.0], allow_negative_numbers = true)]
-    start: Vec<f64>,
-    /// Start heading in the world frame, degrees counter-clockwise from north (x).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    start_yaw_deg: f64,
-    /// Battery at start, percent.
-    #[arg(long, default_value_t = 100.0)]
-    battery: f64,
-    /// Flight model constants as TOML (fields of `ModelParams`; missing ones default).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// Write the true pose to this CSV file (50 Hz; `-` for stdout).
     #[arg(long)]
     pose_log: Option<PathBuf>,
@@ -66,16 +55,9 @@ struct Args {
     /// stamped with CLOCK_MONOTONIC (fields: `truth_record`).
     #[arg(long)]
     truth_log: Option<PathBuf>,
-    /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
-    #[cfg_attr(
-        not(feature = "iceoryx2"),
-        doc = "This build lacks feature `iceoryx2`."
-    )]
-    #[arg(long)]
-    iceoryx2: bool,
-    /// iceoryx2 service of the true pose (a run's `<prefix>/sim/ground_truth`).
-    #[arg(long, default_value = shm_schemas::GROUND_TRUTH_SERVICE)]
-    ground_truth_service: String,
+    /// The simulated vehicle.
+    #[command(flatten)]
+    vehicle: VehicleArgs,
 }
 
 /// The radio is off (SIGUSR1 toggles it): no datagram in or out, no handshake answered.
@@ -215,13 +197,8 @@ fn main() -> Result<()> {
     if !(args.physics_hz >= 10.0 && args.physics_hz <= 2000.0) {
         return Err("--physics-hz must be in [10, 2000]".into());
     }
-    let params = match &args.model {
-        Some(path) => toml::from_str::<ModelParams>(&std::fs::read_to_string(path)?)
-            .map_err(|e| format!("{}: {e}", path.display()))?,
-        None => ModelParams::default(),
-    };
-    let truth =
-        crossvs_bebop::truth::TruthPublisher::open_if(args.iceoryx2, &args.ground_truth_service)?;
+    let params = args.vehicle.model_params()?;
+    let truth = args.vehicle.truth_publisher()?;
 
     // SAFETY: the handler is an extern "C" fn that only touches an atomic.
     if unsafe {
@@ -239,9 +216,9 @@ fn main() -> Result<()> {
     let tcp_port = tcp.local_addr()?.port();
     udp.set_read_timeout(Some(Duration::from_millis(2)))?;
 
-    let start = [args.start[0], args.start[1], args.start[2]];
+    let v = &args.vehicle;
     let core = Arc::new(Mutex::new(Core {
-        drone: Drone::new(params, start, args.start_yaw_deg.to_radians(), args.battery),
+        drone: Drone::new(params, v.start_m(), v.start_yaw_deg.to_radians(), v.battery),
         session: Session::new(Role::Drone),
         controller: None,
     }));

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
-use crossvs_bebop::emu::ModelParams;
+use crossvs_bebop::emu_args::VehicleArgs;
 use crossvs_clock::monotonic_ns;
 use crossvs_mavlink::autopilot::Autopilot;
 use crossvs_mavlink::codec::{load_key, Decoder, Encoder, SigningKey};
@@ -75,19 +75,6 @@ struct Args {
     /// PX4 MIS_TAKEOFF_ALT, m.
     #[arg(long, default_value_t = 2.5)]
     takeoff_altitude_m: f64,
-    /// Start position in the world frame (x north, y west, z up), m: the local frame's
-    /// origin.
-    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], default_values_t = [0.0, 0.0, 0.0], allow_negative_numbers = true)]
-    start: Vec<f64>,
-    /// Start heading in the world frame, degrees counter-clockwise from north (x).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    start_yaw_deg: f64,
-    /// Battery at start, percent.
-    #[arg(long, default_value_t = 100.0)]
-    battery: f64,
-    /// Flight model constants as TOML (fields of `crossvs_bebop::emu::ModelParams`).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// MAVLink 2 signing key (64 hex digits or 32 bytes): outgoing frames signed,
     /// unsigned or wrongly signed incoming frames refused and counted.
     #[arg(long)]
@@ -99,16 +86,9 @@ struct Args {
     /// CLOCK_MONOTONIC (fields: see `truth_record`).
     #[arg(long)]
     truth_log: Option<PathBuf>,
-    /// Publish the true pose as `GroundTruthPose` on iceoryx2 (needs the `iceoryx2` feature).
-    #[cfg_attr(
-        not(feature = "iceoryx2"),
-        doc = "This build lacks feature `iceoryx2`."
-    )]
-    #[arg(long)]
-    iceoryx2: bool,
-    /// iceoryx2 service of the true pose (a run's `<prefix>/sim/ground_truth`).
-    #[arg(long, default_value = shm_schemas::GROUND_TRUTH_SERVICE)]
-    ground_truth_service: String,
+    /// The simulated vehicle.
+    #[command(flatten)]
+    vehicle: VehicleArgs,
 }
 
 /// The radio is off (SIGUSR1 toggles it).
@@ -181,11 +161,7 @@ fn main() -> Result<()> {
     if !(args.odometry_hz >= 1.0 && args.odometry_hz <= args.physics_hz) {
         return Err("--odometry-hz must be in [1, --physics-hz]".into());
     }
-    let params = match &args.model {
-        Some(path) => toml::from_str::<ModelParams>(&std::fs::read_to_string(path)?)
-            .map_err(|e| format!("{}: {e}", path.display()))?,
-        None => ModelParams::default(),
-    };
+    let params = args.vehicle.model_params()?;
     let signing = match &args.signing_key {
         Some(path) => Some(SigningKey {
             key: load_key(path)?,
@@ -194,8 +170,7 @@ fn main() -> Result<()> {
         }),
         None => None,
     };
-    let truth =
-        crossvs_bebop::truth::TruthPublisher::open_if(args.iceoryx2, &args.ground_truth_service)?;
+    let truth = args.vehicle.truth_publisher()?;
     // SAFETY: the handler is an extern "C" fn that only touches an atomic.
     if unsafe {
         libc::signal(
@@ -217,13 +192,13 @@ fn main() -> Result<()> {
         takeoff_altitude_m: args.takeoff_altitude_m,
         ..EmuConfig::default()
     };
-    let start = [args.start[0], args.start[1], args.start[2]];
+    let v = &args.vehicle;
     let mut vehicle = Vehicle::new(
         config,
         params,
-        start,
-        args.start_yaw_deg.to_radians(),
-        args.battery,
+        v.start_m(),
+        v.start_yaw_deg.to_radians(),
+        v.battery,
     );
     vehicle.set_streams(Streams::new(
         match args.odometry {

@@ -21,12 +21,38 @@ struct Param {
     name: &'static str,
     kind: MavParamType,
     get: fn(&EmuConfig) -> f64,
-    /// None: read only. False: the value is refused.
-    set: Option<fn(&mut EmuConfig, f64) -> bool>,
+    set: Access,
 }
 
-fn in_range(v: f64, lo: f64, hi: f64) -> bool {
-    v.is_finite() && (lo..=hi).contains(&v)
+/// How a `PARAM_SET` writes a parameter.
+enum Access {
+    /// Not at all.
+    ReadOnly,
+    /// A float field, taking finite values within `lo..=hi`.
+    Range {
+        field: fn(&mut EmuConfig) -> &mut f64,
+        lo: f64,
+        hi: f64,
+    },
+    /// A setter that says whether it took the value.
+    Custom(fn(&mut EmuConfig, f64) -> bool),
+}
+
+impl Access {
+    /// Writes `value`; false when it is refused.
+    fn write(&self, config: &mut EmuConfig, value: f64) -> bool {
+        match *self {
+            Access::ReadOnly => false,
+            Access::Range { field, lo, hi } => {
+                let ok = value.is_finite() && (lo..=hi).contains(&value);
+                if ok {
+                    *field(config) = value;
+                }
+                ok
+            }
+            Access::Custom(set) => set(config, value),
+        }
+    }
 }
 
 const PX4: [Param; 6] = [
@@ -34,31 +60,27 @@ const PX4: [Param; 6] = [
         name: "MIS_TAKEOFF_ALT",
         kind: MavParamType::MAV_PARAM_TYPE_REAL32,
         get: |c| c.takeoff_altitude_m,
-        set: Some(|c, v| {
-            let ok = in_range(v, 0.5, 100.0);
-            if ok {
-                c.takeoff_altitude_m = v;
-            }
-            ok
-        }),
+        set: Access::Range {
+            field: |c| &mut c.takeoff_altitude_m,
+            lo: 0.5,
+            hi: 100.0,
+        },
     },
     Param {
         name: "COM_OF_LOSS_T",
         kind: MavParamType::MAV_PARAM_TYPE_REAL32,
         get: |c| c.offboard_loss_s,
-        set: Some(|c, v| {
-            let ok = in_range(v, 0.0, 60.0);
-            if ok {
-                c.offboard_loss_s = v;
-            }
-            ok
-        }),
+        set: Access::Range {
+            field: |c| &mut c.offboard_loss_s,
+            lo: 0.0,
+            hi: 60.0,
+        },
     },
     Param {
         name: "COM_OBL_RC_ACT",
         kind: MavParamType::MAV_PARAM_TYPE_INT32,
         get: |c| f64::from(c.offboard_loss_action.px4_value()),
-        set: Some(|c, v| match OffboardLossAction::from_px4(v) {
+        set: Access::Custom(|c, v| match OffboardLossAction::from_px4(v) {
             Some(a) => {
                 c.offboard_loss_action = a;
                 true
@@ -70,31 +92,27 @@ const PX4: [Param; 6] = [
         name: "COM_DISARM_LAND",
         kind: MavParamType::MAV_PARAM_TYPE_REAL32,
         get: |c| c.disarm_landed_s,
-        set: Some(|c, v| {
-            let ok = in_range(v, 0.1, 20.0);
-            if ok {
-                c.disarm_landed_s = v;
-            }
-            ok
-        }),
+        set: Access::Range {
+            field: |c| &mut c.disarm_landed_s,
+            lo: 0.1,
+            hi: 20.0,
+        },
     },
     Param {
         name: "COM_DISARM_PRFLT",
         kind: MavParamType::MAV_PARAM_TYPE_REAL32,
         get: |c| c.disarm_preflight_s,
-        set: Some(|c, v| {
-            let ok = in_range(v, 0.1, 30.0);
-            if ok {
-                c.disarm_preflight_s = v;
-            }
-            ok
-        }),
+        set: Access::Range {
+            field: |c| &mut c.disarm_preflight_s,
+            lo: 0.1,
+            hi: 30.0,
+        },
     },
     Param {
         name: "MAV_SYS_ID",
         kind: MavParamType::MAV_PARAM_TYPE_INT32,
         get: |c| f64::from(c.system_id),
-        set: None,
+        set: Access::ReadOnly,
     },
 ];
 
@@ -103,19 +121,17 @@ const ARDUPILOT: [Param; 2] = [
         name: "GUID_TIMEOUT",
         kind: MavParamType::MAV_PARAM_TYPE_REAL32,
         get: |c| c.guided_timeout_s,
-        set: Some(|c, v| {
-            let ok = in_range(v, 0.1, 5.0);
-            if ok {
-                c.guided_timeout_s = v;
-            }
-            ok
-        }),
+        set: Access::Range {
+            field: |c| &mut c.guided_timeout_s,
+            lo: 0.1,
+            hi: 5.0,
+        },
     },
     Param {
         name: "SYSID_THISMAV",
         kind: MavParamType::MAV_PARAM_TYPE_INT16,
         get: |c| f64::from(c.system_id),
-        set: None,
+        set: Access::ReadOnly,
     },
 ];
 
@@ -226,11 +242,7 @@ impl Params {
             p.kind
         };
         let value = decode(config.autopilot, kind, wire);
-        let changed = match p.set {
-            Some(_) if is_integer(p.kind) && value.fract() != 0.0 => false,
-            Some(set) => set(config, value),
-            None => false,
-        };
+        let changed = !(is_integer(p.kind) && value.fract() != 0.0) && p.set.write(config, value);
         out.extend(Self::value(config, i));
         changed
     }

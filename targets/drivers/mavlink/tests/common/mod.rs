@@ -217,6 +217,26 @@ pub fn signing(byte: u8) -> MavlinkSigningToml {
     }
 }
 
+/// Sends `v` (FLU body velocity, yaw rate) through the servo's interface at 30 Hz for
+/// `seconds`, reading the state at each command as the servo does.
+pub fn fly(vehicle: &mut crossvs_mavlink::vehicle::MavlinkVehicle, v: [f64; 4], seconds: f64) {
+    use crossvs_servo_host::VehicleLink;
+    use shm_schemas::{CommandFrame, VelocityCommand};
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < seconds {
+        let now = crossvs_clock::monotonic_ns();
+        let c = VelocityCommand::new(
+            now,
+            CommandFrame::Body,
+            [v[0], v[1], v[2]],
+            [0.0, 0.0, v[3]],
+        );
+        vehicle.send(&c).expect("send");
+        let _ = vehicle.state(now);
+        std::thread::sleep(Duration::from_millis(33));
+    }
+}
+
 /// The monotonic clock, shared.
 pub fn clock() -> Arc<dyn crossvs_clock::Clock> {
     Arc::new(crossvs_clock::Monotonic)

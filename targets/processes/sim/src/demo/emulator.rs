@@ -31,28 +31,28 @@ pub(super) fn emulator_link(
 /// on the ground below the scenario vehicle's start with its heading, on iceoryx2,
 /// publishing its true pose on `ground_truth_service`. Callers add their logs.
 pub fn emulator_command(binary: &Path, scenario: &Scenario, ground_truth_service: &str) -> Command {
+    let mut c = Command::new(binary);
+    c.args(["--bind", "127.0.0.1", "--tcp-port", "0", "--c2d-port", "0"]);
+    vehicle_args(&mut c, scenario, ground_truth_service);
+    c
+}
+
+/// The arguments both emulators take for the simulated vehicle
+/// (`crossvs_bebop::emu_args::VehicleArgs`): on the ground below the scenario vehicle's
+/// start with its heading, publishing its true pose on `ground_truth_service`.
+pub(super) fn vehicle_args(c: &mut Command, scenario: &Scenario, ground_truth_service: &str) {
     let start = scenario.vehicle.state(0);
     let body = body_pose(&start.position_m, &start.orientation_wxyz);
     let yaw_deg = firmware_core::geometry::yaw_of_x_axis(&body.rotation).to_degrees();
-    let mut c = Command::new(binary);
-    c.args([
-        "--bind",
-        "127.0.0.1",
-        "--tcp-port",
-        "0",
-        "--c2d-port",
-        "0",
-        "--start",
-    ])
-    .arg(start.position_m[0].to_string())
-    .arg(start.position_m[1].to_string())
-    .arg("0")
-    .arg("--start-yaw-deg")
-    .arg(yaw_deg.to_string())
-    .arg("--iceoryx2")
-    .arg("--ground-truth-service")
-    .arg(ground_truth_service);
-    c
+    c.arg("--start")
+        .arg(start.position_m[0].to_string())
+        .arg(start.position_m[1].to_string())
+        .arg("0")
+        .arg("--start-yaw-deg")
+        .arg(yaw_deg.to_string())
+        .arg("--iceoryx2")
+        .arg("--ground-truth-service")
+        .arg(ground_truth_service);
 }
 
 /// Starts the emulator where the scenario's vehicle starts (on the ground below it, same

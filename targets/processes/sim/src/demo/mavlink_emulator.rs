@@ -69,9 +69,6 @@ pub fn mavlink_emulator_command(
     scenario: &Scenario,
     ground_truth_service: &str,
 ) -> Command {
-    let start = scenario.vehicle.state(0);
-    let body = body_pose(&start.position_m, &start.orientation_wxyz);
-    let yaw_deg = firmware_core::geometry::yaw_of_x_axis(&body.rotation).to_degrees();
     let mut c = Command::new(&emulator.binary);
     c.args([
         "--bind",
@@ -80,16 +77,8 @@ pub fn mavlink_emulator_command(
         "0",
         "--autopilot",
         emulator.autopilot.arg(),
-        "--start",
-    ])
-    .arg(start.position_m[0].to_string())
-    .arg(start.position_m[1].to_string())
-    .arg("0")
-    .arg("--start-yaw-deg")
-    .arg(yaw_deg.to_string())
-    .arg("--iceoryx2")
-    .arg("--ground-truth-service")
-    .arg(ground_truth_service);
+    ]);
+    vehicle_args(&mut c, scenario, ground_truth_service);
     c
 }
 
