@@ -13,6 +13,7 @@ pub mod jitter;
 pub mod perception;
 pub mod plot;
 pub mod pnpbench;
+pub mod renderbench;
 pub mod report;
 pub mod stats;
 pub mod wire;

@@ -45,6 +45,8 @@ enum Command {
     Perception(PerceptionArgs),
     /// Frame capture to servo command in the multi-process demo (from the flight log).
     E2e(E2eArgs),
+    /// The simulator's renderer: ms per 856x480 frame on one thread, near, mid and far views.
+    Render(RenderArgs),
     /// Everything with short durations, plus report.md.
     All(AllArgs),
     /// Peer side of `ipc` (spawned by it).
@@ -165,6 +167,19 @@ struct PerceptionArgs {
     /// ONNX Runtime library (default: perception_proc's search: ORT_DYLIB_PATH, .venv, ...).
     #[arg(long)]
     ort_lib: Option<PathBuf>,
+}
+
+#[derive(Args, Clone)]
+struct RenderArgs {
+    /// Views per class (near, mid, far).
+    #[arg(long, default_value_t = 10)]
+    views: usize,
+    /// Renders of each view.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Seed of the views and looks.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Args, Clone)]
@@ -441,6 +456,17 @@ fn run_perception(_: &PerceptionArgs, _: &Path) -> anyhow::Result<Section> {
     anyhow::bail!("this build has no `perception` feature (perception_proc, ONNX Runtime)")
 }
 
+fn run_render(args: &RenderArgs, out: &Path) -> anyhow::Result<Section> {
+    use crossvs_timing::renderbench;
+    let config = renderbench::RenderBenchConfig {
+        views: args.views,
+        repeats: args.repeats,
+        seed: args.seed,
+    };
+    let results = renderbench::measure(&config)?;
+    emit(renderbench::section(&config, &results), out)
+}
+
 fn run_e2e(args: &E2eArgs, out: &Path) -> anyhow::Result<Section> {
     use crossvs_timing::e2e;
     let exe = std::env::current_exe().context("finding this executable")?;
@@ -664,6 +690,7 @@ fn main() -> anyhow::Result<()> {
         Command::Alloc(args) => run_alloc(args, &cli.out).map(|_| ()),
         Command::Perception(args) => run_perception(args, &cli.out).map(|_| ()),
         Command::E2e(args) => run_e2e(args, &cli.out).map(|_| ()),
+        Command::Render(args) => run_render(args, &cli.out).map(|_| ()),
         Command::All(args) => run_all(args, &cli.out),
         Command::IpcPeer { .. } => Ok(()),
     }

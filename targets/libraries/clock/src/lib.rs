@@ -73,6 +73,21 @@ pub fn monotonic_ns() -> u64 {
         .saturating_add(ts.tv_nsec as u64)
 }
 
+/// CLOCK_THREAD_CPUTIME_ID now, nanoseconds: the CPU time the calling thread has used (what a
+/// single-threaded piece of work costs on one core, whatever else the machine runs).
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the thread CPU clock exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    debug_assert_eq!(rc, 0);
+    (ts.tv_sec as u64)
+        .saturating_mul(NS_PER_S)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
 /// The machine's CLOCK_MONOTONIC ([`monotonic_ns`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Monotonic;

@@ -63,7 +63,7 @@ use self::shade::{Shader, Textures};
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS};
 
 /// Version of the renderer's output (bumped whenever the same inputs render differently).
-pub const RENDERER_VERSION: u32 = 1;
+pub const RENDERER_VERSION: u32 = 2;
 
 /// Samples per pixel along each axis.
 pub const SUPERSAMPLING: usize = 2;
@@ -317,7 +317,7 @@ impl Renderer {
                         any |= id != NO_TRIANGLE;
                         one_triangle &= id == first;
                         on_car += u32::from(id < car_tris);
-                        inv_z += 1.0 / self.buffer.depth[row + sx];
+                        inv_z += self.buffer.inv_depth[row + sx];
                     }
                 }
                 let px = if one_triangle {
@@ -334,7 +334,7 @@ impl Renderer {
                             let c = shader.sample(
                                 self.rays.rays[s],
                                 self.buffer.id[s],
-                                self.buffer.depth[s],
+                                self.buffer.depth(s),
                             );
                             acc[0] += c[0];
                             acc[1] += c[1];
@@ -397,7 +397,7 @@ impl Renderer {
         let limit = z - (VISIBILITY_TOLERANCE_M + VISIBILITY_TOLERANCE_REL * z);
         [(i0, j0), (i1, j0), (i0, j1), (i1, j1)]
             .iter()
-            .any(|&(i, j)| b.depth[j * b.width + i] as f64 >= limit)
+            .any(|&(i, j)| b.depth(j * b.width + i) as f64 >= limit)
     }
 }
 
