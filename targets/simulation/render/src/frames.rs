@@ -7,6 +7,14 @@
 //! noise change from frame to frame (the noise seed is mixed with the frame's sequence
 //! number, so no two frames share a noise pattern). The renderer places the car at its
 //! own origin: a world pose is moved into the car's frame first.
+//!
+//! The camera is the Bebop's, not an ideal one ([`crate::sensor`], [`crate::lens`]):
+//! shot and read noise, exposure and white balance drifting smoothly over the flight (a
+//! function of the sequence number at 30 fps), a lens focused at a distance drawn from
+//! the seed, and motion blur from the camera's own motion: its velocity from the pose of
+//! the previous frame to this one, over the shutter time drawn from the seed. Optionally
+//! ([`FrameScene::set_compression`]) each frame also takes the stream's H.264 round trip
+//! ([`crate::h264::H264Stream`]). `clean` turns all of that off.
 
 use firmware_core::camera::CameraIntrinsics;
 use firmware_core::geometry::Pose;
@@ -15,9 +23,12 @@ use rand_chacha::ChaCha8Rng;
 use shm_schemas::{CameraFrame, CameraFrameError};
 
 use crate::dataset::random_paint;
+use crate::h264::{H264Error, H264Settings, H264Stream};
+use crate::lens::CameraMotion;
 use crate::output::Rendered;
 use crate::scene::{random_clutter, Look};
-use crate::texture::mix64;
+use crate::sensor::{CameraEffects, FRAME_RATE_HZ};
+use crate::texture::{mix2, mix64};
 use crate::{scene_mesh, RenderError, Renderer, Scene, SUPERSAMPLING};
 use crossvs_world::cars::CarModel;
 use crossvs_world::scenario::Scenario;
@@ -33,7 +44,7 @@ pub struct FrameOptions {
     /// Boxes and poles scattered around the car, as in the data sets (never between the
     /// initial camera and the car).
     pub clutter: bool,
-    /// No blur and no sensor noise.
+    /// No blur, no sensor noise, no drift, defocus or motion blur: an ideal camera.
     pub clean: bool,
 }
 
@@ -66,7 +77,14 @@ pub enum FrameError {
         /// The frame's verdict.
         source: CameraFrameError,
     },
+    /// The H.264 round trip failed.
+    #[error(transparent)]
+    Compression(#[from] H264Error),
 }
+
+/// Stream of the camera effects' draws (apart from the look's, so the rest of the look is
+/// the same with or without them).
+const CAMERA_STREAM: u64 = 0xca3e_7a5e;
 
 /// The look of a run's frames (before the per-frame noise seed): paint, light, sky and
 /// ground drawn from `options.seed` as `crossvs-sim render` draws them, then (with
@@ -79,6 +97,11 @@ pub fn frame_look(scenario: &Scenario, options: &FrameOptions) -> Result<Look, R
     let mut look = Look::random(&mut rng, paint);
     if options.clean {
         look = look.without_sensor_effects();
+    } else {
+        let mut camera_rng = ChaCha8Rng::seed_from_u64(mix2(options.seed, CAMERA_STREAM));
+        look.camera = CameraEffects::random(&mut camera_rng);
+        // the sensor's own noise replaces the look's additive 8-bit noise
+        look.post.noise_sigma = 0.0;
     }
     if options.clutter {
         let footprint = scene_mesh(car, &look)?.car.footprint;
@@ -99,6 +122,31 @@ pub struct FrameScene {
     look: Look,
     camera_id: u32,
     renderer: Renderer,
+    poses: PoseHistory,
+    compression: Option<H264Stream>,
+}
+
+/// The camera poses (`car_from_camera`) of the last two distinct frames, for the
+/// camera's velocity.
+#[derive(Clone, Copy, Debug, Default)]
+struct PoseHistory {
+    last: Option<(u64, Pose)>,
+    before: Option<(u64, Pose)>,
+}
+
+impl PoseHistory {
+    /// Records frame `sequence` at `pose`; returns the pose and sequence of the frame
+    /// before it (a frame rendered again keeps its predecessor; a sequence that goes
+    /// back starts the history anew).
+    fn record(&mut self, sequence: u64, pose: Pose) -> Option<(u64, Pose)> {
+        match self.last {
+            Some((s, _)) if s == sequence => {}
+            Some((s, _)) if s < sequence => self.before = self.last,
+            _ => self.before = None,
+        }
+        self.last = Some((sequence, pose));
+        self.before
+    }
 }
 
 impl std::fmt::Debug for FrameScene {
@@ -137,7 +185,24 @@ impl FrameScene {
             look,
             camera_id: scenario.camera.camera_id,
             renderer,
+            poses: PoseHistory::default(),
+            compression: None,
         })
+    }
+
+    /// Turns the H.264 round trip of [`FrameScene::render_into`]'s frames on (a stream
+    /// at `settings`, frames in the order rendered) or off (`None`).
+    pub fn set_compression(&mut self, settings: Option<H264Settings>) -> Result<(), FrameError> {
+        let cam = *self.renderer.camera();
+        self.compression = match settings {
+            Some(s) => Some(H264Stream::new(
+                cam.width_px as usize,
+                cam.height_px as usize,
+                &s,
+            )?),
+            None => None,
+        };
+        Ok(())
     }
 
     /// The camera's intrinsics.
@@ -161,10 +226,25 @@ impl FrameScene {
         self.car_from_world * world_from_body * self.body_from_camera
     }
 
-    /// The look of frame `sequence`: the run's look with that frame's sensor-noise seed.
+    /// The look of frame `sequence` of a still camera: the run's look with that frame's
+    /// sensor-noise seed and drifted gains.
     pub fn look_for(&self, sequence: u64) -> Look {
         let mut look = self.look.clone();
         look.post.noise_seed = mix64(self.look.post.noise_seed ^ mix64(sequence));
+        look.camera = look.camera.at_frame(sequence);
+        look
+    }
+
+    /// The look of frame `sequence` at camera pose `pose` (car frame): [`Self::look_for`]
+    /// with the motion blur of the camera's velocity since the previous frame rendered.
+    fn moving_look(&mut self, sequence: u64, pose: &Pose) -> Look {
+        let mut look = self.look_for(sequence);
+        let previous = self.poses.record(sequence, *pose);
+        if let Some((s0, p0)) = previous {
+            let frames = sequence.saturating_sub(s0).max(1) as f64;
+            let share = f64::from(look.camera.exposure_s) * FRAME_RATE_HZ / frames;
+            look.camera.motion = CameraMotion::between(&p0, pose, share);
+        }
         look
     }
 
@@ -190,27 +270,33 @@ impl FrameScene {
         frame.sequence = sequence;
         frame.capture_time_ns = capture_time_ns;
         frame.publish_time_ns = capture_time_ns;
-        let look = self.look_for(sequence);
+        let pose = self.car_from_camera(world_from_body);
+        let look = self.moving_look(sequence, &pose);
         let scene = Scene {
             car: &self.car,
-            world_from_camera: self.car_from_camera(world_from_body),
+            world_from_camera: pose,
             look: &look,
         };
         self.renderer.render_into(&scene, frame.image_bytes_mut())?;
+        if let Some(stream) = &mut self.compression {
+            stream.round_trip(frame.image_bytes_mut())?;
+        }
         Ok(())
     }
 
     /// Renders frame `sequence` with labels through [`Renderer::render`] (the path the data
-    /// sets take), e.g. as the truth a transported frame is compared with.
+    /// sets take), e.g. as the truth a transported frame is compared with: the same pixels
+    /// as [`Self::render_into`] before its H.264 round trip.
     pub fn render(
         &mut self,
         world_from_body: &Pose,
         sequence: u64,
     ) -> Result<Rendered, RenderError> {
-        let look = self.look_for(sequence);
+        let pose = self.car_from_camera(world_from_body);
+        let look = self.moving_look(sequence, &pose);
         let scene = Scene {
             car: &self.car,
-            world_from_camera: self.car_from_camera(world_from_body),
+            world_from_camera: pose,
             look: &look,
         };
         self.renderer.render(&scene)

@@ -40,11 +40,14 @@ pub mod camera;
 pub mod car_mesh;
 pub mod dataset;
 pub mod frames;
+pub mod h264;
+pub mod lens;
 pub mod mesh;
 pub mod output;
 pub mod post;
 pub mod raster;
 pub mod scene;
+pub mod sensor;
 pub mod shade;
 pub mod texture;
 
@@ -162,6 +165,7 @@ pub struct Renderer {
     buffer: DepthBuffer,
     textures: Textures,
     lut: GammaLut,
+    lens: lens::LensBuffers,
 }
 
 impl Renderer {
@@ -183,6 +187,7 @@ impl Renderer {
             buffer,
             textures: Textures::new(),
             lut: GammaLut::new(),
+            lens: lens::LensBuffers::default(),
         })
     }
 
@@ -212,6 +217,7 @@ impl Renderer {
             &shaded.linear,
             &look.post,
             look.lighting.exposure,
+            &look.camera,
             &self.lut,
             &mut data,
         );
@@ -249,6 +255,7 @@ impl Renderer {
             &shaded.linear,
             &look.post,
             look.lighting.exposure,
+            &look.camera,
             &self.lut,
             rgb,
         );
@@ -352,6 +359,18 @@ impl Renderer {
         }
         let post = &scene.look.post;
         gaussian_blur(&mut linear, w, h, post.blur_sigma_px);
+        let optics = &scene.look.camera;
+        lens::apply(
+            &mut linear,
+            &mut self.lens,
+            &self.buffer,
+            ss,
+            &self.pixel_rays,
+            pose,
+            &cam,
+            &optics.defocus,
+            &optics.motion,
+        );
         Ok(Shaded {
             linear,
             coverage,

@@ -1,7 +1,9 @@
-//! After shading: optional Gaussian blur, white balance and exposure, gamma encoding and
-//! sensor noise, into 8-bit RGB.
+//! After shading: optional Gaussian blur, white balance and exposure (the look's, times
+//! the camera's drifted gains), the sensor's shot and read noise in linear space
+//! ([`crate::sensor`]), gamma encoding and the look's additive 8-bit noise, into 8-bit RGB.
 
 use super::scene::PostFx;
+use super::sensor::{gauss_from_bits, noisy, CameraEffects};
 use super::texture::mix64;
 
 /// Entries of the linear-to-sRGB table.
@@ -78,41 +80,48 @@ pub fn gaussian_blur(img: &mut [f32], width: usize, height: usize, sigma: f32) {
     }
 }
 
-/// A cheap approximately standard-normal draw from 21 hash bits: the sum of three 7-bit
-/// uniforms, centred and scaled to unit variance (a bell shape bounded at 3 sigma).
-#[inline]
-fn gauss_from_bits(h: u64) -> f32 {
-    let a = (h & 0x7f) as f32;
-    let b = ((h >> 7) & 0x7f) as f32;
-    let c = ((h >> 14) & 0x7f) as f32;
-    // each (x + 0.5) / 128 is U(0, 1) with variance 1/12; three sum to mean 1.5, variance 1/4
-    (((a + b + c) + 1.5) / 128.0 - 1.5) * 2.0
-}
-
-/// Linear RGB to 8-bit: white balance, exposure, gamma, then sensor noise.
+/// Linear RGB to 8-bit: white balance, exposure, gamma, then sensor noise (an ideal
+/// camera: no shot or read noise, unit drift gains).
 pub fn encode(linear: &[f32], fx: &PostFx, exposure: f32, lut: &GammaLut) -> Vec<u8> {
     let mut out = vec![0u8; linear.len()];
-    encode_into(linear, fx, exposure, lut, &mut out);
+    encode_into(linear, fx, exposure, &CameraEffects::IDEAL, lut, &mut out);
     out
 }
 
-/// [`encode`] into `out` (as many values as fit both: callers pass `linear.len()` bytes).
-pub fn encode_into(linear: &[f32], fx: &PostFx, exposure: f32, lut: &GammaLut, out: &mut [u8]) {
-    let gain = fx.gain.map(|g| g * exposure);
-    let noisy = fx.noise_sigma > 0.0;
+/// [`encode`] through `camera` into `out` (as many values as fit both: callers pass
+/// `linear.len()` bytes): gains, then the camera's shot and read noise on the linear
+/// value (per channel), gamma, then the look's additive noise on the 8-bit value.
+pub fn encode_into(
+    linear: &[f32],
+    fx: &PostFx,
+    exposure: f32,
+    camera: &CameraEffects,
+    lut: &GammaLut,
+    out: &mut [u8],
+) {
+    let gain: [f32; 3] = std::array::from_fn(|c| fx.gain[c] * exposure * camera.gain[c]);
+    let noisy_8bit = fx.noise_sigma > 0.0;
+    let sensor = camera.noise.is_on();
+    let (slope, floor) = camera.noise.variance_terms();
     for (i, (px, o)) in linear
         .chunks_exact(3)
         .zip(out.chunks_exact_mut(3))
         .enumerate()
     {
-        let h = if noisy {
+        let h = if noisy_8bit || sensor {
             mix64(fx.noise_seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
         } else {
             0
         };
+        // the sensor's draws from a second hash: independent of the 8-bit noise
+        let hs = if sensor { mix64(h ^ 0x5E45_0A11) } else { 0 };
         for c in 0..3 {
-            let mut v = lut.encode(px[c] * gain[c]);
-            if noisy {
+            let mut lin = px[c] * gain[c];
+            if sensor {
+                lin = noisy(lin, slope, floor, hs >> (21 * c));
+            }
+            let mut v = lut.encode(lin);
+            if noisy_8bit {
                 v += fx.noise_sigma * gauss_from_bits(h >> (21 * c));
             }
             o[c] = (v + 0.5).clamp(0.0, 255.0) as u8;

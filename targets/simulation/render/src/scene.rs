@@ -177,6 +177,9 @@ pub struct Look {
     pub post: PostFx,
     /// Offset of the paint texture, texels.
     pub paint_offset: [f32; 2],
+    /// The camera's own effects (sensor noise, drift, defocus, motion blur); an ideal
+    /// camera unless the caller draws them ([`crate::sensor::CameraEffects::random`]).
+    pub camera: crate::sensor::CameraEffects,
 }
 
 fn u<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> f32 {
@@ -296,6 +299,7 @@ impl Look {
             clutter: Vec::new(),
             post,
             paint_offset: [u(rng, 0.0, 256.0), u(rng, 0.0, 256.0)],
+            camera: crate::sensor::CameraEffects::IDEAL,
         }
     }
 

@@ -5,6 +5,7 @@ use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crossvs_render::dataset::realism::RealismRanges;
 use crossvs_render::dataset::sample::ViewRanges;
 use crossvs_render::dataset::{write_dataset, DatasetConfig, Progress};
 use firmware_core::camera::CameraIntrinsics;
@@ -30,6 +31,11 @@ pub struct Args {
     /// Rendering threads (the output does not depend on it).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
+    /// Camera realism per image: `random` (each effect and the H.264 round trip on or off
+    /// at random, levels drawn per image), `all` (every effect in every image), `none`
+    /// (an ideal camera, no compression).
+    #[arg(long, default_value = "random", value_parser = ["random", "all", "none"])]
+    realism: String,
 }
 
 fn hms(seconds: f64) -> String {
@@ -46,16 +52,22 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         jobs: args.jobs,
         camera: CameraIntrinsics::bebop2(),
         views: ViewRanges::default(),
+        realism: match args.realism.as_str() {
+            "all" => RealismRanges::everything(),
+            "none" => RealismRanges::none(),
+            _ => RealismRanges::default(),
+        },
     };
     let total: usize = config.counts.iter().sum();
     println!(
-        "crossvs-sim dataset: {} train, {} val, {} test images into {} (seed {}, {} thread(s))",
+        "crossvs-sim dataset: {} train, {} val, {} test images into {} (seed {}, {} thread(s), camera realism {})",
         args.train,
         args.val,
         args.test,
         args.out.display(),
         args.seed,
-        args.jobs
+        args.jobs,
+        args.realism
     );
     let started = Instant::now();
     let mut last = Instant::now();

@@ -29,6 +29,7 @@
 
 pub mod coco;
 pub mod colours;
+pub mod realism;
 pub mod sample;
 
 use std::path::{Path, PathBuf};
@@ -42,8 +43,10 @@ use rand_chacha::ChaCha8Rng;
 
 use self::coco::{camera_json, car_category, number, CocoAnnotation, CocoFile, CocoImage};
 pub use self::colours::random_paint;
+use self::realism::{Realism, RealismRanges};
 use self::sample::{clutter_for, random_instance, random_view, Instance, ViewRanges};
 use crate::car_mesh::build_car_mesh;
+use crate::h264::{round_trip_still, H264Error};
 use crate::output::{ImageWriteError, Rendered, Visibility};
 use crate::texture::mix2;
 use crate::{RenderError, Renderer, Scene, RENDERER_VERSION, SUPERSAMPLING};
@@ -148,6 +151,16 @@ pub enum DatasetError {
     /// A worker thread panicked.
     #[error("a rendering thread stopped unexpectedly")]
     WorkerLost,
+    /// An image's H.264 round trip failed.
+    #[error("{split} image {index}: {source}")]
+    Compression {
+        /// The split.
+        split: &'static str,
+        /// The image index.
+        index: usize,
+        /// The codec's error.
+        source: H264Error,
+    },
 }
 
 /// What to write.
@@ -165,6 +178,9 @@ pub struct DatasetConfig {
     pub camera: CameraIntrinsics,
     /// View ranges.
     pub views: ViewRanges,
+    /// How often each camera effect and the H.264 round trip are on, and their ranges
+    /// ([`RealismRanges::none`]: the ideal camera).
+    pub realism: RealismRanges,
 }
 
 /// How far writing has come (passed to the progress callback after each image).
@@ -269,12 +285,25 @@ impl<'a> SplitCars<'a> {
 }
 
 /// Renders one image of a split from its seed (a pure function of the seed and the
-/// split's cars).
+/// split's cars) through an ideal camera: [`render_image_with`] without realism.
 pub fn render_image(
     renderer: &mut Renderer,
     split_cars: &SplitCars<'_>,
     seed: u64,
     ranges: &ViewRanges,
+) -> Result<DatasetImage, DatasetError> {
+    render_image_with(renderer, split_cars, seed, ranges, &RealismRanges::none())
+}
+
+/// Renders one image of a split from its seed through the camera effects and the H.264
+/// round trip drawn for it ([`Realism::for_image`]); a pure function of the seed, the
+/// split's cars and the ranges.
+pub fn render_image_with(
+    renderer: &mut Renderer,
+    split_cars: &SplitCars<'_>,
+    seed: u64,
+    ranges: &ViewRanges,
+    realism_ranges: &RealismRanges,
 ) -> Result<DatasetImage, DatasetError> {
     let SplitCars {
         split,
@@ -307,6 +336,12 @@ pub fn render_image(
         .map_err(|e| render_err(RenderError::Mesh(e)))?
         .footprint;
     let mut instance = random_instance(&mut rng, split, car, &footprint, ranges, &camera);
+    let realism = Realism::for_image(seed, realism_ranges);
+    instance.look.camera = realism.camera;
+    if realism.camera.noise.is_on() {
+        // the sensor's own noise replaces the look's additive 8-bit noise
+        instance.look.post.noise_sigma = 0.0;
+    }
     let mut draws = 1;
     loop {
         let pose = instance
@@ -327,6 +362,17 @@ pub fn render_image(
             .count();
         let seen = inside >= MIN_KEYPOINTS_INSIDE && frame.silhouette_area_px >= MIN_SILHOUETTE_PX;
         if seen || draws >= MAX_VIEW_DRAWS {
+            let mut frame = frame;
+            if let Some(settings) = &realism.compression {
+                let (w, h) = (camera.width_px as usize, camera.height_px as usize);
+                round_trip_still(&mut frame.image.data, w, h, settings).map_err(|source| {
+                    DatasetError::Compression {
+                        split: split.name(),
+                        index: 0,
+                        source,
+                    }
+                })?;
+            }
             return Ok(DatasetImage {
                 frame,
                 car: car.name.clone(),
@@ -463,6 +509,7 @@ pub fn manifest(config: &DatasetConfig, cars: &[Vec<CarModel>; 3]) -> serde_json
         "camera": camera_json(&config.camera),
         "views": config.views,
         "supersampling": SUPERSAMPLING,
+        "realism": config.realism,
         "car_files": "cars/<name>.toml",
     })
 }
@@ -558,11 +605,12 @@ fn render_split(
                     if k >= n {
                         return;
                     }
-                    let result = render_image(
+                    let result = render_image_with(
                         &mut renderer,
                         split_cars,
                         image_seed(s_seed, k),
                         &config.views,
+                        &config.realism,
                     )
                     .map_err(|e| match e {
                         // name the image
@@ -571,6 +619,13 @@ fn render_split(
                             index: k,
                             source,
                         },
+                        DatasetError::Compression { split, source, .. } => {
+                            DatasetError::Compression {
+                                split,
+                                index: k,
+                                source,
+                            }
+                        }
                         other => other,
                     })
                     .and_then(|img| {

@@ -33,6 +33,7 @@ fn config(out: &Path, jobs: usize) -> DatasetConfig {
         jobs,
         camera: CameraIntrinsics::bebop2(),
         views: ViewRanges::default(),
+        realism: realism::RealismRanges::default(),
     }
 }
 
@@ -233,7 +234,14 @@ fn the_bytes_depend_on_the_seed_alone_not_on_the_threads() {
     let seed = image_seed(split_seed(11, Split::Train), 1);
     let train = SplitCars::of(Split::Train, &cars);
     assert_eq!(train.builtin, 10);
-    let img = render_image(&mut r, &train, seed, &ViewRanges::default()).unwrap();
+    let img = render_image_with(
+        &mut r,
+        &train,
+        seed,
+        &ViewRanges::default(),
+        &realism::RealismRanges::default(),
+    )
+    .unwrap();
     let mut bytes = Vec::new();
     img.frame.image.encode_png(&mut bytes).unwrap();
     assert_eq!(
