@@ -79,8 +79,9 @@ impl H264Settings {
             .rate_control_mode(RateControlMode::Bitrate)
             .usage_type(UsageType::CameraVideoRealTime)
             .complexity(Complexity::Low)
-            // a skipped frame would repeat the previous picture: the stream never skips
-            .skip_frames(false)
+            // the rate control holds the bit rate by skipping frames when over budget (a
+            // skipped frame shows the previous picture again, as a receiver does)
+            .skip_frames(true)
             .intra_frame_period(IntraFramePeriod::from_num_frames(self.intra_period.max(1)))
             // one thread: the same bytes on every machine
             .num_threads(1)
@@ -95,6 +96,8 @@ pub struct H264Stream {
     width: usize,
     height: usize,
     bitstream: Vec<u8>,
+    /// The last decoded picture (shown again for a skipped frame).
+    last: Vec<u8>,
 }
 
 impl std::fmt::Debug for H264Stream {
@@ -127,11 +130,13 @@ impl H264Stream {
             width,
             height,
             bitstream: Vec::new(),
+            last: Vec::new(),
         })
     }
 
-    /// Encodes the packed RGB frame `rgb` and replaces it by its decoded picture; returns
-    /// the frame's encoded size, bytes.
+    /// Encodes the packed RGB frame `rgb` and replaces it by its decoded picture (the
+    /// previous one where the rate control skipped the frame); returns the frame's encoded
+    /// size, bytes (0 for a skipped frame).
     pub fn round_trip(&mut self, rgb: &mut [u8]) -> Result<usize, H264Error> {
         let (w, h) = (self.width, self.height);
         if rgb.len() != w * h * 3 {
@@ -148,10 +153,19 @@ impl H264Stream {
             .map_err(codec_err)?
             .write_vec(&mut self.bitstream);
         let bytes = self.bitstream.len();
+        if bytes == 0 {
+            if self.last.len() != rgb.len() {
+                return Err(H264Error::NoPicture);
+            }
+            rgb.copy_from_slice(&self.last);
+            return Ok(0);
+        }
         let picture = self.decoder.decode(&self.bitstream).map_err(codec_err)?;
         match picture {
             Some(yuv) if yuv.dimensions() == (w, h) => {
                 yuv.write_rgb8(rgb);
+                self.last.clear();
+                self.last.extend_from_slice(rgb);
                 Ok(bytes)
             }
             _ => Err(H264Error::NoPicture),
@@ -292,7 +306,7 @@ mod tests {
             let input = frame(3, az);
             let mut out = input.clone();
             let bytes = stream.round_trip(&mut out).unwrap();
-            assert!(bytes > 0, "frame {k}");
+            assert!(bytes > 0 || k > 0, "frame {k}");
             assert!(
                 psnr(&input, &out) > 24.0,
                 "frame {k}: {}",

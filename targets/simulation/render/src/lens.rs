@@ -24,7 +24,7 @@ use firmware_core::camera::CameraIntrinsics;
 use firmware_core::geometry::Pose;
 
 /// Most taps along one pixel's flow.
-pub const MAX_MOTION_TAPS: usize = 12;
+pub const MAX_MOTION_TAPS: usize = 8;
 /// Largest box radius of the defocus blur, pixels.
 pub const MAX_DEFOCUS_RADIUS_PX: usize = 4;
 
@@ -270,7 +270,9 @@ fn apply_motion(
     let LensBuffers { inv_z, copy, .. } = buffers;
     copy.clear();
     copy.extend_from_slice(linear);
-    let (wi, hi) = (w as i32 - 1, h as i32 - 1);
+    // tap positions in 16.16 fixed point: no float rounding (a libm call) per tap
+    const ONE: f32 = 65536.0;
+    let (x_max, y_max) = ((w as i32 - 1) << 16, (h as i32 - 1) << 16);
     for j in 0..h {
         for i in 0..w {
             let p = j * w + i;
@@ -280,17 +282,41 @@ fn apply_motion(
                 continue;
             }
             // one tap per pixel of flow, and both ends: the taps cover the streak
-            let taps = ((length.ceil() as usize) + 1).min(MAX_MOTION_TAPS);
+            let taps = ((length as usize) + 2).min(MAX_MOTION_TAPS);
             let step = 1.0 / (taps - 1) as f32;
+            // + 0.5 px: truncating the fixed-point position rounds to the nearest pixel
+            let mut x = ((i as f32 - 0.5 * dx + 0.5) * ONE) as i32;
+            let mut y = ((j as f32 - 0.5 * dy + 0.5) * ONE) as i32;
+            let (sx, sy) = ((dx * step * ONE) as i32, (dy * step * ONE) as i32);
             let mut acc = [0.0f32; 3];
-            for k in 0..taps {
-                let s = k as f32 * step - 0.5;
-                let x = ((i as f32 + s * dx).round() as i32).clamp(0, wi) as usize;
-                let y = ((j as f32 + s * dy).round() as i32).clamp(0, hi) as usize;
-                let q = (y * w + x) * 3;
-                acc[0] += copy[q];
-                acc[1] += copy[q + 1];
-                acc[2] += copy[q + 2];
+            let (x_end, y_end) = (x + sx * (taps as i32 - 1), y + sy * (taps as i32 - 1));
+            let inside = |v: i32, max: i32| (0..=max).contains(&v);
+            if inside(x, x_max) && inside(y, y_max) && inside(x_end, x_max) && inside(y_end, y_max)
+            {
+                // the whole streak is in the image (a segment between two inside points)
+                for _ in 0..taps {
+                    let q = (((y >> 16) as usize) * w + (x >> 16) as usize) * 3;
+                    if let Some(c) = copy.get(q..q + 3) {
+                        acc[0] += c[0];
+                        acc[1] += c[1];
+                        acc[2] += c[2];
+                    }
+                    x += sx;
+                    y += sy;
+                }
+            } else {
+                for _ in 0..taps {
+                    let xi = (x.clamp(0, x_max) >> 16) as usize;
+                    let yi = (y.clamp(0, y_max) >> 16) as usize;
+                    let q = (yi * w + xi) * 3;
+                    if let Some(c) = copy.get(q..q + 3) {
+                        acc[0] += c[0];
+                        acc[1] += c[1];
+                        acc[2] += c[2];
+                    }
+                    x += sx;
+                    y += sy;
+                }
             }
             let inv = 1.0 / taps as f32;
             linear[p * 3..p * 3 + 3].copy_from_slice(&acc.map(|v| v * inv));
@@ -330,25 +356,29 @@ pub fn box_blur(img: &mut [f32], tmp: &mut Vec<f32>, w: usize, h: usize, radius:
             }
         }
     }
-    // vertical: tmp -> img
-    for x in 0..w {
-        let at = |y: isize| (y.clamp(0, h as isize - 1) as usize * w + x) * 3;
-        let mut sum = [0.0f32; 3];
-        for y in -r..=r {
-            let q = at(y);
-            for c in 0..3 {
-                sum[c] += tmp[q + c];
-            }
+    // vertical: tmp -> img, row by row with one running sum per column (sequential
+    // memory access)
+    let row_len = w * 3;
+    let row = |y: isize| y.clamp(0, h as isize - 1) as usize * row_len;
+    let mut sums = vec![0.0f32; row_len];
+    for y in -r..=r {
+        let q = row(y);
+        for (s, v) in sums.iter_mut().zip(&tmp[q..q + row_len]) {
+            *s += v;
         }
-        for y in 0..h as isize {
-            let o = (y as usize * w + x) * 3;
-            for c in 0..3 {
-                img[o + c] = sum[c] * norm;
-            }
-            let (add, sub) = (at(y + r + 1), at(y - r));
-            for c in 0..3 {
-                sum[c] += tmp[add + c] - tmp[sub + c];
-            }
+    }
+    for y in 0..h as isize {
+        let o = y as usize * row_len;
+        for (out, s) in img[o..o + row_len].iter_mut().zip(&sums) {
+            *out = s * norm;
+        }
+        let (add, sub) = (row(y + r + 1), row(y - r));
+        for ((s, a), b) in sums
+            .iter_mut()
+            .zip(&tmp[add..add + row_len])
+            .zip(&tmp[sub..sub + row_len])
+        {
+            *s += a - b;
         }
     }
 }
@@ -509,5 +539,75 @@ mod tests {
         box_blur(&mut point, &mut tmp, w, h, 2);
         let sum: f32 = point.iter().sum();
         assert!((sum - 1.0).abs() < 1e-5 && (point[(4 * w + 6) * 3 + 1] - 0.04).abs() < 1e-6);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::sensor::CameraEffects;
+    use std::time::Instant;
+
+    #[test]
+    #[ignore = "prints timings"]
+    fn time_the_steps() {
+        let cam = CameraIntrinsics::bebop2();
+        let rot = firmware_core::nalgebra::UnitQuaternion::from_euler_angles(-1.9, 0.0, 0.3);
+        let pose = Pose::from_parts(
+            firmware_core::nalgebra::Translation3::new(0.0, 0.0, 2.0),
+            rot,
+        );
+        let rays = RayTable::new(&cam, 1);
+        let mut buffer = DepthBuffer::new(rays.width * 2, rays.height * 2);
+        buffer.clear();
+        let (w, h) = (rays.width, rays.height);
+        let mut img: Vec<f32> = (0..w * h * 3).map(|i| (i % 7) as f32 / 7.0).collect();
+        let fx = CameraEffects::random(
+            &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
+        );
+        let motion = CameraMotion {
+            translation_m: [0.01, 0.0, 0.02],
+            rotation_rad: [0.002, 0.01, 0.001],
+        };
+        let mut b = LensBuffers::default();
+        let m = pose.rotation.to_rotation_matrix().into_inner();
+        let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32));
+        for _ in 0..3 {
+            let t = Instant::now();
+            pixel_inverse_depths(&buffer, 2, &rays, &r, 2.0, &mut b.inv_z);
+            let t1 = t.elapsed();
+            let t = Instant::now();
+            apply_defocus(
+                &mut img,
+                &mut b,
+                w,
+                h,
+                &Defocus {
+                    focus_dioptres: 0.1,
+                    blur_px_per_dioptre: 8.0,
+                },
+            );
+            let t2 = t.elapsed();
+            let t = Instant::now();
+            apply_motion(&mut img, &mut b, &rays, &cam, &motion);
+            let t3 = t.elapsed();
+            let lut = crate::post::GammaLut::new();
+            let mut out = vec![0u8; w * h * 3];
+            let post = crate::scene::PostFx {
+                blur_sigma_px: 0.0,
+                noise_sigma: 0.0,
+                gain: [1.0; 3],
+                noise_seed: 3,
+            };
+            let t = Instant::now();
+            crate::post::encode_into(&img, &post, 1.0, &fx, &lut, &mut out);
+            let t4 = t.elapsed();
+            let t = Instant::now();
+            crate::post::encode_into(&img, &post, 1.0, &CameraEffects::IDEAL, &lut, &mut out);
+            let t5 = t.elapsed();
+            println!(
+                "depth {t1:?} defocus {t2:?} motion {t3:?} encode+noise {t4:?} encode ideal {t5:?}"
+            );
+        }
     }
 }

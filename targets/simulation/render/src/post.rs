@@ -3,7 +3,7 @@
 //! ([`crate::sensor`]), gamma encoding and the look's additive 8-bit noise, into 8-bit RGB.
 
 use super::scene::PostFx;
-use super::sensor::{gauss_from_bits, noisy, CameraEffects};
+use super::sensor::{gauss_from_bits, CameraEffects};
 use super::texture::mix64;
 
 /// Entries of the linear-to-sRGB table.
@@ -102,7 +102,7 @@ pub fn encode_into(
     let gain: [f32; 3] = std::array::from_fn(|c| fx.gain[c] * exposure * camera.gain[c]);
     let noisy_8bit = fx.noise_sigma > 0.0;
     let sensor = camera.noise.is_on();
-    let (slope, floor) = camera.noise.variance_terms();
+    let sd = camera.noise.sd_table();
     for (i, (px, o)) in linear
         .chunks_exact(3)
         .zip(out.chunks_exact_mut(3))
@@ -113,12 +113,16 @@ pub fn encode_into(
         } else {
             0
         };
-        // the sensor's draws from a second hash: independent of the 8-bit noise
-        let hs = if sensor { mix64(h ^ 0x5E45_0A11) } else { 0 };
+        // the sensor's draws from a second hash where both noises are on (independent)
+        let hs = if sensor && noisy_8bit {
+            mix64(h ^ 0x5E45_0A11)
+        } else {
+            h
+        };
         for c in 0..3 {
             let mut lin = px[c] * gain[c];
             if sensor {
-                lin = noisy(lin, slope, floor, hs >> (21 * c));
+                lin += sd.at(lin) * gauss_from_bits(hs >> (21 * c));
             }
             let mut v = lut.encode(lin);
             if noisy_8bit {

@@ -58,10 +58,38 @@ impl SensorNoise {
         (k, r * r)
     }
 
+    /// The noise's standard deviation by table ([`SD_TABLE_SIZE`] bins over `[0, 1]`,
+    /// each at its bin's centre): a lookup per value instead of a square root.
+    pub fn sd_table(&self) -> SdTable {
+        let (k, floor) = self.variance_terms();
+        SdTable(std::array::from_fn(|i| {
+            let v = (i as f32 + 0.5) / SD_TABLE_SIZE as f32;
+            (k * v + floor).sqrt()
+        }))
+    }
+
     /// The model's variance of a linear value `v`.
     pub fn variance(&self, v: f32) -> f32 {
         let (k, floor) = self.variance_terms();
         k * v.max(0.0) + floor
+    }
+}
+
+/// Bins of [`SensorNoise::sd_table`].
+pub const SD_TABLE_SIZE: usize = 1024;
+
+/// The noise's standard deviation per bin of linear value (values above 1 use the last
+/// bin: they clip to white anyway).
+#[derive(Clone, Debug)]
+pub struct SdTable([f32; SD_TABLE_SIZE]);
+
+impl SdTable {
+    /// The standard deviation at linear value `v`.
+    #[inline]
+    pub fn at(&self, v: f32) -> f32 {
+        // `as` saturates: negative values and NaN land in bin 0
+        let i = (v * SD_TABLE_SIZE as f32) as usize;
+        self.0[i.min(SD_TABLE_SIZE - 1)]
     }
 }
 
@@ -260,6 +288,20 @@ mod tests {
             assert!(rel < 0.02, "v {v}: variance {var} vs {expected}");
             assert!(mean.abs() < 4.0 * (f64::from(expected) / n as f64).sqrt());
         }
+    }
+
+    #[test]
+    fn the_table_follows_the_model() {
+        let noise = SensorNoise {
+            full_well_e: 800.0,
+            read_noise_e: 4.0,
+        };
+        let table = noise.sd_table();
+        for v in [0.01f32, 0.1, 0.5, 0.99] {
+            let truth = noise.variance(v).sqrt();
+            assert!((table.at(v) / truth - 1.0).abs() < 0.03, "{v}");
+        }
+        assert_eq!(SensorNoise::NONE.sd_table().at(0.5), 0.0);
     }
 
     #[test]

@@ -6,6 +6,8 @@ use std::time::Instant;
 use anyhow::Context;
 use crossvs_render::camera::ViewParams;
 use crossvs_render::dataset::random_paint;
+use crossvs_render::dataset::realism::{Realism, RealismRanges};
+use crossvs_render::h264::{psnr, round_trip_still, H264Settings};
 use crossvs_render::output::{draw_keypoints, KeypointLabel, PixelBox, Visibility};
 use crossvs_render::scene::{random_clutter, Look};
 use crossvs_render::{scene_mesh, Renderer, Scene, SUPERSAMPLING};
@@ -68,6 +70,14 @@ pub struct Args {
     /// Render the frame this many times and print the median and minimum time per frame.
     #[arg(long, default_value_t = 1)]
     repeat: usize,
+    /// Through the Bebop's camera, every effect on (levels drawn from the seed as the data
+    /// sets draw them): shot and read noise, exposure and white-balance drift, defocus,
+    /// motion blur of a drifting, turning drone.
+    #[arg(long)]
+    camera_effects: bool,
+    /// Also give the frame an H.264 round trip at this bit rate, kbit/s (timed apart).
+    #[arg(long)]
+    h264_kbps: Option<u32>,
 }
 
 /// Runs `crossvs-sim render`.
@@ -93,6 +103,10 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     if args.clean {
         look = look.without_sensor_effects();
     }
+    if args.camera_effects {
+        look.camera = Realism::for_image(args.seed, &RealismRanges::everything()).camera;
+        look.post.noise_sigma = 0.0;
+    }
     let footprint = scene_mesh(&car, &look)?.car.footprint;
     let t = pose.translation.vector;
     look.clutter = random_clutter(
@@ -117,9 +131,34 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         frame = Some(renderer.render(&scene)?);
         times.push(started.elapsed().as_secs_f64() * 1e3);
     }
-    let frame = frame.context("no frame rendered")?;
+    let mut frame = frame.context("no frame rendered")?;
     times.sort_by(f64::total_cmp);
     let took = times[times.len() / 2];
+    if let Some(kbps) = args.h264_kbps {
+        let settings = H264Settings {
+            bitrate_bps: kbps.saturating_mul(1000),
+            ..H264Settings::default()
+        };
+        let (w, h) = (camera.width_px as usize, camera.height_px as usize);
+        let mut codec_times = Vec::with_capacity(args.repeat.max(1));
+        let mut coded = frame.image.data.clone();
+        let mut bytes = 0;
+        for _ in 0..args.repeat.max(1) {
+            coded.copy_from_slice(&frame.image.data);
+            let started = Instant::now();
+            bytes = round_trip_still(&mut coded, w, h, &settings)?;
+            codec_times.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+        codec_times.sort_by(f64::total_cmp);
+        println!(
+            "H.264 round trip at {kbps} kbit/s: {bytes} bytes, PSNR {:.2} dB, {:.1} ms (median of {}, fastest {:.1} ms)",
+            psnr(&frame.image.data, &coded),
+            codec_times[codec_times.len() / 2],
+            codec_times.len(),
+            codec_times[0],
+        );
+        frame.image.data = coded;
+    }
     let mut image = frame.image.downscale(args.downscale);
     if args.draw_keypoints {
         // markers drawn after shrinking, so they keep their size
