@@ -44,6 +44,7 @@ pub mod h264;
 pub mod lens;
 pub mod mesh;
 pub mod output;
+pub mod photos;
 pub mod post;
 pub mod raster;
 pub mod scene;
@@ -166,6 +167,7 @@ pub struct Renderer {
     textures: Textures,
     lut: GammaLut,
     lens: lens::LensBuffers,
+    photos: Option<std::sync::Arc<photos::PhotoLibrary>>,
 }
 
 impl Renderer {
@@ -188,7 +190,13 @@ impl Renderer {
             textures: Textures::new(),
             lut: GammaLut::new(),
             lens: lens::LensBuffers::default(),
+            photos: None,
         })
+    }
+
+    /// Photographs for the looks that show some ([`photos::PhotoChoice`]), or none.
+    pub fn set_photos(&mut self, library: Option<std::sync::Arc<photos::PhotoLibrary>>) {
+        self.photos = library;
     }
 
     /// The camera.
@@ -357,9 +365,21 @@ impl Renderer {
                 coverage[j * w + i] = on_car as f32 * inv;
             }
         }
+        let optics = &scene.look.camera;
+        if let Some(library) = &self.photos {
+            photos::apply(
+                &mut linear,
+                library,
+                &optics.photos,
+                &self.buffer,
+                ss,
+                &self.pixel_rays,
+                pose,
+                cam.fx as f32,
+            );
+        }
         let post = &scene.look.post;
         gaussian_blur(&mut linear, w, h, post.blur_sigma_px);
-        let optics = &scene.look.camera;
         lens::apply(
             &mut linear,
             &mut self.lens,

@@ -19,6 +19,7 @@
 use rand::Rng;
 
 use super::lens::{CameraMotion, Defocus};
+use super::photos::PhotoChoice;
 use super::scene::Rgb;
 use super::texture::mix64;
 
@@ -165,6 +166,9 @@ pub struct CameraEffects {
     pub motion: CameraMotion,
     /// How long the shutter is open, seconds (turns a flight's velocity into `motion`).
     pub exposure_s: f32,
+    /// Real photographs in view (data sets; drawn only where a
+    /// [`crate::photos::PhotoLibrary`] is loaded into the renderer).
+    pub photos: PhotoChoice,
 }
 
 impl Default for CameraEffects {
@@ -186,6 +190,7 @@ impl CameraEffects {
         defocus: Defocus::NONE,
         motion: CameraMotion::NONE,
         exposure_s: 0.0,
+        photos: PhotoChoice::NONE,
     };
 
     /// Whether anything differs from an ideal camera.
@@ -228,6 +233,7 @@ impl CameraEffects {
             defocus,
             motion: CameraMotion::NONE,
             exposure_s,
+            photos: PhotoChoice::NONE,
         }
     }
 

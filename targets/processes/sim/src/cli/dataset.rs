@@ -36,6 +36,43 @@ pub struct Args {
     /// (an ideal camera, no compression).
     #[arg(long, default_value = "random", value_parser = ["random", "all", "none"])]
     realism: String,
+    /// Folder of scikit-image's sample photos (`skimage/data` of the `scikit-image`
+    /// package) for backdrops and ground textures; default: `$CROSSVS_PHOTOS`. Without it
+    /// the images are procedural only.
+    #[arg(long)]
+    photos: Option<PathBuf>,
+}
+
+/// The photo library of `--photos` (or `$CROSSVS_PHOTOS`), saying what was found.
+fn load_photos(
+    arg: Option<PathBuf>,
+) -> anyhow::Result<Option<std::sync::Arc<crossvs_render::photos::PhotoLibrary>>> {
+    let Some(dir) = arg.or_else(|| std::env::var_os("CROSSVS_PHOTOS").map(PathBuf::from)) else {
+        println!(
+            "crossvs-sim dataset: no photographs (neither --photos nor CROSSVS_PHOTOS): backdrops and ground textures are procedural only; `pip install scikit-image` and pass --photos <site-packages>/skimage/data to add them"
+        );
+        return Ok(None);
+    };
+    let library = crossvs_render::photos::PhotoLibrary::load(&dir)?;
+    if library.is_empty() {
+        println!(
+            "crossvs-sim dataset: no photographs in {} (looked for {}): backdrops and ground textures are procedural only",
+            dir.display(),
+            library.missing.join(", ")
+        );
+        return Ok(None);
+    }
+    println!(
+        "crossvs-sim dataset: photographs from {}: {}{}",
+        dir.display(),
+        library.files.join(", "),
+        if library.missing.is_empty() {
+            String::new()
+        } else {
+            format!(" (missing: {})", library.missing.join(", "))
+        }
+    );
+    Ok(Some(std::sync::Arc::new(library)))
 }
 
 fn hms(seconds: f64) -> String {
@@ -57,6 +94,7 @@ pub fn main(args: Args) -> anyhow::Result<()> {
             "none" => RealismRanges::none(),
             _ => RealismRanges::default(),
         },
+        photos: load_photos(args.photos.clone())?,
     };
     let total: usize = config.counts.iter().sum();
     println!(

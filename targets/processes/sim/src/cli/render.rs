@@ -78,6 +78,10 @@ pub struct Args {
     /// Also give the frame an H.264 round trip at this bit rate, kbit/s (timed apart).
     #[arg(long)]
     h264_kbps: Option<u32>,
+    /// With `--camera-effects`: a folder of scikit-image's sample photos
+    /// (`skimage/data`) for a backdrop and a ground texture.
+    #[arg(long)]
+    photos: Option<PathBuf>,
 }
 
 /// Runs `crossvs-sim render`.
@@ -118,6 +122,13 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     );
     let started = Instant::now();
     let mut renderer = Renderer::new(camera, SUPERSAMPLING)?;
+    if let Some(dir) = &args.photos {
+        let library = crossvs_render::photos::PhotoLibrary::load(dir)?;
+        if library.is_empty() {
+            println!("no photographs in {}", dir.display());
+        }
+        renderer.set_photos(Some(std::sync::Arc::new(library)));
+    }
     let setup = started.elapsed();
     let scene = Scene {
         car: &car,

@@ -181,6 +181,8 @@ pub struct DatasetConfig {
     /// How often each camera effect and the H.264 round trip are on, and their ranges
     /// ([`RealismRanges::none`]: the ideal camera).
     pub realism: RealismRanges,
+    /// Photographs for backdrops and ground textures (none: procedural only).
+    pub photos: Option<std::sync::Arc<crate::photos::PhotoLibrary>>,
 }
 
 /// How far writing has come (passed to the progress callback after each image).
@@ -510,6 +512,7 @@ pub fn manifest(config: &DatasetConfig, cars: &[Vec<CarModel>; 3]) -> serde_json
         "views": config.views,
         "supersampling": SUPERSAMPLING,
         "realism": config.realism,
+        "photos": config.photos.as_ref().map(|p| p.files.clone()).unwrap_or_default(),
         "car_files": "cars/<name>.toml",
     })
 }
@@ -587,7 +590,10 @@ fn render_split(
             let (next, stop) = (&next, &stop);
             scope.spawn(move || {
                 let mut renderer = match Renderer::new(camera, SUPERSAMPLING) {
-                    Ok(r) => r,
+                    Ok(mut r) => {
+                        r.set_photos(config.photos.clone());
+                        r
+                    }
                     Err(source) => {
                         let _ = tx.send(Err(DatasetError::Render {
                             split: split.name(),

@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::h264::H264Settings;
 use crate::lens::{CameraMotion, Defocus};
+use crate::photos::PhotoChoice;
 use crate::sensor::{CameraEffects, SensorNoise};
 use crate::texture::mix2;
 
@@ -35,6 +36,10 @@ pub struct RealismRanges {
     pub compression_probability: f64,
     /// Bit rate range, bits per second (log-uniform).
     pub bitrate_bps: [u32; 2],
+    /// Probability of a photo in place of the sky (where photos are loaded).
+    pub backdrop_probability: f64,
+    /// Probability of a photographed ground texture (where photos are loaded).
+    pub ground_photo_probability: f64,
 }
 
 impl Default for RealismRanges {
@@ -48,6 +53,8 @@ impl Default for RealismRanges {
             max_rate_rad_s: 1.5,
             compression_probability: 0.7,
             bitrate_bps: [800_000, 3_000_000],
+            backdrop_probability: 0.3,
+            ground_photo_probability: 0.5,
         }
     }
 }
@@ -61,6 +68,8 @@ impl RealismRanges {
             defocus_probability: 1.0,
             motion_probability: 1.0,
             compression_probability: 1.0,
+            backdrop_probability: 1.0,
+            ground_photo_probability: 1.0,
             ..Self::default()
         }
     }
@@ -73,6 +82,8 @@ impl RealismRanges {
             defocus_probability: 0.0,
             motion_probability: 0.0,
             compression_probability: 0.0,
+            backdrop_probability: 0.0,
+            ground_photo_probability: 0.0,
             ..Self::default()
         }
     }
@@ -113,6 +124,11 @@ impl Realism {
         );
         let [lo, hi] = ranges.bitrate_bps.map(|b| f64::from(b.max(10_000)).ln());
         let bitrate = (lo + (hi - lo) * rng.random::<f64>()).exp();
+        camera.photos = PhotoChoice::random(
+            rng,
+            ranges.backdrop_probability,
+            ranges.ground_photo_probability,
+        );
         if !noise_on {
             camera.noise = SensorNoise::NONE;
         }

@@ -34,6 +34,7 @@ fn config(out: &Path, jobs: usize) -> DatasetConfig {
         camera: CameraIntrinsics::bebop2(),
         views: ViewRanges::default(),
         realism: realism::RealismRanges::default(),
+        photos: None,
     }
 }
 
