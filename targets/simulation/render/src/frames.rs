@@ -365,4 +365,77 @@ mod tests {
             scene.look_for(4).post.noise_seed
         );
     }
+
+    #[test]
+    fn a_moving_camera_blurs_and_a_stream_compresses_deterministically() {
+        let scenario = ScenarioFile::from_toml_str(SCENARIO, "t")
+            .and_then(|f| f.resolve(std::path::Path::new(".")))
+            .unwrap();
+        let options = FrameOptions {
+            seed: 4,
+            supersampling: 1,
+            ..FrameOptions::default()
+        };
+        let mut scene = FrameScene::new(&scenario, options).unwrap();
+        // the drawn camera is not an ideal one
+        assert!(scene.look.camera.noise.is_on() && scene.look.camera.exposure_s > 0.0);
+        let start = scenario.requested_initial_world_from_camera * scene.body_from_camera.inverse();
+        let step = |k: f64| {
+            // 1 m/s sideways and 0.5 rad/s of yaw, 30 frames a second
+            let t = firmware_core::nalgebra::Translation3::new(0.0, k / 30.0, 0.0);
+            let r = firmware_core::nalgebra::UnitQuaternion::from_axis_angle(
+                &firmware_core::nalgebra::Vector3::z_axis(),
+                0.5 * k / 30.0,
+            );
+            Pose::from_parts(t, r) * start
+        };
+        let first = scene.render(&step(0.0), 10).unwrap();
+        // no earlier frame: no motion, the first frame is what a still camera sees
+        assert!(scene
+            .moving_look(10, &scene.car_from_camera(&step(0.0)))
+            .camera
+            .motion
+            .is_still());
+        let second = scene.render(&step(1.0), 11).unwrap();
+        let moving = scene.moving_look(11, &scene.car_from_camera(&step(1.0)));
+        assert!(!moving.camera.motion.is_still());
+        // the exposure's share of the frame interval, of the step between the frames
+        let share = f64::from(scene.look.camera.exposure_s) * FRAME_RATE_HZ;
+        let expected = 0.5 / 30.0 * share;
+        let turned = moving.camera.motion.rotation_rad;
+        let angle = f64::from(turned.iter().map(|v| v * v).sum::<f32>().sqrt());
+        assert!(
+            (angle - expected).abs() < 1e-3 * expected + 1e-7,
+            "{angle} vs {expected}"
+        );
+        assert_ne!(first.image.data, second.image.data);
+        // a second scene replays the same frames byte for byte, compressed or not
+        let mut again = FrameScene::new(&scenario, options).unwrap();
+        again.render(&step(0.0), 10).unwrap();
+        assert_eq!(again.render(&step(1.0), 11).unwrap().image, second.image);
+        let mut words = vec![0u64; std::mem::size_of::<CameraFrame>() / 8];
+        let frame: &mut CameraFrame = shm_schemas::bytemuck::from_bytes_mut(
+            shm_schemas::bytemuck::cast_slice_mut(&mut words),
+        );
+        let mut coded = Vec::new();
+        for s in [&mut scene, &mut again] {
+            s.set_compression(Some(H264Settings::default())).unwrap();
+            s.render_into(&step(2.0), 12, 0, frame).unwrap();
+            coded.push(frame.image_bytes().to_vec());
+        }
+        assert!(coded[0] == coded[1]);
+        let raw = scene.render(&step(2.0), 12).unwrap().image.data;
+        let quality = crate::h264::psnr(&raw, &coded[0]);
+        assert!(quality > 25.0 && quality.is_finite(), "{quality}");
+        // clean: the ideal camera
+        let clean = FrameScene::new(
+            &scenario,
+            FrameOptions {
+                clean: true,
+                ..options
+            },
+        )
+        .unwrap();
+        assert!(clean.look.camera.is_ideal());
+    }
 }

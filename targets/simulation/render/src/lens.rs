@@ -117,6 +117,23 @@ impl CameraMotion {
         self.translation_m == [0.0; 3] && self.rotation_rad == [0.0; 3]
     }
 
+    /// An upper bound of [`Self::flow_px`]'s length over a frame with camera rays
+    /// `rays` and `1 / z` values `inv_z` (for `f` the larger focal length): to skip the
+    /// per-pixel pass when nothing moves by half a pixel.
+    pub fn flow_bound_px(&self, rays: &RayTable, inv_z: &[f32], f: f32) -> f32 {
+        let norm = |v: [f32; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let r2 = rays
+            .rays
+            .iter()
+            .fold(0.0f32, |m, r| m.max(r[0] * r[0] + r[1] * r[1]));
+        let max_inv_z = inv_z.iter().fold(0.0f32, |m, &v| m.max(v));
+        let (w, t) = (norm(self.rotation_rad), norm(self.translation_m));
+        // |w x d| <= |w| |d|, |d|^2 = 1 + r^2; the division by the new depth adds at most
+        // (1 + r) again for small motions: a factor 2 of margin covers it
+        let d = (1.0 + r2).sqrt();
+        2.0 * f * (w * d + t * max_inv_z) * d
+    }
+
     /// The image motion, pixels, over the exposure of the point on camera ray `ray`
     /// (`x/z, y/z`) at `1 / z = inv_z` (0 = at infinity), for focal lengths `fx, fy`.
     #[inline]
@@ -268,6 +285,9 @@ fn apply_motion(
     let (w, h) = (pixel_rays.width, pixel_rays.height);
     let (fx, fy) = (camera.fx as f32, camera.fy as f32);
     let LensBuffers { inv_z, copy, .. } = buffers;
+    if motion.flow_bound_px(pixel_rays, inv_z, fx.max(fy)) < 0.5 {
+        return;
+    }
     copy.clear();
     copy.extend_from_slice(linear);
     // tap positions in 16.16 fixed point: no float rounding (a libm call) per tap
@@ -473,6 +493,28 @@ mod tests {
             translation_m: [0.0; 3],
             rotation_rad: [0.0, 0.01, 0.0],
         };
+        // the frame's bound holds every pixel's flow
+        let cam = CameraIntrinsics::bebop2();
+        let rays = RayTable::new(&cam, 1);
+        let inv_z: Vec<f32> = (0..rays.rays.len()).map(|p| (p % 7) as f32 * 0.1).collect();
+        let mixed = CameraMotion {
+            translation_m: [0.01, -0.02, 0.03],
+            rotation_rad: [0.004, -0.002, 0.006],
+        };
+        let bound = mixed.flow_bound_px(&rays, &inv_z, cam.fx.max(cam.fy) as f32);
+        let most = rays
+            .rays
+            .iter()
+            .zip(&inv_z)
+            .map(|(r, &iz)| {
+                let f = mixed.flow_px(*r, iz, cam.fx as f32, cam.fy as f32);
+                f[0].abs().max(f[1].abs())
+            })
+            .fold(0.0f32, f32::max);
+        assert!(
+            most > 1.0 && most <= bound && bound < 4.0 * most,
+            "{most} vs {bound}"
+        );
         // turning right (about +y, camera y down) moves the image left by ~ f * angle
         let f = pan.flow_px([0.0, 0.0], 0.0, 500.0, 500.0);
         assert!((f[0] + 5.0).abs() < 0.01 && f[1].abs() < 1e-4, "{f:?}");
