@@ -604,12 +604,21 @@ mod timing {
         buffer.clear();
         let (w, h) = (rays.width, rays.height);
         let mut img: Vec<f32> = (0..w * h * 3).map(|i| (i % 7) as f32 / 7.0).collect();
-        let fx = CameraEffects::random(
+        let effects = CameraEffects::random(
             &mut <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1),
         );
-        let motion = CameraMotion {
-            translation_m: [0.01, 0.0, 0.02],
-            rotation_rad: [0.002, 0.01, 0.001],
+        // CROSSVS_TIMING_MOTION=typical: 3 m/s and 1 rad/s over 1/500 s; else 8 px flows
+        let typical = std::env::var("CROSSVS_TIMING_MOTION").as_deref() == Ok("typical");
+        let motion = if typical {
+            CameraMotion {
+                translation_m: [0.006, 0.0, 0.003],
+                rotation_rad: [0.0, 0.002, 0.0],
+            }
+        } else {
+            CameraMotion {
+                translation_m: [0.01, 0.0, 0.02],
+                rotation_rad: [0.002, 0.01, 0.001],
+            }
         };
         let mut b = LensBuffers::default();
         let m = pose.rotation.to_rotation_matrix().into_inner();
@@ -642,7 +651,7 @@ mod timing {
                 noise_seed: 3,
             };
             let t = Instant::now();
-            crate::post::encode_into(&img, &post, 1.0, &fx, &lut, &mut out);
+            crate::post::encode_into(&img, &post, 1.0, &effects, &lut, &mut out);
             let t4 = t.elapsed();
             let t = Instant::now();
             crate::post::encode_into(&img, &post, 1.0, &CameraEffects::IDEAL, &lut, &mut out);

@@ -160,7 +160,19 @@ pub struct GroundDetail {
 impl GroundDetail {
     fn new(photo: &Photo) -> Self {
         let mut levels = Vec::with_capacity(GROUND_LEVELS);
-        let mut p = photo.clone();
+        // cropped to a power of two each way: tiling is then a mask, not a division
+        let pow2 = |n: usize| 1usize << n.max(1).ilog2();
+        let (w, h) = (pow2(photo.width), pow2(photo.height));
+        let mut p = Photo {
+            width: w,
+            height: h,
+            rgb: (0..h)
+                .flat_map(|y| {
+                    let row = y * photo.width * 3;
+                    photo.rgb[row..row + w * 3].iter().copied()
+                })
+                .collect(),
+        };
         for _ in 0..GROUND_LEVELS {
             let lum: Vec<f32> = p
                 .rgb
@@ -180,8 +192,9 @@ impl GroundDetail {
     fn at(&self, u: f32, v: f32, level: usize) -> f32 {
         let (w, h, d) = &self.levels[level.min(self.levels.len() - 1)];
         let k = (1usize << level.min(self.levels.len() - 1)) as f32;
-        let x = ((u / k) as i64).rem_euclid(*w as i64) as usize;
-        let y = ((v / k) as i64).rem_euclid(*h as i64) as usize;
+        // sizes are powers of two: the mask wraps negative coordinates too
+        let x = ((u / k) as i64 as usize) & (w - 1);
+        let y = ((v / k) as i64 as usize) & (h - 1);
         d[y * w + x]
     }
 }
