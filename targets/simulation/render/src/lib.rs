@@ -40,11 +40,15 @@ pub mod camera;
 pub mod car_mesh;
 pub mod dataset;
 pub mod frames;
+pub mod h264;
+pub mod lens;
 pub mod mesh;
 pub mod output;
+pub mod photos;
 pub mod post;
 pub mod raster;
 pub mod scene;
+pub mod sensor;
 pub mod shade;
 pub mod texture;
 
@@ -162,6 +166,8 @@ pub struct Renderer {
     buffer: DepthBuffer,
     textures: Textures,
     lut: GammaLut,
+    lens: lens::LensBuffers,
+    photos: Option<std::sync::Arc<photos::PhotoLibrary>>,
 }
 
 impl Renderer {
@@ -183,7 +189,14 @@ impl Renderer {
             buffer,
             textures: Textures::new(),
             lut: GammaLut::new(),
+            lens: lens::LensBuffers::default(),
+            photos: None,
         })
+    }
+
+    /// Photographs for the looks that show some ([`photos::PhotoChoice`]), or none.
+    pub fn set_photos(&mut self, library: Option<std::sync::Arc<photos::PhotoLibrary>>) {
+        self.photos = library;
     }
 
     /// The camera.
@@ -212,6 +225,7 @@ impl Renderer {
             &shaded.linear,
             &look.post,
             look.lighting.exposure,
+            &look.camera,
             &self.lut,
             &mut data,
         );
@@ -249,6 +263,7 @@ impl Renderer {
             &shaded.linear,
             &look.post,
             look.lighting.exposure,
+            &look.camera,
             &self.lut,
             rgb,
         );
@@ -350,8 +365,32 @@ impl Renderer {
                 coverage[j * w + i] = on_car as f32 * inv;
             }
         }
+        let optics = &scene.look.camera;
+        if let Some(library) = &self.photos {
+            photos::apply(
+                &mut linear,
+                library,
+                &optics.photos,
+                &self.buffer,
+                ss,
+                &self.pixel_rays,
+                pose,
+                cam.fx as f32,
+            );
+        }
         let post = &scene.look.post;
         gaussian_blur(&mut linear, w, h, post.blur_sigma_px);
+        lens::apply(
+            &mut linear,
+            &mut self.lens,
+            &self.buffer,
+            ss,
+            &self.pixel_rays,
+            pose,
+            &cam,
+            &optics.defocus,
+            &optics.motion,
+        );
         Ok(Shaded {
             linear,
             coverage,

@@ -5,6 +5,7 @@ use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crossvs_render::dataset::realism::RealismRanges;
 use crossvs_render::dataset::sample::ViewRanges;
 use crossvs_render::dataset::{write_dataset, DatasetConfig, Progress};
 use firmware_core::camera::CameraIntrinsics;
@@ -30,6 +31,48 @@ pub struct Args {
     /// Rendering threads (the output does not depend on it).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
+    /// Camera realism per image: `random` (each effect and the H.264 round trip on or off
+    /// at random, levels drawn per image), `all` (every effect in every image), `none`
+    /// (an ideal camera, no compression).
+    #[arg(long, default_value = "random", value_parser = ["random", "all", "none"])]
+    realism: String,
+    /// Folder of scikit-image's sample photos (`skimage/data` of the `scikit-image`
+    /// package) for backdrops and ground textures; default: `$CROSSVS_PHOTOS`. Without it
+    /// the images are procedural only.
+    #[arg(long)]
+    photos: Option<PathBuf>,
+}
+
+/// The photo library of `--photos` (or `$CROSSVS_PHOTOS`), saying what was found.
+fn load_photos(
+    arg: Option<PathBuf>,
+) -> anyhow::Result<Option<std::sync::Arc<crossvs_render::photos::PhotoLibrary>>> {
+    let Some(dir) = arg.or_else(|| std::env::var_os("CROSSVS_PHOTOS").map(PathBuf::from)) else {
+        println!(
+            "crossvs-sim dataset: no photographs (neither --photos nor CROSSVS_PHOTOS): backdrops and ground textures are procedural only; `pip install scikit-image` and pass --photos <site-packages>/skimage/data to add them"
+        );
+        return Ok(None);
+    };
+    let library = crossvs_render::photos::PhotoLibrary::load(&dir)?;
+    if library.is_empty() {
+        println!(
+            "crossvs-sim dataset: no photographs in {} (looked for {}): backdrops and ground textures are procedural only",
+            dir.display(),
+            library.missing.join(", ")
+        );
+        return Ok(None);
+    }
+    println!(
+        "crossvs-sim dataset: photographs from {}: {}{}",
+        dir.display(),
+        library.files.join(", "),
+        if library.missing.is_empty() {
+            String::new()
+        } else {
+            format!(" (missing: {})", library.missing.join(", "))
+        }
+    );
+    Ok(Some(std::sync::Arc::new(library)))
 }
 
 fn hms(seconds: f64) -> String {
@@ -46,16 +89,23 @@ pub fn main(args: Args) -> anyhow::Result<()> {
         jobs: args.jobs,
         camera: CameraIntrinsics::bebop2(),
         views: ViewRanges::default(),
+        realism: match args.realism.as_str() {
+            "all" => RealismRanges::everything(),
+            "none" => RealismRanges::none(),
+            _ => RealismRanges::default(),
+        },
+        photos: load_photos(args.photos.clone())?,
     };
     let total: usize = config.counts.iter().sum();
     println!(
-        "crossvs-sim dataset: {} train, {} val, {} test images into {} (seed {}, {} thread(s))",
+        "crossvs-sim dataset: {} train, {} val, {} test images into {} (seed {}, {} thread(s), camera realism {})",
         args.train,
         args.val,
         args.test,
         args.out.display(),
         args.seed,
-        args.jobs
+        args.jobs,
+        args.realism
     );
     let started = Instant::now();
     let mut last = Instant::now();
