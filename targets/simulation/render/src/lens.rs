@@ -184,7 +184,7 @@ pub fn pixel_inverse_depths(
                     if buffer.id[row + sx] == NO_TRIANGLE {
                         missed += 1;
                     } else {
-                        acc += 1.0 / buffer.depth[row + sx];
+                        acc += buffer.inv_depth[row + sx];
                     }
                 }
             }
