@@ -26,9 +26,9 @@
 //! (so an asymmetric car file is honoured); the centre-line vertices come from the mean of
 //! both sides, so the halves meet without a crack.
 
-use firmware_core::nalgebra::Point3;
+use firmware_core::nalgebra::{Point3, Vector3};
 
-use super::mesh::{Material, Mesh};
+use super::mesh::{triangle_normal, Detail, Material, Mesh, Triangle};
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS, LIGHT_INSET_M};
 
 /// Longest mesh edge after subdivision, metres (see [`Mesh::subdivide`]).
@@ -100,6 +100,33 @@ struct Shared {
     x_tail: f64,
     /// Middle stations, front to rear.
     stations: Vec<f64>,
+    /// A pickup's bed.
+    bed: Option<Bed>,
+}
+
+/// A pickup's open bed: the loft's top is lowered to its floor between its ends.
+#[derive(Clone, Copy, Debug)]
+struct Bed {
+    /// Front (behind the cab) and rear (inside the tailgate) x of the floor's ends.
+    x_front: f64,
+    x_back: f64,
+    /// Floor height.
+    z_floor: f64,
+}
+
+impl Bed {
+    /// Whether station `x` lies over the bed's floor.
+    fn holds(&self, x: f64) -> bool {
+        x < self.x_front - 0.01 && x > self.x_back + 0.01
+    }
+
+    /// Whether a triangle of material `m` with centroid `c` lines the bed.
+    fn lines(&self, c: &Point3<f64>, m: Material) -> bool {
+        m == Material::Trim
+            && c.x < self.x_front + 0.01
+            && c.x > self.x_back - 0.01
+            && c.z > self.z_floor - 0.01
+    }
 }
 
 /// One fascia (front or rear) of one side.
@@ -217,6 +244,19 @@ impl Shared {
         }
     }
 
+    /// The side wall's |y| at height `z`: widest a little below the middle, tucked in
+    /// towards the sill and, more, towards the shoulder (the body's tumblehome).
+    fn side_y(&self, z: f64) -> f64 {
+        let zc = self.z0 + 0.45 * (self.z_belt - self.z0);
+        let (t, k) = if z < zc {
+            ((zc - z) / (zc - self.z0).max(0.05), 0.035)
+        } else {
+            ((z - zc) / (self.z_belt - zc).max(0.05), 0.05)
+        };
+        let t = t.clamp(0.0, 1.3);
+        self.hw - k * t * t
+    }
+
     fn crown_at(&self, y: f64) -> f64 {
         let f = y / self.hw;
         self.crown * (1.0 - f * f)
@@ -324,7 +364,10 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         .max(mirror_x + 0.1)
         .min(front_top_x - 0.3)
         .max(rf_x);
-    let run = (1.2 * (mean(6, 2) - z_belt))
+    // a pickup's cab ends in a nearly upright rear window, in front of the bed
+    let pickup = car.class.to_ascii_lowercase().contains("pickup");
+    let rake = if pickup { 0.12 } else { 1.2 };
+    let run = (rake * (mean(6, 2) - z_belt))
         .min(0.6 * (rb_x - x_tail))
         .max(0.0);
     let x_rw = (rb_x - run).max(rear_top_x + 0.05).min(rb_x);
@@ -390,7 +433,25 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         .map(|s| s.rear.row_x(5).max(s.rear.row_x(0)) + s.rear.corner)
         .fold(f64::NEG_INFINITY, f64::max)
         + 0.02;
+    // a pickup's open bed between the cab and the tailgate, its floor above the wheels
+    let bed = pickup
+        .then(|| {
+            let wheel_top = [&left, &right]
+                .iter()
+                .map(|s| s.wheels[1].centre[2] + s.wheels[1].radius)
+                .fold(0.0, f64::max);
+            Bed {
+                x_front: x_rw - 0.06,
+                x_back: rear_limit + 0.06,
+                z_floor: (wheel_top + 0.06).max(z0 + 0.3),
+            }
+        })
+        .filter(|b| b.x_front - b.x_back > 0.5 && b.z_floor < z_deck.min(z_belt) - 0.15);
     let mut xs = vec![x_ws, x_rw];
+    if let Some(b) = &bed {
+        // nearly upright walls at both ends of the bed
+        xs.extend([b.x_front, b.x_front - 0.03, b.x_back, b.x_back + 0.03]);
+    }
     for side in [&left, &right] {
         for w in &side.wheels {
             let n = 10;
@@ -418,6 +479,12 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
             }
         }
     }
+    // a rounder shoulder where the lights leave room beside them
+    let light_outer = [&left.front, &left.rear, &right.front, &right.rear]
+        .iter()
+        .map(|f| f.light[1] + f.lw)
+        .fold(0.0, f64::max);
+    let bevel = (hw - light_outer - 0.02).clamp(0.03, 0.07);
     let shared = Shared {
         hw,
         z0,
@@ -426,32 +493,83 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         z_deck,
         x_ws,
         x_rw,
-        crown: 0.03,
-        bevel: 0.03,
+        crown: 0.05,
+        bevel,
         x_head,
         x_tail,
         stations,
+        bed,
     };
 
     let mut mesh = Mesh::default();
     let mut keypoint_vertices = [0u32; CAR_KEYPOINTS];
     let mean_front = Fascia::mean(&left.front, &right.front);
     let mean_rear = Fascia::mean(&left.rear, &right.rear);
+    let z_mid = 0.5 * (z0 + z_belt);
     for side in [&left, &right] {
         let o = usize::from(side.s < 0.0);
+        let start = mesh.triangles.len();
         let lights = lower_body(&mut mesh, &shared, side, &mean_front, &mean_rear);
+        // outward: away from the body's axis (the body is a tube around it)
+        orient(&mut mesh, start, |c, n, m| match &shared.bed {
+            // the bed is a recess: its lining faces the space above the floor
+            Some(b) if b.lines(c, m) => {
+                Point3::new(0.5 * (b.x_front + b.x_back), 0.0, b.z_floor + 0.6) - c
+            }
+            // a wheel well's end walls face the wheel
+            _ if m == Material::Underbody && n.x.abs() > 0.5 => {
+                let dx = side
+                    .wheels
+                    .iter()
+                    .map(|w| w.centre[0] - c.x)
+                    .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+                    .unwrap_or(0.0);
+                Vector3::new(dx, 0.0, 0.0)
+            }
+            _ => {
+                let x = c.x.clamp(x_tail + 0.25, x_head - 0.25);
+                c - Point3::new(x, 0.0, z_mid)
+            }
+        });
         keypoint_vertices[4 + o] = lights[0];
         keypoint_vertices[6 + o] = lights[1];
         for (w, wheel) in side.wheels.iter().enumerate() {
+            let start = mesh.triangles.len();
             keypoint_vertices[2 * w + o] = add_wheel(&mut mesh, wheel, side.s);
+            orient(&mut mesh, start, |c, n, _| wheel.outward(c, n, side.s));
         }
     }
+    let start = mesh.triangles.len();
     let roof = cabin(&mut mesh, &shared, k);
+    let cabin_centre = Point3::new(0.5 * (x_ws + x_rw), 0.0, 0.5 * (z_belt + roof_z));
+    orient(&mut mesh, start, |c, _, _| c - cabin_centre);
     keypoint_vertices[10..14].copy_from_slice(&roof);
     for (o, s) in [(0usize, 1.0), (1, -1.0)] {
+        let start = mesh.triangles.len();
         keypoint_vertices[8 + o] = add_mirror(&mut mesh, &shared, &k[8 + o], s);
+        let centre = mirror_centre(&shared, &k[8 + o], s);
+        orient(&mut mesh, start, |c, _, _| c - centre);
     }
     mesh.subdivide(MAX_EDGE_M);
+    // the cabin's floor, hidden inside the body, closes the greenhouse into a solid (so
+    // every part's normals have one outside); left unsubdivided, no edge of it is seen
+    let start = mesh.triangles.len();
+    let (zf, yf) = (z_belt - 0.01, hw - 0.07);
+    let floor = [(x_ws, yf), (x_ws, -yf), (x_rw, -yf), (x_rw, yf)]
+        .map(|(x, y)| mesh.vertex(Point3::new(x, y, zf)));
+    mesh.quad(floor[0], floor[1], floor[2], floor[3], Material::Underbody);
+    orient(&mut mesh, start, |c, _, _| c - cabin_centre);
+    let layout = DetailLayout {
+        sides: [left, right],
+        hw,
+        z0,
+        z_belt,
+        roof_z,
+        x_ws,
+        x_rw,
+        doors: doors_per_side(&car.class),
+    };
+    mesh.smooth_shading(CREASE_DEG, |t, p, n| layout.detail(t, p, n));
     let footprint = Footprint {
         x_min: x_tail - LIGHT_INSET_M,
         x_max: x_head + LIGHT_INSET_M,
@@ -463,6 +581,193 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         keypoint_vertices,
         footprint,
     })
+}
+
+/// Edges between triangles of one smoothing group that bend by more than this stay
+/// creased in the shading (the box edges of the cabin, the tyre's shoulders); gentler ones
+/// are shaded smooth (the body's rounded shoulders, the bonnet's crown, the tread).
+pub const CREASE_DEG: f64 = 50.0;
+
+/// Reverses the triangles from `start` on whose right-hand normal points against
+/// `outward(centroid, normal)`, so every part of the car winds outwards.
+fn orient(
+    mesh: &mut Mesh,
+    start: usize,
+    outward: impl Fn(&Point3<f64>, &Vector3<f64>, Material) -> Vector3<f64>,
+) {
+    for i in start..mesh.triangles.len() {
+        let t = mesh.triangles[i];
+        let p = mesh.corners(&t);
+        let n = triangle_normal(&p);
+        let c = Point3::from((p[0].coords + p[1].coords + p[2].coords) / 3.0);
+        if n.dot(&outward(&c, &n, t.material)) < 0.0 {
+            mesh.triangles[i].v.swap(1, 2);
+        }
+    }
+}
+
+/// Doors per side by body class: two-door bodies have one long door.
+fn doors_per_side(class: &str) -> f32 {
+    let c = class.to_ascii_lowercase();
+    if c.contains("coupe") || c.contains("pickup") || c.contains("city") {
+        1.0
+    } else {
+        2.0
+    }
+}
+
+impl Wheel {
+    /// The outward direction of the wheel's surface at `c` with face normal `n`: the
+    /// tread out from the axle, the rim's barrel towards it, the faces along the axle.
+    fn outward(&self, c: &Point3<f64>, n: &Vector3<f64>, s: f64) -> Vector3<f64> {
+        let radial = Vector3::new(c.x - self.centre[0], 0.0, c.z - self.centre[2]);
+        if n.y.abs() > 0.7 {
+            let back = c.y.abs() < self.y_inner + 0.005;
+            Vector3::new(0.0, if back { -s } else { s }, 0.0)
+        } else if radial.norm() > 0.8 * self.radius {
+            radial
+        } else {
+            -radial
+        }
+    }
+}
+
+/// What the detail coordinates of a car's triangles are measured from.
+struct DetailLayout {
+    sides: [Side; 2],
+    hw: f64,
+    z0: f64,
+    z_belt: f64,
+    roof_z: f64,
+    x_ws: f64,
+    x_rw: f64,
+    doors: f32,
+}
+
+impl DetailLayout {
+    /// The detail painted on triangle `t` (corners `p`, unit face normal `n`) and its
+    /// corner coordinates (see [`Detail`]).
+    fn detail(
+        &self,
+        t: &Triangle,
+        p: &[Point3<f64>; 3],
+        n: &Vector3<f64>,
+    ) -> (Detail, [[f32; 2]; 3]) {
+        let none = (Detail::None, [[0.0; 2]; 3]);
+        let c = Point3::from((p[0].coords + p[1].coords + p[2].coords) / 3.0);
+        let side = &self.sides[usize::from(c.y < 0.0)];
+        let uv = |f: &dyn Fn(&Point3<f64>) -> [f64; 2]| p.map(|q| f(&q).map(|v| v as f32));
+        match t.material {
+            Material::Paint => {
+                let front = &side.front;
+                let rear = &side.rear;
+                if n.y.abs() > 0.7
+                    && c.y.abs() > self.hw - 0.12
+                    && c.z < self.z_belt - 0.02
+                    && c.x < self.x_ws + 0.3
+                    && c.x > self.x_rw - 0.3
+                {
+                    let (len, doors) = (self.x_ws - self.x_rw, f64::from(self.doors));
+                    let (z0, zb) = (self.z0, self.z_belt);
+                    (
+                        Detail::DoorPanel,
+                        uv(&|q| [(self.x_ws - q.x) / len * doors, (q.z - z0) / (zb - z0)]),
+                    )
+                } else if n.x > 0.5 && c.y.abs() < front.light[1] - front.lw {
+                    // the front plate sits in the centre cell under the grille
+                    let zc = 0.5 * (front.z_bumper + front.light[2] - front.lh);
+                    (Detail::Plate, uv(&|q| [q.y, q.z - zc]))
+                } else if n.x < -0.5
+                    && c.y.abs() < rear.light[1] - rear.lw
+                    && c.z > rear.light[2] - rear.lh - 0.01
+                    && c.z < rear.light[2] + rear.lh + 0.01
+                {
+                    let zc = rear.light[2];
+                    (Detail::Plate, uv(&|q| [q.y, q.z - zc]))
+                } else {
+                    none
+                }
+            }
+            Material::Trim if n.x > 0.5 && c.x > side.front.light[0] - 0.3 => {
+                (Detail::Grille, uv(&|q| [q.y, q.z]))
+            }
+            Material::HeadLight | Material::TailLight => {
+                let f = if t.material == Material::HeadLight {
+                    &side.front
+                } else {
+                    &side.rear
+                };
+                let detail = if t.material == Material::HeadLight {
+                    Detail::HeadLens
+                } else {
+                    Detail::TailLens
+                };
+                let [_, ly, lz] = f.light;
+                (
+                    detail,
+                    uv(&|q| [(q.y.abs() - ly) / f.lw, (q.z - lz) / f.lh]),
+                )
+            }
+            Material::Glass if n.x > 0.3 && c.z > self.z_belt => {
+                let (zb, zr, hw) = (self.z_belt, self.roof_z, self.hw - 0.07);
+                (
+                    Detail::Windscreen,
+                    uv(&|q| [q.y / hw, (q.z - zb) / (zr - zb)]),
+                )
+            }
+            Material::Tyre | Material::Rim | Material::RimDark => {
+                let w = side
+                    .wheels
+                    .iter()
+                    .min_by(|a, b| {
+                        let d = |w: &Wheel| (c.x - w.centre[0]).abs();
+                        d(a).total_cmp(&d(b))
+                    })
+                    .copied()
+                    .unwrap_or(side.wheels[0]);
+                let [cx, _, cz] = w.centre;
+                // angles unwrapped around the first corner, so a triangle across the
+                // branch cut interpolates its angle continuously
+                let a0 = (p[0].z - cz).atan2(p[0].x - cx);
+                let angle = |q: &Point3<f64>| {
+                    let a = (q.z - cz).atan2(q.x - cx);
+                    let d = (a - a0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI;
+                    a0 + d
+                };
+                let radius = |q: &Point3<f64>| (q.x - cx).hypot(q.z - cz);
+                if t.material == Material::Tyre {
+                    if n.y.abs() < 0.5 {
+                        (Detail::Tread, uv(&|q| [angle(q) * w.radius, q.y.abs()]))
+                    } else {
+                        (Detail::Sidewall, uv(&|q| [angle(q), radius(q) / w.radius]))
+                    }
+                } else if n.y.abs() > 0.7 {
+                    let r_rim = RIM_FRACTION * w.radius;
+                    (
+                        Detail::RimFace,
+                        uv(&|q| [angle(q) / std::f64::consts::TAU, radius(q) / r_rim]),
+                    )
+                } else {
+                    none
+                }
+            }
+            _ => none,
+        }
+    }
+}
+
+/// How far the roof's middle rises above the plane of its corners, metres.
+const ROOF_CROWN_M: f64 = 0.03;
+
+/// The rim's radius over the tyre's.
+const RIM_FRACTION: f64 = 0.62;
+
+/// The centre of a mirror's housing (inside it).
+fn mirror_centre(shared: &Shared, kp: &Point3<f64>, s: f64) -> Point3<f64> {
+    let y_out = kp.y.abs();
+    let y_in = (shared.hw - 0.25).min(y_out - 0.08);
+    Point3::new(kp.x - 0.01, s * 0.5 * (y_in + y_out - 0.035), kp.z)
 }
 
 /// Ring vertices per side: 5 along the bottom (the last one the side wall's lower edge),
@@ -500,6 +805,8 @@ fn fascia_grid(
             };
             let y = if r == 5 && c == 4 {
                 shared.hw - shared.bevel
+            } else if c == 4 {
+                shared.side_y(rows[r])
             } else {
                 cols[c]
             };
@@ -522,7 +829,7 @@ fn fascia_cells(mesh: &mut Mesh, g: &[[u32; 6]; 5], light: Material, grille: boo
             // an air intake below it
             let m = if (1..=2).contains(&c) && (2..=3).contains(&r) {
                 light
-            } else if grille && c == 0 && (r == 0 || (2..=3).contains(&r)) {
+            } else if grille && c == 0 && (2..=3).contains(&r) {
                 Material::Trim
             } else {
                 Material::Paint
@@ -565,7 +872,7 @@ fn lower_body(
         .map(|w| w.y_inner)
         .fold(f64::INFINITY, f64::min)
         - 0.03;
-    let mut rings = vec![boundary(&gf)];
+    let mut rings = vec![(boundary(&gf), false)];
     for &x in &shared.stations {
         let t = ((x - shared.x_tail) / (shared.x_head - shared.x_tail)).clamp(0.0, 1.0);
         let z_top = shared.z_top(x, mean_front, mean_rear);
@@ -590,23 +897,34 @@ fn lower_body(
         for c in 0..4 {
             ring[c] = mesh.vertex(Point3::new(x, s * bottom[c], shared.z0));
         }
-        ring[4] = mesh.vertex(Point3::new(x, s * shared.hw, z_low));
+        ring[4] = mesh.vertex(Point3::new(x, s * shared.side_y(z_low), z_low));
         for k in 1..5 {
-            ring[4 + k] = mesh.vertex(Point3::new(x, s * shared.hw, zs[k]));
+            ring[4 + k] = mesh.vertex(Point3::new(x, s * shared.side_y(zs[k]), zs[k]));
         }
         let y_sh = shared.hw - shared.bevel;
         ring[9] = mesh.vertex(Point3::new(x, s * y_sh, z_top + shared.crown_at(y_sh)));
+        let in_bed = shared.bed.filter(|b| b.holds(x));
         for (i, c) in (0..4).rev().enumerate() {
             let y = top[c];
-            ring[10 + i] = mesh.vertex(Point3::new(x, s * y, z_top + shared.crown_at(y)));
+            let z = match in_bed {
+                Some(b) => b.z_floor,
+                None => z_top + shared.crown_at(y),
+            };
+            ring[10 + i] = mesh.vertex(Point3::new(x, s * y, z));
         }
-        rings.push(ring);
+        rings.push((ring, in_bed.is_some()));
     }
-    rings.push(boundary(&gr));
+    rings.push((boundary(&gr), false));
     for pair in rings.windows(2) {
-        let (a, b) = (&pair[0], &pair[1]);
+        let ((a, a_bed), (b, b_bed)) = (&pair[0], &pair[1]);
         for i in 0..RING - 1 {
-            mesh.quad(a[i], a[i + 1], b[i + 1], b[i], ring_material(i));
+            // the bed's floor and inner walls are lined in black plastic
+            let m = if (*a_bed || *b_bed) && i >= 9 {
+                Material::Trim
+            } else {
+                ring_material(i)
+            };
+            mesh.quad(a[i], a[i + 1], b[i + 1], b[i], m);
         }
     }
     [gf[2][3], gr[2][3]]
@@ -647,6 +965,12 @@ fn cabin(mesh: &mut Mesh, shared: &Shared, k: &[Point3<f64>; CAR_KEYPOINTS]) -> 
     let g = mesh.patch([rf_r, rf_l, rb_l, rb_r], &us, &side_us, |_, _| {
         Material::Paint
     });
+    // a crowned roof: the inner vertices rise, the edges (and the corner keypoints) stay
+    for row in &g[1..g.len() - 1] {
+        for &v in &row[1..row.len() - 1] {
+            mesh.vertices[v as usize].z += ROOF_CROWN_M;
+        }
+    }
     let (last_u, last_v) = (us.len() - 1, side_us.len() - 1);
     [g[last_u][0], g[0][0], g[last_u][last_v], g[0][last_v]]
 }
@@ -654,7 +978,7 @@ fn cabin(mesh: &mut Mesh, shared: &Shared, k: &[Point3<f64>; CAR_KEYPOINTS]) -> 
 /// One wheel; returns the hub-centre vertex (the keypoint).
 fn add_wheel(mesh: &mut Mesh, w: &Wheel, s: f64) -> u32 {
     let [cx, cy, cz] = w.centre;
-    let r_rim = 0.62 * w.radius;
+    let r_rim = RIM_FRACTION * w.radius;
     let ring = |mesh: &mut Mesh, radius: f64, y: f64| -> Vec<u32> {
         (0..WHEEL_SEGMENTS)
             .map(|j| {
@@ -699,12 +1023,8 @@ fn add_wheel(mesh: &mut Mesh, w: &Wheel, s: f64) -> u32 {
             rim_in[j],
             Material::RimDark,
         );
-        let spoke = if j % 3 == 0 {
-            Material::RimDark
-        } else {
-            Material::Rim
-        };
-        mesh.tri(hub, rim_in[j], rim_in[i], spoke);
+        // the spokes are painted by the shader (Detail::RimFace)
+        mesh.tri(hub, rim_in[j], rim_in[i], Material::Rim);
         mesh.tri(back, tread_in[j], tread_in[i], Material::Tyre);
     }
     hub

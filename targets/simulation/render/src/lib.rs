@@ -40,6 +40,7 @@ pub mod camera;
 pub mod car_mesh;
 pub mod dataset;
 pub mod frames;
+pub mod material;
 pub mod mesh;
 pub mod output;
 pub mod post;

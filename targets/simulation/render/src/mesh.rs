@@ -39,6 +39,77 @@ pub struct Triangle {
     pub material: Material,
 }
 
+/// Which procedural detail the shader paints on a triangle, in the triangle's own 2-D
+/// detail coordinates ([`CornerShading::uv`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Detail {
+    /// Plain material.
+    #[default]
+    None,
+    /// A body side: door seams and handles; uv = (0 at the windscreen base to 1 at the
+    /// rear window base along x, 0 at the sill to 1 at the belt line).
+    DoorPanel,
+    /// A tyre's tread; uv = (arc length around the wheel, |y| across it), metres.
+    Tread,
+    /// A tyre's sidewall; uv = (angle, radius over the tyre radius).
+    Sidewall,
+    /// A wheel's face; uv = (angle in turns, radius over the rim radius).
+    RimFace,
+    /// A head-light lens; uv = (across, up) from the light keypoint over the lens
+    /// half-width and half-height, the inner edge at negative u.
+    HeadLens,
+    /// A tail-light lens; uv as for [`Detail::HeadLens`].
+    TailLens,
+    /// A number plate area; uv = (y, z) from the plate's centre, metres.
+    Plate,
+    /// A grille; uv = (y, z), metres.
+    Grille,
+    /// A windscreen; uv = (y over the cabin half-width, 0 at its base to 1 at the roof).
+    Windscreen,
+}
+
+/// The smooth-shading attributes of one triangle: a normal and detail coordinates at each
+/// corner (interpolated across it by the shader), and the detail painted on it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CornerShading {
+    /// Unit normals at the corners, on the side of the triangle's own right-hand normal.
+    pub normals: [[f32; 3]; 3],
+    /// Detail coordinates at the corners (their meaning depends on `detail`).
+    pub uv: [[f32; 2]; 3],
+    /// The detail painted.
+    pub detail: Detail,
+}
+
+impl CornerShading {
+    /// Flat shading: the face normal at every corner, no detail.
+    pub fn flat(normal: &Vector3<f64>) -> Self {
+        let n = [normal.x as f32, normal.y as f32, normal.z as f32];
+        Self {
+            normals: [n; 3],
+            uv: [[0.0; 2]; 3],
+            detail: Detail::None,
+        }
+    }
+}
+
+impl Material {
+    /// The smoothing group: normals are averaged only between triangles of one group, so
+    /// the shading creases where materials meet (glass and paint, paint and wheel well).
+    pub fn smoothing_group(self) -> u32 {
+        match self {
+            Material::Paint => 0,
+            Material::Underbody => 1,
+            Material::Trim => 2,
+            Material::Glass => 3,
+            Material::Tyre => 4,
+            Material::Rim | Material::RimDark => 5,
+            Material::HeadLight => 6,
+            Material::TailLight => 7,
+            Material::Clutter(i) => 8 + u32::from(i),
+        }
+    }
+}
+
 /// An indexed triangle mesh in world (or car) coordinates, metres.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -46,6 +117,8 @@ pub struct Mesh {
     pub vertices: Vec<Point3<f64>>,
     /// Triangles.
     pub triangles: Vec<Triangle>,
+    /// Smooth-shading attributes, one per triangle, or empty (flat shading throughout).
+    pub shading: Vec<CornerShading>,
 }
 
 impl Mesh {
@@ -145,8 +218,15 @@ impl Mesh {
         self.quad(top[0], top[1], top[2], top[3], material);
     }
 
-    /// Appends another mesh.
+    /// Appends another mesh (a flat-shaded part gets flat [`CornerShading`] where the
+    /// other part is smooth-shaded).
     pub fn append(&mut self, other: &Mesh) {
+        if !(self.shading.is_empty() && other.shading.is_empty()) {
+            self.fill_flat_shading();
+            let mut o = other.clone();
+            o.fill_flat_shading();
+            self.shading.extend_from_slice(&o.shading);
+        }
         let base = self.vertices.len() as u32;
         self.vertices.extend_from_slice(&other.vertices);
         self.triangles
@@ -161,6 +241,94 @@ impl Mesh {
         t.v.map(|i| self.vertices[i as usize])
     }
 
+    /// Gives every triangle without smooth-shading attributes flat ones.
+    fn fill_flat_shading(&mut self) {
+        for t in self.triangles.iter().skip(self.shading.len()) {
+            let n = triangle_normal(&t.v.map(|i| self.vertices[i as usize]));
+            self.shading.push(CornerShading::flat(&n));
+        }
+    }
+
+    /// Computes smooth normals: at each corner, the area-weighted mean of the normals of
+    /// the triangles that share the corner's position (welded to a micrometre), belong to
+    /// the same smoothing group ([`Material::smoothing_group`]) and lean less than
+    /// `crease_deg` from this triangle (sharper edges stay creased). Normals are taken on
+    /// the side of each triangle's own right-hand normal, so the result does not depend on
+    /// the winding of the neighbours. `detail` gives each triangle its detail and corner
+    /// coordinates from its corners and face normal.
+    pub fn smooth_shading(
+        &mut self,
+        crease_deg: f64,
+        detail: impl Fn(&Triangle, &[Point3<f64>; 3], &Vector3<f64>) -> (Detail, [[f32; 2]; 3]),
+    ) {
+        let cos_crease = crease_deg.to_radians().cos();
+        let key = |p: &Point3<f64>| {
+            let q = |v: f64| (v * 1e6).round() as i64;
+            (q(p.x), q(p.y), q(p.z))
+        };
+        // area-weighted face normals (the cross product's length is twice the area)
+        let faces: Vec<Vector3<f64>> = self
+            .triangles
+            .iter()
+            .map(|t| {
+                let p = self.corners(t);
+                (p[1] - p[0]).cross(&(p[2] - p[0]))
+            })
+            .collect();
+        let mut at: HashMap<((i64, i64, i64), u32), Vec<u32>> = HashMap::new();
+        for (i, t) in self.triangles.iter().enumerate() {
+            for &v in &t.v {
+                at.entry((
+                    key(&self.vertices[v as usize]),
+                    t.material.smoothing_group(),
+                ))
+                .or_default()
+                .push(i as u32);
+            }
+        }
+        let mut shading = Vec::with_capacity(self.triangles.len());
+        for (i, t) in self.triangles.iter().enumerate() {
+            let own = faces[i];
+            let own_len = own.norm();
+            let unit = if own_len > 0.0 {
+                own / own_len
+            } else {
+                Vector3::zeros()
+            };
+            let normals = t.v.map(|v| {
+                let group = t.material.smoothing_group();
+                let mut sum = Vector3::zeros();
+                if let Some(list) = at.get(&(key(&self.vertices[v as usize]), group)) {
+                    for &j in list {
+                        let f = faces[j as usize];
+                        let len = f.norm();
+                        if len <= 0.0 {
+                            continue;
+                        }
+                        let c = f.dot(&unit) / len;
+                        if c.abs() >= cos_crease {
+                            sum += if c < 0.0 { -f } else { f };
+                        }
+                    }
+                }
+                let n = if sum.norm() > 0.0 {
+                    sum.normalize()
+                } else {
+                    unit
+                };
+                [n.x as f32, n.y as f32, n.z as f32]
+            });
+            let corners = self.corners(t);
+            let (detail, uv) = detail(t, &corners, &unit);
+            shading.push(CornerShading {
+                normals,
+                uv,
+                detail,
+            });
+        }
+        self.shading = shading;
+    }
+
     /// Splits every edge longer than `max_edge_m` at its midpoint until none is, keeping
     /// every original vertex (and its index). The decision depends on the edge alone, so
     /// two triangles sharing an edge split it alike and the mesh stays free of T-junctions
@@ -171,6 +339,9 @@ impl Mesh {
             return;
         }
         let max2 = max_edge_m * max_edge_m;
+        // corner attributes belong to the triangles before the split: shading is computed
+        // on the final mesh
+        self.shading.clear();
         for _ in 0..12 {
             let mut midpoints: HashMap<(u32, u32), u32> = HashMap::new();
             let mut changed = false;

@@ -8,10 +8,11 @@
 //! on paint). The ground is shaded per sample from the ray's intersection with `z = 0`: two
 //! noise scales, slab joints or painted lines, a soft shadow under the car, haze.
 
-use firmware_core::nalgebra::{Matrix3, Point3};
+use firmware_core::nalgebra::{Matrix3, Point3, Vector3};
 
 use super::car_mesh::Footprint;
-use super::mesh::{triangle_normal, Material, Mesh};
+use super::material::{fract, paint_detail, SurfacePoint};
+use super::mesh::{triangle_normal, CornerShading, Detail, Material, Mesh};
 use super::scene::{Look, Rgb};
 use super::texture::NoiseTexture;
 
@@ -47,8 +48,11 @@ impl Default for Textures {
 /// What is precomputed per triangle.
 #[derive(Clone, Copy, Debug)]
 struct TriShade {
-    /// Albedo times the light it receives, plus emission.
+    /// Albedo times the light it receives, plus emission (flat-shaded triangles).
     lit: [f32; 3],
+    /// Albedo and emission (as a multiple of it), lit per point on smooth triangles.
+    albedo: [f32; 3],
+    emit: f32,
     /// Unit normal facing the camera.
     n: [f32; 3],
     /// Sun highlight strength and the number of squarings of its exponent.
@@ -62,6 +66,29 @@ struct TriShade {
     noise_m: f32,
     /// The normal's dominant axis (0 x, 1 y, 2 z): the texture is projected along it.
     axis: u8,
+    /// Index into [`Shader::smooth`], or `u32::MAX` for a flat-shaded triangle.
+    smooth: u32,
+}
+
+/// A smooth-shaded triangle's interpolation set-up: the barycentric coordinates of a
+/// point `p` are `b = g1 . (p - a)`, `c = g2 . (p - a)` (the dual basis of the edges in
+/// the triangle's plane), and the normal and detail coordinates are affine in them.
+#[derive(Clone, Copy, Debug)]
+struct SmoothTri {
+    /// The first corner relative to the camera centre.
+    a: [f32; 3],
+    g1: [f32; 3],
+    g2: [f32; 3],
+    /// Normal at the first corner and its changes towards the second and third, on the
+    /// camera's side.
+    n0: [f32; 3],
+    dn1: [f32; 3],
+    dn2: [f32; 3],
+    /// Detail coordinates, likewise.
+    uv0: [f32; 2],
+    duv1: [f32; 2],
+    duv2: [f32; 2],
+    detail: Detail,
 }
 
 /// Per-frame shading state.
@@ -73,6 +100,7 @@ pub struct Shader<'a> {
     origin: [f32; 3],
     sun: [f32; 3],
     tris: Vec<TriShade>,
+    smooth: Vec<SmoothTri>,
     footprint: Footprint,
     shadow_shift: [f32; 2],
     /// The ground's mean look from afar (reflected below the horizon).
@@ -123,6 +151,39 @@ fn smoothstep(lo: f32, hi: f32, x: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// The interpolation set-up of triangle `c` with corner attributes `cs`, seen from
+/// `origin`; `flip` turns the normals to the camera's side.
+fn smooth_tri(
+    c: &[Point3<f64>; 3],
+    cs: &CornerShading,
+    origin: &Point3<f64>,
+    flip: bool,
+) -> SmoothTri {
+    let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
+    let (d11, d12, d22) = (e1.dot(&e1), e1.dot(&e2), e2.dot(&e2));
+    let det = d11 * d22 - d12 * d12;
+    let inv = if det.abs() > 0.0 { 1.0 / det } else { 0.0 };
+    let g1 = (e1 * d22 - e2 * d12) * inv;
+    let g2 = (e2 * d11 - e1 * d12) * inv;
+    let f3 = |v: Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+    let sign = if flip { -1.0 } else { 1.0 };
+    let n: [[f32; 3]; 3] = cs.normals.map(|n| n.map(|v| v * sign));
+    let sub3 = |a: [f32; 3], b: [f32; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let sub2 = |a: [f32; 2], b: [f32; 2]| [a[0] - b[0], a[1] - b[1]];
+    SmoothTri {
+        a: f3(c[0] - origin),
+        g1: f3(g1),
+        g2: f3(g2),
+        n0: n[0],
+        dn1: sub3(n[1], n[0]),
+        dn2: sub3(n[2], n[0]),
+        uv0: cs.uv[0],
+        duv1: sub2(cs.uv[1], cs.uv[0]),
+        duv2: sub2(cs.uv[2], cs.uv[0]),
+        detail: cs.detail,
+    }
+}
+
 impl<'a> Shader<'a> {
     /// Prepares the shading of `mesh` (world frame) seen from `world_from_camera`.
     pub fn new(
@@ -140,14 +201,21 @@ impl<'a> Shader<'a> {
             l.sun_dir[2] as f32,
         ];
         let pal = &look.palette;
+        // metallic or solid paint, fixed per look (from its paint texture offset, so the
+        // look's random draws are unchanged)
+        let metallic = fract(look.paint_offset[0] * 0.173) < 0.5;
+        let mut smooth = Vec::with_capacity(mesh.shading.len());
         let tris = mesh
             .triangles
             .iter()
-            .map(|t| {
+            .enumerate()
+            .map(|(id, t)| {
                 let c = mesh.corners(t);
-                let mut n = triangle_normal(&c);
+                let face = triangle_normal(&c);
+                let mut n = face;
                 let centroid = (c[0].coords + c[1].coords + c[2].coords) / 3.0;
-                if n.dot(&(origin.coords - centroid)) < 0.0 {
+                let flip = n.dot(&(origin.coords - centroid)) < 0.0;
+                if flip {
                     n = -n;
                 }
                 let nf = [n.x as f32, n.y as f32, n.z as f32];
@@ -162,13 +230,26 @@ impl<'a> Shader<'a> {
                     f32,
                     f32,
                 ) = match t.material {
+                    // clear coat over the base coat: Schlick's Fresnel from 4 %; a
+                    // metallic base is darker face-on, broader in its highlight, and
+                    // sparkles (fine, strong texture)
+                    Material::Paint if metallic => (
+                        mul(pal.paint, 0.85),
+                        0.0,
+                        0.5 + 0.6 * pal.paint_gloss,
+                        5,
+                        0.55 + 0.45 * pal.paint_gloss,
+                        0.04,
+                        pal.paint_noise + 0.08,
+                        0.008,
+                    ),
                     Material::Paint => (
                         pal.paint,
                         0.0,
-                        0.8 * pal.paint_gloss,
-                        6,
-                        0.6 * pal.paint_gloss,
-                        0.05,
+                        0.9 * pal.paint_gloss,
+                        7,
+                        0.45 + 0.5 * pal.paint_gloss,
+                        0.04,
                         pal.paint_noise,
                         0.06,
                     ),
@@ -207,8 +288,17 @@ impl<'a> Shader<'a> {
                 } else {
                     2
                 };
+                let smooth_index = match mesh.shading.get(id) {
+                    Some(cs) if face.norm_squared() > 0.0 => {
+                        smooth.push(smooth_tri(&c, cs, origin, flip));
+                        (smooth.len() - 1) as u32
+                    }
+                    _ => u32::MAX,
+                };
                 TriShade {
                     lit,
+                    albedo,
+                    emit,
                     n: nf,
                     spec,
                     squarings: sq,
@@ -217,6 +307,7 @@ impl<'a> Shader<'a> {
                     noise,
                     noise_m,
                     axis,
+                    smooth: smooth_index,
                 }
             })
             .collect();
@@ -238,6 +329,7 @@ impl<'a> Shader<'a> {
             origin: [origin.x as f32, origin.y as f32, origin.z as f32],
             sun,
             tris,
+            smooth,
             footprint,
             shadow_shift: [shift(sun[0]), shift(sun[1])],
             ground_far,
@@ -265,6 +357,89 @@ impl<'a> Shader<'a> {
     }
 
     fn surface(&self, t: &TriShade, d: [f32; 3], depth: f32) -> Rgb {
+        let Some(st) = self.smooth.get(t.smooth as usize) else {
+            return self.flat_surface(t, d, depth);
+        };
+        // the shaded point relative to the camera centre, and its barycentric coordinates
+        let q = [d[0] * depth, d[1] * depth, d[2] * depth];
+        let pa = [q[0] - st.a[0], q[1] - st.a[1], q[2] - st.a[2]];
+        let (b1, b2) = (dot(st.g1, pa), dot(st.g2, pa));
+        let n = normalize(core::array::from_fn(|k| {
+            st.n0[k] + b1 * st.dn1[k] + b2 * st.dn2[k]
+        }));
+        let mut sp = SurfacePoint {
+            albedo: t.albedo,
+            emit: t.emit,
+            spec: t.spec,
+            reflect: t.reflect,
+        };
+        if st.detail != Detail::None {
+            let uv = [
+                st.uv0[0] + b1 * st.duv1[0] + b2 * st.duv2[0],
+                st.uv0[1] + b1 * st.duv1[1] + b2 * st.duv2[1],
+            ];
+            paint_detail(st.detail, uv, &mut sp);
+        }
+        if t.noise > 0.0 {
+            let o = &self.origin;
+            let p = [o[0] + q[0], o[1] + q[1], o[2] + q[2]];
+            sp.albedo = mul(sp.albedo, self.noise_factor(t, p));
+        }
+        let l = &self.look.lighting;
+        let hemi = 0.6 + 0.4 * n[2];
+        // the sun's direct term: a shadow's visibility would multiply this one factor
+        let sun = dot(n, self.sun).max(0.0);
+        let mut c: Rgb = core::array::from_fn(|k| {
+            sp.albedo[k] * (l.ambient[k] * hemi + l.sun[k] * sun + sp.emit)
+        });
+        if sp.spec > 0.0 || sp.reflect > 0.0 {
+            let dn = normalize(d);
+            let v = [-dn[0], -dn[1], -dn[2]];
+            let nv = dot(n, v).max(0.0);
+            if sp.spec > 0.0 && sun > 0.0 {
+                let h = normalize([v[0] + self.sun[0], v[1] + self.sun[1], v[2] + self.sun[2]]);
+                // the highlight fades in with the sun's term, so it follows the shadow too
+                let s = sp.spec * pow2n(dot(n, h).max(0.0), t.squarings) * (4.0 * sun).min(1.0);
+                c = [
+                    c[0] + l.sun[0] * s,
+                    c[1] + l.sun[1] * s,
+                    c[2] + l.sun[2] * s,
+                ];
+            }
+            if sp.reflect > 0.0 {
+                let k = 2.0 * dot(dn, n);
+                let r = [dn[0] - k * n[0], dn[1] - k * n[1], dn[2] - k * n[2]];
+                let env = if r[2] > 0.0 {
+                    self.sky_env(r)
+                } else {
+                    self.ground_far
+                };
+                // Schlick's approximation of the Fresnel reflectance
+                let f = 1.0 - nv;
+                let f2 = f * f;
+                let fresnel = (t.r0 + (1.0 - t.r0) * f2 * f2 * f) * sp.reflect;
+                c = mix(c, env, fresnel.min(1.0));
+            }
+        }
+        c
+    }
+
+    /// The texture-noise factor at world point `p` on triangle `t`.
+    #[inline]
+    fn noise_factor(&self, t: &TriShade, p: [f32; 3]) -> f32 {
+        let (a, b) = match t.axis {
+            0 => (p[1], p[2]),
+            1 => (p[0], p[2]),
+            _ => (p[0], p[1]),
+        };
+        let off = self.look.paint_offset;
+        let s = 1.0 / t.noise_m;
+        let n = self.textures.fine.sample(a * s + off[0], b * s + off[1]);
+        1.0 + t.noise * (2.0 * n - 1.0)
+    }
+
+    /// A flat-shaded triangle (the clutter): lighting precomputed per triangle.
+    fn flat_surface(&self, t: &TriShade, d: [f32; 3], depth: f32) -> Rgb {
         let mut c = t.lit;
         if t.noise > 0.0 {
             let o = &self.origin;
@@ -273,15 +448,7 @@ impl<'a> Shader<'a> {
                 o[1] + d[1] * depth,
                 o[2] + d[2] * depth,
             ];
-            let (a, b) = match t.axis {
-                0 => (p[1], p[2]),
-                1 => (p[0], p[2]),
-                _ => (p[0], p[1]),
-            };
-            let off = self.look.paint_offset;
-            let s = 1.0 / t.noise_m;
-            let n = self.textures.fine.sample(a * s + off[0], b * s + off[1]);
-            c = mul(c, 1.0 + t.noise * (2.0 * n - 1.0));
+            c = mul(c, self.noise_factor(t, p));
         }
         if t.spec > 0.0 || t.reflect > 0.0 {
             let dn = normalize(d);

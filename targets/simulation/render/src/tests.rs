@@ -366,3 +366,280 @@ fn bad_input_is_refused() {
         Err(RenderError::Mesh(_))
     ));
 }
+
+/// `per_template` procedural cars around each of the ten built-in recipes (so every body
+/// class is covered), each one plausible.
+fn procedural_cars_of_every_class(per_template: usize, seed: u64) -> Vec<CarModel> {
+    use crossvs_world::cars::{builtin_specs, generate};
+    use crossvs_world::procedural::{plausible, random_spec, ShapeRanges};
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let ranges = ShapeRanges::default();
+    let mut cars = Vec::new();
+    for template in builtin_specs() {
+        let mut n = 0;
+        let mut draws = 0;
+        while n < per_template && draws < 50 * per_template {
+            draws += 1;
+            let car = generate(&random_spec(&template, &ranges, &mut rng));
+            if plausible(&car) {
+                cars.push(car);
+                n += 1;
+            }
+        }
+        assert_eq!(n, per_template, "{}", template.name);
+    }
+    cars
+}
+
+/// The materials a keypoint's vertex must touch: the surface the keypoint names.
+fn keypoint_surface(k: usize) -> &'static [mesh::Material] {
+    use mesh::Material::*;
+    match k {
+        0..=3 => &[Rim],
+        4 | 5 => &[HeadLight],
+        6 | 7 => &[TailLight],
+        _ => &[Paint],
+    }
+}
+
+#[test]
+fn every_keypoint_is_a_vertex_of_the_surface_it_names_on_every_car() {
+    let mut cars = builtin_cars().unwrap();
+    let classes: std::collections::BTreeSet<String> =
+        cars.iter().map(|c| c.class.clone()).collect();
+    cars.extend(procedural_cars_of_every_class(50, 7));
+    for car in &cars {
+        let m = car_mesh::build_car_mesh(car).unwrap();
+        for (k, &v) in m.keypoint_vertices.iter().enumerate() {
+            assert_eq!(
+                m.mesh.vertices[v as usize], car.keypoints[k],
+                "{}",
+                car.name
+            );
+            let touching: Vec<_> = m
+                .mesh
+                .triangles
+                .iter()
+                .filter(|t| t.v.contains(&v))
+                .map(|t| t.material)
+                .collect();
+            assert!(
+                touching.iter().any(|m| keypoint_surface(k).contains(m)),
+                "{} keypoint {k} touches {touching:?}",
+                car.name
+            );
+        }
+    }
+    assert!(classes.len() >= 7, "{classes:?}");
+}
+
+/// The connected parts of a mesh (triangles joined through corners at one position):
+/// the car's body, cabin, wheels and mirrors. Returns each triangle's part.
+fn parts(mesh: &Mesh) -> Vec<usize> {
+    fn find(up: &mut [usize], mut i: usize) -> usize {
+        while up[i] != i {
+            up[i] = up[up[i]];
+            i = up[i];
+        }
+        i
+    }
+    let key = |p: &Point3<f64>| [p.x, p.y, p.z].map(|v| (v * 1e6).round() as i64);
+    let mut up: Vec<usize> = (0..mesh.triangles.len()).collect();
+    let mut first: std::collections::HashMap<[i64; 3], usize> = Default::default();
+    for (i, t) in mesh.triangles.iter().enumerate() {
+        for &v in &t.v {
+            let j = *first.entry(key(&mesh.vertices[v as usize])).or_insert(i);
+            let (a, b) = (find(&mut up, i), find(&mut up, j));
+            up[a] = b;
+        }
+    }
+    (0..up.len()).map(|i| find(&mut up, i)).collect()
+}
+
+/// Hits of the ray `o + s d`, `s > 0`, with the triangles of part `part` other than
+/// `skip`.
+fn ray_hits(
+    mesh: &Mesh,
+    part_of: &[usize],
+    o: &Point3<f64>,
+    d: &Vector3<f64>,
+    skip: usize,
+) -> usize {
+    let part = part_of[skip];
+    mesh.triangles
+        .iter()
+        .enumerate()
+        .filter(|&(i, t)| {
+            i != skip && part_of[i] == part && ray_triangle(o, d, &mesh.corners(t)).is_some()
+        })
+        .count()
+}
+
+#[test]
+fn smooth_normals_are_unit_and_point_out_of_the_closed_body() {
+    let mut cars = builtin_cars().unwrap();
+    cars.extend(procedural_cars_of_every_class(1, 11));
+    for car in &cars {
+        let cm = car_mesh::build_car_mesh(car).unwrap();
+        let m = &cm.mesh;
+        let part_of = parts(m);
+        assert_eq!(m.shading.len(), m.triangles.len(), "{}", car.name);
+        let (mut fails, mut nested, mut checked) = (0, 0, 0);
+        for (i, (t, s)) in m.triangles.iter().zip(&m.shading).enumerate() {
+            let p = m.corners(t);
+            let face = mesh::triangle_normal(&p);
+            if face.norm() == 0.0 {
+                continue;
+            }
+            for n in &s.normals {
+                let n = Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+                assert!((n.norm() - 1.0).abs() < 1e-5, "{} triangle {i}", car.name);
+                // on the outer side of the triangle itself
+                assert!(
+                    n.dot(&face) > 0.0,
+                    "{} triangle {i}: {n:?} {face:?}",
+                    car.name
+                );
+            }
+            // the mirrors' housings are open shells (their root is inside the cabin)
+            let c = Point3::from((p[0].coords + p[1].coords + p[2].coords) / 3.0);
+            let near_mirror = [8, 9].iter().any(|&k| (c - car.keypoints[k]).norm() < 0.35);
+            if i % 5 != 0 || near_mirror {
+                continue;
+            }
+            // parity within the triangle's own closed part: a ray leaving the surface
+            // along the outward normal crosses the part an even number of times, one
+            // leaving inwards an odd number (an even/even or odd/odd count, a ray through
+            // an edge, says nothing)
+            let out = ray_hits(m, &part_of, &(c + face * 1e-6), &face, i);
+            let inward = ray_hits(m, &part_of, &(c - face * 1e-6), &-face, i);
+            checked += 1;
+            match (out % 2, inward % 2) {
+                (0, 1) => {}
+                (1, 1) | (0, 0) => nested += 1,
+                _ => {
+                    fails += 1;
+                    if fails < 12 {
+                        eprintln!(
+                            "{} {:?} at {c:?} n {face:?} out {out} in {inward}",
+                            car.name, t.material
+                        );
+                    }
+                }
+            }
+        }
+        assert_eq!(fails, 0, "{}: {fails} of {checked} face inwards", car.name);
+        assert!(
+            nested * 8 < checked,
+            "{}: {nested} of {checked} nested",
+            car.name
+        );
+    }
+}
+
+/// The nearest hit of the camera ray towards `p_cam` (camera frame) with the scene, as a
+/// fraction of the way to the point.
+fn nearest_hit(mesh: &Mesh, world_from_camera: &Pose, p_cam: &Vector3<f64>) -> Option<f64> {
+    let o = Point3::from(world_from_camera.translation.vector);
+    let target = world_from_camera.transform_point(&Point3::from(*p_cam));
+    let d = target - o;
+    mesh.triangles
+        .iter()
+        .filter_map(|t| ray_triangle(&o, &d, &mesh.corners(t)))
+        .min_by(f64::total_cmp)
+}
+
+#[test]
+fn random_cars_and_views_label_every_keypoint_as_the_ray_cast_sees_it() {
+    use rand::Rng;
+    let mut r = renderer();
+    let cam = CameraIntrinsics::bebop2();
+    let mut cars = builtin_cars().unwrap();
+    cars.extend(procedural_cars_of_every_class(5, 23));
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let (mut compared, mut skipped, mut visible, mut occluded) = (0, 0, 0, 0);
+    for (i, car) in cars.iter().enumerate() {
+        let view = ViewParams {
+            roll_deg: rng.random_range(-5.0..5.0),
+            pitch_deg: rng.random_range(-4.0..4.0),
+            yaw_deg: rng.random_range(-6.0..6.0),
+            ..ViewParams::centred(
+                rng.random_range(3.5..15.0),
+                rng.random_range(-180.0..180.0),
+                rng.random_range(0.0..40.0),
+            )
+        };
+        let p = pose(car, view);
+        let l = scene_look(car, &view, 300 + i as u64, i % 3 == 0);
+        let frame = r
+            .render(&Scene {
+                car,
+                world_from_camera: p,
+                look: &l,
+            })
+            .unwrap();
+        let sm = scene_mesh(car, &l).unwrap();
+        let cfw = p.inverse();
+        for (k, label) in frame.keypoints.iter().enumerate() {
+            if label.visibility == Visibility::Outside {
+                continue;
+            }
+            let pc = cfw.transform_point(&car.keypoints[k]).coords;
+            let px = label.pixel.unwrap();
+            let tol = (VISIBILITY_TOLERANCE_M + VISIBILITY_TOLERANCE_REL * pc.z) / pc.z;
+            // the exact ray and four half a pixel away (an edge within half a pixel of
+            // the keypoint makes its verdict ambiguous at this resolution)
+            let mut rays = vec![pc];
+            for (du, dv) in [(0.5, 0.0), (-0.5, 0.0), (0.0, 0.5), (0.0, -0.5)] {
+                let x = cam.undistort(&Point2::new(px.x + du, px.y + dv)).unwrap();
+                rays.push(Vector3::new(x.x, x.y, 1.0) * pc.z);
+            }
+            let hidden: Vec<bool> = rays
+                .iter()
+                .map(|q| nearest_hit(&sm.mesh, &p, q).is_some_and(|s| s < 1.0 - tol))
+                .collect();
+            if hidden.iter().any(|&h| h != hidden[0]) {
+                skipped += 1;
+                continue;
+            }
+            compared += 1;
+            if hidden[0] {
+                occluded += 1;
+                assert_eq!(label.visibility, Visibility::Occluded, "{} {k}", car.name);
+            } else {
+                visible += 1;
+                assert_eq!(label.visibility, Visibility::Visible, "{} {k}", car.name);
+                // the ray reaches the keypoint's own surface: aimed a millimetre inside
+                // one of the triangles around the keypoint, it hits first there
+                let v = sm.car.keypoint_vertices[k];
+                let kp = car.keypoints[k];
+                let on_surface = sm.mesh.triangles[..sm.car_triangles]
+                    .iter()
+                    .filter(|t| t.v.contains(&v))
+                    .any(|t| {
+                        let c = sm.mesh.corners(t);
+                        let centroid =
+                            Point3::from((c[0].coords + c[1].coords + c[2].coords) / 3.0);
+                        let dir = centroid - kp;
+                        let q = kp + dir * (1e-3 / dir.norm().max(1e-9));
+                        let qc = cfw.transform_point(&q).coords;
+                        nearest_hit(&sm.mesh, &p, &qc).is_some_and(|s| (s - 1.0).abs() < tol)
+                    });
+                assert!(
+                    on_surface,
+                    "{} keypoint {k} is not on the surface seen",
+                    car.name
+                );
+            }
+        }
+    }
+    assert!(compared >= 400, "compared {compared}, skipped {skipped}");
+    assert!(
+        skipped * 6 < compared,
+        "compared {compared}, skipped {skipped}"
+    );
+    assert!(
+        visible >= 200 && occluded >= 100,
+        "{visible} visible, {occluded} occluded"
+    );
+}
