@@ -22,6 +22,19 @@
 //!   the mirror keypoint (the part of the car sticking out farthest), mirror glass facing
 //!   back.
 //!
+//! - **pickup bed**: for a pickup, the loft's top behind the cab drops to a floor above
+//!   the rear wheels between nearly upright end walls, lined in black plastic;
+//! - **shape**: the side wall tucks in towards the sill and the shoulder (tumblehome), the
+//!   shoulder is bevelled where the lights leave room, bonnet, boot and roof are crowned;
+//!   a hidden floor closes the cabin.
+//!
+//! Every part is wound outwards, and after subdivision the mesh gets smooth-shading
+//! attributes ([`Mesh::smooth_shading`]): per-corner normals averaged within a material's
+//! smoothing group and creased above [`CREASE_DEG`] (so glass meets paint, and the wheel
+//! arches meet the wheel wells, in a crease), and per-corner detail coordinates on the
+//! panels the shader paints details on ([`crate::material`]: door seams and handles,
+//! plates, grille, wipers, tread, sidewall, spokes, lamps).
+//!
 //! The left half is built from the left keypoints and the right half from the right ones
 //! (so an asymmetric car file is honoured); the centre-line vertices come from the mean of
 //! both sides, so the halves meet without a crack.
@@ -726,14 +739,30 @@ impl DetailLayout {
                     .copied()
                     .unwrap_or(side.wheels[0]);
                 let [cx, _, cz] = w.centre;
-                // angles unwrapped around the first corner, so a triangle across the
-                // branch cut interpolates its angle continuously
-                let a0 = (p[0].z - cz).atan2(p[0].x - cx);
+                // angles unwrapped around the first corner off the axle, so a triangle
+                // across the branch cut interpolates its angle continuously; a corner on
+                // the axle (the hub) takes the mean of the others
+                let raw = p.map(|q| (q.z - cz).atan2(q.x - cx));
+                let off_axis = p.map(|q| (q.x - cx).hypot(q.z - cz) > 1e-6);
+                let a0 = (0..3).find(|&k| off_axis[k]).map_or(0.0, |k| raw[k]);
+                let unwrapped = raw.map(|a| {
+                    a0 + (a - a0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI
+                });
+                let (sum, count) = (0..3)
+                    .filter(|&k| off_axis[k])
+                    .fold((0.0, 0.0), |(s, n), k| (s + unwrapped[k], n + 1.0));
+                let centre_angle = if count > 0.0 { sum / count } else { 0.0 };
+                let angles: [f64; 3] = core::array::from_fn(|k| {
+                    if off_axis[k] {
+                        unwrapped[k]
+                    } else {
+                        centre_angle
+                    }
+                });
                 let angle = |q: &Point3<f64>| {
-                    let a = (q.z - cz).atan2(q.x - cx);
-                    let d = (a - a0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                        - std::f64::consts::PI;
-                    a0 + d
+                    let k = p.iter().position(|v| v == q).unwrap_or(0);
+                    angles[k]
                 };
                 let radius = |q: &Point3<f64>| (q.x - cx).hypot(q.z - cz);
                 if t.material == Material::Tyre {

@@ -13,8 +13,8 @@
 //!    land exactly on their projections;
 //! 3. **z-buffer** ([`raster`]): nearest triangle per sample, 1/z interpolated;
 //! 4. **shading** ([`shade`]): per sample from its undistorted viewing ray, precomputed per
-//!    camera ([`camera::RayTable`]): flat-shaded materials with texture noise, highlights
-//!    and sky reflections, the ground plane and sky where no triangle is. A pixel whose
+//!    camera ([`camera::RayTable`]): smooth-shaded car materials with procedural details,
+//!    texture noise, highlights and clear-coat sky reflections, the ground plane and sky where no triangle is. A pixel whose
 //!    samples all miss the mesh, or all hit one triangle, is shaded once at its centre
 //!    (the samples still decide coverage: anti-aliasing where it matters, at edges);
 //! 5. **post** ([`post`]): the samples averaged (anti-aliasing), optional Gaussian blur,

@@ -110,6 +110,9 @@ impl Material {
     }
 }
 
+/// A corner's position (welded to a micrometre) and smoothing group.
+type WeldKey = ((i64, i64, i64), u32);
+
 /// An indexed triangle mesh in world (or car) coordinates, metres.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -275,7 +278,7 @@ impl Mesh {
                 (p[1] - p[0]).cross(&(p[2] - p[0]))
             })
             .collect();
-        let mut at: HashMap<((i64, i64, i64), u32), Vec<u32>> = HashMap::new();
+        let mut at: HashMap<WeldKey, Vec<u32>> = HashMap::new();
         for (i, t) in self.triangles.iter().enumerate() {
             for &v in &t.v {
                 at.entry((

@@ -1,12 +1,18 @@
 //! Shading: the colour of a sample from its viewing ray and what the z-buffer holds there
 //! (a triangle and its depth, or nothing: ground or sky).
 //!
-//! Triangles are flat-shaded (one normal each, the low-poly look): ambient from the sky
-//! (more on up-facing faces) plus the sun's Lambert term, computed once per triangle;
-//! per sample a texture-noise factor (paint mottling, clutter grain), a Blinn-Phong sun
-//! highlight and a Fresnel-weighted reflection of the sky (strong on glass and lights, weak
-//! on paint). The ground is shaded per sample from the ray's intersection with `z = 0`: two
-//! noise scales, slab joints or painted lines, a soft shadow under the car, haze.
+//! The car is smooth-shaded: per triangle [`Shader::new`] precomputes the dual basis of
+//! its edges, so the barycentric coordinates of the shaded point (camera centre + ray x
+//! depth) are two dot products, and the corner normals and detail coordinates
+//! ([`crate::mesh::CornerShading`]) are interpolated from them. Per point: the material's
+//! procedural detail ([`crate::material`]), texture noise (paint mottling, metallic flake),
+//! ambient sky light (more on up-facing normals) plus the sun's Lambert term (one factor,
+//! `sun`, which a shadow's visibility can multiply), a Blinn-Phong highlight, and a
+//! clear-coat reflection of the sky and ground weighted by Schlick's Fresnel
+//! approximation (paint from 4 % face-on, glass, lamps). Paint is metallic or solid per
+//! look. Clutter stays flat-shaded, lit once per triangle. The ground is shaded per
+//! sample from the ray's intersection with `z = 0`: two noise scales, slab joints or
+//! painted lines, a soft shadow under the car, haze.
 
 use firmware_core::nalgebra::{Matrix3, Point3, Vector3};
 
