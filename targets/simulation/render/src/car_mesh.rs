@@ -563,15 +563,15 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         let centre = mirror_centre(&shared, &k[8 + o], s);
         orient(&mut mesh, start, |c, _, _| c - centre);
     }
-    mesh.subdivide(MAX_EDGE_M);
     // the cabin's floor, hidden inside the body, closes the greenhouse into a solid (so
-    // every part's normals have one outside); left unsubdivided, no edge of it is seen
+    // every part's normals have one outside)
     let start = mesh.triangles.len();
     let (zf, yf) = (z_belt - 0.01, hw - 0.07);
     let floor = [(x_ws, yf), (x_ws, -yf), (x_rw, -yf), (x_rw, yf)]
         .map(|(x, y)| mesh.vertex(Point3::new(x, y, zf)));
     mesh.quad(floor[0], floor[1], floor[2], floor[3], Material::Underbody);
     orient(&mut mesh, start, |c, _, _| c - cabin_centre);
+    mesh.subdivide(MAX_EDGE_M);
     let layout = DetailLayout {
         sides: [left, right],
         hw,
