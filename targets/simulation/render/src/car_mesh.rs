@@ -25,8 +25,7 @@
 //! - **pickup bed**: for a pickup, the loft's top behind the cab drops to a floor above
 //!   the rear wheels between nearly upright end walls, lined in black plastic;
 //! - **shape**: the side wall tucks in towards the sill and the shoulder (tumblehome), the
-//!   shoulder is bevelled where the lights leave room, bonnet, boot and roof are crowned;
-//!   a hidden floor closes the cabin.
+//!   shoulder is bevelled where the lights leave room, bonnet, boot and roof are crowned.
 //!
 //! Every part is wound outwards, and after subdivision the mesh gets smooth-shading
 //! attributes ([`Mesh::smooth_shading`]): per-corner normals averaged within a material's
@@ -38,6 +37,8 @@
 //! The left half is built from the left keypoints and the right half from the right ones
 //! (so an asymmetric car file is honoured); the centre-line vertices come from the mean of
 //! both sides, so the halves meet without a crack.
+
+use std::cell::RefCell;
 
 use firmware_core::nalgebra::{Point3, Vector3};
 
@@ -290,8 +291,32 @@ impl Side {
     }
 }
 
-/// Builds the mesh of a car (car frame), subdivided to [`MAX_EDGE_M`].
+thread_local! {
+    /// The last car meshed on this thread, and its mesh: a renderer meshes the same car
+    /// frame after frame.
+    static LAST_MESH: RefCell<Option<(CarModel, CarMesh)>> = const { RefCell::new(None) };
+}
+
+/// Builds the mesh of a car (car frame), subdivided to [`MAX_EDGE_M`], with its
+/// smooth-shading attributes. The last car's mesh is kept per thread, so meshing the same
+/// car again is a copy.
 pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
+    let cached = LAST_MESH.with(|last| {
+        last.borrow()
+            .as_ref()
+            .filter(|(c, _)| c == car)
+            .map(|(_, m)| m.clone())
+    });
+    if let Some(m) = cached {
+        return Ok(m);
+    }
+    let m = mesh_car(car)?;
+    LAST_MESH.with(|last| *last.borrow_mut() = Some((car.clone(), m.clone())));
+    Ok(m)
+}
+
+/// Builds the mesh of a car, as [`build_car_mesh`] without the cache.
+fn mesh_car(car: &CarModel) -> Result<CarMesh, CarMeshError> {
     let bad = |problem: &'static str| CarMeshError::Layout {
         car: car.name.clone(),
         problem,
@@ -563,14 +588,6 @@ pub fn build_car_mesh(car: &CarModel) -> Result<CarMesh, CarMeshError> {
         let centre = mirror_centre(&shared, &k[8 + o], s);
         orient(&mut mesh, start, |c, _, _| c - centre);
     }
-    // the cabin's floor, hidden inside the body, closes the greenhouse into a solid (so
-    // every part's normals have one outside)
-    let start = mesh.triangles.len();
-    let (zf, yf) = (z_belt - 0.01, hw - 0.07);
-    let floor = [(x_ws, yf), (x_ws, -yf), (x_rw, -yf), (x_rw, yf)]
-        .map(|(x, y)| mesh.vertex(Point3::new(x, y, zf)));
-    mesh.quad(floor[0], floor[1], floor[2], floor[3], Material::Underbody);
-    orient(&mut mesh, start, |c, _, _| c - cabin_centre);
     mesh.subdivide(MAX_EDGE_M);
     let layout = DetailLayout {
         sides: [left, right],

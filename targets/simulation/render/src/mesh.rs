@@ -110,9 +110,6 @@ impl Material {
     }
 }
 
-/// A corner's position (welded to a micrometre) and smoothing group.
-type WeldKey = ((i64, i64, i64), u32);
-
 /// An indexed triangle mesh in world (or car) coordinates, metres.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -269,7 +266,8 @@ impl Mesh {
             let q = |v: f64| (v * 1e6).round() as i64;
             (q(p.x), q(p.y), q(p.z))
         };
-        // area-weighted face normals (the cross product's length is twice the area)
+        // area-weighted face normals (the cross product's length is twice the area) and
+        // unit ones
         let faces: Vec<Vector3<f64>> = self
             .triangles
             .iter()
@@ -278,49 +276,71 @@ impl Mesh {
                 (p[1] - p[0]).cross(&(p[2] - p[0]))
             })
             .collect();
-        let mut at: HashMap<WeldKey, Vec<u32>> = HashMap::new();
-        for (i, t) in self.triangles.iter().enumerate() {
-            for &v in &t.v {
-                at.entry((
-                    key(&self.vertices[v as usize]),
-                    t.material.smoothing_group(),
-                ))
-                .or_default()
-                .push(i as u32);
+        let units: Vec<Vector3<f64>> = faces
+            .iter()
+            .map(|f| {
+                let len = f.norm();
+                if len > 0.0 {
+                    f / len
+                } else {
+                    Vector3::zeros()
+                }
+            })
+            .collect();
+        // weld the vertices, then sort the corners by (welded vertex, group): the
+        // triangles around one position in one group are a contiguous run
+        let mut weld: HashMap<(i64, i64, i64), u32> = HashMap::with_capacity(self.vertices.len());
+        let welded: Vec<u32> = self
+            .vertices
+            .iter()
+            .map(|p| {
+                let next = weld.len() as u32;
+                *weld.entry(key(p)).or_insert(next)
+            })
+            .collect();
+        let mut corners: Vec<(u64, u32)> = self
+            .triangles
+            .iter()
+            .enumerate()
+            .flat_map(|(i, t)| {
+                let group = u64::from(t.material.smoothing_group());
+                t.v.map(|v| ((u64::from(welded[v as usize]) << 32) | group, i as u32))
+            })
+            .collect();
+        corners.sort_unstable();
+        // each corner's normal is the sum over its run, so walk the runs
+        let mut normals = vec![[[0.0f32; 3]; 3]; self.triangles.len()];
+        let mut lo = 0;
+        while lo < corners.len() {
+            let k = corners[lo].0;
+            let hi = lo + corners[lo..].partition_point(|c| c.0 == k);
+            let run = &corners[lo..hi];
+            for &(_, i) in run {
+                let unit = units[i as usize];
+                let mut sum = Vector3::zeros();
+                for &(_, j) in run {
+                    let c = units[j as usize].dot(&unit);
+                    if c.abs() >= cos_crease {
+                        let f = faces[j as usize];
+                        sum += if c < 0.0 { -f } else { f };
+                    }
+                }
+                let len = sum.norm();
+                let n = if len > 0.0 { sum / len } else { unit };
+                // the corner of triangle i at this welded vertex
+                let t = &self.triangles[i as usize];
+                for (slot, &v) in t.v.iter().enumerate() {
+                    if u64::from(welded[v as usize]) == k >> 32 {
+                        normals[i as usize][slot] = [n.x as f32, n.y as f32, n.z as f32];
+                    }
+                }
             }
+            lo = hi;
         }
         let mut shading = Vec::with_capacity(self.triangles.len());
         for (i, t) in self.triangles.iter().enumerate() {
-            let own = faces[i];
-            let own_len = own.norm();
-            let unit = if own_len > 0.0 {
-                own / own_len
-            } else {
-                Vector3::zeros()
-            };
-            let normals = t.v.map(|v| {
-                let group = t.material.smoothing_group();
-                let mut sum = Vector3::zeros();
-                if let Some(list) = at.get(&(key(&self.vertices[v as usize]), group)) {
-                    for &j in list {
-                        let f = faces[j as usize];
-                        let len = f.norm();
-                        if len <= 0.0 {
-                            continue;
-                        }
-                        let c = f.dot(&unit) / len;
-                        if c.abs() >= cos_crease {
-                            sum += if c < 0.0 { -f } else { f };
-                        }
-                    }
-                }
-                let n = if sum.norm() > 0.0 {
-                    sum.normalize()
-                } else {
-                    unit
-                };
-                [n.x as f32, n.y as f32, n.z as f32]
-            });
+            let unit = units[i];
+            let normals = normals[i];
             let corners = self.corners(t);
             let (detail, uv) = detail(t, &corners, &unit);
             shading.push(CornerShading {

@@ -475,17 +475,61 @@ fn ray_hits(
         .count()
 }
 
+/// The mesh with each part's open rim (the cabin's foot in the body, a mirror's root in
+/// the cabin) closed by a fan from the rim's centroid, so every part bounds a solid.
+fn closed(mesh: &Mesh, part_of: &[usize]) -> (Mesh, Vec<usize>) {
+    let key = |v: u32| {
+        let p = mesh.vertices[v as usize];
+        [p.x, p.y, p.z].map(|c| (c * 1e6).round() as i64)
+    };
+    let mut edges: std::collections::HashMap<([i64; 3], [i64; 3]), (u32, u32, usize)> =
+        Default::default();
+    for (i, t) in mesh.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t.v[k], t.v[(k + 1) % 3]);
+            let (ka, kb) = (key(a), key(b));
+            let e = if ka < kb { (ka, kb) } else { (kb, ka) };
+            if edges.remove(&e).is_none() {
+                edges.insert(e, (a, b, part_of[i]));
+            }
+        }
+    }
+    let mut rims: std::collections::BTreeMap<usize, Vec<(u32, u32)>> = Default::default();
+    for (a, b, part) in edges.into_values() {
+        rims.entry(part).or_default().push((a, b));
+    }
+    let mut out = mesh.clone();
+    let mut parts = part_of.to_vec();
+    for (part, rim) in rims {
+        let n = (2 * rim.len()) as f64;
+        let centre = rim.iter().fold(Vector3::zeros(), |s, &(a, b)| {
+            s + mesh.vertices[a as usize].coords + mesh.vertices[b as usize].coords
+        }) / n;
+        let c = out.vertex(Point3::from(centre));
+        for (a, b) in rim {
+            out.tri(c, b, a, mesh::Material::Underbody);
+            parts.push(part);
+        }
+    }
+    (out, parts)
+}
+
 #[test]
 fn smooth_normals_are_unit_and_point_out_of_the_closed_body() {
     let mut cars = builtin_cars().unwrap();
     cars.extend(procedural_cars_of_every_class(1, 11));
     for car in &cars {
         let cm = car_mesh::build_car_mesh(car).unwrap();
-        let m = &cm.mesh;
-        let part_of = parts(m);
-        assert_eq!(m.shading.len(), m.triangles.len(), "{}", car.name);
+        assert_eq!(
+            cm.mesh.shading.len(),
+            cm.mesh.triangles.len(),
+            "{}",
+            car.name
+        );
+        let (capped, part_of) = closed(&cm.mesh, &parts(&cm.mesh));
+        let m = &capped;
         let (mut fails, mut nested, mut checked) = (0, 0, 0);
-        for (i, (t, s)) in m.triangles.iter().zip(&m.shading).enumerate() {
+        for (i, (t, s)) in m.triangles.iter().zip(&cm.mesh.shading).enumerate() {
             let p = m.corners(t);
             let face = mesh::triangle_normal(&p);
             if face.norm() == 0.0 {
@@ -501,12 +545,10 @@ fn smooth_normals_are_unit_and_point_out_of_the_closed_body() {
                     car.name
                 );
             }
-            // the mirrors' housings are open shells (their root is inside the cabin)
-            let c = Point3::from((p[0].coords + p[1].coords + p[2].coords) / 3.0);
-            let near_mirror = [8, 9].iter().any(|&k| (c - car.keypoints[k]).norm() < 0.35);
-            if i % 5 != 0 || near_mirror {
+            if i % 5 != 0 {
                 continue;
             }
+            let c = Point3::from((p[0].coords + p[1].coords + p[2].coords) / 3.0);
             // parity within the triangle's own closed part: a ray leaving the surface
             // along the outward normal crosses the part an even number of times, one
             // leaving inwards an odd number (an even/even or odd/odd count, a ray through
