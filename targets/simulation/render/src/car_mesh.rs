@@ -439,7 +439,7 @@ fn mesh_car(car: &CarModel) -> Result<CarMesh, CarMeshError> {
                 light,
                 lw,
                 lh,
-                corner: room.clamp(0.0, 0.12),
+                corner: room.clamp(0.0, 0.2),
                 z_bumper,
                 z_top,
             }
