@@ -482,8 +482,9 @@ fn closed(mesh: &Mesh, part_of: &[usize]) -> (Mesh, Vec<usize>) {
         let p = mesh.vertices[v as usize];
         [p.x, p.y, p.z].map(|c| (c * 1e6).round() as i64)
     };
-    let mut edges: std::collections::HashMap<([i64; 3], [i64; 3]), (u32, u32, usize)> =
-        Default::default();
+    // an edge by its ends' welded positions -> its vertices and part, while used once
+    type EdgeKey = ([i64; 3], [i64; 3]);
+    let mut edges: std::collections::HashMap<EdgeKey, (u32, u32, usize)> = Default::default();
     for (i, t) in mesh.triangles.iter().enumerate() {
         for k in 0..3 {
             let (a, b) = (t.v[k], t.v[(k + 1) % 3]);
@@ -684,4 +685,15 @@ fn random_cars_and_views_label_every_keypoint_as_the_ray_cast_sees_it() {
         visible >= 200 && occluded >= 100,
         "{visible} visible, {occluded} occluded"
     );
+}
+
+#[test]
+fn car_meshes_stay_within_their_triangle_budget() {
+    // the rasteriser's cost grows with triangles: the smooth body is tessellated no finer
+    // than the faceted one it replaced (about 4,500 to 7,400 triangles per car)
+    for car in builtin_cars().unwrap() {
+        let n = car_mesh::build_car_mesh(&car).unwrap().mesh.triangles.len();
+        eprintln!("{}: {n} triangles", car.name);
+        assert!(n <= 8_000, "{}: {n} triangles", car.name);
+    }
 }
