@@ -64,7 +64,7 @@ use self::shade::{Shader, Textures};
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS};
 
 /// Version of the renderer's output (bumped whenever the same inputs render differently).
-pub const RENDERER_VERSION: u32 = 1;
+pub const RENDERER_VERSION: u32 = 2;
 
 /// Samples per pixel along each axis.
 pub const SUPERSAMPLING: usize = 2;
