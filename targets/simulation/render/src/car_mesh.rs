@@ -738,6 +738,14 @@ impl DetailLayout {
                     uv(&|q| [(q.y.abs() - ly) / f.lw, (q.z - lz) / f.lh]),
                 )
             }
+            Material::Glass if n.y.abs() > 0.5 && c.z > self.z_belt => {
+                let (zb, zr) = (self.z_belt, self.roof_z);
+                let (xr, len) = (self.x_rw, self.x_ws - self.x_rw);
+                (
+                    Detail::SideWindow,
+                    uv(&|q| [(q.x - xr) / len, (q.z - zb) / (zr - zb)]),
+                )
+            }
             Material::Glass if n.x > 0.3 && c.z > self.z_belt => {
                 let (zb, zr, hw) = (self.z_belt, self.roof_z, self.hw - 0.07);
                 (

@@ -93,6 +93,17 @@ pub fn paint_detail(detail: Detail, uv: [f32; 2], s: &mut SurfacePoint) {
                 s.albedo = scale(s.albedo, 1.4);
             }
         }
+        Detail::SideWindow => {
+            // the interior behind the glass: head rests of the front and rear seats
+            // against the dark cabin
+            for uc in [0.25f32, 0.66] {
+                let (du, dv) = ((u - uc) * 12.0, (v - 0.28) * 6.0);
+                if du * du + dv * dv < 1.0 {
+                    s.albedo = [0.05, 0.05, 0.055];
+                    return;
+                }
+            }
+        }
         Detail::Windscreen => {
             // two parked wiper blades across the base of the glass
             for u0 in [-0.8f32, -0.05] {

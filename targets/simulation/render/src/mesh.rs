@@ -66,6 +66,9 @@ pub enum Detail {
     Grille,
     /// A windscreen; uv = (y over the cabin half-width, 0 at its base to 1 at the roof).
     Windscreen,
+    /// A side window; uv = (0 at the rear window base to 1 at the windscreen base along
+    /// x, 0 at the belt line to 1 at the roof).
+    SideWindow,
 }
 
 /// The smooth-shading attributes of one triangle: a normal and detail coordinates at each
