@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use firmware_core::nalgebra::{Point3, Vector3};
+use firmware_core::nalgebra::{Isometry3, Point3, Vector3};
 
 /// What a triangle is made of; the shader takes its colour and response from the
 /// instance's palette.
@@ -239,6 +239,21 @@ impl Mesh {
             }));
     }
 
+    /// Moves the mesh by `pose` (e.g. a car from its own frame to its place in the world):
+    /// the vertices, and the smooth-shading normals with them.
+    pub fn transform(&mut self, pose: &Isometry3<f64>) {
+        for p in &mut self.vertices {
+            *p = pose.transform_point(p);
+        }
+        let r = pose.rotation.to_rotation_matrix();
+        for s in &mut self.shading {
+            for n in &mut s.normals {
+                let v = r * Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
+                *n = [v.x as f32, v.y as f32, v.z as f32];
+            }
+        }
+    }
+
     /// The triangle's corners.
     pub fn corners(&self, t: &Triangle) -> [Point3<f64>; 3] {
         t.v.map(|i| self.vertices[i as usize])
@@ -454,6 +469,25 @@ pub fn triangle_normal(p: &[Point3<f64>; 3]) -> Vector3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_moved_mesh_keeps_its_normals_on_its_faces() {
+        let mut m = Mesh::default();
+        m.add_box([0.0, 0.0], 0.0, 0.0, [2.0, 1.0, 1.0], Material::Paint);
+        m.smooth_shading(30.0, |_, _, _| (Detail::None, [[0.0; 2]; 3]));
+        let pose = Isometry3::new(Vector3::new(3.0, -2.0, 0.5), Vector3::new(0.1, -0.2, 0.9));
+        let mut moved = m.clone();
+        moved.transform(&pose);
+        for (t, s) in moved.triangles.iter().zip(&moved.shading) {
+            // a box's edges are all creased at 30 degrees: each corner normal is its face's
+            let face = triangle_normal(&moved.corners(t));
+            for n in &s.normals {
+                let n = Vector3::new(f64::from(n[0]), f64::from(n[1]), f64::from(n[2]));
+                assert!((n - face).norm() < 1e-5, "{n:?} {face:?}");
+            }
+        }
+        assert_eq!(moved.vertices[0], pose.transform_point(&m.vertices[0]));
+    }
 
     #[test]
     fn subdivision_keeps_vertices_area_and_leaves_no_long_edge() {
