@@ -13,8 +13,8 @@
 //!    land exactly on their projections;
 //! 3. **z-buffer** ([`raster`]): nearest triangle per sample, 1/z interpolated;
 //! 4. **shading** ([`shade`]): per sample from its undistorted viewing ray, precomputed per
-//!    camera ([`camera::RayTable`]): flat-shaded materials with texture noise, highlights
-//!    and sky reflections, the ground plane and sky where no triangle is. A pixel whose
+//!    camera ([`camera::RayTable`]): smooth-shaded car materials with procedural details,
+//!    texture noise, highlights and clear-coat sky reflections, the ground plane and sky where no triangle is. A pixel whose
 //!    samples all miss the mesh, or all hit one triangle, is shaded once at its centre
 //!    (the samples still decide coverage: anti-aliasing where it matters, at edges);
 //! 5. **post** ([`post`]): the samples averaged (anti-aliasing), optional Gaussian blur,
@@ -42,6 +42,7 @@ pub mod dataset;
 pub mod frames;
 pub mod h264;
 pub mod lens;
+pub mod material;
 pub mod mesh;
 pub mod output;
 pub mod photos;
@@ -67,7 +68,7 @@ use self::shade::{Shader, Textures};
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS};
 
 /// Version of the renderer's output (bumped whenever the same inputs render differently).
-pub const RENDERER_VERSION: u32 = 2;
+pub const RENDERER_VERSION: u32 = 3;
 
 /// Samples per pixel along each axis.
 pub const SUPERSAMPLING: usize = 2;
