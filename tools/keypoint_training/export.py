@@ -17,6 +17,7 @@ output with torch (max abs difference printed; refused above 1e-3).
 """
 
 import argparse
+import inspect
 import io
 import json
 import os
@@ -31,7 +32,12 @@ from model import StackedHourglass, count_parameters
 
 
 def load_model(ckpt_path):
-    state = torch.load(ckpt_path, map_location="cpu")
+    """The checkpoint's model in eval mode on the CPU (whichever device trained it) and
+    the checkpoint's dict."""
+    try:
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    except TypeError:  # a torch without the weights_only argument
+        state = torch.load(ckpt_path, map_location="cpu")
     cfg = state["config"]
     model = StackedHourglass(keypoints=len(cfg["names"]), stacks=cfg["stacks"],
                              features=cfg["features"], stem=cfg["stem"])
@@ -57,11 +63,14 @@ def to_onnx(model, size, opset, last_only):
     names = [f"stack{stacks - 1}"] if last_only else [f"stack{s}" for s in range(stacks)]
     net = LastOnly(model) if last_only else model
     buf = io.BytesIO()
+    # torch >= 2.9 exports through dynamo (and onnxscript) by default; the contract's graph
+    # comes from the TorchScript exporter, which torch 1.13 has alone.
+    legacy = {"dynamo": False} if "dynamo" in inspect.signature(torch.onnx.export).parameters else {}
     with torch.no_grad(), warnings.catch_warnings():
         # torch 1.13's exporter warns about its own shape inference internals.
         warnings.simplefilter("ignore")
         torch.onnx.export(net, torch.zeros(1, 3, size, size), buf, input_names=["image"],
-                          output_names=names, opset_version=opset, do_constant_folding=True)
+                          output_names=names, opset_version=opset, do_constant_folding=True, **legacy)
     return onnx.load_from_string(buf.getvalue()), names
 
 
@@ -87,6 +96,11 @@ def metadata(state, outputs, extra=None):
                           + json.dumps({k: cfg[k] for k in sorted(cfg) if k not in ("names", "data")},
                                        sort_keys=True),
     }
+    dev = state.get("device", "cpu")
+    meta["crossvs_training_device"] = (
+        f"cuda ({state.get('gpu')}), autocast {state.get('amp', 'none')}, batch {cfg['batch']}: "
+        f"not bit-exact (cuDNN kernels, mixed precision)" if dev == "cuda"
+        else f"cpu, {state.get('threads', '?')} threads, batch {cfg['batch']}: bit-exact resume")
     if extra:
         meta.update(extra)
     return meta

@@ -48,6 +48,7 @@ def main():
         f"heatmaps from `{meta.get('heatmap_output')}`; keypoints in firmware_core's car order",
         f"- trained: {meta.get('crossvs_iterations')} iterations, {meta.get('crossvs_images_seen')} images seen, "
         f"seed {meta.get('crossvs_seed')}",
+        f"- trained on: {meta.get('crossvs_training_device', 'cpu (recorded before devices were)')}",
         f"- data: `{data.get('format')}` from {data.get('generator')}, seed {data.get('seed')}, "
         f"counts {data.get('counts')}",
         f"- cars: train {len(cars.get('train') or [])}, val {len(cars.get('val') or [])}, "

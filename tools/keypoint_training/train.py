@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Trains the car keypoint hourglass on a `crossvs.keypoint_dataset.v1` (or COCO-keypoints)
-folder, on the CPU.
+folder, on the CPU or on a CUDA GPU.
 
     python train.py --data DATA --ckpt-dir CKPT [--iterations 30000] [--threads 2]
     python train.py --data DATA --ckpt-dir CKPT --resume          # latest checkpoint there
@@ -15,7 +15,14 @@ channels_last.
 
 Every sample's augmentation comes from a generator seeded by (seed, global sample index)
 and the sample order from per-epoch permutations seeded by (seed, epoch), so a run resumed
-from a checkpoint (model, optimiser, iteration, RNG state) continues bit for bit.
+from a checkpoint (model, optimiser, iteration, RNG state) continues bit for bit on the
+CPU. On CUDA (`--device cuda`, or `auto` where a GPU is seen) the samples are the same but
+cuDNN's kernels and mixed precision (`--amp bf16|fp16`) do not sum in a fixed order: such
+runs are not bit-exact. Checkpoints load on either device (tensors are mapped to the CPU
+first).
+
+    python train.py --data DATA --ckpt-dir CKPT --device cuda --batch 64 --amp bf16 \
+        --workers 14 --iterations 100000 --time-budget-s 360
 """
 
 import argparse
@@ -60,6 +67,17 @@ def parse_args(argv=None):
     ap.add_argument("--warmup", type=int, default=300)
     ap.add_argument("--weight-decay", type=float, default=0.0)
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    ap.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
+                    help="auto: cuda where torch.cuda.is_available(), else cpu")
+    ap.add_argument("--amp", choices=["none", "bf16", "fp16"], default="none",
+                    help="mixed precision autocast on CUDA (ignored on the CPU)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="data-loading processes, one sample each at a time; 0: one data thread "
+                         "beside the step (the CPU default). Default on CUDA: the cores less two")
+    ap.add_argument("--time-budget-s", type=float, default=None,
+                    help="wall-clock seconds for this session: the schedule's length is set from "
+                         "the measured speed so the cosine ends in time, and the session stops "
+                         "(checkpointed) at the budget")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--stacks", type=int, default=2)
     ap.add_argument("--features", type=int, default=32)
@@ -189,12 +207,89 @@ def lr_at(cfg, it):
     return cfg["lr_min"] + 0.5 * (cfg["lr"] - cfg["lr_min"]) * (1.0 + math.cos(math.pi * p))
 
 
+def load_checkpoint(path):
+    """A checkpoint's dict with every tensor on the CPU, whichever device wrote it
+    (torch >= 2.6 loads weights only by default; these hold configs and histories too)."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except TypeError:  # a torch without the weights_only argument
+        return torch.load(path, map_location="cpu")
+
+
+def resolve_device(name):
+    """torch.device for --device; cuda asked for but not available is an error."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: torch.cuda.is_available() is False "
+                         f"(torch {torch.__version__}); use --device cpu")
+    return torch.device(name)
+
+
+class SampleSet(torch.utils.data.Dataset):
+    """Global sample g of the run as (input, targets, loss weights): the same function of
+    (seed, g) as make_batch, so worker processes give the batches a data thread gives."""
+
+    def __init__(self, maker, seed):
+        self.maker = maker
+        self.seed = seed
+
+    def __len__(self):
+        return 1 << 62
+
+    def __getitem__(self, g):
+        n = len(self.maker.samples)
+        rng = np.random.default_rng([self.seed, g])
+        x, t, _, _, w = self.maker.make(self.maker.samples[sample_index(self.seed, n, g)], rng)
+        return torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(w[None])
+
+
+class Batches:
+    """Batches of iterations start, start+1, ...: one data thread beside the step
+    (workers 0, the CPU recipe) or a torch DataLoader of worker processes."""
+
+    def __init__(self, maker, seed, batch, start, end, workers, pin):
+        self.maker, self.seed, self.batch, self.end = maker, seed, batch, end
+        self.next_it = start
+        self.loader = None
+        self.pool = None
+        if workers == 0:
+            self.pool = concurrent.futures.ThreadPoolExecutor(1)
+            self.pending = self._submit(start)
+        else:
+            sampler = range(start * batch, 1 << 62)
+            self.loader = iter(torch.utils.data.DataLoader(
+                SampleSet(maker, seed), batch_size=batch, sampler=sampler, drop_last=True,
+                num_workers=workers, pin_memory=pin, prefetch_factor=4))
+
+    def _submit(self, it):
+        return self.pool.submit(make_batch, self.maker, self.seed, it, self.batch) if it < self.end else None
+
+    def get(self):
+        """The next iteration's (inputs, targets, weights)."""
+        it = self.next_it
+        self.next_it += 1
+        if self.loader is not None:
+            return next(self.loader)
+        if self.pending is None:  # the schedule was lengthened past the old end
+            self.pending = self._submit(it)
+        x = self.pending.result()
+        self.pending = self._submit(it + 1)
+        return x
+
+    def close(self):
+        """Stops the data thread or the worker processes."""
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+        self.loader = None
+
+
 def build_model(cfg):
     return StackedHourglass(keypoints=len(ds.CAR_KEYPOINT_NAMES), stacks=cfg["stacks"],
                             features=cfg["features"], stem=cfg["stem"])
 
 
-def validate(model, maker, val_samples, count):
+def validate(model, maker, val_samples, count, device=None, amp=None):
     """Metrics of the last stack on an evenly spaced subset of the val split (GT box crops,
     no augmentation)."""
     if not val_samples:
@@ -208,11 +303,24 @@ def validate(model, maker, val_samples, count):
             chunk = [val_samples[i] for i in idx[start:start + 16]]
             made = [maker.make(s) for s in chunk]
             x = torch.from_numpy(np.stack([m[0] for m in made])).contiguous(memory_format=torch.channels_last)
-            hm = model(x)[-1].contiguous().numpy()
+            if device is None or device.type == "cpu":
+                hm = model(x)[-1].contiguous().numpy()
+            else:
+                with autocast(device, amp):
+                    hm = model(x.to(device))[-1].float().contiguous().cpu().numpy()
             for s, m, h in zip(chunk, made, hm):
                 acc.add(h, m[2], s)
     model.train()
     return acc.summary()
+
+
+def autocast(device, amp):
+    """Mixed-precision context on CUDA for --amp bf16/fp16; nothing on the CPU."""
+    import contextlib
+
+    if device.type != "cuda" or amp in (None, "none"):
+        return contextlib.nullcontext()
+    return torch.autocast("cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
 
 
 def checkpoint_paths(ckpt_dir):
@@ -246,6 +354,14 @@ def main(argv=None):
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)
+    device = resolve_device(args.device)
+    if args.workers is None:
+        args.workers = max(1, (os.cpu_count() or 1) - 2) if device.type == "cuda" else 0
+    amp = args.amp if device.type == "cuda" else "none"
+    if device.type == "cuda":
+        # Fastest kernels for the fixed input size; CUDA runs are not bit-exact anyway.
+        torch.backends.cudnn.benchmark = True
+    t_start = time.time()
     state = None
     if args.resume == "latest" and not os.path.exists(os.path.join(args.ckpt_dir, "latest.pt")):
         # One command for first start and restarts.
@@ -253,7 +369,7 @@ def main(argv=None):
         args.resume = None
     if args.resume:
         path = os.path.join(args.ckpt_dir, "latest.pt") if args.resume == "latest" else args.resume
-        state = torch.load(path, map_location="cpu")
+        state = load_checkpoint(path)
         cfg = state["config"]
         if args.iterations != cfg["iterations"] and "--iterations" in (argv or sys.argv):
             log(f"iterations {cfg['iterations']} -> {args.iterations} (learning-rate schedule changes)")
@@ -261,7 +377,8 @@ def main(argv=None):
         log(f"resuming {path} at iteration {state['iteration']}")
     else:
         cfg = {k: v for k, v in vars(args).items()
-               if k not in ("resume", "ckpt_dir", "threads", "stop_after", "stop_after_hours")}
+               if k not in ("resume", "ckpt_dir", "threads", "stop_after", "stop_after_hours",
+                            "device", "amp", "workers", "time_budget_s")}
         cfg["box_scale"] = list(cfg["box_scale"])
         cfg["mean"] = list(DEFAULT_MEAN)
         cfg["std"] = list(DEFAULT_STD)
@@ -283,11 +400,16 @@ def main(argv=None):
         log(f"warning: {args.threads} threads, the checkpoint was written with {state['threads']}: "
             f"float sums run in another order, the run goes on close to but not bit for bit "
             f"as an uninterrupted one")
+    if state is not None and state.get("device", "cpu") != device.type:
+        log(f"note: the checkpoint was written on {state.get('device', 'cpu')}, this session runs on "
+            f"{device.type}: the weights go on, not bit for bit")
     maker = SampleMaker(cfg, train_samples)
     val_maker = SampleMaker(cfg, val_samples)
 
     torch.manual_seed(cfg["seed"])
     model = build_model(cfg).to(memory_format=torch.channels_last)
+    if device.type != "cpu":
+        model = model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     start = 0
     history = []
@@ -299,58 +421,99 @@ def main(argv=None):
         history = state.get("val_history", [])
     else:
         if cfg.get("init"):
-            model.load_state_dict(torch.load(cfg["init"], map_location="cpu")["model"])
+            model.load_state_dict(load_checkpoint(cfg["init"])["model"])
             log(f"weights from {cfg['init']}")
         log(f"model: {cfg['stacks']} stacks x {cfg['features']} features, "
             f"{count_parameters(model) / 1e6:.3f} M parameters, "
             f"{count_macs(build_model(cfg), cfg['input_size']) / 1e9:.2f} GMAC")
     log(f"data {cfg['data']}: {len(train_samples)} train, {len(val_samples)} val samples; "
         f"{args.threads} threads, batch {cfg['batch']}, iterations {start}..{cfg['iterations']}")
+    gpu = torch.cuda.get_device_name(device) if device.type == "cuda" else None
+    log(f"device {device.type}" + (f" ({gpu}), amp {amp}, not bit-exact" if gpu else ", bit-exact resume")
+        + f"; {args.workers} data workers" + (" (one data thread)" if args.workers == 0 else ""))
 
-    pool = concurrent.futures.ThreadPoolExecutor(1)
-    pending = pool.submit(make_batch, maker, cfg["seed"], start, cfg["batch"]) if start < cfg["iterations"] else None
+    def new_batches(first):
+        return Batches(maker, cfg["seed"], cfg["batch"], first, cfg["iterations"], args.workers,
+                       pin=device.type == "cuda")
+
+    batches = new_batches(start)
+    # fp16 needs loss scaling; bf16 has float32's range and does not.
+    scaler = None
+    if amp == "fp16":
+        scaler = (torch.amp.GradScaler("cuda") if hasattr(torch.amp, "GradScaler")
+                  else torch.cuda.amp.GradScaler())
+    # With a time budget the schedule's length is set from the speed measured at these
+    # shares of the budget, so the cosine reaches lr_min when the time is up.
+    budget_marks = [0.1, 0.3] if args.time_budget_s else []
+    t_budget0 = time.time()
+    it_budget0 = start
     t_window, n_window = time.time(), 0
-    t_start = time.time()
     loss_sum, loss_n = 0.0, 0
 
     def snapshot(it):
         return {"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it,
                 "torch_rng": torch.get_rng_state(), "config": cfg, "val_history": history,
                 "images_seen": it * cfg["batch"], "train_count": len(train_samples),
-                "threads": args.threads,
+                "threads": args.threads, "device": device.type, "amp": amp, "gpu": gpu,
                 "dataset": ds.dataset_version(cfg["data"])}
 
     it = start
-    for it in range(start, cfg["iterations"]):
-        x, t, w = pending.result()
-        if it + 1 < cfg["iterations"]:
-            pending = pool.submit(make_batch, maker, cfg["seed"], it + 1, cfg["batch"])
+    it = start
+    while it < cfg["iterations"]:
+        x, t, w = batches.get()
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)
         x = x.contiguous(memory_format=torch.channels_last)
-        outs = model(x)
+        if device.type != "cpu":
+            x = x.to(device, non_blocking=True)
+            t = t.to(device, non_blocking=True)
+            w = w.to(device, non_blocking=True)
+        with autocast(device, amp):
+            outs = model(x)
+        outs = [o.float() for o in outs] if amp != "none" else outs
         if cfg.get("fg_weight", 0.0) > 0.0:
             loss = sum(((o - t) ** 2 * w).mean() for o in outs)
         else:
             loss = sum(torch.nn.functional.mse_loss(o, t) for o in outs)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        if scaler is not None:
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+        else:
+            loss.backward()
+            opt.step()
         loss_sum += float(loss)
         loss_n += 1
         n_window += cfg["batch"]
         done = it + 1
+        it = done
+        elapsed = time.time() - t_start
+        if budget_marks and elapsed >= budget_marks[0] * args.time_budget_s and done > it_budget0:
+            budget_marks.pop(0)
+            rate = (done - it_budget0) / (time.time() - t_budget0)
+            planned = min(args.iterations, done + int(rate * (args.time_budget_s - elapsed) * 0.97))
+            planned = max(planned, done)
+            if planned != cfg["iterations"]:
+                log(f"time budget {args.time_budget_s:.0f} s: {rate:.2f} it/s, iterations "
+                    f"{cfg['iterations']} -> {planned}")
+                cfg["iterations"] = planned
+                batches.end = planned
+        out_of_time = args.time_budget_s is not None and elapsed >= args.time_budget_s
+        if out_of_time and done < cfg["iterations"]:
+            log(f"time budget {args.time_budget_s:.0f} s spent at iteration {done}: the schedule ends here")
+            cfg["iterations"] = done
         if done % cfg["log_every"] == 0 or done == cfg["iterations"]:
             now = time.time()
             ips = n_window / max(now - t_window, 1e-9)
             eta = (cfg["iterations"] - done) * cfg["batch"] / max(ips, 1e-9)
-            log(f"it {done}/{cfg['iterations']} loss {loss_sum / loss_n:.6f} lr {lr_at(cfg, it):.2e} "
+            log(f"it {done}/{cfg['iterations']} loss {loss_sum / loss_n:.6f} lr {lr_at(cfg, done - 1):.2e} "
                 f"{ips:.2f} img/s ETA {eta / 3600:.2f} h")
             t_window, n_window = now, 0
             loss_sum, loss_n = 0.0, 0
         if done % cfg["val_every"] == 0 or done == cfg["iterations"]:
             tv = time.time()
-            s = validate(model, val_maker, val_samples, cfg["val_count"])
+            s = validate(model, val_maker, val_samples, cfg["val_count"], device, amp)
             if s is not None:
                 s["iteration"] = done
                 history.append(s)
@@ -371,9 +534,8 @@ def main(argv=None):
                     log(f"train split re-read: {len(train_samples)} -> {len(grown)} samples")
                     train_stamp, train_samples = stamp, grown
                     maker.samples = grown
-                    pending.cancel()
-                    if done < cfg["iterations"]:
-                        pending = pool.submit(make_batch, maker, cfg["seed"], done, cfg["batch"])
+                    batches.close()
+                    batches = new_batches(done)
             if args.stop_after_hours is not None and time.time() - t_start > 3600 * args.stop_after_hours:
                 log(f"stopping after {args.stop_after_hours} h at iteration {done} (--resume goes on)")
                 break
@@ -383,8 +545,8 @@ def main(argv=None):
                 log(f"checkpoint {p}")
             log(f"stopping after {args.stop_after} iterations at {done} (--resume goes on)")
             break
-    pool.shutdown(cancel_futures=True)
-    log(f"session ends at iteration {it + 1 if it >= start else start} of {cfg['iterations']}, "
+    batches.close()
+    log(f"session ends at iteration {it} of {cfg['iterations']}, "
         f"{time.time() - t_start:.0f} s")
     with open(os.path.join(args.ckpt_dir, "val_history.json"), "w") as f:
         json.dump(history, f, indent=1)
