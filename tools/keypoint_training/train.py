@@ -444,7 +444,7 @@ def main(argv=None):
                   else torch.cuda.amp.GradScaler())
     # With a time budget the schedule's length is set from the speed measured at these
     # shares of the budget, so the cosine reaches lr_min when the time is up.
-    budget_marks = [0.1, 0.3] if args.time_budget_s else []
+    budget_marks = [0.1, 0.3, 0.6] if args.time_budget_s else []
     t_budget0 = time.time()
     it_budget0 = start
     t_window, n_window = time.time(), 0
