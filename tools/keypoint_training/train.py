@@ -458,16 +458,16 @@ def main(argv=None):
                 "dataset": ds.dataset_version(cfg["data"])}
 
     it = start
-    it = start
     while it < cfg["iterations"]:
         x, t, w = batches.get()
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, it)
-        x = x.contiguous(memory_format=torch.channels_last)
         if device.type != "cpu":
+            # From the loader's pinned memory as it is, the layout changed on the GPU.
             x = x.to(device, non_blocking=True)
             t = t.to(device, non_blocking=True)
             w = w.to(device, non_blocking=True)
+        x = x.contiguous(memory_format=torch.channels_last)
         with autocast(device, amp):
             outs = model(x)
         outs = [o.float() for o in outs] if amp != "none" else outs
