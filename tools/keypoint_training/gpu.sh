@@ -142,6 +142,7 @@ and give target/gpu-bundle as the run's carry path"
     out=$(cd "$out" && pwd)
     : >"$out/run.log" || die "$out is not writable"
     exec > >(tee -a "$out/run.log") 2>&1
+    local tee_pid=$!
 
     local jobs
     jobs=$(nproc)
@@ -156,7 +157,8 @@ and give target/gpu-bundle as the run's carry path"
         model_args=(--stacks 2 --features 16 --stem 8 --batch 8 --iterations 40 --warmup 10
                     --log-every 5 --ckpt-every 20 --val-count 16)
     else
-        n_train=${images:-16000} n_val=500 n_test=400 post=90 val_every=500
+        # Validation runs on the main process (256 crops, ~10 s with the GPU idle): twice or so.
+        n_train=${images:-16000} n_val=500 n_test=400 post=90 val_every=1000
         model_args=(--iterations 100000 --log-every 50 --ckpt-every 500 --val-count 256)
         eval_distance=(--distance 4 10)
     fi
@@ -197,9 +199,17 @@ and give target/gpu-bundle as the run's carry path"
     local trained_s=$((SECONDS - t_train))
 
     local t_post=$SECONDS
-    cp -L "$work/ckpt/latest.pt" "$out/car_keypoints.pt"
+    local ckpt="$work/ckpt/latest.pt" ckpt_bytes
+    ckpt_bytes=$(stat -L -c %s "$ckpt")
+    if [[ "$ckpt_bytes" -le $((40 * 1024 * 1024)) ]]; then
+        cp -L "$ckpt" "$out/car_keypoints.pt"
+        echo "checkpoint: $out/car_keypoints.pt, $ckpt_bytes bytes"
+    else
+        # What comes back from the machine is capped at tens of MiB; the ONNX is what matters.
+        echo "checkpoint: $ckpt_bytes bytes, over 40 MiB: not kept in $out"
+    fi
     cp "$work/ckpt/val_history.json" "$out/val_history.json"
-    "$py" "$HERE/export.py" "$out/car_keypoints.pt" "$out/car_keypoints.onnx" || die "export failed"
+    "$py" "$HERE/export.py" "$ckpt" "$out/car_keypoints.onnx" || die "export failed"
     # The test split with the negative control, and the first frame without a detector, side by side.
     "$py" "$HERE/evaluate.py" --model "$out/car_keypoints.onnx" --data "$work/data" --split test \
         --box track --distance 4 15 --json "$out/eval_track.json" >"$out/eval_track.log" 2>&1 &
@@ -229,6 +239,9 @@ and give target/gpu-bundle as the run's carry path"
         "$n_train" "$n_val" "$n_test" >"$out/timings.txt"
     echo "done in $((SECONDS - t0)) s (render $render_s, train $trained_s, export + evaluation $post_s); in $out:"
     ls -l "$out"
+    # run.log complete before the command returns (and its folder is collected).
+    exec >&- 2>&-
+    wait "$tee_pid" || true
 }
 
 case "${1:-}" in
