@@ -544,7 +544,7 @@ mod tests {
         // the ground at the focus distance, 5 m, and the top half of the image a
         // triangle at 2 m (circle 10 x 0.3 = 3 px)
         for s in 0..buffer.width * buffer.height / 2 {
-            buffer.depth[s] = 2.0;
+            buffer.inv_depth[s] = 0.5;
             buffer.id[s] = 0;
         }
         let mut img = sharp.clone();
