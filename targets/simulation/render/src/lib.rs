@@ -41,25 +41,29 @@ pub mod car_mesh;
 pub mod dataset;
 pub mod frames;
 pub mod mesh;
+pub mod objects;
 pub mod output;
 pub mod post;
 pub mod raster;
 pub mod scene;
 pub mod shade;
+pub mod shadow;
 pub mod texture;
 
 use firmware_core::camera::{CameraIntrinsics, IntrinsicsError};
 use firmware_core::geometry::Pose;
-use firmware_core::nalgebra::Point2;
+use firmware_core::nalgebra::{Point2, Point3};
 
 use self::camera::{pixel_to_sample, Projected, Projector, RayTable};
-use self::car_mesh::{build_car_mesh, CarMesh, CarMeshError, MAX_EDGE_M};
+use self::car_mesh::{build_car_mesh, CarMesh, CarMeshError};
+use self::mesh::Material;
 use self::mesh::Mesh;
 use self::output::{KeypointLabel, PixelBox, Rendered, RgbImage, Visibility};
 use self::post::{encode_into, gaussian_blur, GammaLut};
 use self::raster::{draw_triangle, DepthBuffer, NO_TRIANGLE};
 use self::scene::{clutter_mesh, Look};
 use self::shade::{Shader, Textures};
+use self::shadow::ShadowMap;
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS};
 
 /// Version of the renderer's output (bumped whenever the same inputs render differently).
@@ -116,30 +120,67 @@ pub struct Scene<'a> {
     pub look: &'a Look,
 }
 
+/// Longest clutter edge after subdivision, metres (scenery a few metres away and more:
+/// coarser than the car's [`car_mesh::MAX_EDGE_M`]).
+pub const CLUTTER_MAX_EDGE_M: f64 = 0.6;
+
 /// The triangles of a scene, car first.
 #[derive(Clone, Debug)]
 pub struct SceneMesh {
-    /// Car and clutter, world frame.
+    /// Car, distractor cars and clutter, world frame.
     pub mesh: Mesh,
     /// Triangles `0..car_triangles` belong to the car.
     pub car_triangles: usize,
     /// The car's mesh on its own (keypoint vertices, footprint).
     pub car: CarMesh,
+    /// The triangles of each distractor car (`Look::distractors`, in order), after the
+    /// car's and before the clutter's.
+    pub distractor_triangles: Vec<core::ops::Range<usize>>,
 }
 
-/// Builds the triangles of a scene.
+/// Builds the triangles of a scene: the target car, the distractor cars (their paint
+/// triangles as [`Material::DistractorPaint`]), then the clutter.
 pub fn scene_mesh(car: &CarModel, look: &Look) -> Result<SceneMesh, RenderError> {
     let car_mesh = build_car_mesh(car)?;
     let mut mesh = car_mesh.mesh.clone();
     let car_triangles = mesh.triangles.len();
+    let mut distractor_triangles = Vec::with_capacity(look.distractors.len());
+    for (k, d) in look.distractors.iter().enumerate() {
+        let start = mesh.triangles.len();
+        // a distractor that cannot be meshed is left out, not an error of the frame
+        if let Ok(mut other) = build_car_mesh(&d.model) {
+            for v in &mut other.mesh.vertices {
+                *v = d.transform(v);
+            }
+            for t in &mut other.mesh.triangles {
+                if t.material == Material::Paint {
+                    t.material = Material::DistractorPaint(k.min(u8::MAX as usize) as u8);
+                }
+            }
+            mesh.append(&other.mesh);
+        }
+        distractor_triangles.push(start..mesh.triangles.len());
+    }
     let mut clutter = clutter_mesh(&look.clutter);
-    clutter.subdivide(MAX_EDGE_M);
+    clutter.subdivide(CLUTTER_MAX_EDGE_M);
     mesh.append(&clutter);
     Ok(SceneMesh {
         mesh,
         car_triangles,
         car: car_mesh,
+        distractor_triangles,
     })
+}
+
+/// A distractor car's labels in a rendered frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DistractorLabels {
+    /// Its keypoints (pixel, depth, visibility from the z-buffer, as the target's).
+    pub keypoints: [KeypointLabel; CAR_KEYPOINTS],
+    /// The box of its visible silhouette, grown to its visible keypoints.
+    pub bbox: Option<PixelBox>,
+    /// Its visible area, pixels.
+    pub visible_area_px: f64,
 }
 
 /// A shaded frame before encoding.
@@ -162,6 +203,9 @@ pub struct Renderer {
     buffer: DepthBuffer,
     textures: Textures,
     lut: GammaLut,
+    shadow: ShadowMap,
+    /// The distractors' triangle ranges in the last frame.
+    distractor_triangles: Vec<core::ops::Range<usize>>,
 }
 
 impl Renderer {
@@ -183,6 +227,8 @@ impl Renderer {
             buffer,
             textures: Textures::new(),
             lut: GammaLut::new(),
+            shadow: ShadowMap::new(),
+            distractor_triangles: Vec::new(),
         })
     }
 
@@ -287,6 +333,11 @@ impl Renderer {
         }
         let rotation = pose.rotation.to_rotation_matrix().into_inner();
         let origin = firmware_core::nalgebra::Point3::from(t);
+        let lighting = &scene.look.lighting;
+        self.shadow
+            .build(&sm.mesh, lighting.sun_dir, lighting.shadow_softness_m);
+        self.distractor_triangles
+            .clone_from(&sm.distractor_triangles);
         let shader = Shader::new(
             scene.look,
             &self.textures,
@@ -294,7 +345,8 @@ impl Renderer {
             &rotation,
             &origin,
             sm.car.footprint,
-        );
+        )
+        .with_shadows(&self.shadow);
         let cam = self.projector.camera;
         let (w, h) = (cam.width_px as usize, cam.height_px as usize);
         let ss = self.ss;
@@ -359,12 +411,90 @@ impl Renderer {
         })
     }
 
+    /// The labels of the distractor cars of `scene` (in `Look::distractors` order) in the
+    /// last frame rendered, which must have been of `scene`: keypoints with their
+    /// visibility from the z-buffer, and the box of each one's visible silhouette (what a
+    /// car detector trains on).
+    pub fn distractor_labels(&self, scene: &Scene<'_>) -> Vec<DistractorLabels> {
+        let camera_from_world = scene.world_from_camera.inverse();
+        let b = &self.buffer;
+        let ss = self.ss;
+        let n = scene
+            .look
+            .distractors
+            .len()
+            .min(self.distractor_triangles.len());
+        // per distractor: sample bounds and count, from one pass over the z-buffer
+        let mut bounds = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); n];
+        let first = self.distractor_triangles.first().map_or(0, |r| r.start);
+        let last = self.distractor_triangles.last().map_or(0, |r| r.end);
+        for (s, &id) in b.id.iter().enumerate() {
+            let id = id as usize;
+            if id < first || id >= last {
+                continue;
+            }
+            if let Some(k) = self.distractor_triangles[..n]
+                .iter()
+                .position(|r| r.contains(&id))
+            {
+                let (x, y) = (s % b.width, s / b.width);
+                let e = &mut bounds[k];
+                e.0 = e.0.min(x);
+                e.1 = e.1.min(y);
+                e.2 = e.2.max(x);
+                e.3 = e.3.max(y);
+                e.4 += 1;
+            }
+        }
+        scene.look.distractors[..n]
+            .iter()
+            .zip(bounds)
+            .map(|(d, (x0, y0, x1, y1, count))| {
+                let world_kp: [Point3<f64>; CAR_KEYPOINTS] =
+                    core::array::from_fn(|k| d.transform(&d.model.keypoints[k]));
+                let keypoints = self.labels_of(&world_kp, &camera_from_world);
+                // a sample covers [x - 0.5, x + 0.5] / ss on the sample grid
+                let edge = |v: usize, side: f64| camera::sample_to_pixel(v as f64 + 0.5 * side, ss);
+                let mut bx = (count > 0)
+                    .then(|| (edge(x0, -1.0), edge(y0, -1.0), edge(x1, 1.0), edge(y1, 1.0)));
+                for k in &keypoints {
+                    if let (Visibility::Visible, Some(p)) = (k.visibility, k.pixel) {
+                        let e = bx.get_or_insert((p.x, p.y, p.x, p.y));
+                        e.0 = e.0.min(p.x);
+                        e.1 = e.1.min(p.y);
+                        e.2 = e.2.max(p.x);
+                        e.3 = e.3.max(p.y);
+                    }
+                }
+                DistractorLabels {
+                    keypoints,
+                    bbox: bx.map(|(x0, y0, x1, y1)| PixelBox {
+                        x: x0,
+                        y: y0,
+                        w: x1 - x0,
+                        h: y1 - y0,
+                    }),
+                    visible_area_px: count as f64 / (ss * ss) as f64,
+                }
+            })
+            .collect()
+    }
+
     /// The keypoints' pixels and visibility in the current z-buffer.
     fn labels(&self, car: &CarModel, camera_from_world: &Pose) -> [KeypointLabel; CAR_KEYPOINTS] {
+        self.labels_of(&car.keypoints, camera_from_world)
+    }
+
+    /// The pixels and visibility of world points `points` in the current z-buffer.
+    fn labels_of(
+        &self,
+        points: &[Point3<f64>; CAR_KEYPOINTS],
+        camera_from_world: &Pose,
+    ) -> [KeypointLabel; CAR_KEYPOINTS] {
         let cam = &self.projector.camera;
         let (w, h) = (cam.width_px as f64, cam.height_px as f64);
         core::array::from_fn(|k| {
-            let p = camera_from_world.transform_point(&car.keypoints[k]).coords;
+            let p = camera_from_world.transform_point(&points[k]).coords;
             let pixel = cam.project(&p);
             let visibility = match pixel {
                 Some(px) if px.x >= -0.5 && px.y >= -0.5 && px.x < w - 0.5 && px.y < h - 0.5 => {
@@ -444,5 +574,7 @@ fn silhouette_box(
     (bbox, area)
 }
 
+#[cfg(test)]
+mod scene_tests;
 #[cfg(test)]
 mod tests;

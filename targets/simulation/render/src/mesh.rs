@@ -28,6 +28,9 @@ pub enum Material {
     TailLight,
     /// A clutter box; the index picks its colour.
     Clutter(u16),
+    /// The body paint of another parked car; the index picks its paint
+    /// (`scene::Look::distractor_paint`).
+    DistractorPaint(u8),
 }
 
 /// One triangle: three vertex indices and a material.

@@ -7,7 +7,7 @@
 use rand::Rng;
 
 use super::car_mesh::Footprint;
-use super::mesh::{Material, Mesh};
+use super::mesh::Mesh;
 
 /// A linear RGB colour.
 pub type Rgb = [f32; 3];
@@ -35,9 +35,22 @@ pub fn hsv_to_linear(hue_deg: f32, saturation: f32, value: f32) -> Rgb {
     srgb_to_linear([r + m, g + m, b + m])
 }
 
+/// The kind of weather the light comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum LightingKind {
+    /// A clear sun at any elevation (low suns cast long shadows), crisp shadows.
+    Clear,
+    /// A soft bright sky, a faint sun: faint, diffuse shadows.
+    Overcast,
+    /// A veiled sun and a pale sky, softened shadows and strong distance haze.
+    Hazy,
+}
+
 /// Sun and sky light.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Lighting {
+    /// The weather the light comes from (for the record; the fields below define it).
+    pub kind: LightingKind,
     /// Unit vector towards the sun, world frame (z up).
     pub sun_dir: [f64; 3],
     /// Sun irradiance colour (a white surface facing the sun gets this much plus ambient).
@@ -46,6 +59,8 @@ pub struct Lighting {
     pub ambient: Rgb,
     /// Overall exposure factor.
     pub exposure: f32,
+    /// Spread of the shadow map's soft filter, metres (0 = as sharp as its texels allow).
+    pub shadow_softness_m: f32,
 }
 
 /// The sky dome.
@@ -70,20 +85,61 @@ pub struct Sky {
 /// What the ground is covered with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub enum GroundKind {
-    /// Dark fine-grained asphalt, maybe with parking lines.
+    /// Dark fine-grained asphalt with aggregate specks.
     Asphalt,
     /// Concrete slabs with joints.
     Concrete,
-    /// Grass.
+    /// Grass: blades, clumps and dry patches.
     Grass,
-    /// Gravel or dirt.
+    /// Gravel or dirt: stones of a few centimetres.
     Gravel,
+    /// Block paving in running bond, each block its own shade.
+    Paving,
+}
+
+/// What is painted on the ground.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum MarkingKind {
+    /// Nothing.
+    None,
+    /// Parking bays: separators along the markings' u axis every `spacing_m` across,
+    /// `length_m` long, back to back in double rows with a back line, a 6 m aisle between
+    /// double rows.
+    Bays,
+    /// One solid line along u at v = 0.
+    Line,
+    /// A dashed line along u at v = 0: dashes `length_m` long, gaps `spacing_m`.
+    Dashes,
+}
+
+/// Painted markings in their own frame on the ground (u along the heading, v to its left).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Markings {
+    /// Kind.
+    pub kind: MarkingKind,
+    /// Heading of the u axis from world x, radians.
+    pub yaw_rad: f32,
+    /// World x, y of the frame's origin, metres.
+    pub origin: [f32; 2],
+    /// Bay width, or the gap between dashes, metres.
+    pub spacing_m: f32,
+    /// Bay length, or the length of a dash, metres.
+    pub length_m: f32,
+    /// Line width, metres.
+    pub width_m: f32,
+    /// Paint colour.
+    pub colour: Rgb,
+    /// Wear in `[0, 1]` (worn paint shows the ground through).
+    pub wear: f32,
+    /// Half extents of the painted area along u and v about `origin`, metres (a car
+    /// park's size).
+    pub extent_m: [f32; 2],
 }
 
 /// The ground plane `z = 0`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Ground {
-    /// Kind (for the record; the fields below define the look).
+    /// Kind (picks the pattern; the fields below define the look).
     pub kind: GroundKind,
     /// Colour of the large-scale patches (mixed with `alt`).
     pub base: Rgb,
@@ -95,12 +151,16 @@ pub struct Ground {
     pub fine_m: f32,
     /// Metres per texel of the patches.
     pub coarse_m: f32,
-    /// Slab size of joints, metres (0 = none).
+    /// Slab size of concrete joints, metres (0 = none).
     pub tiles_m: f32,
-    /// Spacing of painted lines, metres (0 = none).
-    pub stripes_m: f32,
-    /// Line colour.
-    pub line_colour: Rgb,
+    /// Paving block length and width, metres (paving only).
+    pub block_m: [f32; 2],
+    /// Size of a stone, speck or blade cell, metres.
+    pub grain_m: f32,
+    /// Contrast of the stones, specks or blocks.
+    pub grain_contrast: f32,
+    /// Painted markings.
+    pub markings: Markings,
     /// Heading of the texture, radians.
     pub yaw_rad: f32,
     /// Texture offset, metres.
@@ -134,7 +194,27 @@ pub struct Palette {
     pub underbody: Rgb,
 }
 
-/// A box standing on the ground.
+/// What a piece of clutter is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum ClutterKind {
+    /// A plain box (crates, cabinets, low walls).
+    Box,
+    /// A building: a block with rows of windows (`colours[1]`).
+    Building,
+    /// A tree: trunk (`colours[1]`) and a low-poly crown (`colours[0]`) as wide as `size`.
+    Tree,
+    /// A wheelie bin or litter bin: an eight-sided drum.
+    Bin,
+    /// A post or bollard.
+    Post,
+    /// A standing person: legs (`colours[1]`), torso (`colours[0]`), head (`colours[2]`).
+    Person,
+    /// A kerb: a long low stone edge beside the car.
+    Kerb,
+}
+
+/// A piece of clutter standing on the ground; its mesh fits in the box
+/// `centre, yaw_rad, size`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClutterBox {
     /// Centre on the ground, world x and y, metres.
@@ -143,8 +223,130 @@ pub struct ClutterBox {
     pub yaw_rad: f64,
     /// Length, width, height, metres.
     pub size: [f64; 3],
-    /// Albedo.
+    /// Albedo of the main part.
     pub colour: Rgb,
+    /// What it is.
+    pub kind: ClutterKind,
+    /// Albedos of the second and third parts (windows, trunk, legs, head).
+    pub colours: [Rgb; 2],
+}
+
+/// Another car parked in the scene (never labelled as the target; its own labels come from
+/// [`crate::Renderer::distractor_labels`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Distractor {
+    /// Its shape.
+    pub model: crossvs_world::cars::CarModel,
+    /// Where its car-frame origin stands, world x and y, metres.
+    pub centre: [f64; 2],
+    /// Heading of its +x, radians.
+    pub yaw_rad: f64,
+    /// Body paint.
+    pub paint: Rgb,
+}
+
+impl Distractor {
+    /// World from the distractor's car frame (a yaw and a ground-plane offset).
+    pub fn transform(
+        &self,
+        p: &firmware_core::nalgebra::Point3<f64>,
+    ) -> firmware_core::nalgebra::Point3<f64> {
+        let (s, c) = self.yaw_rad.sin_cos();
+        firmware_core::nalgebra::Point3::new(
+            self.centre[0] + c * p.x - s * p.y,
+            self.centre[1] + s * p.x + c * p.y,
+            p.z,
+        )
+    }
+
+    /// Its footprint on the ground (with a margin for the mirrors and the mesh's
+    /// overhangs).
+    pub fn rect(&self) -> GroundRect {
+        let d = &self.model.dimensions;
+        GroundRect {
+            centre: self.centre,
+            yaw_rad: self.yaw_rad,
+            half: [0.5 * d.length_m + 0.3, 0.5 * d.width_m + 0.2],
+        }
+    }
+}
+
+/// An oriented rectangle on the ground.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundRect {
+    /// Centre, world x and y, metres.
+    pub centre: [f64; 2],
+    /// Heading of the first half-extent's axis, radians.
+    pub yaw_rad: f64,
+    /// Half extents, metres.
+    pub half: [f64; 2],
+}
+
+impl GroundRect {
+    /// The rectangle of a footprint at the world origin.
+    pub fn of_footprint(fp: &Footprint) -> Self {
+        Self {
+            centre: [0.5 * (fp.x_min + fp.x_max), 0.0],
+            yaw_rad: 0.0,
+            half: [0.5 * (fp.x_max - fp.x_min), fp.half_width],
+        }
+    }
+
+    /// Distance from point `p` to the rectangle (0 inside).
+    pub fn distance_to(&self, p: [f64; 2]) -> f64 {
+        let (s, c) = self.yaw_rad.sin_cos();
+        let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
+        let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
+        let ex = (lx.abs() - self.half[0]).max(0.0);
+        let ey = (ly.abs() - self.half[1]).max(0.0);
+        ex.hypot(ey)
+    }
+
+    /// The corners, in order around it.
+    pub fn corners(&self) -> [[f64; 2]; 4] {
+        let (s, c) = self.yaw_rad.sin_cos();
+        [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(a, b)| {
+            let (lx, ly) = (a * self.half[0], b * self.half[1]);
+            [
+                self.centre[0] + c * lx - s * ly,
+                self.centre[1] + s * lx + c * ly,
+            ]
+        })
+    }
+
+    /// Whether the two rectangles, each grown by `margin / 2`, overlap (separating axes).
+    pub fn overlaps(&self, other: &GroundRect, margin: f64) -> bool {
+        let axes = |r: &GroundRect| {
+            let (s, c) = r.yaw_rad.sin_cos();
+            [[c, s], [-s, c]]
+        };
+        let project = |r: &GroundRect, ax: [f64; 2]| {
+            let (s, c) = r.yaw_rad.sin_cos();
+            let centre = r.centre[0] * ax[0] + r.centre[1] * ax[1];
+            let reach = r.half[0] * (c * ax[0] + s * ax[1]).abs()
+                + r.half[1] * (-s * ax[0] + c * ax[1]).abs();
+            (centre - reach, centre + reach)
+        };
+        for ax in axes(self).into_iter().chain(axes(other)) {
+            let (a0, a1) = project(self, ax);
+            let (b0, b1) = project(other, ax);
+            if a1 + margin < b0 || b1 + margin < a0 {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+impl ClutterBox {
+    /// Its footprint on the ground.
+    pub fn rect(&self) -> GroundRect {
+        GroundRect {
+            centre: self.centre,
+            yaw_rad: self.yaw_rad,
+            half: [0.5 * self.size[0], 0.5 * self.size[1]],
+        }
+    }
 }
 
 /// What the sensor does to the image.
@@ -171,8 +373,11 @@ pub struct Look {
     pub ground: Ground,
     /// Car materials.
     pub palette: Palette,
-    /// Clutter boxes.
+    /// Clutter: boxes, buildings, trees, bins, posts, people, kerbs.
     pub clutter: Vec<ClutterBox>,
+    /// Other parked cars (drawn after the look, beside the target and the camera; see
+    /// [`random_distractors`]).
+    pub distractors: Vec<Distractor>,
     /// Sensor effects.
     pub post: PostFx,
     /// Offset of the paint texture, texels.
@@ -194,38 +399,75 @@ fn scale(c: Rgb, k: f32) -> Rgb {
 impl Look {
     /// A random look with the given paint colour and no clutter.
     pub fn random<R: Rng>(rng: &mut R, paint: Rgb) -> Self {
-        let overcast = rng.random::<f32>() < 0.25;
+        let kind = match rng.random_range(0..20) {
+            0..=10 => LightingKind::Clear,
+            11..=15 => LightingKind::Overcast,
+            _ => LightingKind::Hazy,
+        };
         let sun_az = u64r(rng, 0.0, std::f64::consts::TAU);
-        let sun_el = u64r(rng, 15.0, 75.0).to_radians();
+        // a third of the clear suns low (long shadows, warm light)
+        let sun_el_deg = match kind {
+            LightingKind::Clear if rng.random::<f32>() < 0.33 => u64r(rng, 6.0, 20.0),
+            LightingKind::Clear => u64r(rng, 20.0, 75.0),
+            _ => u64r(rng, 15.0, 70.0),
+        };
+        let sun_el = sun_el_deg.to_radians();
         let sun_dir = [
             sun_el.cos() * sun_az.cos(),
             sun_el.cos() * sun_az.sin(),
             sun_el.sin(),
         ];
-        let warm = u(rng, 0.85, 1.0);
-        let (sun_k, amb_k) = if overcast {
-            (u(rng, 0.05, 0.25), u(rng, 0.55, 0.85))
-        } else {
-            (u(rng, 0.55, 1.05), u(rng, 0.18, 0.45))
+        // a low sun is warmer (longer path through the air)
+        let low = (1.0 - (sun_el_deg as f32 - 6.0) / 24.0).clamp(0.0, 1.0);
+        let warm = u(rng, 0.85, 1.0) * (1.0 - 0.3 * low);
+        // sky light as a share of the sun's on level ground: clear skies give dark
+        // shadows, hazy skies paler ones, an overcast sky almost no sun at all
+        let sz = (sun_el.sin() as f32).max(0.45);
+        let (sun_k, amb_k, softness) = match kind {
+            LightingKind::Clear => (1.0, u(rng, 0.2, 0.45) * sz, 0.0),
+            LightingKind::Overcast => (u(rng, 0.03, 0.15), u(rng, 0.6, 0.9), u(rng, 0.25, 0.5)),
+            LightingKind::Hazy => (1.0, u(rng, 0.6, 1.1) * sz, u(rng, 0.05, 0.15)),
         };
+        // the camera's auto-exposure: a level grey surface in the sun gets about the same
+        // light whatever the weather and the sun's height
+        let level = u(rng, 0.75, 1.15) / (sun_k * sz + amb_k);
+        let (sun_k, amb_k) = (sun_k * level, amb_k * level);
         let sky_tint = [u(rng, 0.8, 0.95), u(rng, 0.9, 1.0), 1.0];
         let lighting = Lighting {
+            kind,
             sun_dir,
-            sun: scale([1.0, 0.5 + 0.5 * warm, warm], sun_k),
+            sun: scale([1.0, 0.45 + 0.55 * warm, warm * warm], sun_k),
             ambient: scale(sky_tint, amb_k),
             exposure: u(rng, 0.8, 1.25),
+            shadow_softness_m: softness,
         };
-        let (zenith, horizon) = if overcast {
-            let g = u(rng, 0.35, 0.65);
-            (
-                scale([0.95, 0.97, 1.0], g),
-                scale([1.0, 1.0, 1.0], g * u(rng, 1.05, 1.3)),
-            )
-        } else {
-            (
+        let (zenith, horizon) = match kind {
+            LightingKind::Overcast => {
+                let g = u(rng, 0.35, 0.65);
+                (
+                    scale([0.95, 0.97, 1.0], g),
+                    scale([1.0, 1.0, 1.0], g * u(rng, 1.05, 1.3)),
+                )
+            }
+            LightingKind::Hazy => {
+                let g = u(rng, 0.45, 0.75);
+                (
+                    [g * u(rng, 0.55, 0.7), g * u(rng, 0.65, 0.8), g],
+                    [
+                        g * u(rng, 0.9, 1.0),
+                        g * u(rng, 0.9, 1.0),
+                        g * u(rng, 0.9, 1.0),
+                    ],
+                )
+            }
+            LightingKind::Clear => (
                 [u(rng, 0.04, 0.2), u(rng, 0.12, 0.35), u(rng, 0.45, 0.9)],
-                [u(rng, 0.45, 0.75), u(rng, 0.55, 0.8), u(rng, 0.7, 0.9)],
-            )
+                [
+                    u(rng, 0.45, 0.75) * (1.0 + 0.2 * low),
+                    u(rng, 0.55, 0.8),
+                    u(rng, 0.7, 0.9) * (1.0 - 0.2 * low),
+                ],
+            ),
         };
         let mut skyline = vec![0.0f32; 256];
         let mut i = 0;
@@ -248,13 +490,20 @@ impl Look {
         let sky = Sky {
             zenith,
             horizon,
-            clouds: if overcast { 0.0 } else { u(rng, 0.0, 0.7) },
+            clouds: match kind {
+                LightingKind::Clear => u(rng, 0.0, 0.7),
+                LightingKind::Hazy => u(rng, 0.0, 0.3),
+                LightingKind::Overcast => 0.0,
+            },
             cloud_colour: scale([1.0, 1.0, 1.0], u(rng, 0.6, 0.95)),
             cloud_scale: u(rng, 20.0, 80.0),
             skyline,
             skyline_colour: [u(rng, 0.02, 0.1), u(rng, 0.03, 0.12), u(rng, 0.02, 0.1)],
         };
-        let ground = random_ground(rng);
+        let mut ground = random_ground(rng);
+        if kind == LightingKind::Hazy {
+            ground.haze_m = u(rng, 30.0, 90.0);
+        }
         let rim = match rng.random_range(0..3) {
             0 => scale([1.0, 1.0, 1.0], u(rng, 0.3, 0.6)),
             1 => scale([1.0, 1.0, 1.0], u(rng, 0.03, 0.1)),
@@ -294,9 +543,29 @@ impl Look {
             ground,
             palette,
             clutter: Vec::new(),
+            distractors: Vec::new(),
             post,
             paint_offset: [u(rng, 0.0, 256.0), u(rng, 0.0, 256.0)],
         }
+    }
+
+    /// The albedo of clutter material code `code` (`4 * index + part`, see
+    /// [`clutter_mesh`]).
+    pub fn clutter_albedo(&self, code: u16) -> Rgb {
+        match self.clutter.get(code as usize / 4) {
+            Some(b) => match code % 4 {
+                0 => b.colour,
+                k => b.colours[(k as usize - 1).min(1)],
+            },
+            None => [0.2, 0.2, 0.2],
+        }
+    }
+
+    /// The paint of distractor `index`.
+    pub fn distractor_paint(&self, index: u8) -> Rgb {
+        self.distractors
+            .get(index as usize)
+            .map_or(self.palette.paint, |d| d.paint)
     }
 
     /// The same look without sensor blur and noise (for pictures to look at).
@@ -308,25 +577,29 @@ impl Look {
 }
 
 fn random_ground<R: Rng>(rng: &mut R) -> Ground {
-    let kind = match rng.random_range(0..10) {
-        0..=3 => GroundKind::Asphalt,
-        4..=5 => GroundKind::Concrete,
-        6..=7 => GroundKind::Grass,
-        _ => GroundKind::Gravel,
+    let kind = match rng.random_range(0..20) {
+        0..=6 => GroundKind::Asphalt,
+        7..=8 => GroundKind::Concrete,
+        9..=12 => GroundKind::Grass,
+        13..=15 => GroundKind::Gravel,
+        _ => GroundKind::Paving,
     };
     let grey = |rng: &mut R, lo: f32, hi: f32| {
         let g = u(rng, lo, hi);
         [g * u(rng, 0.95, 1.05), g, g * u(rng, 0.95, 1.08)]
     };
-    let (base, alt, contrast, fine_m, coarse_m) = match kind {
+    // (base, alt, fine contrast, fine texel, patch texel, grain cell, grain contrast)
+    let (base, alt, contrast, fine_m, coarse_m, grain_m, grain_contrast) = match kind {
         GroundKind::Asphalt => {
             let b = grey(rng, 0.03, 0.12);
             (
                 b,
                 scale(b, u(rng, 0.7, 1.3)),
-                u(rng, 0.2, 0.5),
+                u(rng, 0.15, 0.35),
                 0.02,
-                u(rng, 0.3, 1.0),
+                u(rng, 0.3, 1.5),
+                u(rng, 0.006, 0.012),
+                u(rng, 0.2, 0.5),
             )
         }
         GroundKind::Concrete => {
@@ -334,40 +607,110 @@ fn random_ground<R: Rng>(rng: &mut R) -> Ground {
             (
                 b,
                 scale(b, u(rng, 0.8, 1.15)),
-                u(rng, 0.15, 0.35),
+                u(rng, 0.1, 0.25),
                 0.03,
                 u(rng, 0.5, 2.0),
+                u(rng, 0.005, 0.01),
+                u(rng, 0.05, 0.15),
             )
         }
         GroundKind::Grass => (
             [u(rng, 0.02, 0.07), u(rng, 0.06, 0.16), u(rng, 0.01, 0.04)],
-            [u(rng, 0.05, 0.12), u(rng, 0.07, 0.15), u(rng, 0.02, 0.05)],
-            u(rng, 0.4, 0.7),
-            0.03,
-            u(rng, 0.5, 3.0),
+            // dry patches
+            [u(rng, 0.08, 0.18), u(rng, 0.08, 0.15), u(rng, 0.02, 0.05)],
+            u(rng, 0.3, 0.6),
+            0.05,
+            u(rng, 0.8, 4.0),
+            u(rng, 0.006, 0.012),
+            u(rng, 0.5, 0.9),
         ),
         GroundKind::Gravel => (
             [u(rng, 0.1, 0.25), u(rng, 0.07, 0.17), u(rng, 0.04, 0.1)],
             grey(rng, 0.08, 0.2),
-            u(rng, 0.3, 0.6),
-            0.025,
+            u(rng, 0.2, 0.4),
+            0.05,
             u(rng, 0.4, 2.0),
+            u(rng, 0.015, 0.04),
+            u(rng, 0.5, 0.9),
         ),
+        GroundKind::Paving => {
+            let b = match rng.random_range(0..3) {
+                0 => grey(rng, 0.1, 0.3),
+                1 => [u(rng, 0.15, 0.3), u(rng, 0.06, 0.12), u(rng, 0.04, 0.08)],
+                _ => grey(rng, 0.04, 0.09),
+            };
+            (
+                b,
+                scale(b, u(rng, 0.85, 1.15)),
+                u(rng, 0.1, 0.25),
+                0.02,
+                u(rng, 0.5, 2.0),
+                0.0,
+                u(rng, 0.05, 0.2),
+            )
+        }
     };
     let tiles_m = if kind == GroundKind::Concrete {
         u(rng, 0.6, 3.0)
     } else {
         0.0
     };
-    let stripes_m = if kind == GroundKind::Asphalt && rng.random::<f32>() < 0.5 {
-        u(rng, 2.3, 3.0)
-    } else {
-        0.0
+    let block_m = match rng.random_range(0..3) {
+        0 => [0.2, 0.1],
+        1 => [0.2, 0.2],
+        _ => [u(rng, 0.3, 0.6), u(rng, 0.2, 0.3)],
     };
-    let line_colour = if rng.random::<f32>() < 0.7 {
-        scale([1.0, 1.0, 1.0], u(rng, 0.4, 0.7))
+    let paintable = matches!(
+        kind,
+        GroundKind::Asphalt | GroundKind::Concrete | GroundKind::Paving
+    );
+    let marking_kind = if !paintable {
+        MarkingKind::None
+    } else {
+        match rng.random_range(0..10) {
+            0..=4 => MarkingKind::Bays,
+            5..=6 => MarkingKind::Line,
+            7 => MarkingKind::Dashes,
+            _ => MarkingKind::None,
+        }
+    };
+    let colour = if rng.random::<f32>() < 0.75 {
+        scale([1.0, 1.0, 1.0], u(rng, 0.4, 0.75))
     } else {
         [u(rng, 0.5, 0.7), u(rng, 0.4, 0.55), u(rng, 0.02, 0.08)]
+    };
+    // the markings follow the car (at the origin, heading +x): bays around it, lines
+    // beside it, with a little misalignment
+    let heading = if rng.random::<bool>() {
+        0.0
+    } else {
+        std::f32::consts::PI
+    } + u(rng, -0.06, 0.06);
+    let (spacing_m, length_m, origin) = match marking_kind {
+        MarkingKind::Bays => {
+            let (w, l) = (u(rng, 2.3, 2.8), u(rng, 4.8, 5.5));
+            // the car inside a bay: its centre about mid-bay
+            let (cu, cv) = (0.5 * l + u(rng, -0.4, 0.4), 0.5 * w + u(rng, -0.25, 0.25));
+            let (s, c) = heading.sin_cos();
+            (w, l, [-(c * cu - s * cv), -(s * cu + c * cv)])
+        }
+        _ => {
+            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let off = side * u(rng, 1.4, 4.0);
+            let (s, c) = heading.sin_cos();
+            (u(rng, 3.0, 6.0), u(rng, 1.0, 3.0), [-s * off, c * off])
+        }
+    };
+    let markings = Markings {
+        kind: marking_kind,
+        yaw_rad: heading,
+        origin,
+        spacing_m,
+        length_m,
+        width_m: u(rng, 0.08, 0.15),
+        colour,
+        wear: u(rng, 0.0, 0.6),
+        extent_m: [u(rng, 8.0, 40.0), u(rng, 6.0, 30.0)],
     };
     Ground {
         kind,
@@ -377,8 +720,10 @@ fn random_ground<R: Rng>(rng: &mut R) -> Ground {
         fine_m,
         coarse_m,
         tiles_m,
-        stripes_m,
-        line_colour,
+        block_m,
+        grain_m,
+        grain_contrast,
+        markings,
         yaw_rad: u(rng, 0.0, std::f32::consts::TAU),
         offset: [u(rng, -50.0, 50.0), u(rng, -50.0, 50.0)],
         haze_m: u(rng, 60.0, 400.0),
@@ -389,11 +734,15 @@ fn random_ground<R: Rng>(rng: &mut R) -> Ground {
 pub const CAMERA_CLEARANCE_M: f64 = 1.5;
 /// Clearance kept between any clutter box and the car's footprint, metres.
 pub const CAR_CLEARANCE_M: f64 = 0.4;
+/// Clearance kept between a tall object (building, tree) and the line of sight from the
+/// camera to the car, metres (horizontal).
+pub const SIGHT_CLEARANCE_M: f64 = 0.5;
 
-/// Random clutter: some boxes scattered 4-25 m around the car and, with probability
-/// `occluder_probability`, one or two low boxes between the camera and the car that may
-/// hide part of it. No box comes within [`CAR_CLEARANCE_M`] of the car or
-/// [`CAMERA_CLEARANCE_M`] of the camera.
+/// Random clutter: buildings, trees, bins, posts, people and boxes scattered 4-35 m around
+/// the car, sometimes a kerb beside it and, with probability `occluder_probability`, one or
+/// two low objects between the camera and the car that may hide part of it. Nothing comes
+/// within [`CAR_CLEARANCE_M`] of the car or [`CAMERA_CLEARANCE_M`] of the camera, and no
+/// building or tree stands within [`SIGHT_CLEARANCE_M`] of the line of sight.
 pub fn random_clutter<R: Rng>(
     rng: &mut R,
     footprint: &Footprint,
@@ -401,41 +750,174 @@ pub fn random_clutter<R: Rng>(
     target_xy: [f64; 2],
     occluder_probability: f64,
 ) -> Vec<ClutterBox> {
-    let mut boxes = Vec::new();
-    let colour = |rng: &mut R| -> Rgb {
-        hsv_to_linear(u(rng, 0.0, 360.0), u(rng, 0.0, 0.5), u(rng, 0.15, 0.8))
-    };
-    let fits = |b: &ClutterBox| -> bool {
-        let r = 0.5 * (b.size[0].hypot(b.size[1]));
-        let [x, y] = b.centre;
-        let dx = (x.clamp(footprint.x_min, footprint.x_max) - x).abs();
-        let dy = (y.clamp(-footprint.half_width, footprint.half_width) - y).abs();
-        let to_car = dx.hypot(dy) - r;
-        let to_cam = (x - camera_xy[0]).hypot(y - camera_xy[1]) - r;
-        to_car > CAR_CLEARANCE_M && to_cam > CAMERA_CLEARANCE_M
-    };
-    let n = rng.random_range(0..10);
-    for _ in 0..n {
-        let a = u64r(rng, 0.0, std::f64::consts::TAU);
-        let dist = u64r(rng, 4.0, 25.0);
-        let pole = rng.random::<f32>() < 0.25;
-        let size = if pole {
-            let t = u64r(rng, 0.08, 0.25);
-            [t, t, u64r(rng, 1.5, 4.0)]
-        } else {
+    random_clutter_avoiding(
+        rng,
+        footprint,
+        camera_xy,
+        target_xy,
+        occluder_probability,
+        &[],
+    )
+}
+
+fn grey_rgb(v: f32) -> Rgb {
+    [v, v, v]
+}
+
+/// The colours of a piece of clutter: main, second, third part.
+fn clutter_colours<R: Rng>(rng: &mut R, kind: ClutterKind) -> (Rgb, [Rgb; 2]) {
+    let any = |rng: &mut R| hsv_to_linear(u(rng, 0.0, 360.0), u(rng, 0.0, 0.5), u(rng, 0.15, 0.8));
+    match kind {
+        ClutterKind::Building => {
+            let wall = hsv_to_linear(u(rng, 15.0, 60.0), u(rng, 0.0, 0.35), u(rng, 0.35, 0.85));
+            let glass = [u(rng, 0.01, 0.04), u(rng, 0.015, 0.05), u(rng, 0.02, 0.07)];
+            (wall, [glass, scale(wall, 0.6)])
+        }
+        ClutterKind::Tree => (
+            hsv_to_linear(u(rng, 70.0, 130.0), u(rng, 0.4, 0.8), u(rng, 0.15, 0.4)),
             [
-                u64r(rng, 0.3, 3.0),
-                u64r(rng, 0.3, 2.0),
-                u64r(rng, 0.3, 2.5),
-            ]
+                hsv_to_linear(u(rng, 20.0, 40.0), u(rng, 0.2, 0.5), u(rng, 0.15, 0.35)),
+                grey_rgb(0.1),
+            ],
+        ),
+        ClutterKind::Person => (
+            any(rng),
+            [
+                hsv_to_linear(u(rng, 200.0, 240.0), u(rng, 0.0, 0.6), u(rng, 0.1, 0.5)),
+                hsv_to_linear(u(rng, 15.0, 35.0), u(rng, 0.3, 0.6), u(rng, 0.35, 0.9)),
+            ],
+        ),
+        ClutterKind::Kerb => {
+            let g = u(rng, 0.25, 0.5);
+            (grey_rgb(g), [grey_rgb(g), grey_rgb(g)])
+        }
+        ClutterKind::Bin => {
+            let c = if rng.random::<bool>() {
+                hsv_to_linear(u(rng, 90.0, 240.0), u(rng, 0.3, 0.8), u(rng, 0.15, 0.5))
+            } else {
+                grey_rgb(u(rng, 0.02, 0.2))
+            };
+            (c, [c, c])
+        }
+        ClutterKind::Post | ClutterKind::Box => {
+            let c = any(rng);
+            (c, [c, c])
+        }
+    }
+}
+
+/// A random size for a piece of clutter.
+fn clutter_size<R: Rng>(rng: &mut R, kind: ClutterKind) -> [f64; 3] {
+    match kind {
+        ClutterKind::Building => [
+            u64r(rng, 6.0, 20.0),
+            u64r(rng, 5.0, 14.0),
+            u64r(rng, 4.0, 16.0),
+        ],
+        ClutterKind::Tree => {
+            let d = u64r(rng, 2.0, 6.0);
+            [d, d, u64r(rng, d + 1.5, d + 6.0)]
+        }
+        ClutterKind::Bin => {
+            let d = u64r(rng, 0.5, 0.75);
+            [d, d * u64r(rng, 0.8, 1.0), u64r(rng, 0.8, 1.25)]
+        }
+        ClutterKind::Post => {
+            let t = u64r(rng, 0.08, 0.22);
+            [t, t, u64r(rng, 0.8, 3.5)]
+        }
+        ClutterKind::Person => [0.32, 0.5, u64r(rng, 1.5, 1.92)],
+        ClutterKind::Kerb => [
+            u64r(rng, 15.0, 40.0),
+            u64r(rng, 0.15, 0.3),
+            u64r(rng, 0.1, 0.16),
+        ],
+        ClutterKind::Box => [
+            u64r(rng, 0.3, 3.0),
+            u64r(rng, 0.3, 2.0),
+            u64r(rng, 0.3, 2.5),
+        ],
+    }
+}
+
+/// [`random_clutter`], also keeping [`CAR_CLEARANCE_M`] from each rectangle of `avoid`
+/// (other cars).
+pub fn random_clutter_avoiding<R: Rng>(
+    rng: &mut R,
+    footprint: &Footprint,
+    camera_xy: [f64; 2],
+    target_xy: [f64; 2],
+    occluder_probability: f64,
+    avoid: &[GroundRect],
+) -> Vec<ClutterBox> {
+    let mut boxes: Vec<ClutterBox> = Vec::new();
+    let car = GroundRect::of_footprint(footprint);
+    let fits = |b: &ClutterBox, placed: &[ClutterBox]| -> bool {
+        let r = b.rect();
+        let tall = matches!(b.kind, ClutterKind::Building | ClutterKind::Tree);
+        let clear_of_sight = !tall
+            || (0..=16).all(|k| {
+                let f = k as f64 / 16.0;
+                let p = [
+                    camera_xy[0] + (target_xy[0] - camera_xy[0]) * f,
+                    camera_xy[1] + (target_xy[1] - camera_xy[1]) * f,
+                ];
+                r.distance_to(p) > SIGHT_CLEARANCE_M
+            });
+        !r.overlaps(&car, CAR_CLEARANCE_M)
+            && r.distance_to(camera_xy) > CAMERA_CLEARANCE_M
+            && avoid.iter().all(|a| !r.overlaps(a, CAR_CLEARANCE_M))
+            && placed
+                .iter()
+                .all(|p| p.kind == ClutterKind::Kerb || !r.overlaps(&p.rect(), 0.1))
+            && clear_of_sight
+    };
+    if rng.random::<f32>() < 0.35 {
+        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        let kind = ClutterKind::Kerb;
+        let (colour, colours) = clutter_colours(rng, kind);
+        let size = clutter_size(rng, kind);
+        let b = ClutterBox {
+            centre: [
+                target_xy[0] + u64r(rng, -5.0, 5.0),
+                target_xy[1] + side * (footprint.half_width + u64r(rng, 0.7, 2.5) + 0.5 * size[1]),
+            ],
+            yaw_rad: u64r(rng, -0.03, 0.03),
+            size,
+            colour,
+            kind,
+            colours,
         };
+        if fits(&b, &boxes) {
+            boxes.push(b);
+        }
+    }
+    let n = rng.random_range(0..14);
+    for _ in 0..n {
+        let kind = match rng.random_range(0..20) {
+            0..=2 => ClutterKind::Building,
+            3..=6 => ClutterKind::Tree,
+            7..=9 => ClutterKind::Bin,
+            10..=12 => ClutterKind::Post,
+            13..=15 => ClutterKind::Person,
+            _ => ClutterKind::Box,
+        };
+        let dist = match kind {
+            ClutterKind::Building => u64r(rng, 12.0, 35.0),
+            ClutterKind::Tree => u64r(rng, 5.0, 30.0),
+            _ => u64r(rng, 3.0, 25.0),
+        };
+        let a = u64r(rng, 0.0, std::f64::consts::TAU);
+        let (colour, colours) = clutter_colours(rng, kind);
         let b = ClutterBox {
             centre: [target_xy[0] + dist * a.cos(), target_xy[1] + dist * a.sin()],
             yaw_rad: u64r(rng, 0.0, std::f64::consts::PI),
-            size,
-            colour: colour(rng),
+            size: clutter_size(rng, kind),
+            colour,
+            kind,
+            colours,
         };
-        if fits(&b) {
+        if fits(&b, &boxes) {
             boxes.push(b);
         }
     }
@@ -447,20 +929,33 @@ pub fn random_clutter<R: Rng>(
         for _ in 0..count {
             let f = u64r(rng, 0.3, 0.8);
             let lateral = u64r(rng, -2.5, 2.5) * f;
+            let kind = match rng.random_range(0..4) {
+                0 => ClutterKind::Bin,
+                1 => ClutterKind::Person,
+                2 => ClutterKind::Post,
+                _ => ClutterKind::Box,
+            };
+            let size = match kind {
+                ClutterKind::Box => [
+                    u64r(rng, 0.3, 1.5),
+                    u64r(rng, 0.3, 1.0),
+                    u64r(rng, 0.4, 1.4),
+                ],
+                k => clutter_size(rng, k),
+            };
+            let (colour, colours) = clutter_colours(rng, kind);
             let b = ClutterBox {
                 centre: [
                     camera_xy[0] + ux * len * f - uy * lateral,
                     camera_xy[1] + uy * len * f + ux * lateral,
                 ],
                 yaw_rad: u64r(rng, 0.0, std::f64::consts::PI),
-                size: [
-                    u64r(rng, 0.3, 1.5),
-                    u64r(rng, 0.3, 1.0),
-                    u64r(rng, 0.4, 1.4),
-                ],
-                colour: colour(rng),
+                size,
+                colour,
+                kind,
+                colours,
             };
-            if fits(&b) {
+            if fits(&b, &boxes) {
                 boxes.push(b);
             }
         }
@@ -468,17 +963,108 @@ pub fn random_clutter<R: Rng>(
     boxes
 }
 
-/// The clutter as one mesh (material `Clutter(i)` for box `i`).
+/// Other parked cars around the target: `count` tries, each beside, in front of or behind
+/// the target (headings parallel to it, as in a car park) or, with probability
+/// `in_front_probability`, between the camera and the target, partly hiding it. Models
+/// are built-in cars or procedural ones, each with its own paint. None comes within
+/// [`CAR_CLEARANCE_M`] of the target or of another distractor, or within
+/// [`CAMERA_CLEARANCE_M`] + its own size of the camera.
+pub fn random_distractors<R: Rng>(
+    rng: &mut R,
+    footprint: &Footprint,
+    camera_xy: [f64; 2],
+    count: usize,
+    in_front_probability: f64,
+) -> Vec<Distractor> {
+    let builtins = crossvs_world::cars::builtin_cars().unwrap_or_default();
+    let target = GroundRect::of_footprint(footprint);
+    let mut out: Vec<Distractor> = Vec::new();
+    for i in 0..count {
+        let model = if builtins.is_empty() || rng.random::<f32>() < 0.5 {
+            match crossvs_world::procedural::random_car(
+                &format!("distractor_{i}"),
+                &crossvs_world::procedural::ShapeRanges::default(),
+                rng,
+            ) {
+                Ok(m) => m,
+                Err(_) => continue,
+            }
+        } else {
+            builtins[rng.random_range(0..builtins.len())].clone()
+        };
+        let paint = hsv_to_linear(
+            u(rng, 0.0, 360.0),
+            if rng.random::<f32>() < 0.5 {
+                u(rng, 0.0, 0.15)
+            } else {
+                u(rng, 0.3, 0.9)
+            },
+            u(rng, 0.1, 0.9),
+        );
+        let half_l = 0.5 * model.dimensions.length_m;
+        let half_w = 0.5 * model.dimensions.width_m;
+        let turn = if rng.random::<bool>() {
+            0.0
+        } else {
+            std::f64::consts::PI
+        };
+        let (centre, yaw) = if rng.random::<f64>() < in_front_probability {
+            // on the line of sight, a fraction of the way to the camera, shifted sideways
+            let (dx, dy) = (
+                camera_xy[0] - target.centre[0],
+                camera_xy[1] - target.centre[1],
+            );
+            let len = dx.hypot(dy).max(1e-6);
+            let (ux, uy) = (dx / len, dy / len);
+            let f = u64r(rng, 0.35, 0.65);
+            let lateral = u64r(rng, -1.5, 1.5);
+            (
+                [
+                    target.centre[0] + ux * len * f - uy * lateral,
+                    target.centre[1] + uy * len * f + ux * lateral,
+                ],
+                u64r(rng, 0.0, std::f64::consts::TAU),
+            )
+        } else {
+            let jitter = u64r(rng, -0.08, 0.08);
+            match rng.random_range(0..3) {
+                0 | 1 => {
+                    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                    let y = side * (footprint.half_width + half_w + u64r(rng, 0.8, 2.0));
+                    ([target.centre[0] + u64r(rng, -1.0, 1.0), y], turn + jitter)
+                }
+                _ => {
+                    let end = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                    let x =
+                        target.centre[0] + end * (target.half[0] + half_l + u64r(rng, 0.8, 2.5));
+                    ([x, u64r(rng, -0.4, 0.4)], turn + jitter)
+                }
+            }
+        };
+        let d = Distractor {
+            model,
+            centre,
+            yaw_rad: yaw,
+            paint,
+        };
+        let r = d.rect();
+        let camera_gap = CAMERA_CLEARANCE_M + 0.5;
+        if !r.overlaps(&target, CAR_CLEARANCE_M)
+            && r.distance_to(camera_xy) > camera_gap
+            && out.iter().all(|o| !r.overlaps(&o.rect(), CAR_CLEARANCE_M))
+        {
+            out.push(d);
+        }
+    }
+    out
+}
+
+/// The clutter as one mesh: piece `i`'s parts get material `Clutter(4 * i + part)` (see
+/// [`Look::clutter_albedo`]).
 pub fn clutter_mesh(boxes: &[ClutterBox]) -> Mesh {
     let mut mesh = Mesh::default();
     for (i, b) in boxes.iter().enumerate() {
-        mesh.add_box(
-            b.centre,
-            0.0,
-            b.yaw_rad,
-            b.size,
-            Material::Clutter(i.min(u16::MAX as usize) as u16),
-        );
+        super::objects::add_clutter(&mut mesh, b, (i.min(u16::MAX as usize / 4) * 4) as u16);
     }
     mesh
 }
@@ -512,8 +1098,7 @@ mod tests {
             let cam = [6.0, 3.0];
             for b in random_clutter(&mut rng, &fp, cam, [0.0, 0.0], 1.0) {
                 let r = 0.5 * b.size[0].hypot(b.size[1]);
-                let dcam = (b.centre[0] - cam[0]).hypot(b.centre[1] - cam[1]) - r;
-                assert!(dcam > CAMERA_CLEARANCE_M);
+                assert!(b.rect().distance_to(cam) > CAMERA_CLEARANCE_M);
                 let inside_x = b.centre[0].abs() < fp.x_max + r + CAR_CLEARANCE_M;
                 let inside_y = b.centre[1].abs() < fp.half_width + r + CAR_CLEARANCE_M;
                 assert!(

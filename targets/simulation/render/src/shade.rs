@@ -12,7 +12,8 @@ use firmware_core::nalgebra::{Matrix3, Point3};
 
 use super::car_mesh::Footprint;
 use super::mesh::{triangle_normal, Material, Mesh};
-use super::scene::{Look, Rgb};
+use super::scene::{GroundKind, GroundRect, Look, MarkingKind, Rgb};
+use super::shadow::ShadowMap;
 use super::texture::NoiseTexture;
 
 /// Textures shared by every frame of a renderer.
@@ -22,6 +23,8 @@ pub struct Textures {
     pub fine: NoiseTexture,
     /// Large, smooth patches (ground patches, clouds).
     pub coarse: NoiseTexture,
+    /// Independent values per texel, read without filtering (stones, specks, blocks).
+    pub cells: NoiseTexture,
 }
 
 impl Textures {
@@ -34,6 +37,7 @@ impl Textures {
                 256,
                 &[(4, 1.0), (8, 0.6), (16, 0.35), (32, 0.2)],
             ),
+            cells: NoiseTexture::new(0x0ce1_1500, 256, &[(256, 1.0)]),
         }
     }
 }
@@ -47,8 +51,10 @@ impl Default for Textures {
 /// What is precomputed per triangle.
 #[derive(Clone, Copy, Debug)]
 struct TriShade {
-    /// Albedo times the light it receives, plus emission.
+    /// Albedo times the sky light it receives, plus emission.
     lit: [f32; 3],
+    /// Albedo times the sun light it receives when nothing shadows it.
+    sunlit: [f32; 3],
     /// Unit normal facing the camera.
     n: [f32; 3],
     /// Sun highlight strength and the number of squarings of its exponent.
@@ -64,6 +70,35 @@ struct TriShade {
     axis: u8,
 }
 
+/// A footprint that darkens the ground under and around it (sky light blocked by a car).
+#[derive(Clone, Copy, Debug)]
+struct Contact {
+    centre: [f32; 2],
+    cos_sin: [f32; 2],
+    half: [f32; 2],
+}
+
+/// How far beyond a footprint its darkening reaches, metres.
+const CONTACT_REACH_M: f32 = 0.6;
+/// How far inside a footprint the darkening deepens, metres.
+const CONTACT_DEPTH_M: f32 = 0.6;
+
+/// Approximately `exp(-x)` for `x >= 0` without a library call: `(1 + x/16)^-16`, within
+/// 0.02 of the true value everywhere (haze and fades only).
+#[inline]
+fn exp_neg(x: f32) -> f32 {
+    let mut y = 1.0 + x.max(0.0) * (1.0 / 16.0);
+    y *= y;
+    y *= y;
+    y *= y;
+    y *= y;
+    1.0 / y
+}
+
+/// Metres a sample spans per metre of distance, about (the Bebop cameras' angular sample
+/// spacing, rounded up): scales the ground's detail fade.
+const SAMPLE_ANGLE_RAD: f32 = 0.0015;
+
 /// Per-frame shading state.
 pub struct Shader<'a> {
     look: &'a Look,
@@ -74,7 +109,11 @@ pub struct Shader<'a> {
     sun: [f32; 3],
     tris: Vec<TriShade>,
     footprint: Footprint,
-    shadow_shift: [f32; 2],
+    /// The sun's shadow map (none: nothing is shadowed).
+    shadow: Option<&'a ShadowMap>,
+    /// Footprints darkening the ground beneath them (the cars): centre, axis cos and sin,
+    /// half extents, and the reach of their darkening.
+    contacts: Vec<Contact>,
     /// The ground's mean look from afar (reflected below the horizon).
     ground_far: Rgb,
     skyline_max: f32,
@@ -102,6 +141,11 @@ fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
         a[1] + (b[1] - a[1]) * t,
         a[2] + (b[2] - a[2]) * t,
     ]
+}
+
+#[inline]
+fn add(a: Rgb, b: Rgb) -> Rgb {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
 #[inline]
@@ -180,25 +224,25 @@ impl<'a> Shader<'a> {
                     Material::RimDark => (mul(pal.rim, 0.25), 0.0, 0.2, 5, 0.1, 0.1, 0.0, 1.0),
                     Material::HeadLight => (pal.head, 0.35, 1.0, 7, 0.6, 0.1, 0.0, 1.0),
                     Material::TailLight => (pal.tail, 0.2, 0.8, 7, 0.4, 0.08, 0.0, 1.0),
-                    Material::Clutter(i) => (
-                        look.clutter
-                            .get(i as usize)
-                            .map(|b| b.colour)
-                            .unwrap_or([0.2, 0.2, 0.2]),
+                    Material::DistractorPaint(i) => (
+                        look.distractor_paint(i),
                         0.0,
+                        0.8 * pal.paint_gloss,
+                        6,
+                        0.6 * pal.paint_gloss,
                         0.05,
-                        3,
-                        0.0,
-                        0.0,
-                        0.3,
-                        0.04,
+                        pal.paint_noise,
+                        0.06,
                     ),
+                    Material::Clutter(i) => {
+                        (look.clutter_albedo(i), 0.0, 0.05, 3, 0.0, 0.0, 0.3, 0.04)
+                    }
                 };
                 let hemi = 0.6 + 0.4 * nf[2];
                 let lambert = dot(nf, sun).max(0.0);
-                let lit: [f32; 3] = core::array::from_fn(|k| {
-                    albedo[k] * (l.ambient[k] * hemi + l.sun[k] * lambert) + emit * albedo[k]
-                });
+                let lit: [f32; 3] =
+                    core::array::from_fn(|k| albedo[k] * (l.ambient[k] * hemi + emit));
+                let sunlit: [f32; 3] = core::array::from_fn(|k| albedo[k] * l.sun[k] * lambert);
                 let a = [n.x.abs(), n.y.abs(), n.z.abs()];
                 let axis = if a[0] >= a[1] && a[0] >= a[2] {
                     0
@@ -209,6 +253,7 @@ impl<'a> Shader<'a> {
                 };
                 TriShade {
                     lit,
+                    sunlit,
                     n: nf,
                     spec,
                     squarings: sq,
@@ -228,8 +273,6 @@ impl<'a> Shader<'a> {
             ground_albedo[k] * (l.ambient[k] + l.sun[k] * sun[2].max(0.0))
         });
         let ground_far = mix(ground_lit, look.sky.horizon, 0.5);
-        let sz = sun[2].max(0.2);
-        let shift = |c: f32| (-c / sz * 0.5 * footprint.height as f32).clamp(-3.0, 3.0);
         let skyline_max = look.sky.skyline.iter().copied().fold(0.0f32, f32::max);
         Self {
             look,
@@ -239,10 +282,64 @@ impl<'a> Shader<'a> {
             sun,
             tris,
             footprint,
-            shadow_shift: [shift(sun[0]), shift(sun[1])],
+            shadow: None,
+            contacts: Vec::new(),
             ground_far,
             skyline_max,
         }
+    }
+
+    /// Shades with cast shadows from `map` (built for this frame's mesh and sun), and the
+    /// ground darkened under the target's and the distractors' footprints.
+    pub fn with_shadows(mut self, map: &'a ShadowMap) -> Self {
+        self.shadow = map.is_active().then_some(map);
+        let rects = core::iter::once(GroundRect::of_footprint(&self.footprint))
+            .chain(self.look.distractors.iter().map(|d| d.rect()));
+        self.contacts = rects
+            .map(|r| {
+                let (s, c) = r.yaw_rad.sin_cos();
+                Contact {
+                    centre: [r.centre[0] as f32, r.centre[1] as f32],
+                    cos_sin: [c as f32, s as f32],
+                    half: [r.half[0] as f32, r.half[1] as f32],
+                }
+            })
+            .collect();
+        self
+    }
+
+    /// The share of the sun reaching world point `p` on triangle `t` (0 on faces turned
+    /// from the sun).
+    #[inline]
+    fn sun_visibility(&self, t: &TriShade, p: [f32; 3]) -> f32 {
+        if dot(t.n, self.sun) <= 0.0 {
+            return 0.0;
+        }
+        self.shadow.map_or(1.0, |m| m.visibility(p, Some(t.n)))
+    }
+
+    /// The sky light left at ground point `(x, y)` by the cars above and beside it.
+    #[inline]
+    fn ground_occlusion(&self, x: f32, y: f32) -> f32 {
+        let mut open = 1.0f32;
+        for c in &self.contacts {
+            let (dx, dy) = (x - c.centre[0], y - c.centre[1]);
+            let lx = (c.cos_sin[0] * dx + c.cos_sin[1] * dy).abs() - c.half[0];
+            let ly = (-c.cos_sin[1] * dx + c.cos_sin[0] * dy).abs() - c.half[1];
+            if lx > CONTACT_REACH_M || ly > CONTACT_REACH_M {
+                continue;
+            }
+            // signed distance to the rectangle (negative inside)
+            let outside = (lx.max(0.0) * lx.max(0.0) + ly.max(0.0) * ly.max(0.0)).sqrt();
+            let sd = if lx > 0.0 || ly > 0.0 {
+                outside
+            } else {
+                lx.max(ly)
+            };
+            let k = smoothstep(CONTACT_REACH_M, -CONTACT_DEPTH_M, sd);
+            open *= 1.0 - 0.75 * k;
+        }
+        open
     }
 
     /// The world direction of the camera ray `(x, y, 1)` (not normalised).
@@ -265,14 +362,16 @@ impl<'a> Shader<'a> {
     }
 
     fn surface(&self, t: &TriShade, d: [f32; 3], depth: f32) -> Rgb {
-        let mut c = t.lit;
+        let o = &self.origin;
+        let p = [
+            o[0] + d[0] * depth,
+            o[1] + d[1] * depth,
+            o[2] + d[2] * depth,
+        ];
+        // the sun's share at this point (cast shadows); 0 for faces turned from the sun
+        let sun_vis = self.sun_visibility(t, p);
+        let mut c = add(t.lit, mul(t.sunlit, sun_vis));
         if t.noise > 0.0 {
-            let o = &self.origin;
-            let p = [
-                o[0] + d[0] * depth,
-                o[1] + d[1] * depth,
-                o[2] + d[2] * depth,
-            ];
             let (a, b) = match t.axis {
                 0 => (p[1], p[2]),
                 1 => (p[0], p[2]),
@@ -289,7 +388,7 @@ impl<'a> Shader<'a> {
             let nv = dot(t.n, v).max(0.0);
             if t.spec > 0.0 {
                 let h = normalize([v[0] + self.sun[0], v[1] + self.sun[1], v[2] + self.sun[2]]);
-                let s = t.spec * pow2n(dot(t.n, h).max(0.0), t.squarings);
+                let s = t.spec * sun_vis * pow2n(dot(t.n, h).max(0.0), t.squarings);
                 let sun = self.look.lighting.sun;
                 c = [c[0] + sun[0] * s, c[1] + sun[1] * s, c[2] + sun[2] * s];
             }
@@ -385,55 +484,130 @@ impl<'a> Shader<'a> {
 
     fn ground(&self, d: [f32; 3]) -> Rgb {
         let g = &self.look.ground;
+        let tx = &self.textures;
         let o = self.origin;
         let t = -o[2] / d[2];
         let (x, y) = (o[0] + d[0] * t, o[1] + d[1] * t);
-        let dist = t * dot(d, d).sqrt();
+        let len = dot(d, d).sqrt();
+        let dist = t * len;
+        // the ground a sample spans, metres: detail finer than it fades out (no shimmer)
+        let footprint = dist * SAMPLE_ANGLE_RAD * (len / -d[2]).min(8.0);
+        let detail = |cell_m: f32| (1.5 - footprint / cell_m).clamp(0.0, 1.0);
         let (sn, cs) = g.yaw_rad.sin_cos();
         let (gx, gy) = (x - g.offset[0], y - g.offset[1]);
         let (u, v) = (cs * gx + sn * gy, -sn * gx + cs * gy);
-        let fade = (-dist / 35.0).exp();
-        let coarse = self.textures.coarse.sample(u / g.coarse_m, v / g.coarse_m);
-        let fine = self.textures.fine.sample(u / g.fine_m, v / g.fine_m);
+        let coarse = tx.coarse.sample(u / g.coarse_m, v / g.coarse_m);
+        let fine = tx.fine.sample(u / g.fine_m, v / g.fine_m);
         let mut albedo = mix(g.base, g.alt, coarse);
-        albedo = mul(albedo, 1.0 + g.contrast * fade * (2.0 * fine - 1.0));
+        let fine_k = g.contrast * detail(g.fine_m);
+        albedo = mul(albedo, 1.0 + fine_k * (2.0 * fine - 1.0));
+        let grain_k = g.grain_contrast * detail(g.grain_m.max(0.004));
+        match g.kind {
+            GroundKind::Asphalt | GroundKind::Concrete if grain_k > 0.0 => {
+                // aggregate specks
+                let c = tx.cells.sample_nearest(u / g.grain_m, v / g.grain_m);
+                albedo = mul(albedo, 1.0 + grain_k * (2.0 * c - 1.0));
+            }
+            GroundKind::Gravel if grain_k > 0.0 => {
+                // stones: one shade per cell, darker gaps between them
+                let (cu, cv) = (u / g.grain_m, v / g.grain_m);
+                let c = tx.cells.sample_nearest(cu, cv);
+                let (fu, fv) = (cu - cu.floor() - 0.5, cv - cv.floor() - 0.5);
+                let round = 1.0 - 1.6 * (fu * fu + fv * fv);
+                albedo = mul(
+                    albedo,
+                    (1.0 + grain_k * (1.6 * c - 0.8)) * (0.75 + 0.25 * round),
+                );
+            }
+            GroundKind::Grass if grain_k > 0.0 => {
+                // blades: streaks across two directions, dark roots between
+                let a = tx.fine.sample(u / g.grain_m, v / (4.0 * g.grain_m));
+                let b = tx.fine.sample(v / g.grain_m + 31.0, u / (4.0 * g.grain_m));
+                let blade = (a.max(b) - 0.35).max(0.0) * 1.6;
+                albedo = mul(albedo, 1.0 + grain_k * (blade - 0.5));
+            }
+            GroundKind::Paving => {
+                let [bl, bw] = g.block_m;
+                let row = (v / bw).floor();
+                // running bond: odd rows shifted by half a block
+                let shift = 0.5 * bl * (row - 2.0 * (0.5 * row).floor());
+                let col = ((u + shift) / bl).floor();
+                let (fu, fv) = ((u + shift) / bl - col, v / bw - row);
+                let edge = (fu.min(1.0 - fu) * bl).min(fv.min(1.0 - fv) * bw);
+                let shade = tx.cells.sample_nearest(col, row);
+                albedo = mul(albedo, 1.0 + g.grain_contrast * (2.0 * shade - 1.0));
+                let joint = detail(0.006);
+                if edge < 0.005 {
+                    albedo = mul(albedo, 1.0 - 0.6 * joint);
+                } else if edge < 0.012 {
+                    // bevelled block edges
+                    albedo = mul(albedo, 1.0 - 0.2 * joint);
+                }
+            }
+            _ => {}
+        }
         if g.tiles_m > 0.0 {
             let (fu, fv) = ((u / g.tiles_m).fract().abs(), (v / g.tiles_m).fract().abs());
             let edge = fu.min(1.0 - fu).min(fv.min(1.0 - fv)) * g.tiles_m;
             if edge < 0.012 {
-                albedo = mul(albedo, 1.0 - 0.45 * fade);
+                albedo = mul(albedo, 1.0 - 0.45 * detail(0.012));
             }
         }
-        if g.stripes_m > 0.0 && (v.rem_euclid(12.0) - 6.0).abs() < 2.5 {
-            let fu = (u / g.stripes_m).rem_euclid(1.0) * g.stripes_m;
-            if fu < 0.1 {
-                albedo = mix(albedo, g.line_colour, 0.9 * fade.max(0.3));
-            }
-        }
-        // a soft shadow under the car, shifted away from the sun, and contact darkening
-        let fp = &self.footprint;
-        let cx = 0.5 * (fp.x_min + fp.x_max) as f32;
-        let half_l = 0.5 * (fp.x_max - fp.x_min) as f32;
-        let half_w = fp.half_width as f32;
-        let soft = |sx: f32, sy: f32, width: f32| {
-            let dx = ((x - cx - sx).abs() - half_l).max(0.0);
-            let dy = ((y - sy).abs() - half_w).max(0.0);
-            let r2 = (dx * dx + dy * dy) / (width * width);
-            // exp(-16) is nothing on an 8-bit image: skip the call far from the car
-            if r2 > 16.0 {
-                0.0
-            } else {
-                (-r2).exp()
-            }
-        };
-        let contact = 1.0 - 0.55 * soft(0.0, 0.0, 0.25);
-        let shadow = 1.0 - 0.85 * soft(self.shadow_shift[0], self.shadow_shift[1], 0.3);
+        albedo = self.markings(albedo, x, y, fine, coarse, footprint);
         let l = &self.look.lighting;
         let lz = self.sun[2].max(0.0);
+        let open = self.ground_occlusion(x, y);
+        let sun_k = if lz > 0.0 {
+            lz * self.shadow.map_or(1.0, |m| m.visibility([x, y, 0.0], None))
+        } else {
+            0.0
+        };
         let lit: Rgb = core::array::from_fn(|k| {
-            albedo[k] * (l.ambient[k] * contact + l.sun[k] * lz * shadow * contact)
+            albedo[k] * (l.ambient[k] * open + l.sun[k] * sun_k * (0.5 + 0.5 * open))
         });
-        let haze = 1.0 - (-dist / g.haze_m).exp();
+        let haze = 1.0 - exp_neg(dist / g.haze_m);
         mix(lit, self.look.sky.horizon, haze)
+    }
+
+    /// Painted markings over the ground's albedo at `(x, y)`; `fine` and `coarse` are the
+    /// ground's noise there (worn paint), `footprint` the ground a sample spans.
+    #[inline]
+    fn markings(&self, albedo: Rgb, x: f32, y: f32, fine: f32, coarse: f32, footprint: f32) -> Rgb {
+        let m = &self.look.ground.markings;
+        if m.kind == MarkingKind::None {
+            return albedo;
+        }
+        let (sn, cs) = m.yaw_rad.sin_cos();
+        let (mx, my) = (x - m.origin[0], y - m.origin[1]);
+        let (u, v) = (cs * mx + sn * my, -sn * mx + cs * my);
+        if u.abs() > m.extent_m[0] || v.abs() > m.extent_m[1] {
+            return albedo;
+        }
+        let half = 0.5 * m.width_m;
+        // a line narrower than a sample is drawn wider and fainter (about the same mean)
+        let drawn = half.max(0.5 * footprint);
+        let strength = (half / drawn).min(1.0);
+        let on = match m.kind {
+            MarkingKind::None => false,
+            MarkingKind::Line => v.abs() < drawn,
+            MarkingKind::Dashes => {
+                v.abs() < drawn && u.rem_euclid(m.length_m + m.spacing_m) < m.length_m
+            }
+            MarkingKind::Bays => {
+                // double rows of bays back to back, an aisle between double rows
+                const AISLE_M: f32 = 6.0;
+                let period = 2.0 * m.length_m + AISLE_M;
+                let r = u.rem_euclid(period);
+                let in_rows = r < 2.0 * m.length_m;
+                let sep = (v - m.spacing_m * (v / m.spacing_m).round()).abs() < drawn;
+                let back = (r - m.length_m).abs() < drawn;
+                in_rows && (sep || back)
+            }
+        };
+        if !on {
+            return albedo;
+        }
+        let worn = (1.0 - m.wear * (0.6 * fine + 0.8 * coarse)).clamp(0.0, 1.0);
+        mix(albedo, m.colour, 0.92 * worn * strength)
     }
 }

@@ -92,6 +92,15 @@ impl NoiseTexture {
         top + (bottom - top) * tv
     }
 
+    /// The texel holding `(u, v)`, unfiltered (the texture repeats).
+    #[inline]
+    pub fn sample_nearest(&self, u: f32, v: f32) -> f32 {
+        let mask = self.size - 1;
+        let x = (fast_floor(u) as usize) & mask;
+        let y = (fast_floor(v) as usize) & mask;
+        self.data[y * self.size + x]
+    }
+
     /// Side length in texels.
     pub fn size(&self) -> usize {
         self.size

@@ -7,7 +7,7 @@ use anyhow::Context;
 use crossvs_render::camera::ViewParams;
 use crossvs_render::dataset::random_paint;
 use crossvs_render::output::{draw_keypoints, KeypointLabel, PixelBox, Visibility};
-use crossvs_render::scene::{random_clutter, Look};
+use crossvs_render::scene::{random_clutter_avoiding, random_distractors, Look};
 use crossvs_render::{scene_mesh, Renderer, Scene, SUPERSAMPLING};
 use crossvs_world::cars::resolve_car;
 use firmware_core::camera::CameraIntrinsics;
@@ -46,6 +46,11 @@ pub struct Args {
     /// Also place boxes between the camera and the car that may hide part of it.
     #[arg(long)]
     occluders: bool,
+    /// Other parked cars placed around the target (tries; a placement that does not fit
+    /// is dropped); with --occluders half of them try to stand between the camera and the
+    /// car.
+    #[arg(long, default_value_t = 0)]
+    distractors: usize,
     /// No blur and no sensor noise.
     #[arg(long)]
     clean: bool,
@@ -95,12 +100,21 @@ pub fn main(args: Args) -> anyhow::Result<()> {
     }
     let footprint = scene_mesh(&car, &look)?.car.footprint;
     let t = pose.translation.vector;
-    look.clutter = random_clutter(
+    look.distractors = random_distractors(
+        &mut rng,
+        &footprint,
+        [t.x, t.y],
+        args.distractors,
+        if args.occluders { 0.5 } else { 0.0 },
+    );
+    let avoid: Vec<_> = look.distractors.iter().map(|d| d.rect()).collect();
+    look.clutter = random_clutter_avoiding(
         &mut rng,
         &footprint,
         [t.x, t.y],
         [0.0, 0.0],
         if args.occluders { 1.0 } else { 0.0 },
+        &avoid,
     );
     let started = Instant::now();
     let mut renderer = Renderer::new(camera, SUPERSAMPLING)?;
