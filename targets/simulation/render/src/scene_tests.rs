@@ -95,6 +95,9 @@ fn a_clear_sun_shadows_the_ground_where_geometry_says() {
             l.lighting.kind == LightingKind::Clear && (0.35..0.85).contains(&l.lighting.sun_dir[2])
         });
         l.ground.markings.kind = MarkingKind::None;
+        // the sun alone, no haze: ground in the shadow is black, lit ground is not
+        l.lighting.ambient = [0.0; 3];
+        l.ground.haze_m = 1e9;
         let s = l.lighting.sun_dir;
         let sun_az = s[1].atan2(s[0]).to_degrees();
         // the camera across the sun: the shadow falls sideways in the image
@@ -138,7 +141,7 @@ fn a_clear_sun_shadows_the_ground_where_geometry_says() {
         }
         let (ys, yl) = (luminance(&frame.image, &ps), luminance(&frame.image, &pl));
         assert!(
-            ys < 0.8 * yl,
+            ys < 1.0 && yl > 10.0,
             "seed {seed}: shadow {ys:.1} not darker than the lit ground {yl:.1}"
         );
         // and a point well beside the shadow, across the sun, is lit too

@@ -20,23 +20,132 @@ use super::camera::Projected;
 use super::mesh::Mesh;
 use super::raster::{draw_triangle, DepthBuffer};
 
-/// A sun shadow map, rebuilt per frame into buffers kept between frames.
+/// One level of the map: a depth buffer over a light-space window.
 #[derive(Clone, Debug)]
-pub struct ShadowMap {
+struct Level {
     buffer: DepthBuffer,
-    /// Light-space axes across the sun and the unit vector towards the sun.
-    e1: [f32; 3],
-    e2: [f32; 3],
-    sun: [f32; 3],
     /// Light-space coordinates of texel `(0, 0)`'s centre, metres.
     u0: f32,
     v0: f32,
-    /// Height of the stored value 1 (the lowest caster), metres.
-    h_base: f32,
     texel_m: f32,
     inv_texel: f32,
     /// Half the spread of the wide filter's taps, texels (0 = one bilinear tap).
     spread_texels: f32,
+    active: bool,
+}
+
+impl Level {
+    fn new() -> Self {
+        Self {
+            buffer: DepthBuffer::new(0, 0),
+            u0: 0.0,
+            v0: 0.0,
+            texel_m: 1.0,
+            inv_texel: 1.0,
+            spread_texels: 0.0,
+            active: false,
+        }
+    }
+
+    /// Draws the triangles over the light-space window `lo..hi` at no more than `side`
+    /// texels a side.
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        &mut self,
+        mesh: &Mesh,
+        light: &[[f64; 3]],
+        lo: [f64; 2],
+        hi: [f64; 2],
+        h_base: f64,
+        side: usize,
+        softness_m: f32,
+    ) {
+        let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]) as f32;
+        let texel = (extent / (side - 2) as f32).max(ShadowMap::MIN_TEXEL_M);
+        // a texel of margin on each side: the filter's taps stay inside
+        let w = (((hi[0] - lo[0]) as f32 / texel).ceil() as usize + 3).min(side);
+        let ht = (((hi[1] - lo[1]) as f32 / texel).ceil() as usize + 3).min(side);
+        self.u0 = lo[0] as f32 - texel;
+        self.v0 = lo[1] as f32 - texel;
+        self.texel_m = texel;
+        self.inv_texel = 1.0 / texel;
+        self.spread_texels = (softness_m.max(0.0) / texel).min(8.0);
+        let buf = &mut self.buffer;
+        buf.width = w;
+        buf.height = ht;
+        buf.depth.clear();
+        buf.depth.resize(w * ht, f32::INFINITY);
+        buf.id.clear();
+        buf.id.resize(w * ht, u32::MAX);
+        let (u0, v0) = (self.u0 as f64, self.v0 as f64);
+        let inv = 1.0 / texel as f64;
+        let projected: Vec<Projected> = light
+            .iter()
+            .map(|l| Projected {
+                x: (l[0] - u0) * inv,
+                y: (l[1] - v0) * inv,
+                inv_z: l[2] - h_base,
+            })
+            .collect();
+        for (id, t) in mesh.triangles.iter().enumerate() {
+            let [a, b, c] = t.v.map(|i| &projected[i as usize]);
+            draw_triangle(buf, [a, b, c], id as u32);
+        }
+        self.active = true;
+    }
+
+    /// The lookup at light-space `(u, v)` and height `h` above the base, or `None` outside
+    /// the window.
+    #[inline]
+    fn visibility(&self, u: f32, v: f32, h: f32) -> Option<f32> {
+        let x = (u - self.u0) * self.inv_texel;
+        let y = (v - self.v0) * self.inv_texel;
+        let (w, ht) = (self.buffer.width as f32, self.buffer.height as f32);
+        let r = self.spread_texels;
+        if !(self.active && x >= r && y >= r && x < w - 1.0 - r && y < ht - 1.0 - r) {
+            return None;
+        }
+        Some(if r <= 0.0 {
+            self.bilinear(x, y, h)
+        } else {
+            0.25 * (self.bilinear(x - r, y - 0.5 * r, h)
+                + self.bilinear(x + 0.5 * r, y - r, h)
+                + self.bilinear(x + r, y + 0.5 * r, h)
+                + self.bilinear(x - 0.5 * r, y + r, h))
+        })
+    }
+
+    /// Bilinear percentage-closer filter at texel coordinates `(x, y)` (inside the map).
+    /// A caster at stored value `d` is at height `1 / d`: the point is lit when
+    /// `h >= 1 / d`, i.e. `h * d >= 1` (no division per texel).
+    #[inline]
+    fn bilinear(&self, x: f32, y: f32, h: f32) -> f32 {
+        let (ix, iy) = (floor_i(x), floor_i(y));
+        let (tx, ty) = (x - ix as f32, y - iy as f32);
+        let w = self.buffer.width;
+        let i = iy as usize * w + ix as usize;
+        let d = &self.buffer.depth;
+        let lit = |k: usize| if h * d[k] >= 1.0 { 1.0 } else { 0.0 };
+        let (a, b, c, e) = (lit(i), lit(i + 1), lit(i + w), lit(i + w + 1));
+        let top = a + (b - a) * tx;
+        let bottom = c + (e - c) * tx;
+        top + (bottom - top) * ty
+    }
+}
+
+/// A sun shadow map in two levels, rebuilt per frame into buffers kept between frames: a
+/// fine one over [`ShadowMap::NEAR_HALF_M`] about the target (the car's own shadow and its
+/// neighbours'), and a coarse one over every caster (buildings and trees farther out).
+#[derive(Clone, Debug)]
+pub struct ShadowMap {
+    near: Level,
+    far: Level,
+    /// Light-space axes across the sun and the unit vector towards the sun.
+    e1: [f32; 3],
+    e2: [f32; 3],
+    sun: [f32; 3],
+    /// Height of the stored value 1 (the lowest caster), metres.
+    h_base: f32,
     active: bool,
 }
 
@@ -68,8 +177,13 @@ fn floor_i(x: f32) -> i32 {
 }
 
 impl ShadowMap {
-    /// Most texels along a side of the map.
+    /// Most texels along a side of the fine level.
     pub const MAX_SIDE: usize = 1024;
+    /// Most texels along a side of the coarse level.
+    pub const FAR_SIDE: usize = 384;
+    /// Half the side of the fine level's window about the world origin (the target),
+    /// metres.
+    pub const NEAR_HALF_M: f64 = 10.0;
     /// Finest texel, metres (a finer map would only cost clearing time).
     pub const MIN_TEXEL_M: f32 = 0.015;
     /// Height above the lit side of a caster under which a receiver still counts as lit,
@@ -81,16 +195,12 @@ impl ShadowMap {
     /// An empty map (everything lit until [`ShadowMap::build`]).
     pub fn new() -> Self {
         Self {
-            buffer: DepthBuffer::new(0, 0),
+            near: Level::new(),
+            far: Level::new(),
             e1: [1.0, 0.0, 0.0],
             e2: [0.0, 1.0, 0.0],
             sun: [0.0, 0.0, 1.0],
-            u0: 0.0,
-            v0: 0.0,
             h_base: 0.0,
-            texel_m: 1.0,
-            inv_texel: 1.0,
-            spread_texels: 0.0,
             active: false,
         }
     }
@@ -100,9 +210,9 @@ impl ShadowMap {
         self.active
     }
 
-    /// Texel size, metres.
+    /// Texel size of the fine level, metres.
     pub fn texel_m(&self) -> f32 {
-        self.texel_m
+        self.near.texel_m
     }
 
     /// Draws `mesh` (world frame) as seen from the sun along `sun_dir` (towards the sun,
@@ -111,6 +221,8 @@ impl ShadowMap {
     /// leaves the map inactive: nothing is shadowed by it.
     pub fn build(&mut self, mesh: &Mesh, sun_dir: [f64; 3], softness_m: f32) {
         self.active = false;
+        self.near.active = false;
+        self.far.active = false;
         let len = dot64(sun_dir, sun_dir).sqrt();
         if !len.is_finite() || len == 0.0 || mesh.triangles.is_empty() {
             return;
@@ -149,42 +261,39 @@ impl ShadowMap {
         if !(lo.iter().chain(hi.iter()).all(|v| v.is_finite())) {
             return;
         }
-        let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]) as f32;
-        let texel = (extent / (Self::MAX_SIDE - 2) as f32).max(Self::MIN_TEXEL_M);
-        // a texel of margin on each side: the filter's taps stay inside
-        let w = (((hi[0] - lo[0]) as f32 / texel).ceil() as usize + 3).min(Self::MAX_SIDE);
-        let ht = (((hi[1] - lo[1]) as f32 / texel).ceil() as usize + 3).min(Self::MAX_SIDE);
-        self.u0 = lo[0] as f32 - texel;
-        self.v0 = lo[1] as f32 - texel;
-        self.h_base = lo[2] as f32 - 1.0;
-        self.texel_m = texel;
-        self.inv_texel = 1.0 / texel;
-        self.spread_texels = (softness_m.max(0.0) / texel).min(8.0);
         self.e1 = e1.map(|v| v as f32);
         self.e2 = e2.map(|v| v as f32);
         self.sun = s.map(|v| v as f32);
-        let buf = &mut self.buffer;
-        buf.width = w;
-        buf.height = ht;
-        buf.depth.clear();
-        buf.depth.resize(w * ht, f32::INFINITY);
-        buf.id.clear();
-        buf.id.resize(w * ht, u32::MAX);
-        let (u0, v0, hb) = (self.u0 as f64, self.v0 as f64, self.h_base as f64);
-        let inv = 1.0 / texel as f64;
-        let projected: Vec<Projected> = light
-            .iter()
-            .map(|l| Projected {
-                x: (l[0] - u0) * inv,
-                y: (l[1] - v0) * inv,
-                inv_z: l[2] - hb,
-            })
-            .collect();
-        for (id, t) in mesh.triangles.iter().enumerate() {
-            let [a, b, c] = t.v.map(|i| &projected[i as usize]);
-            draw_triangle(buf, [a, b, c], id as u32);
+        let h_base = lo[2] - 1.0;
+        self.h_base = h_base as f32;
+        // the fine window: the casters' box cut to the square about the origin
+        let n = Self::NEAR_HALF_M;
+        let near_lo = [lo[0].max(-n), lo[1].max(-n)];
+        let near_hi = [hi[0].min(n), hi[1].min(n)];
+        if near_lo[0] < near_hi[0] && near_lo[1] < near_hi[1] {
+            self.near.build(
+                mesh,
+                &light,
+                near_lo,
+                near_hi,
+                h_base,
+                Self::MAX_SIDE,
+                softness_m,
+            );
         }
-        self.active = true;
+        let reaches_out = lo[0] < -n || lo[1] < -n || hi[0] > n || hi[1] > n;
+        if reaches_out {
+            self.far.build(
+                mesh,
+                &light,
+                [lo[0], lo[1]],
+                [hi[0], hi[1]],
+                h_base,
+                Self::FAR_SIDE,
+                softness_m,
+            );
+        }
+        self.active = self.near.active || self.far.active;
     }
 
     /// The share of the sun seen from world point `p` on a surface with unit normal `n`
@@ -195,46 +304,18 @@ impl ShadowMap {
         if !self.active {
             return 1.0;
         }
-        let p = match n {
-            Some(n) => {
-                let k = Self::NORMAL_OFFSET_TEXELS * self.texel_m;
-                [p[0] + n[0] * k, p[1] + n[1] * k, p[2] + n[2] * k]
-            }
-            None => p,
+        let at = |level: &Level| {
+            let p = match n {
+                Some(n) => {
+                    let k = Self::NORMAL_OFFSET_TEXELS * level.texel_m;
+                    [p[0] + n[0] * k, p[1] + n[1] * k, p[2] + n[2] * k]
+                }
+                None => p,
+            };
+            let h = dot(p, self.sun) - self.h_base + Self::BIAS_M;
+            level.visibility(dot(p, self.e1), dot(p, self.e2), h)
         };
-        let x = (dot(p, self.e1) - self.u0) * self.inv_texel;
-        let y = (dot(p, self.e2) - self.v0) * self.inv_texel;
-        let h = dot(p, self.sun) - self.h_base + Self::BIAS_M;
-        let (w, ht) = (self.buffer.width as f32, self.buffer.height as f32);
-        let r = self.spread_texels;
-        if !(x >= r && y >= r && x < w - 1.0 - r && y < ht - 1.0 - r) {
-            return 1.0;
-        }
-        // a caster at stored value d is at height 1 / d: the point is lit when
-        // h >= 1 / d, i.e. h * d >= 1 (no division per texel)
-        if r <= 0.0 {
-            self.bilinear(x, y, h)
-        } else {
-            0.25 * (self.bilinear(x - r, y - 0.5 * r, h)
-                + self.bilinear(x + 0.5 * r, y - r, h)
-                + self.bilinear(x + r, y + 0.5 * r, h)
-                + self.bilinear(x - 0.5 * r, y + r, h))
-        }
-    }
-
-    /// Bilinear percentage-closer filter at texel coordinates `(x, y)` (inside the map).
-    #[inline]
-    fn bilinear(&self, x: f32, y: f32, h: f32) -> f32 {
-        let (ix, iy) = (floor_i(x), floor_i(y));
-        let (tx, ty) = (x - ix as f32, y - iy as f32);
-        let w = self.buffer.width;
-        let i = iy as usize * w + ix as usize;
-        let d = &self.buffer.depth;
-        let lit = |k: usize| if h * d[k] >= 1.0 { 1.0 } else { 0.0 };
-        let (a, b, c, e) = (lit(i), lit(i + 1), lit(i + w), lit(i + w + 1));
-        let top = a + (b - a) * tx;
-        let bottom = c + (e - c) * tx;
-        top + (bottom - top) * ty
+        at(&self.near).or_else(|| at(&self.far)).unwrap_or(1.0)
     }
 }
 
@@ -282,6 +363,31 @@ mod tests {
         assert!(map.visibility([0.0, 0.0, 0.0], None) < 0.01);
         assert!(map.visibility([0.6, 0.0, 0.0], None) > 0.99);
         assert!(map.visibility([0.0, 0.0, 1.2], None) > 0.99);
+    }
+
+    /// A tall block far from the target falls in the coarse level; its shadow is still
+    /// where geometry says (within the coarse texels), and the fine level keeps a small box
+    /// at the origin sharp.
+    #[test]
+    fn a_far_building_shadows_through_the_coarse_level() {
+        let mut mesh = Mesh::default();
+        mesh.add_box([0.0, 0.0], 0.0, 0.0, [1.0, 1.0, 1.0], Material::Clutter(0));
+        mesh.add_box([25.0, 0.0], 0.0, 0.0, [4.0, 4.0, 10.0], Material::Clutter(0));
+        // sun towards -x, 45 degrees up: the block's shadow spans x = 27 .. 37 on the ground
+        let sun = [-1.0, 0.0, 1.0];
+        let mut map = ShadowMap::new();
+        map.build(&mesh, sun, 0.0);
+        assert!(map.texel_m() < 0.03);
+        for x in [28.0f32, 32.0, 36.0] {
+            assert!(map.visibility([x, 0.5, 0.0], None) < 0.01, "x = {x}");
+        }
+        for x in [38.0f32, 45.0] {
+            assert!(map.visibility([x, 0.5, 0.0], None) > 0.99, "x = {x}");
+        }
+        assert!(map.visibility([32.0, 3.0, 0.0], None) > 0.99);
+        // the small box: shadow from x = 0.5 to 1.5, edge within a few fine texels
+        assert!(map.visibility([1.4, 0.0, 0.0], None) < 0.01);
+        assert!(map.visibility([1.56, 0.0, 0.0], None) > 0.99);
     }
 
     #[test]
