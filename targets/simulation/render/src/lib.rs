@@ -122,7 +122,7 @@ pub struct Scene<'a> {
 
 /// Longest clutter edge after subdivision, metres (scenery a few metres away and more:
 /// coarser than the car's [`car_mesh::MAX_EDGE_M`]).
-pub const CLUTTER_MAX_EDGE_M: f64 = 0.6;
+pub const CLUTTER_MAX_EDGE_M: f64 = 1.5;
 
 /// The triangles of a scene, car first.
 #[derive(Clone, Debug)]

@@ -348,6 +348,9 @@ fn a_scene_with_distractors_and_objects_is_the_same_bytes_for_a_seed() {
     assert_ne!(a.image.data, c.image.data);
 }
 
+/// A property a look may have.
+type LookTest = fn(&Look) -> bool;
+
 /// Pictures of each lighting kind and ground: `CROSSVS_GALLERY_DIR=/tmp/g cargo test
 /// --release -p crossvs-render gallery -- --ignored`. Checks that each kind is drawn.
 #[test]
@@ -375,7 +378,7 @@ fn gallery() {
         let path = format!("{dir}/b26_{name}.png");
         f.image.write_png(std::path::Path::new(&path)).unwrap();
     };
-    let lights: [(&str, fn(&Look) -> bool); 4] = [
+    let lights: [(&str, LookTest); 4] = [
         ("clear_high_sun", |l| {
             l.lighting.kind == LightingKind::Clear && l.lighting.sun_dir[2] > 0.7
         }),
@@ -389,7 +392,7 @@ fn gallery() {
         let (seed, l) = find_look(0, pick);
         shoot(name, seed, l);
     }
-    let grounds: [(&str, fn(&Look) -> bool); 6] = [
+    let grounds: [(&str, LookTest); 6] = [
         ("asphalt_bays", |l| {
             l.ground.kind == GroundKind::Asphalt && l.ground.markings.kind == MarkingKind::Bays
         }),

@@ -114,6 +114,9 @@ pub struct Shader<'a> {
     /// Footprints darkening the ground beneath them (the cars): centre, axis cos and sin,
     /// half extents, and the reach of their darkening.
     contacts: Vec<Contact>,
+    /// Sine and cosine of the ground texture's and the markings' headings.
+    ground_axes: [f32; 2],
+    marking_axes: [f32; 2],
     /// The ground's mean look from afar (reflected below the horizon).
     ground_far: Rgb,
     skyline_max: f32,
@@ -284,6 +287,14 @@ impl<'a> Shader<'a> {
             footprint,
             shadow: None,
             contacts: Vec::new(),
+            ground_axes: {
+                let (s, c) = look.ground.yaw_rad.sin_cos();
+                [s, c]
+            },
+            marking_axes: {
+                let (s, c) = look.ground.markings.yaw_rad.sin_cos();
+                [s, c]
+            },
             ground_far,
             skyline_max,
         }
@@ -493,7 +504,7 @@ impl<'a> Shader<'a> {
         // the ground a sample spans, metres: detail finer than it fades out (no shimmer)
         let footprint = dist * SAMPLE_ANGLE_RAD * (len / -d[2]).min(8.0);
         let detail = |cell_m: f32| (1.5 - footprint / cell_m).clamp(0.0, 1.0);
-        let (sn, cs) = g.yaw_rad.sin_cos();
+        let [sn, cs] = self.ground_axes;
         let (gx, gy) = (x - g.offset[0], y - g.offset[1]);
         let (u, v) = (cs * gx + sn * gy, -sn * gx + cs * gy);
         let coarse = tx.coarse.sample(u / g.coarse_m, v / g.coarse_m);
@@ -577,7 +588,7 @@ impl<'a> Shader<'a> {
         if m.kind == MarkingKind::None {
             return albedo;
         }
-        let (sn, cs) = m.yaw_rad.sin_cos();
+        let [sn, cs] = self.marking_axes;
         let (mx, my) = (x - m.origin[0], y - m.origin[1]);
         let (u, v) = (cs * mx + sn * my, -sn * mx + cs * my);
         if u.abs() > m.extent_m[0] || v.abs() > m.extent_m[1] {

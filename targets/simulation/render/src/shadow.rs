@@ -31,8 +31,16 @@ struct Level {
     inv_texel: f32,
     /// Half the spread of the wide filter's taps, texels (0 = one bilinear tap).
     spread_texels: f32,
+    /// Per tile of [`TILE`] x [`TILE`] texels, the least stored value over the tile and
+    /// its eight neighbours (the highest caster any lookup in the tile can read): a point
+    /// higher than that is lit without reading texels.
+    tile_min: Vec<f32>,
+    tiles_x: usize,
     active: bool,
 }
+
+/// Texels per side of a tile of [`Level::tile_min`] (at least the filter's reach).
+const TILE: usize = 8;
 
 impl Level {
     fn new() -> Self {
@@ -43,8 +51,38 @@ impl Level {
             texel_m: 1.0,
             inv_texel: 1.0,
             spread_texels: 0.0,
+            tile_min: Vec::new(),
+            tiles_x: 0,
             active: false,
         }
+    }
+
+    /// Fills [`Level::tile_min`] from the drawn buffer.
+    fn build_tiles(&mut self) {
+        let (w, h) = (self.buffer.width, self.buffer.height);
+        let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let mut own = vec![f32::INFINITY; tx * ty];
+        for y in 0..h {
+            let row = &self.buffer.depth[y * w..(y + 1) * w];
+            let trow = &mut own[(y / TILE) * tx..(y / TILE + 1) * tx];
+            for (t, chunk) in trow.iter_mut().zip(row.chunks(TILE)) {
+                *t = chunk.iter().copied().fold(*t, f32::min);
+            }
+        }
+        self.tile_min.clear();
+        self.tile_min.resize(tx * ty, f32::INFINITY);
+        for j in 0..ty {
+            for i in 0..tx {
+                let mut m = f32::INFINITY;
+                for jj in j.saturating_sub(1)..(j + 2).min(ty) {
+                    for ii in i.saturating_sub(1)..(i + 2).min(tx) {
+                        m = m.min(own[jj * tx + ii]);
+                    }
+                }
+                self.tile_min[j * tx + i] = m;
+            }
+        }
+        self.tiles_x = tx;
     }
 
     /// Draws the triangles over the light-space window `lo..hi` at no more than `side`
@@ -69,7 +107,8 @@ impl Level {
         self.v0 = lo[1] as f32 - texel;
         self.texel_m = texel;
         self.inv_texel = 1.0 / texel;
-        self.spread_texels = (softness_m.max(0.0) / texel).min(8.0);
+        // the reach (spread plus the bilinear texel) stays inside a tile
+        self.spread_texels = (softness_m.max(0.0) / texel).min((TILE - 2) as f32);
         let buf = &mut self.buffer;
         buf.width = w;
         buf.height = ht;
@@ -91,6 +130,7 @@ impl Level {
             let [a, b, c] = t.v.map(|i| &projected[i as usize]);
             draw_triangle(buf, [a, b, c], id as u32);
         }
+        self.build_tiles();
         self.active = true;
     }
 
@@ -104,6 +144,11 @@ impl Level {
         let r = self.spread_texels;
         if !(self.active && x >= r && y >= r && x < w - 1.0 - r && y < ht - 1.0 - r) {
             return None;
+        }
+        // nothing in reach is higher towards the sun: lit (the spread is under a tile)
+        let tile = (y as usize / TILE) * self.tiles_x + x as usize / TILE;
+        if h * self.tile_min[tile] >= 1.0 {
+            return Some(1.0);
         }
         Some(if r <= 0.0 {
             self.bilinear(x, y, h)
@@ -372,7 +417,13 @@ mod tests {
     fn a_far_building_shadows_through_the_coarse_level() {
         let mut mesh = Mesh::default();
         mesh.add_box([0.0, 0.0], 0.0, 0.0, [1.0, 1.0, 1.0], Material::Clutter(0));
-        mesh.add_box([25.0, 0.0], 0.0, 0.0, [4.0, 4.0, 10.0], Material::Clutter(0));
+        mesh.add_box(
+            [25.0, 0.0],
+            0.0,
+            0.0,
+            [4.0, 4.0, 10.0],
+            Material::Clutter(0),
+        );
         // sun towards -x, 45 degrees up: the block's shadow spans x = 27 .. 37 on the ground
         let sun = [-1.0, 0.0, 1.0];
         let mut map = ShadowMap::new();
