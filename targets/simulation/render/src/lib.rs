@@ -2,7 +2,9 @@
 //!
 //! One frame:
 //! 1. **mesh**: the car's low-poly mesh ([`car_mesh`]), built through its 14 keypoints,
-//!    plus the scene's clutter boxes; edges subdivided to [`car_mesh::MAX_EDGE_M`];
+//!    then the distractor cars' and the scene's clutter ([`objects`]); edges subdivided to
+//!    [`car_mesh::MAX_EDGE_M`] (clutter to [`CLUTTER_MAX_EDGE_M`]); the sun's shadow map
+//!    drawn from them ([`shadow`]);
 //! 2. **projection**: every vertex through the core's camera model,
 //!    [`firmware_core::camera::CameraIntrinsics::project`] (pinhole and plumb_bob
 //!    distortion), onto a supersampled grid ([`SUPERSAMPLING`] x [`SUPERSAMPLING`] samples

@@ -6,7 +6,8 @@
 //! per sample a texture-noise factor (paint mottling, clutter grain), a Blinn-Phong sun
 //! highlight and a Fresnel-weighted reflection of the sky (strong on glass and lights, weak
 //! on paint). The ground is shaded per sample from the ray's intersection with `z = 0`: two
-//! noise scales, slab joints or painted lines, a soft shadow under the car, haze.
+//! noise scales, the ground kind's pattern, painted markings, the sun's cast shadows
+//! ([`super::shadow`]), darkening under the cars, haze.
 
 use firmware_core::nalgebra::{Matrix3, Point3};
 

@@ -223,14 +223,14 @@ fn floor_i(x: f32) -> i32 {
 
 impl ShadowMap {
     /// Most texels along a side of the fine level.
-    pub const MAX_SIDE: usize = 1024;
+    pub const MAX_SIDE: usize = 768;
     /// Most texels along a side of the coarse level.
     pub const FAR_SIDE: usize = 384;
     /// Half the side of the fine level's window about the world origin (the target),
     /// metres.
-    pub const NEAR_HALF_M: f64 = 10.0;
+    pub const NEAR_HALF_M: f64 = 9.0;
     /// Finest texel, metres (a finer map would only cost clearing time).
-    pub const MIN_TEXEL_M: f32 = 0.015;
+    pub const MIN_TEXEL_M: f32 = 0.02;
     /// Height above the lit side of a caster under which a receiver still counts as lit,
     /// metres (with the normal offset below, it keeps flat surfaces free of acne).
     pub const BIAS_M: f32 = 0.02;
@@ -438,7 +438,7 @@ mod tests {
         assert!(map.visibility([32.0, 3.0, 0.0], None) > 0.99);
         // the small box: shadow from x = 0.5 to 1.5, edge within a few fine texels
         assert!(map.visibility([1.4, 0.0, 0.0], None) < 0.01);
-        assert!(map.visibility([1.56, 0.0, 0.0], None) > 0.99);
+        assert!(map.visibility([1.6, 0.0, 0.0], None) > 0.99);
     }
 
     #[test]
