@@ -97,6 +97,7 @@ impl Level {
         h_base: f64,
         side: usize,
         softness_m: f32,
+        skip_inside: Option<f64>,
     ) {
         let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]) as f32;
         let texel = (extent / (side - 2) as f32).max(ShadowMap::MIN_TEXEL_M);
@@ -126,7 +127,16 @@ impl Level {
                 inv_z: l[2] - h_base,
             })
             .collect();
+        let inside = |i: u32| {
+            skip_inside.is_some_and(|n| {
+                let l = &light[i as usize];
+                l[0].abs() < n && l[1].abs() < n
+            })
+        };
         for (id, t) in mesh.triangles.iter().enumerate() {
+            if t.v.iter().all(|&i| inside(i)) {
+                continue;
+            }
             let [a, b, c] = t.v.map(|i| &projected[i as usize]);
             draw_triangle(buf, [a, b, c], id as u32);
         }
@@ -324,6 +334,7 @@ impl ShadowMap {
                 h_base,
                 Self::MAX_SIDE,
                 softness_m,
+                None,
             );
         }
         let reaches_out = lo[0] < -n || lo[1] < -n || hi[0] > n || hi[1] > n;
@@ -336,6 +347,9 @@ impl ShadowMap {
                 h_base,
                 Self::FAR_SIDE,
                 softness_m,
+                // a lookup reaches the coarse level only outside the fine window (less
+                // the filter's reach): casters wholly inside it are the fine level's
+                Some(n - 1.0),
             );
         }
         self.active = self.near.active || self.far.active;
