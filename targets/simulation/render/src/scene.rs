@@ -1003,61 +1003,71 @@ pub fn random_distractors<R: Rng>(
         );
         let half_l = 0.5 * model.dimensions.length_m;
         let half_w = 0.5 * model.dimensions.width_m;
-        let turn = if rng.random::<bool>() {
-            0.0
-        } else {
-            std::f64::consts::PI
-        };
-        let (centre, yaw) = if rng.random::<f64>() < in_front_probability {
-            // on the line of sight, a fraction of the way to the camera, shifted sideways
-            let (dx, dy) = (
-                camera_xy[0] - target.centre[0],
-                camera_xy[1] - target.centre[1],
-            );
-            let len = dx.hypot(dy).max(1e-6);
-            let (ux, uy) = (dx / len, dy / len);
-            let f = u64r(rng, 0.35, 0.65);
-            let lateral = u64r(rng, -1.5, 1.5);
-            (
-                [
-                    target.centre[0] + ux * len * f - uy * lateral,
-                    target.centre[1] + uy * len * f + ux * lateral,
-                ],
-                u64r(rng, 0.0, std::f64::consts::TAU),
-            )
-        } else {
-            let jitter = u64r(rng, -0.08, 0.08);
-            match rng.random_range(0..3) {
-                0 | 1 => {
-                    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-                    let y = side * (footprint.half_width + half_w + u64r(rng, 0.8, 2.0));
-                    ([target.centre[0] + u64r(rng, -1.0, 1.0), y], turn + jitter)
+        // a few positions tried for each car: the first that fits is kept
+        let mut spare = Some(model);
+        for _ in 0..DISTRACTOR_ATTEMPTS {
+            let Some(m) = spare.take() else { break };
+            let turn = if rng.random::<bool>() {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            let (centre, yaw) = if rng.random::<f64>() < in_front_probability {
+                // on the line of sight, a fraction of the way to the camera, shifted sideways
+                let (dx, dy) = (
+                    camera_xy[0] - target.centre[0],
+                    camera_xy[1] - target.centre[1],
+                );
+                let len = dx.hypot(dy).max(1e-6);
+                let (ux, uy) = (dx / len, dy / len);
+                let f = u64r(rng, 0.35, 0.65);
+                let lateral = u64r(rng, -1.5, 1.5);
+                (
+                    [
+                        target.centre[0] + ux * len * f - uy * lateral,
+                        target.centre[1] + uy * len * f + ux * lateral,
+                    ],
+                    u64r(rng, 0.0, std::f64::consts::TAU),
+                )
+            } else {
+                let jitter = u64r(rng, -0.08, 0.08);
+                match rng.random_range(0..3) {
+                    0 | 1 => {
+                        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                        let y = side * (footprint.half_width + half_w + u64r(rng, 0.8, 2.0));
+                        ([target.centre[0] + u64r(rng, -1.0, 1.0), y], turn + jitter)
+                    }
+                    _ => {
+                        let end = if rng.random::<bool>() { 1.0 } else { -1.0 };
+                        let x = target.centre[0]
+                            + end * (target.half[0] + half_l + u64r(rng, 0.8, 2.5));
+                        ([x, u64r(rng, -0.4, 0.4)], turn + jitter)
+                    }
                 }
-                _ => {
-                    let end = if rng.random::<bool>() { 1.0 } else { -1.0 };
-                    let x =
-                        target.centre[0] + end * (target.half[0] + half_l + u64r(rng, 0.8, 2.5));
-                    ([x, u64r(rng, -0.4, 0.4)], turn + jitter)
-                }
+            };
+            let d = Distractor {
+                model: m,
+                centre,
+                yaw_rad: yaw,
+                paint,
+            };
+            let r = d.rect();
+            let camera_gap = CAMERA_CLEARANCE_M + 0.5;
+            let fits = !r.overlaps(&target, CAR_CLEARANCE_M)
+                && r.distance_to(camera_xy) > camera_gap
+                && out.iter().all(|o| !r.overlaps(&o.rect(), CAR_CLEARANCE_M));
+            if fits {
+                out.push(d);
+            } else {
+                spare = Some(d.model);
             }
-        };
-        let d = Distractor {
-            model,
-            centre,
-            yaw_rad: yaw,
-            paint,
-        };
-        let r = d.rect();
-        let camera_gap = CAMERA_CLEARANCE_M + 0.5;
-        if !r.overlaps(&target, CAR_CLEARANCE_M)
-            && r.distance_to(camera_xy) > camera_gap
-            && out.iter().all(|o| !r.overlaps(&o.rect(), CAR_CLEARANCE_M))
-        {
-            out.push(d);
         }
     }
     out
 }
+
+/// Positions tried for each distractor car before it is given up.
+pub const DISTRACTOR_ATTEMPTS: usize = 4;
 
 /// The clutter as one mesh: piece `i`'s parts get material `Clutter(4 * i + part)` (see
 /// [`Look::clutter_albedo`]).
