@@ -2,7 +2,9 @@
 //!
 //! One frame:
 //! 1. **mesh**: the car's low-poly mesh ([`car_mesh`]), built through its 14 keypoints,
-//!    plus the scene's clutter boxes; edges subdivided to [`car_mesh::MAX_EDGE_M`];
+//!    then the distractor cars' and the scene's clutter ([`objects`]); edges subdivided to
+//!    [`car_mesh::MAX_EDGE_M`] (clutter to [`CLUTTER_MAX_EDGE_M`]); the sun's shadow map
+//!    drawn from them ([`shadow`]);
 //! 2. **projection**: every vertex through the core's camera model,
 //!    [`firmware_core::camera::CameraIntrinsics::project`] (pinhole and plumb_bob
 //!    distortion), onto a supersampled grid ([`SUPERSAMPLING`] x [`SUPERSAMPLING`] samples
@@ -44,6 +46,7 @@ pub mod h264;
 pub mod lens;
 pub mod material;
 pub mod mesh;
+pub mod objects;
 pub mod output;
 pub mod photos;
 pub mod post;
@@ -51,20 +54,23 @@ pub mod raster;
 pub mod scene;
 pub mod sensor;
 pub mod shade;
+pub mod shadow;
 pub mod texture;
 
 use firmware_core::camera::{CameraIntrinsics, IntrinsicsError};
 use firmware_core::geometry::Pose;
-use firmware_core::nalgebra::Point2;
+use firmware_core::nalgebra::{Point2, Point3};
 
 use self::camera::{pixel_to_sample, Projected, Projector, RayTable};
-use self::car_mesh::{build_car_mesh, CarMesh, CarMeshError, MAX_EDGE_M};
+use self::car_mesh::{build_car_mesh, CarMesh, CarMeshError};
+use self::mesh::Material;
 use self::mesh::Mesh;
 use self::output::{KeypointLabel, PixelBox, Rendered, RgbImage, Visibility};
 use self::post::{encode_into, gaussian_blur, GammaLut};
 use self::raster::{draw_triangle, DepthBuffer, NO_TRIANGLE};
 use self::scene::{clutter_mesh, Look};
 use self::shade::{Shader, Textures};
+use self::shadow::ShadowMap;
 use crossvs_world::cars::{CarModel, CAR_KEYPOINTS};
 
 /// Version of the renderer's output (bumped whenever the same inputs render differently).
@@ -121,30 +127,66 @@ pub struct Scene<'a> {
     pub look: &'a Look,
 }
 
+/// Longest clutter edge after subdivision, metres (scenery a few metres away and more:
+/// coarser than the car's [`car_mesh::MAX_EDGE_M`]).
+pub const CLUTTER_MAX_EDGE_M: f64 = 1.5;
+
 /// The triangles of a scene, car first.
 #[derive(Clone, Debug)]
 pub struct SceneMesh {
-    /// Car and clutter, world frame.
+    /// Car, distractor cars and clutter, world frame.
     pub mesh: Mesh,
     /// Triangles `0..car_triangles` belong to the car.
     pub car_triangles: usize,
     /// The car's mesh on its own (keypoint vertices, footprint).
     pub car: CarMesh,
+    /// The triangles of each distractor car (`Look::distractors`, in order), after the
+    /// car's and before the clutter's.
+    pub distractor_triangles: Vec<core::ops::Range<usize>>,
 }
 
-/// Builds the triangles of a scene.
+/// Builds the triangles of a scene: the target car, the distractor cars (their paint
+/// triangles as [`Material::DistractorPaint`]), then the clutter.
 pub fn scene_mesh(car: &CarModel, look: &Look) -> Result<SceneMesh, RenderError> {
     let car_mesh = build_car_mesh(car)?;
     let mut mesh = car_mesh.mesh.clone();
     let car_triangles = mesh.triangles.len();
+    let mut distractor_triangles = Vec::with_capacity(look.distractors.len());
+    for (k, d) in look.distractors.iter().enumerate() {
+        let start = mesh.triangles.len();
+        // a distractor that cannot be meshed is left out, not an error of the frame
+        if let Ok(mut other) = build_car_mesh(&d.model) {
+            // the smooth-shading normals turn with the car
+            other.mesh.transform(&d.pose());
+            for t in &mut other.mesh.triangles {
+                if t.material == Material::Paint {
+                    t.material = Material::DistractorPaint(k.min(u8::MAX as usize) as u8);
+                }
+            }
+            mesh.append(&other.mesh);
+        }
+        distractor_triangles.push(start..mesh.triangles.len());
+    }
     let mut clutter = clutter_mesh(&look.clutter);
-    clutter.subdivide(MAX_EDGE_M);
+    clutter.subdivide(CLUTTER_MAX_EDGE_M);
     mesh.append(&clutter);
     Ok(SceneMesh {
         mesh,
         car_triangles,
         car: car_mesh,
+        distractor_triangles,
     })
+}
+
+/// A distractor car's labels in a rendered frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DistractorLabels {
+    /// Its keypoints (pixel, depth, visibility from the z-buffer, as the target's).
+    pub keypoints: [KeypointLabel; CAR_KEYPOINTS],
+    /// The box of its visible silhouette, grown to its visible keypoints.
+    pub bbox: Option<PixelBox>,
+    /// Its visible area, pixels.
+    pub visible_area_px: f64,
 }
 
 /// A shaded frame before encoding.
@@ -169,6 +211,9 @@ pub struct Renderer {
     lut: GammaLut,
     lens: lens::LensBuffers,
     photos: Option<std::sync::Arc<photos::PhotoLibrary>>,
+    shadow: ShadowMap,
+    /// The distractors' triangle ranges in the last frame.
+    distractor_triangles: Vec<core::ops::Range<usize>>,
 }
 
 impl Renderer {
@@ -192,6 +237,8 @@ impl Renderer {
             lut: GammaLut::new(),
             lens: lens::LensBuffers::default(),
             photos: None,
+            shadow: ShadowMap::new(),
+            distractor_triangles: Vec::new(),
         })
     }
 
@@ -303,6 +350,11 @@ impl Renderer {
         }
         let rotation = pose.rotation.to_rotation_matrix().into_inner();
         let origin = firmware_core::nalgebra::Point3::from(t);
+        let lighting = &scene.look.lighting;
+        self.shadow
+            .build(&sm.mesh, lighting.sun_dir, lighting.shadow_softness_m);
+        self.distractor_triangles
+            .clone_from(&sm.distractor_triangles);
         let shader = Shader::new(
             scene.look,
             &self.textures,
@@ -310,7 +362,8 @@ impl Renderer {
             &rotation,
             &origin,
             sm.car.footprint,
-        );
+        )
+        .with_shadows(&self.shadow);
         let cam = self.projector.camera;
         let (w, h) = (cam.width_px as usize, cam.height_px as usize);
         let ss = self.ss;
@@ -399,12 +452,90 @@ impl Renderer {
         })
     }
 
+    /// The labels of the distractor cars of `scene` (in `Look::distractors` order) in the
+    /// last frame rendered, which must have been of `scene`: keypoints with their
+    /// visibility from the z-buffer, and the box of each one's visible silhouette (what a
+    /// car detector trains on).
+    pub fn distractor_labels(&self, scene: &Scene<'_>) -> Vec<DistractorLabels> {
+        let camera_from_world = scene.world_from_camera.inverse();
+        let b = &self.buffer;
+        let ss = self.ss;
+        let n = scene
+            .look
+            .distractors
+            .len()
+            .min(self.distractor_triangles.len());
+        // per distractor: sample bounds and count, from one pass over the z-buffer
+        let mut bounds = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); n];
+        let first = self.distractor_triangles.first().map_or(0, |r| r.start);
+        let last = self.distractor_triangles.last().map_or(0, |r| r.end);
+        for (s, &id) in b.id.iter().enumerate() {
+            let id = id as usize;
+            if id < first || id >= last {
+                continue;
+            }
+            if let Some(k) = self.distractor_triangles[..n]
+                .iter()
+                .position(|r| r.contains(&id))
+            {
+                let (x, y) = (s % b.width, s / b.width);
+                let e = &mut bounds[k];
+                e.0 = e.0.min(x);
+                e.1 = e.1.min(y);
+                e.2 = e.2.max(x);
+                e.3 = e.3.max(y);
+                e.4 += 1;
+            }
+        }
+        scene.look.distractors[..n]
+            .iter()
+            .zip(bounds)
+            .map(|(d, (x0, y0, x1, y1, count))| {
+                let world_kp: [Point3<f64>; CAR_KEYPOINTS] =
+                    core::array::from_fn(|k| d.transform(&d.model.keypoints[k]));
+                let keypoints = self.labels_of(&world_kp, &camera_from_world);
+                // a sample covers [x - 0.5, x + 0.5] / ss on the sample grid
+                let edge = |v: usize, side: f64| camera::sample_to_pixel(v as f64 + 0.5 * side, ss);
+                let mut bx = (count > 0)
+                    .then(|| (edge(x0, -1.0), edge(y0, -1.0), edge(x1, 1.0), edge(y1, 1.0)));
+                for k in &keypoints {
+                    if let (Visibility::Visible, Some(p)) = (k.visibility, k.pixel) {
+                        let e = bx.get_or_insert((p.x, p.y, p.x, p.y));
+                        e.0 = e.0.min(p.x);
+                        e.1 = e.1.min(p.y);
+                        e.2 = e.2.max(p.x);
+                        e.3 = e.3.max(p.y);
+                    }
+                }
+                DistractorLabels {
+                    keypoints,
+                    bbox: bx.map(|(x0, y0, x1, y1)| PixelBox {
+                        x: x0,
+                        y: y0,
+                        w: x1 - x0,
+                        h: y1 - y0,
+                    }),
+                    visible_area_px: count as f64 / (ss * ss) as f64,
+                }
+            })
+            .collect()
+    }
+
     /// The keypoints' pixels and visibility in the current z-buffer.
     fn labels(&self, car: &CarModel, camera_from_world: &Pose) -> [KeypointLabel; CAR_KEYPOINTS] {
+        self.labels_of(&car.keypoints, camera_from_world)
+    }
+
+    /// The pixels and visibility of world points `points` in the current z-buffer.
+    fn labels_of(
+        &self,
+        points: &[Point3<f64>; CAR_KEYPOINTS],
+        camera_from_world: &Pose,
+    ) -> [KeypointLabel; CAR_KEYPOINTS] {
         let cam = &self.projector.camera;
         let (w, h) = (cam.width_px as f64, cam.height_px as f64);
         core::array::from_fn(|k| {
-            let p = camera_from_world.transform_point(&car.keypoints[k]).coords;
+            let p = camera_from_world.transform_point(&points[k]).coords;
             let pixel = cam.project(&p);
             let visibility = match pixel {
                 Some(px) if px.x >= -0.5 && px.y >= -0.5 && px.x < w - 0.5 && px.y < h - 0.5 => {
@@ -484,5 +615,7 @@ fn silhouette_box(
     (bbox, area)
 }
 
+#[cfg(test)]
+mod scene_tests;
 #[cfg(test)]
 mod tests;

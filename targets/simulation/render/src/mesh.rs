@@ -28,6 +28,9 @@ pub enum Material {
     TailLight,
     /// A clutter box; the index picks its colour.
     Clutter(u16),
+    /// The body paint of another parked car; the index picks its paint
+    /// (`scene::Look::distractor_paint`).
+    DistractorPaint(u8),
 }
 
 /// One triangle: three vertex indices and a material.
@@ -100,7 +103,7 @@ impl Material {
     /// the shading creases where materials meet (glass and paint, paint and wheel well).
     pub fn smoothing_group(self) -> u32 {
         match self {
-            Material::Paint => 0,
+            Material::Paint | Material::DistractorPaint(_) => 0,
             Material::Underbody => 1,
             Material::Trim => 2,
             Material::Glass => 3,
