@@ -44,7 +44,7 @@ use rand_chacha::ChaCha8Rng;
 use self::coco::{camera_json, car_category, number, CocoAnnotation, CocoFile, CocoImage};
 pub use self::colours::random_paint;
 use self::realism::{Realism, RealismRanges};
-use self::sample::{clutter_for, random_instance, random_view, Instance, ViewRanges};
+use self::sample::{place_around_view, random_instance, random_view, Instance, ViewRanges};
 use crate::car_mesh::build_car_mesh;
 use crate::h264::{round_trip_still, H264Error};
 use crate::output::{ImageWriteError, Rendered, Visibility};
@@ -382,9 +382,17 @@ pub fn render_image_with(
                 seed,
             });
         }
-        // a new view (and clutter for it) from the same stream: still a function of the seed
+        // a new view (and the cars and clutter around it) from the same stream: still a
+        // function of the seed
         instance.view = random_view(&mut rng, ranges, &camera, car.centroid().z);
-        instance.look.clutter = clutter_for(&mut rng, &instance.view, car, &footprint, ranges);
+        place_around_view(
+            &mut rng,
+            &instance.view,
+            car,
+            &footprint,
+            ranges,
+            &mut instance.look,
+        );
         draws += 1;
     }
 }

@@ -8,7 +8,7 @@ use super::colours::random_hsv;
 use super::Split;
 use crate::camera::ViewParams;
 use crate::car_mesh::Footprint;
-use crate::scene::{hsv_to_linear, random_clutter, Look};
+use crate::scene::{hsv_to_linear, random_clutter_avoiding, random_distractors, GroundRect, Look};
 use crossvs_world::cars::CarModel;
 
 /// The ranges views are drawn from.
@@ -29,6 +29,10 @@ pub struct ViewRanges {
     pub pitch_offset_share: f64,
     /// Probability of boxes between the camera and the car.
     pub occluder_probability: f64,
+    /// Most other parked cars in an image (0 to this many, uniform).
+    pub max_distractors: usize,
+    /// Share of the other cars drawn between the camera and the target.
+    pub distractor_in_front_probability: f64,
 }
 
 impl Default for ViewRanges {
@@ -41,6 +45,8 @@ impl Default for ViewRanges {
             yaw_offset_share: 0.3,
             pitch_offset_share: 0.3,
             occluder_probability: 0.3,
+            max_distractors: 3,
+            distractor_in_front_probability: 0.25,
         }
     }
 }
@@ -109,7 +115,7 @@ pub fn random_instance<R: Rng>(
     let paint_hsv = random_hsv(rng, Some(split));
     let mut look = Look::random(rng, hsv_to_linear(paint_hsv[0], paint_hsv[1], paint_hsv[2]));
     let view = random_view(rng, ranges, camera, car.centroid().z);
-    look.clutter = clutter_for(rng, &view, car, footprint, ranges);
+    place_around_view(rng, &view, car, footprint, ranges, &mut look);
     Instance {
         view,
         look,
@@ -117,28 +123,58 @@ pub fn random_instance<R: Rng>(
     }
 }
 
-/// Clutter for a view (the camera's ground position keeps its distance).
+/// The other parked cars and the clutter of `look` for a view (drawn again whenever the
+/// view is).
+pub fn place_around_view<R: Rng>(
+    rng: &mut R,
+    view: &ViewParams,
+    car: &CarModel,
+    footprint: &Footprint,
+    ranges: &ViewRanges,
+    look: &mut Look,
+) {
+    let count = rng.random_range(0..=ranges.max_distractors);
+    look.distractors = random_distractors(
+        rng,
+        footprint,
+        camera_ground_xy(view, car),
+        count,
+        ranges.distractor_in_front_probability,
+    );
+    let avoid: Vec<GroundRect> = look.distractors.iter().map(|d| d.rect()).collect();
+    look.clutter = clutter_for(rng, view, car, footprint, ranges, &avoid);
+}
+
+/// The camera's position on the ground for a view of `car`.
+fn camera_ground_xy(view: &ViewParams, car: &CarModel) -> [f64; 2] {
+    let c = car.centroid();
+    let (az, el) = (
+        view.azimuth_deg.to_radians(),
+        view.elevation_deg.to_radians(),
+    );
+    [
+        c.x + view.distance_m * el.cos() * az.cos(),
+        c.y + view.distance_m * el.cos() * az.sin(),
+    ]
+}
+
+/// Clutter for a view (the camera's ground position keeps its distance), off the `avoid`
+/// rectangles (other parked cars).
 pub fn clutter_for<R: Rng>(
     rng: &mut R,
     view: &ViewParams,
     car: &CarModel,
     footprint: &Footprint,
     ranges: &ViewRanges,
+    avoid: &[GroundRect],
 ) -> Vec<crate::scene::ClutterBox> {
     let c = car.centroid();
-    let (az, el) = (
-        view.azimuth_deg.to_radians(),
-        view.elevation_deg.to_radians(),
-    );
-    let camera_xy = [
-        c.x + view.distance_m * el.cos() * az.cos(),
-        c.y + view.distance_m * el.cos() * az.sin(),
-    ];
-    random_clutter(
+    random_clutter_avoiding(
         rng,
         footprint,
-        camera_xy,
+        camera_ground_xy(view, car),
         [c.x, c.y],
         ranges.occluder_probability,
+        avoid,
     )
 }
