@@ -128,7 +128,7 @@ fn rendered_frames_reach_perception_bit_identical_with_their_capture_times() {
                 seed,
                 ..FrameOptions::default()
             };
-            frame_look(&scenario, &options).unwrap().post.noise_sigma > 0.0
+            frame_look(&scenario, &options).unwrap().camera.noise.is_on()
         })
         .expect("a look with sensor noise");
     let options = FrameOptions {
