@@ -128,7 +128,11 @@ fn rendered_frames_reach_perception_bit_identical_with_their_capture_times() {
                 seed,
                 ..FrameOptions::default()
             };
-            frame_look(&scenario, &options).unwrap().camera.noise.is_on()
+            frame_look(&scenario, &options)
+                .unwrap()
+                .camera
+                .noise
+                .is_on()
         })
         .expect("a look with sensor noise");
     let options = FrameOptions {
