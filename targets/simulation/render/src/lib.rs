@@ -1,7 +1,7 @@
 //! A pure-Rust renderer of car scenes with exact keypoint labels, deterministic for a seed.
 //!
 //! One frame:
-//! 1. **mesh**: the car's low-poly mesh ([`car_mesh`]), built through its 14 keypoints,
+//! 1. **mesh**: the car's smooth-shaded mesh ([`car_mesh`]), built through its 14 keypoints,
 //!    then the distractor cars' and the scene's clutter ([`objects`]); edges subdivided to
 //!    [`car_mesh::MAX_EDGE_M`] (clutter to [`CLUTTER_MAX_EDGE_M`]); the sun's shadow map
 //!    drawn from them ([`shadow`]);
@@ -19,8 +19,10 @@
 //!    texture noise, highlights and clear-coat sky reflections, the ground plane and sky where no triangle is. A pixel whose
 //!    samples all miss the mesh, or all hit one triangle, is shaded once at its centre
 //!    (the samples still decide coverage: anti-aliasing where it matters, at edges);
-//! 5. **post** ([`post`]): the samples averaged (anti-aliasing), optional Gaussian blur,
-//!    white balance, exposure, gamma, sensor noise, 8-bit RGB;
+//! 5. **post** ([`post`], [`lens`], [`sensor`]): the samples averaged (anti-aliasing),
+//!    optional Gaussian blur, defocus and motion blur, white balance and exposure (with
+//!    their drift), shot and read noise, gamma, 8-bit RGB ([`h264`]: the optional H.264
+//!    round trip after it);
 //! 6. **labels** ([`output`]): each keypoint's pixel (OpenCV convention: pixel `(i, j)`
 //!    centred at `(i, j)`) by the same projection, and its visibility from the z-buffer: a
 //!    keypoint inside the image is visible when any of the 2 x 2 samples around its
@@ -390,8 +392,8 @@ impl Renderer {
                     }
                 }
                 let px = if one_triangle {
-                    // one flat-shaded triangle covers the pixel: shade once at its centre,
-                    // where 1/z is the samples' mean (1/z is affine on the image plane)
+                    // one triangle covers the pixel: shade once at its centre, where 1/z is
+                    // the samples' mean (1/z is affine on the image plane)
                     let depth = 1.0 / (inv_z * inv);
                     shader.sample(self.pixel_rays.rays[j * w + i], first, depth)
                 } else if any {
