@@ -60,28 +60,26 @@ pub fn sleep_until_monotonic_ns(deadline_ns: u64) {
 /// machine (never jumps, stops during suspend), so a frame's capture time taken in one
 /// process compares with a tick time taken in another. std's `Instant` reads the same
 /// clock on Linux.
+#[inline]
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    debug_assert_eq!(rc, 0);
-    (ts.tv_sec as u64)
-        .saturating_mul(NS_PER_S)
-        .saturating_add(ts.tv_nsec as u64)
+    clock_ns(libc::CLOCK_MONOTONIC)
 }
 
 /// CLOCK_THREAD_CPUTIME_ID now, nanoseconds: the CPU time the calling thread has used (what a
 /// single-threaded piece of work costs on one core, whatever else the machine runs).
 pub fn thread_cpu_ns() -> u64 {
+    clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+}
+
+/// A clock that always exists on Linux, nanoseconds.
+#[inline]
+fn clock_ns(clock: libc::clockid_t) -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, writable timespec; the thread CPU clock exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    // SAFETY: `ts` is a valid, writable timespec; both callers' clocks exist on Linux.
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
     debug_assert_eq!(rc, 0);
     (ts.tv_sec as u64)
         .saturating_mul(NS_PER_S)

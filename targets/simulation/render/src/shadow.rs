@@ -18,6 +18,7 @@
 use super::camera::Projected;
 use super::mesh::Mesh;
 use super::raster::{draw_triangle, DepthBuffer};
+use super::texture::fast_floor;
 
 /// One level of the map: a depth buffer over a light-space window.
 #[derive(Clone, Debug)]
@@ -174,7 +175,7 @@ impl Level {
     /// point is lit when it is at least as high (0 where nothing was drawn: lit).
     #[inline]
     fn bilinear(&self, x: f32, y: f32, h: f32) -> f32 {
-        let (ix, iy) = (floor_i(x), floor_i(y));
+        let (ix, iy) = (fast_floor(x), fast_floor(y));
         let (tx, ty) = (x - ix as f32, y - iy as f32);
         let w = self.buffer.width;
         let i = iy as usize * w + ix as usize;
@@ -217,17 +218,6 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
 #[inline]
 fn dot64(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// `floor` as an integer without a library call (see `texture::fast_floor`).
-#[inline]
-fn floor_i(x: f32) -> i32 {
-    let i = x as i32;
-    if (i as f32) > x {
-        i - 1
-    } else {
-        i
-    }
 }
 
 impl ShadowMap {

@@ -20,7 +20,7 @@ fn unit(h: u64) -> f32 {
 /// `floor` without a library call (the baseline x86-64 target has no rounding
 /// instruction); exact for `|x| < 2^31`, saturating beyond.
 #[inline]
-fn fast_floor(x: f32) -> i64 {
+pub(crate) fn fast_floor(x: f32) -> i64 {
     let i = x as i64;
     if (i as f32) > x {
         i - 1
