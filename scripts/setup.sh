@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs everything crossvs needs on a fresh Debian 12 machine; safe to run again.
 #  - system packages: OpenCV (perception), clang/libclang (iceoryx2 and OpenCV bindings),
-#    fontconfig/freetype + DejaVu fonts (plot text);
+#    fontconfig/freetype + DejaVu fonts (plot text), g++ (the renderer's OpenH264, built
+#    from source);
 #  - a Python virtual environment at .venv with ONNX Runtime (its shared library is what the
 #    perception process loads), onnx + numpy (test models), pyparrot (the Bebop's interop
 #    peer), pymavlink and mavsdk (the MAVLink link's: mavsdk's wheel ships mavsdk_server) and
@@ -10,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(libopencv-dev clang libclang-dev pkg-config libfontconfig1-dev libfreetype6-dev fonts-dejavu-core python3-venv)
+APT_PACKAGES=(libopencv-dev clang libclang-dev g++ pkg-config libfontconfig1-dev libfreetype6-dev fonts-dejavu-core python3-venv)
 PIP_PACKAGES=(onnxruntime==1.32.0 onnx numpy pyparrot zeroconf untangle mcap==1.6.0 jsonschema==4.26.0 pymavlink mavsdk)
 
 missing=()
